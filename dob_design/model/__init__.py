@@ -1,0 +1,8 @@
+"""Stage 1 of the pipeline: manipulator models with uncertain parameters."""
+
+from .manipulator import Manipulator
+from .planar import christoffel_C, inertial_parameters, planar_chain
+from .two_link import PAPER_TABLE1, paper_two_link
+
+__all__ = ["Manipulator", "paper_two_link", "PAPER_TABLE1", "planar_chain", "christoffel_C",
+           "inertial_parameters"]

@@ -1,0 +1,153 @@
+"""Closed-loop simulation with CasADi's cvodes (BDF) integrator and the result object."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .closed_loop import ClosedLoop
+from .errors import InputError, SolverError
+
+__all__ = ["simulate", "SimulationResult"]
+
+
+@dataclass
+class SimulationResult:
+    """Trajectories on the output grid; arrays are shaped (n, len(t)) except ``t``.
+
+    Attributes
+    ----------
+    t : ndarray
+    q, dq, qr : ndarray
+        Joint positions, velocities and the reference.
+    e : ndarray, shape (2 n, len(t))
+        Tracking error [q_r - q; dq_r - dq].
+    tau, d_hat, d, tau_d : ndarray
+        Applied torque, disturbance estimate, lumped disturbance (5), external disturbance.
+    xc : ndarray
+        Controller state.
+    stats : dict
+        Integrator statistics (steps, right-hand side and Jacobian evaluations, wall time).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    qr: np.ndarray
+    e: np.ndarray
+    tau: np.ndarray
+    d_hat: np.ndarray
+    d: np.ndarray
+    tau_d: np.ndarray
+    xc: np.ndarray
+    stats: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def error_norm(self) -> np.ndarray:
+        """||q_r(t) - q(t)|| on the grid."""
+        return np.linalg.norm(self.e[: self.q.shape[0]], axis=0)
+
+    def _second_half(self) -> np.ndarray:
+        return self.t >= self.t[0] + 0.5 * (self.t[-1] - self.t[0])
+
+    def summary(self) -> dict:
+        """The figures of merit the CLI prints and writes."""
+        late = self._second_half()
+        return {
+            "max_error": float(self.error_norm.max()),
+            "steady_state_error": float(self.error_norm[late].max()),
+            "max_estimation_error": float(np.linalg.norm(self.d_hat - self.d, axis=0)[late].max()),
+            "max_torque": float(np.abs(self.tau).max()),
+        }
+
+    def to_json(self) -> dict:
+        return {**self.info, **self.summary(), "integrator": self.stats}
+
+    def plot(self, ax=None, what="error", label=None):
+        """Plot ``error`` (||q_r - q||), ``q`` (with q_r), ``estimation`` or ``tau``."""
+        import matplotlib.pyplot as plt
+
+        fig = ax.figure if ax is not None else plt.figure(figsize=(6, 3))
+        ax = ax if ax is not None else fig.add_subplot()
+        if what == "error":
+            ax.plot(self.t, self.error_norm, label=label)
+            ax.set_ylabel(r"$\|q_r - q\|$ [rad]")
+        elif what == "q":
+            for j in range(self.q.shape[0]):
+                line, = ax.plot(self.t, self.q[j], label=f"$q_{j + 1}$")
+                ax.plot(self.t, self.qr[j], "--", color=line.get_color(), label=f"$q_{{r{j + 1}}}$")
+            ax.set_ylabel("angle [rad]")
+        elif what == "estimation":
+            for j in range(self.q.shape[0]):
+                ax.plot(self.t, self.d_hat[j] - self.d[j], label=(label or "") + f" joint {j + 1}")
+            ax.set_ylabel(r"$\hat d - d$ [N m]")
+        elif what == "tau":
+            for j in range(self.q.shape[0]):
+                ax.plot(self.t, self.tau[j], label=f"$\\tau_{j + 1}$")
+            ax.set_ylabel(r"$\tau$ [N m]")
+        else:
+            raise InputError("what", f"unknown plot {what!r}")
+        ax.set_xlabel("t [s]")
+        ax.grid(True, alpha=0.3)
+        if label is not None or what in ("q", "tau", "estimation"):
+            ax.legend(loc="upper right", fontsize="small")
+        return fig
+
+
+def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float = 0.01,
+             rtol: float = 1e-8, atol: float = 1e-10, q0=None, dq0=None) -> SimulationResult:
+    """Integrate the closed loop from t = 0 to ``t_final`` with cvodes (BDF, Newton).
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+    t_final : float
+        Final time [s].
+    plant : "nominal", "actual" or array_like
+        The plant's parameters theta.
+    dt : float
+        Output grid spacing [s]; the integrator chooses its own steps.
+    rtol, atol : float
+        cvodes relative and absolute tolerances.
+    q0, dq0 : array_like, optional
+        Initial condition (the paper's by default).
+    """
+    t_final = float(t_final)
+    if not np.isfinite(t_final) or t_final <= 0:
+        raise InputError("t_final", f"must be a positive number of seconds, got {t_final}")
+    if not dt > 0:
+        raise InputError("dt", f"must be positive, got {dt}")
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not 0 < tol < 1:
+            raise InputError(name, f"must lie in (0, 1), got {tol}")
+    theta = loop.model.parameters(plant)
+    steps = max(1, int(round(t_final / dt)))
+    tgrid = np.linspace(0.0, t_final, steps + 1)
+    x0 = loop.initial_state(q0, dq0)
+    F = loop.integrator(tgrid, rtol, atol)
+    start = time.perf_counter()
+    try:
+        xs = np.array(F(x0=x0, p=theta)["xf"])
+    except RuntimeError as exc:
+        raise SolverError(f"cvodes failed: {str(exc).splitlines()[-1]}") from None
+    wall = time.perf_counter() - start
+    st = F.stats()
+    stats = {"solver": "cvodes (BDF)", "rtol": rtol, "atol": atol, "wall_time_s": wall,
+             "success": bool(st.get("success", True))}
+    for k in ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "njevals"):
+        if k in st:
+            stats[k] = int(np.sum(st[k]))
+    if not stats["success"]:
+        raise SolverError(f"cvodes did not reach t = {t_final}: {st.get('return_status', '?')}")
+    n = loop.n
+    outs = loop.outputs_on_grid(tgrid.size)(tgrid.reshape(1, -1), xs, theta)
+    qr, e, tau, d_hat, d, tau_d = (np.array(o) for o in outs)
+    info = {**loop.controller.describe(), "disturbance": loop.disturbance.name,
+            "t_final": t_final, "model": loop.model.name,
+            "theta": theta.tolist()}
+    return SimulationResult(t=tgrid, q=xs[:n], dq=xs[n:2 * n], qr=qr, e=e, tau=tau, d_hat=d_hat,
+                            d=d, tau_d=tau_d, xc=xs[2 * n:], stats=stats, info=info)
