@@ -45,8 +45,9 @@ def test_casadi_cvodes_matches_scipy_radau(controller):
     name = controller.replace("-", "_")
     mu = 1e-2  # Gamma / mu = 1.7e4 keeps the scipy reference affordable
     ours = simulate_paper(controller, mu=mu, t_final=4.0, dt=0.1, **TIGHT)
+    extra = {"outer": "pd"} if name == "ohnishi" else {}  # Fig. 1's loop: tau = J v - d_joint
     theirs = ref.simulate(name, t_final=4.0, mu=mu, gamma=170.0, t_eval=ours.t,
-                          rtol=1e-10, atol=1e-12)
+                          rtol=1e-10, atol=1e-12, **extra)
     theirs = {k: np.asarray(v).T if np.ndim(v) == 2 else v for k, v in theirs.items()}
     np.testing.assert_allclose(ours.q, theirs["q"], atol=2e-7)
     np.testing.assert_allclose(ours.dq, theirs["dq"], atol=2e-6)
