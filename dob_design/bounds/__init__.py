@@ -1,0 +1,1 @@
+"""Rigorous bounds: interval arithmetic and enclosures of model expressions."""

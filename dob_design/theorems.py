@@ -1,0 +1,67 @@
+"""Theorem 2 (simplified form) as arithmetic on the constants: eps_bar, mu*, and the converse.
+
+With V = e' P_e e + eta~' eta~ / 2, the proof gives
+``dV/dt <= -|e|^2 + kappa1 |e||eta~| + kappa2 |eta~| - (kappa3 / mu) |eta~|^2``. Young's
+inequality and ``mu <= mu*`` give ``dV/dt <= -lambda V + eps_bar kappa2^2``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu"]
+
+
+@dataclass(frozen=True)
+class TheoremResult:
+    """eps_bar1 = lambda l / kappa2^2 (invariance of Omega_l), eps_bar2 = lambda lambda_min eps^2
+    / kappa2^2 (ultimate bound), eps_bar = min of both, mu* and the eps actually guaranteed."""
+
+    eps_bar1: float
+    eps_bar2: float
+    eps_bar: float
+    mu_star: float | None
+    eps_guaranteed: float
+    reason: str | None = None
+
+
+def _eps_bars(kappa2, lam, lambda_min, l, eps):
+    if kappa2 <= 0:
+        return math.inf, math.inf
+    return lam * l / kappa2**2, lam * lambda_min * eps**2 / kappa2**2
+
+
+def theorem2_design(kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l, eps,
+                    extra=1.0) -> TheoremResult:
+    """mu* of Theorem 2 (Theorem 1 with ``extra = max(1, alpha)``).
+
+    ``mu* = kappa3 / (kappa1^2/2 + 1/(4 eps_bar) + extra / (4 lambda_max(P_e)))``.
+    """
+    e1, e2 = _eps_bars(kappa2, lam, lambda_min, l, eps)
+    eps_bar = min(e1, e2)
+    guaranteed = math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min)) if math.isfinite(eps_bar) \
+        else 0.0
+    if kappa3 <= 0:
+        return TheoremResult(e1, e2, eps_bar, None, guaranteed,
+                             "kappa3 <= 0: no mu makes the fast dynamics dominate")
+    inv = 0.0 if math.isinf(eps_bar) else 1 / (4 * eps_bar)
+    mu_star = kappa3 / (kappa1**2 / 2 + inv + extra / (4 * lambda_max))
+    return TheoremResult(e1, e2, eps_bar, mu_star, min(eps, guaranteed))
+
+
+def theorem2_eps_for_mu(mu, kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l,
+                        extra=1.0) -> TheoremResult:
+    """The smallest eps that Theorem 2 guarantees for a given mu (inf if none).
+
+    ``mu`` admits any ``eps_bar <= 1 / (4 (kappa3/mu - kappa1^2/2 - extra/(4 lambda_max)))``;
+    invariance of Omega_l needs ``eps_bar <= lambda l / kappa2^2`` too.
+    """
+    e1 = _eps_bars(kappa2, lam, lambda_min, l, 1.0)[0]
+    denom = kappa3 / mu - kappa1**2 / 2 - extra / (4 * lambda_max)
+    if kappa3 <= 0 or denom <= 0:
+        return TheoremResult(e1, math.nan, math.nan, None, math.inf,
+                             f"mu = {mu:g} is too large for any eps: kappa3/mu does not dominate")
+    eps_bar = min(1 / (4 * denom), e1)
+    eps = math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min))
+    return TheoremResult(e1, math.nan, eps_bar, mu, eps)
