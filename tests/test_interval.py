@@ -249,10 +249,18 @@ def test_forward_dynamics_and_solve_enclose_samples():
     _check_encloses(f, lo, hi, rng)
 
 
+def test_sampling_check_detects_a_too_narrow_enclosure():
+    rng = np.random.default_rng(5)
+    f = _fun(lambda x: ca.sin(x[0]), 1)
+    lo, hi = np.array([[0.0]]), np.array([[math.pi]])
+    with pytest.raises(AssertionError):
+        _check_encloses(f, lo, hi, rng, enclosure=(np.array([[0.0]]), np.array([[0.999]])))
+
+
 def test_x_times_x_vs_sq():
     x = ca.SX.sym("x")
     y = ca.SX.sym("y")
-    # x*x is recognised as a square (CasADi itself emits OP_SQ); x*y with y := x is the naive product
+    # x*x is a square (CasADi itself emits OP_SQ); x*y with y := x is the naive product
     fsq = IntervalFunction(ca.Function("f", [x], [x * x]))
     fnaive = IntervalFunction(ca.Function("g", [x, y], [x * y]))
     (l1, h1), = fsq([[[-1.0]]], [[[2.0]]])
@@ -396,6 +404,16 @@ def test_centred_form_dependency_heavy():
     # box() gives the same
     lo2, hi2 = CentredForm(f).box(c - r, c + r)
     assert np.allclose(lo2, lo, rtol=0, atol=1e-12) and np.allclose(hi2, hi, rtol=0, atol=1e-12)
+
+
+def test_centred_form_nonsmooth_continuous_and_rejects_discontinuous():
+    rng = np.random.default_rng(13)
+    f = _fun(lambda x: ca.fabs(x[0]) * 2 - ca.fmin(x[0], x[1]) + ca.fmax(x[1] ** 2, 0.5 - x[0]), 2)
+    lo, hi = _boxes(rng, [-1, -1], [1, 1], [1e-6, 0.05, 0.5])
+    _check_encloses(f, lo, hi, rng, enclosure=CentredForm(f).box(lo, hi))
+    for expr in (ca.floor, ca.sign, lambda v: ca.if_else(v > 0, v, v + 1)):
+        with pytest.raises(ValueError, match="discontinuous"):
+            CentredForm(_fun(lambda x: expr(x[0]), 1))
 
 
 def test_centred_form_encloses_samples_of_dynamics():

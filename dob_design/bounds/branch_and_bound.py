@@ -47,7 +47,8 @@ def _gap(upper, best):
 
 
 def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
-             split=None, max_boxes=2_000_000, initial_splits=None) -> BranchAndBoundResult:
+             split=None, max_boxes=2_000_000, initial_splits=None,
+             progress=None, scale=None) -> BranchAndBoundResult:
     """Certified maximum of an objective over the box ``[lo, hi]``.
 
     Parameters
@@ -65,12 +66,18 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         Dimensions that may be split (others are kept whole); all by default.
     initial_splits : array_like of int, shape (d,), optional
         Uniform number of cells per dimension to start from.
+    scale : array_like, shape (d,), optional
+        Sensitivity of the objective to each variable; the box is split along the dimension
+        with the largest ``scale * width`` (relative width when omitted).
+    progress : callable, optional
+        Called after every iteration with (elapsed s, current upper bound, best, boxes alive).
     """
     start = time.perf_counter()
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
     d = lo.size
     width0 = np.where(hi > lo, hi - lo, 1.0)
+    weight = 1.0 / width0 if scale is None else np.asarray(scale, dtype=float)
     mask = np.ones(d, bool) if split is None else np.asarray(split, bool)
     mask &= hi > lo
     if initial_splits is not None:
@@ -104,7 +111,7 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         rest = np.ones(ub.size, bool)
         rest[idx] = False
         Ls, Hs = L[:, idx], H[:, idx]
-        rel = np.where(mask[:, None], (Hs - Ls) / width0[:, None], -1.0)
+        rel = np.where(mask[:, None], (Hs - Ls) * weight[:, None], -1.0)
         dim = np.argmax(rel, axis=0)
         cols = np.arange(m)
         mid = 0.5 * (Ls[dim, cols] + Hs[dim, cols])
@@ -122,6 +129,8 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         H = np.concatenate([H[:, rest], Hc], axis=1)
         ub = np.concatenate([ub[rest], ubc])
         total += 2 * m
+        if progress is not None:
+            progress(time.perf_counter() - start, max(best, float(ub.max())), best, ub.size)
     U = max(best, float(ub.max())) if ub.size else best
     return BranchAndBoundResult(upper=U, best=best, best_point=best_pt, gap=_gap(U, best),
                                 boxes=total, iterations=iterations, converged=converged,

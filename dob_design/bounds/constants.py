@@ -30,8 +30,8 @@ from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .interval import CentredForm, IntervalFunction
 
-__all__ = ["Bound", "kappa1_bound", "kappa3_bound", "kappa2_bound", "delta_eta_bound",
-           "matrix_norm_bound", "matrix_min_eig_bound"]
+__all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
+           "delta_eta_bound", "matrix_norm_bound", "matrix_min_eig_bound", "MARGIN"]
 
 #: Relative safety margin applied to every certified number on top of outward rounding, for the
 #: floating-point error of the numpy eigenvalue and norm computations on the enclosures.
@@ -280,6 +280,15 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
     return matrix_norm_bound("kappa1", mf, rng, samples, rtol, time_budget)
 
 
+def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=1e-3, time_budget=10.0,
+                             name="norm_Minv_Mbar") -> Bound:
+    """max over q, theta of ||M^-1 M_bar|| (spectral norm; alpha1 of Theorem 1)."""
+    M = model.M_expr
+    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
+    mf = _MatrixOverQTheta(model, ca.solve(M, M_bar), "inertia_ratio")
+    return matrix_norm_bound(name, mf, rng, samples, rtol, time_budget)
+
+
 def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budget=10.0,
                  gamma=None) -> Bound:
     """kappa3 = min over q, theta of lambda_min of the symmetric part of Gamma M^-1 M_bar.
@@ -300,3 +309,24 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budg
         "kappa3", mf, rng, samples, rtol, time_budget, vertex_theta=vertex,
         method=" over q, at the vertices of the parameter box (concavity in theta)" if vertex
         else " over (q, theta)")
+
+
+def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0) -> Bound:
+    """delta_eta = max over the parameter box of ||eta*(0)||, eta~(0) = -eta*(0).
+
+    eta* is affine in theta (checked symbolically), so ||eta*(0)|| is convex in theta and its
+    maximum over the box is attained at a vertex: enumerating the vertices is exact.
+    """
+    start = time.perf_counter()
+    model = qss.problem.model
+    expr = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e), ca.vertcat(t0, e0))
+    if not _affine_in_theta(model, expr):
+        return Bound("delta_eta", "max", np.nan, None, "none", {},
+                     reason="eta*(0) is not affine in theta for this model")
+    f = ca.Function("eta_star0", [model.theta], [expr])
+    V = model.box_vertices().T
+    vals = np.linalg.norm(np.array(f.map(V.shape[1])(V)), axis=0)
+    k = int(np.argmax(vals))
+    return Bound("delta_eta", "max", float(vals[k]), float(vals[k]) * (1 + MARGIN),
+                 "vertex enumeration (eta*(0) affine in theta, its norm convex)",
+                 {"theta": V[:, k].tolist()}, time_s=time.perf_counter() - start)

@@ -13,16 +13,17 @@ For every point ``x`` of an input box the returned interval contains
 * the exact real value of the expression, and
 * the value CasADi computes for it in IEEE double precision (same instruction sequence).
 
-This is achieved by outward rounding: results of ``+ - * /`` and ``sqrt`` (correctly rounded in
-IEEE arithmetic) are widened by a relative ``2**-51`` (2-4 ulps, plus the smallest subnormal for
-``* / sqrt``), which bounds the rounding error and is several times faster than
-:func:`numpy.nextafter`; results of libm functions
-(``sin``, ``exp``, ``pow``, ...) are widened by a relative margin of ``4e-15`` (about 18 ulps)
-plus an absolute ``1e-300``, which covers the error of both numpy's and CasADi's libm (measured at
-<= 5 ulps).  Sums and differences that are exactly zero stay zero (a floating-point sum rounds to
-zero only when it is exactly zero), so e.g. ``sqrt(x**2 + y**2)`` stays well defined at the
-origin.  Bounds are always ``lo <= hi`` with ``lo < +inf`` and ``hi > -inf``; no NaN is ever
-produced.
+This is achieved by outward rounding.  Results of ``+ - * /`` and ``sqrt`` (correctly rounded
+in IEEE arithmetic) are widened by a relative ``2**-51`` (2-4 ulps; plus the smallest subnormal
+for ``* / sqrt``), a bound on the rounding error that is several times cheaper to apply than
+:func:`numpy.nextafter`.  Results of libm functions (``sin``, ``exp``, ``pow``, ...) are widened
+by a relative ``4e-15`` (about 18 ulps) plus an absolute ``1e-300``; this assumes numpy's and
+CasADi's libm are accurate to a few ulps (measured: they differ by at most 5 ulps).  Sums and
+differences that are exactly zero stay zero (a rounded sum is zero only if it is exactly zero),
+so e.g. ``sqrt(x**2 + y**2)`` stays defined at the origin.  Extrema of ``sin``/``cos`` and poles
+of ``tan`` inside an interval are detected with a relative slack of ``1e-12``, so they are never
+missed, whatever the width of the interval.  Bounds always satisfy ``lo <= hi``, ``lo < +inf``
+and ``hi > -inf``; no NaN is ever produced.
 
 Points where an operation is undefined (division by an interval containing zero, a pole of
 ``tan``, ``sqrt``/``log``/``asin``/... of an argument that leaves the domain, ``pow`` of a
@@ -588,6 +589,16 @@ _SPECIAL = (ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN)
 #: Names of the CasADi operation codes :class:`IntervalFunction` can translate.
 SUPPORTED_OPS = frozenset(_OP_NAMES[c] for c in (*_UNARY, *_BINARY, *_SPECIAL))
 
+# Operations at which a function can jump (the mean-value form is invalid across them).
+_DISCONTINUOUS = frozenset(
+    _OP_NAMES[c]
+    for c in (
+        ca.OP_FLOOR, ca.OP_CEIL, ca.OP_SIGN, ca.OP_FMOD, ca.OP_REMAINDER, ca.OP_COPYSIGN,
+        ca.OP_IF_ELSE_ZERO, ca.OP_LT, ca.OP_LE, ca.OP_EQ, ca.OP_NE, ca.OP_NOT, ca.OP_AND,
+        ca.OP_OR, ca.OP_ATAN2,
+    )
+)
+
 _HELPERS = {
     name: obj
     for name, obj in globals().items()
@@ -672,7 +683,7 @@ class IntervalFunction:
                 lines.append(f" OL[{o[0]}][{o[1]}] = l{w}; OH[{o[0]}][{o[1]}] = h{w}")
                 continue
             w = o[0]
-            prev = consts.pop(w, None)  # noqa: F841  (slot is overwritten)
+            consts.pop(w, None)  # the slot is overwritten
             if op == ca.OP_INPUT:
                 lines.append(f" l{w} = IL[{i[0]}][{i[1]}]; h{w} = IH[{i[0]}][{i[1]}]")
             elif op == ca.OP_CONST:
@@ -737,7 +748,8 @@ class IntervalFunction:
             if a.ndim != 2 or b.ndim != 2 or a.shape[0] != nnz or b.shape[0] != nnz:
                 raise InputError(
                     f"lo/hi[{idx}]",
-                    f"expected arrays of shape ({nnz}, N) or ({nnz}, 1), got {a.shape} and {b.shape}",
+                    f"expected arrays of shape ({nnz}, N) or ({nnz}, 1), "
+                    f"got {a.shape} and {b.shape}",
                 )
             if not (np.all(a <= b) and np.all(a < _INF) and np.all(b > -_INF)):
                 raise InputError(
@@ -802,9 +814,18 @@ class CentredForm:
     Over the box ``[c - r, c + r]`` the enclosure is ``f(c) +- |J|max @ r``, where ``f(c)`` is
     enclosed rigorously by interval evaluation at the point ``c`` and ``|J|max`` is the largest
     magnitude of each Jacobian entry over the box (interval enclosure of ``jacobian(f, x)``).
-    The result is intersected with the plain interval enclosure, so it is never worse.  Its
-    width shrinks quadratically-plus-linearly with ``r`` with a much smaller linear constant
-    than the plain form for expressions with repeated variables.
+    The result is intersected with the plain interval enclosure, so it is never worse; its
+    overestimation of the true range is ``O(r**2)`` instead of the plain form's ``O(r)``, which
+    matters for expressions in which variables occur repeatedly.  (``f(c)`` is enclosed by
+    interval evaluation rather than by a floating-point value widened by a fixed relative
+    margin, because under cancellation the rounding error of ``f(c)`` is not small relative to
+    ``f(c)``.)
+
+    The mean-value theorem needs ``f`` continuous on the box with a derivative (almost
+    everywhere) inside the Jacobian enclosure: ``fabs``, ``fmin``, ``fmax`` are fine, poles and
+    domain boundaries give infinite Jacobian bounds (then the plain form is returned), but
+    functions containing discontinuous operations (``floor``, ``sign``, comparisons,
+    ``if_else``, ``fmod``, ``atan2``, ...) are rejected.
 
     The mean-value theorem bounds the exact real-valued function.  To also cover the
     floating-point evaluation at points other than ``c``, the bound is padded on each side by the
@@ -838,7 +859,15 @@ class CentredForm:
         self.n = x.numel()
         self.m = ynz.numel()
         self._F = IntervalFunction(f)
-        self._J = IntervalFunction(ca.Function(f.name() + "_jac", [x], [J]))
+        bad = sorted(self._F.ops_used & _DISCONTINUOUS)
+        if bad:
+            raise InputError(
+                "f",
+                f"CentredForm needs a continuous function; '{f.name()}' contains the "
+                f"discontinuous operations {', '.join(bad)} (use IntervalFunction instead)",
+            )
+        # value and Jacobian over the box in one pass, sharing common subexpressions
+        self._FJ = IntervalFunction(ca.Function(f.name() + "_val_jac", [x], [ynz, J]))
         sp = J.sparsity()
         rows = np.asarray(sp.row(), dtype=np.int64)
         self._cols = np.asarray(sp.get_col(), dtype=np.int64)
@@ -913,9 +942,8 @@ class CentredForm:
         return self._enclose(c, lo, hi, reff)
 
     def _enclose(self, c, blo, bhi, reff):
-        (pl, ph), = self._F([blo], [bhi])
+        (pl, ph), (jl, jh) = self._FJ([blo], [bhi])
         (cl, ch), = self._F([c], [c])
-        (jl, jh), = self._J([blo], [bhi])
         with np.errstate(all="ignore"):
             prod = _mag(jl, jh) * reff[self._cols]
             prod[prod != prod] = _INF  # 0 * inf: unbounded derivative, give up on this term

@@ -1,0 +1,548 @@
+"""The tuning report: a certificate dict -> ``tuning-report.html`` + ``tuning-report.pdf``.
+
+Both documents are rendered by Jinja2 from the same view of the certificate (:func:`report_view`)
+and print every number through the same :func:`fmt`, so the HTML, the PDF and the JSON agree to
+the last printed digit. The HTML is one self-contained file (CSS inline, figures as base64 PNG
+``data:`` URIs, no link to anything outside the file); the PDF is compiled in-process by the
+``typst`` package with fonts that ship with typst and matplotlib, so it needs no system packages.
+
+Typst templates are rendered with Jinja2 too: every ``{{ ... }}`` is escaped for Typst markup by
+:func:`typst_escape` unless it is a :class:`TypstRaw` (markup built on purpose).
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+from ..errors import DobDesignError, InputError
+
+__all__ = ["render_report", "report_view", "fmt", "typst_escape", "TypstRaw", "HTML_NAME",
+           "PDF_NAME", "FIGURE_CAPTIONS"]
+
+HTML_NAME = "tuning-report.html"
+PDF_NAME = "tuning-report.pdf"
+SCHEMA_PREFIX = "dob-design certificate"
+
+TEMPLATES = Path(__file__).with_name("templates")
+
+#: Captions of the figures a caller may pass, by key; other keys are shown under their own name.
+FIGURE_CAPTIONS = {
+    "fig4": "Fig. 4 (paper): response of the nominal closed loop, computed torque (4) on the "
+            "nominal plant without disturbance.",
+    "fig5": "Fig. 5 (paper): computed torque (4) alone on the actual plant with disturbance.",
+    "fig6": "Fig. 6 (paper): the proposed DOB controller recovers the nominal performance.",
+    "fig7": "Fig. 7 (paper): disturbance estimation error, proposed DOB against Chen's NDOB; "
+            "constant (top) and sinusoidal (bottom) disturbance, nominal plant.",
+    "fig8": "Fig. 8 (paper): tracking error of both controllers with disturbance and "
+            "uncertainty.",
+    "gamma_mu": "The Gamma-mu design chart. For a scalar Gamma = gamma I the simplified loop (23) "
+                "depends on gamma/mu only, so a certified mu* is a certified bandwidth "
+                "gamma/mu* in 1/s.",
+}
+PAPER_FIGURES = ("fig4", "fig5", "fig6", "fig7", "fig8")
+
+#: Constant entries of a certificate (key -> display name); alpha1/alpha2 live under "alpha".
+CONSTANT_KEYS = ("kappa1", "kappa2", "kappa3")
+
+PNG_DPI = 150
+
+
+# ------------------------------------------------------------------------------ formatting
+def fmt(x, digits: int = 4) -> str:
+    """The one number format of the report: ``digits`` significant digits, scientific with a
+    compact exponent below 1e-3 and from 1e4 on.
+
+    ``fmt(232.8147) == "232.8"``, ``fmt(0.0001208) == "1.208e-4"``, ``fmt(3.3744e-07) ==
+    "3.374e-7"``, ``fmt(1.4069e6) == "1.407e6"``, ``fmt(5e-6) == "5e-6"``; integers print
+    exactly, None prints an em dash, booleans "yes"/"no", strings pass through. Both templates
+    call this, so the HTML and the PDF show the same digits.
+    """
+    if x is None:
+        return "\u2014"
+    if isinstance(x, bool):
+        return "yes" if x else "no"
+    if isinstance(x, int):
+        return str(x)
+    if isinstance(x, str):
+        return x
+    x = float(x)
+    if math.isnan(x):
+        return "NaN"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    rounded = f"{x:.{digits - 1}e}"  # decide on the printed value, so 9.9997e-4 prints 0.001
+    if x != 0 and not (1e-3 <= abs(float(rounded)) < 10.0 ** digits):
+        mantissa, exponent = rounded.split("e")
+        if "." in mantissa:
+            mantissa = mantissa.rstrip("0").rstrip(".")
+        return f"{mantissa}e{int(exponent)}"
+    return f"{x:.{digits}g}"
+
+
+def fmt_vector(v) -> str:
+    """``[a, b, c]`` with :func:`fmt` on every entry."""
+    if v is None:
+        return fmt(None)
+    if isinstance(v, (int, float)):
+        return fmt(v)
+    return "[" + ", ".join(fmt(x) for x in v) + "]"
+
+
+def fmt_seconds(s) -> str:
+    if s is None:
+        return fmt(None)
+    return f"{fmt(s, 3)} s"
+
+
+# ------------------------------------------------------------------------------ escaping
+class TypstRaw(str):
+    """Typst markup that the Typst template must not escape."""
+
+
+_TYPST_SPECIAL = set("\\#*_`$<>@[]~/-+=.:'\"!%&()^{}|,;?")
+
+
+def typst_escape(text) -> str:
+    """Escape ``text`` so Typst markup prints it literally.
+
+    Every ASCII punctuation character gets a backslash (Typst accepts ``\\`` before any
+    character), which also stops smart quotes, ``--`` dashes, list markers at a line start and
+    automatic links; line breaks become spaces.
+    """
+    out = []
+    for ch in str(text):
+        if ch in _TYPST_SPECIAL:
+            out.append("\\" + ch)
+        elif ch in "\r\n\t":
+            out.append(" ")
+        else:
+            out.append(ch)
+    return "".join(out)
+
+
+def typst_string(text) -> TypstRaw:
+    """A Typst string literal (for code-mode arguments such as image paths)."""
+    body = str(text).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    return TypstRaw(f'"{body}"')
+
+
+def _typst_finalize(value):
+    if value is None:
+        return typst_escape(fmt(None))
+    if isinstance(value, TypstRaw):
+        return value
+    return typst_escape(value)
+
+
+def _html_finalize(value):
+    """Escape as HTML and break every ``://`` so no text field becomes a web address."""
+    from markupsafe import Markup, escape
+
+    if value is None:
+        return fmt(None)
+    if isinstance(value, Markup):
+        return value
+    return Markup(str(escape(value)).replace("://", ":&#47;&#47;"))
+
+
+# Symbols of the paper by name: (HTML, Typst math).
+SYMBOLS = {
+    "kappa1": ("\u03ba<sub>1</sub>", "$kappa_1$"),
+    "kappa2": ("\u03ba<sub>2</sub>", "$kappa_2$"),
+    "kappa3": ("\u03ba<sub>3</sub>", "$kappa_3$"),
+    "alpha": ("\u03b1", "$alpha$"),
+    "alpha0": ("\u03b1<sub>0</sub>", "$alpha_0$"),
+    "alpha1": ("\u03b1<sub>1</sub>", "$alpha_1$"),
+    "alpha2": ("\u03b1<sub>2</sub>", "$alpha_2$"),
+    "delta_e": ("\u03b4<sub>e</sub>", "$delta_e$"),
+    "delta_eta": ("\u03b4<sub>\u03b7</sub>", "$delta_eta$"),
+    "l": ("<i>l</i>", "$l$"),
+    "lambda": ("\u03bb", "$lambda$"),
+    "lambda_max_P_e": ("\u03bb<sub>max</sub>(<i>P</i><sub>e</sub>)",
+                       "$lambda_max (P_e)$"),
+    "lambda_min_P_e": ("\u03bb<sub>min</sub>(<i>P</i><sub>e</sub>)",
+                       "$lambda_min (P_e)$"),
+    "eps": ("\u03b5", "$epsilon$"),
+    "eps_bar": ("\u03b5\u0304", "$macron(epsilon)$"),
+    "eps_bar1": ("\u03b5\u0304<sub>1</sub>", "$macron(epsilon)_1$"),
+    "eps_bar2": ("\u03b5\u0304<sub>2</sub>", "$macron(epsilon)_2$"),
+    "mu_star": ("\u03bc*", "$mu^*$"),
+    "mu": ("\u03bc", "$mu$"),
+    "bandwidth_star": ("\u0393/\u03bc*", "$Gamma slash mu^*$"),
+    "q": ("<i>q</i>", "$q$"),
+    "theta": ("\u03b8", "$theta$"),
+    "t": ("<i>t</i>", "$t$"),
+    "e": ("<i>e</i>", "$e$"),
+    "eta_tilde": ("\u03b7\u0303", "$tilde(eta)$"),
+    "dq": ("<i>q\u0307</i>", "$dot(q)$"),
+}
+
+
+def _sym_html(name):
+    from markupsafe import Markup, escape
+
+    if name in SYMBOLS:
+        return Markup(SYMBOLS[name][0])
+    return escape(name)
+
+
+def _sym_typst(name):
+    if name in SYMBOLS:
+        return TypstRaw(SYMBOLS[name][1])
+    return typst_escape(name)
+
+
+# ------------------------------------------------------------------------------ view model
+def _entry(raw: dict | None, name: str) -> dict:
+    """A constant entry with every key present (None where the certificate has none)."""
+    raw = raw if isinstance(raw, dict) else {}
+    wc = raw.get("worst_case")
+    point = []
+    if isinstance(wc, dict):
+        for key, value in wc.items():
+            point.append({"name": key, "text": fmt_vector(value)})
+    return {"name": name, "sampled": raw.get("sampled"), "certified": raw.get("certified"),
+            "method": raw.get("method"), "gap": raw.get("gap"), "reason": raw.get("reason"),
+            "time_s": raw.get("time_s"), "worst_case": point}
+
+
+def _matrix(a) -> dict:
+    """Classify a gain matrix for display: c I, diag(...), or full."""
+    if a is None:
+        return {"kind": "none"}
+    if isinstance(a, (int, float)):
+        return {"kind": "scalar", "value": a}
+    rows = [list(r) if isinstance(r, (list, tuple)) else [r] for r in a]
+    n = len(rows)
+    square = all(len(r) == n for r in rows)
+    if square and all(rows[i][j] == 0 for i in range(n) for j in range(n) if i != j):
+        diag = [rows[i][i] for i in range(n)]
+        if all(d == diag[0] for d in diag):
+            return {"kind": "scalar", "value": diag[0], "n": n}
+        return {"kind": "diag", "values": diag, "n": n}
+    return {"kind": "full", "rows": rows}
+
+
+def _runs_shown(runs: list, limit: int = 12) -> tuple[list, int]:
+    """The runs to tabulate: all if few, else the worst ``limit`` by steady-state error plus the
+    named (non-vertex) runs, in certificate order."""
+    if len(runs) <= limit + 4:
+        return runs, 0
+    def key(r):
+        v = r.get("steady_state_error")
+        return -math.inf if v is None else v
+    worst = set(id(r) for r in sorted(runs, key=key, reverse=True)[:limit])
+    named = set(id(r) for r in runs if not str(r.get("label", "")).startswith("vertex"))
+    shown = [r for r in runs if id(r) in worst or id(r) in named]
+    return shown, len(runs) - len(shown)
+
+
+def report_view(cert: dict) -> dict:
+    """The certificate normalised for the templates: every key present, tables as rows.
+
+    Raises
+    ------
+    InputError
+        ``cert`` is not a certificate dict of a known schema.
+    """
+    if not isinstance(cert, dict):
+        raise InputError("certificate", f"expected a dict, got {type(cert).__name__}")
+    schema = cert.get("schema")
+    if schema is not None and not str(schema).startswith(SCHEMA_PREFIX):
+        raise InputError("certificate", f"unknown schema {schema!r}")
+    if "certified" not in cert:
+        raise InputError("certificate", "has no 'certified' field")
+
+    problem = dict(cert.get("problem") or {})
+    for key in ("name", "model", "description", "n", "reference", "disturbance", "period",
+                "q0", "dq0"):
+        problem.setdefault(key, None)
+    controller = cert.get("controller") or "simplified"
+    theorem = 1 if controller == "full" else 2
+
+    names = cert.get("theta_names") or []
+    box = cert.get("theta_box") or []
+    nominal = cert.get("theta_nominal") or []
+    actual = cert.get("theta_actual") or []
+    params = []
+    for i, name in enumerate(names):
+        lo, hi = (box[i] if i < len(box) and box[i] is not None else (None, None))
+        params.append({"name": name, "min": lo, "max": hi,
+                       "nominal": nominal[i] if i < len(nominal) else None,
+                       "actual": actual[i] if i < len(actual) else None})
+
+    constants = [_entry(cert.get(k), k) for k in CONSTANT_KEYS]
+    alpha = cert.get("alpha")
+    if isinstance(alpha, dict):
+        for k in ("alpha1", "alpha2"):
+            if k in alpha:
+                constants.append(_entry(alpha.get(k), k))
+        alpha_view = {"alpha": alpha.get("alpha"), "alpha0": alpha.get("alpha0")}
+    else:
+        alpha_view = None
+
+    level = dict(cert.get("level_set") or {})
+    delta_eta = _entry(level.get("delta_eta"), "delta_eta")
+    level_view = {"l": level.get("l"), "delta_e": level.get("delta_e"), "delta_eta": delta_eta}
+
+    # Every constant whose certified value is missing, with its reason (the NOT CERTIFIED list).
+    missing = []
+    for c in constants + ([delta_eta] if level.get("delta_eta") is not None else []):
+        if c["certified"] is None:
+            missing.append({"name": c["name"],
+                            "reason": c["reason"] or "no certified value and no reason recorded"})
+
+    validation = cert.get("validation")
+    if isinstance(validation, dict):
+        runs = list(validation.get("runs_detail") or [])
+        shown, hidden = _runs_shown(runs)
+        validation_view = {k: validation.get(k) for k in
+                           ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run")}
+        validation_view.update(runs_shown=shown, runs_hidden=hidden,
+                               has_envelope=bool((validation.get("envelope") or {}).get("t")))
+    else:
+        validation_view = None
+
+    audit = cert.get("paper_audit")
+    if isinstance(audit, dict):
+        audit_view = {"items": list(audit.get("items") or []),
+                      "published": dict(audit.get("published") or {}),
+                      "eps_from_paper_numbers": audit.get("eps_from_paper_numbers"),
+                      "mu_star_from_paper_numbers": audit.get("mu_star_from_paper_numbers")}
+    else:
+        audit_view = None
+
+    timings = cert.get("timings") or {}
+    timing_rows = [{"stage": k, "seconds": v} for k, v in timings.items()]
+    total = sum(v for v in timings.values() if isinstance(v, (int, float)))
+    repro = dict(cert.get("reproducibility") or {})
+    for key in ("versions", "seed", "samples", "command", "time_budget_s"):
+        repro.setdefault(key, None)
+
+    gamma = _matrix(cert.get("gamma"))
+    return {
+        "title": "DOB tuning report",
+        "subtitle": problem["name"] or problem["model"] or "design problem",
+        "certified": bool(cert.get("certified")),
+        "verdict": cert.get("verdict"),
+        "missing": missing,
+        "eps": cert.get("eps"),
+        "mu_star": cert.get("mu_star"),
+        "bandwidth_star": cert.get("bandwidth_star"),
+        "gamma_scalar": gamma["kind"] == "scalar",
+        "controller": controller,
+        "theorem": theorem,
+        "problem": problem,
+        "is_paper_model": problem["model"] == "paper-2dof",
+        "params": params,
+        "Kp": _matrix(cert.get("Kp")),
+        "Kd": _matrix(cert.get("Kd")),
+        "gamma": gamma,
+        "P_e": _matrix(cert.get("P_e")),
+        "lambda": cert.get("lambda"),
+        "lambda_max_P_e": cert.get("lambda_max_P_e"),
+        "lambda_min_P_e": cert.get("lambda_min_P_e"),
+        "level": level_view,
+        "constants": constants,
+        "alpha": alpha_view,
+        "eps_bar": cert.get("eps_bar"),
+        "eps_bar1": cert.get("eps_bar1"),
+        "eps_bar2": cert.get("eps_bar2"),
+        "mu_query": cert.get("mu_query") if isinstance(cert.get("mu_query"), dict) else None,
+        "validation": validation_view,
+        "audit": audit_view,
+        "timings": timing_rows,
+        "timings_total": total if timing_rows else None,
+        "repro": repro,
+        "schema": cert.get("schema"),
+    }
+
+
+# ------------------------------------------------------------------------------ figures
+def _check_figures(figures) -> dict:
+    if figures is None:
+        return {}
+    if not isinstance(figures, dict):
+        raise InputError("figures", "expected a dict of name -> matplotlib Figure")
+    for name, fig in figures.items():
+        if not hasattr(fig, "savefig"):
+            raise InputError("figures", f"{name!r} is not a matplotlib Figure")
+    return dict(figures)
+
+
+def _png_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    # Software=None drops matplotlib's default PNG metadata, which names its web site.
+    fig.savefig(buf, format="png", dpi=PNG_DPI, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _figure_list(figures: dict, cert: dict) -> list[dict]:
+    """Figures in report order, each with key, caption and section."""
+    from . import charts
+
+    items = []
+    for key in PAPER_FIGURES:
+        if key in figures:
+            items.append({"key": key, "fig": figures[key], "section": "paper",
+                          "caption": FIGURE_CAPTIONS[key], "own": False})
+    for key, fig in figures.items():
+        if key not in PAPER_FIGURES and key != "gamma_mu":
+            items.append({"key": key, "fig": fig, "section": "other",
+                          "caption": FIGURE_CAPTIONS.get(key, key), "own": False})
+    env = charts.envelope_chart(cert)
+    if env is not None:
+        items.append({"key": "envelope", "fig": env, "section": "envelope", "own": True,
+                      "caption": "Envelope of the validation runs: the largest tracking error "
+                                 "||q_r(t) - q(t)|| over all runs at each time, against eps "
+                                 "(dashed)."})
+    runs = charts.runs_chart(cert)
+    if runs is not None:
+        items.append({"key": "runs", "fig": runs, "section": "runs", "own": True,
+                      "caption": "Steady-state error of each validation run against eps "
+                                 "(dashed)."})
+    if "gamma_mu" in figures:
+        items.append({"key": "gamma_mu", "fig": figures["gamma_mu"], "section": "gamma_mu",
+                      "caption": FIGURE_CAPTIONS["gamma_mu"], "own": False})
+    return items
+
+
+# ------------------------------------------------------------------------------ rendering
+def _environments():
+    import jinja2
+
+    loader = jinja2.FileSystemLoader(str(TEMPLATES))
+    common = dict(loader=loader, undefined=jinja2.StrictUndefined, trim_blocks=True,
+                  lstrip_blocks=True, keep_trailing_newline=True)
+    html = jinja2.Environment(autoescape=True, finalize=_html_finalize, **common)
+    html.filters.update(fmt=fmt, vec=fmt_vector, secs=fmt_seconds, sym=_sym_html)
+    typ = jinja2.Environment(autoescape=False, finalize=_typst_finalize, **common)
+    typ.filters.update(fmt=fmt, vec=fmt_vector, secs=fmt_seconds, sym=_sym_typst,
+                       tstr=typst_string, raw=TypstRaw)
+    return html, typ
+
+
+def _font_paths() -> list[str]:
+    """DejaVu Sans ships with matplotlib: the PDF then looks the same on every machine."""
+    import matplotlib
+
+    return [os.path.join(matplotlib.get_data_path(), "fonts", "ttf")]
+
+
+def _typst_message(err) -> str:
+    """One line from a typst error: the first message and where it is."""
+    message = getattr(err, "message", None) or str(err)
+    where = ""
+    for line in (getattr(err, "diagnostic", "") or "").splitlines():
+        line = line.strip()
+        if line.startswith("\u250c\u2500"):
+            where = " at " + line[2:].strip()
+            break
+    return f"typst could not compile the report: {message.splitlines()[0]}{where}"
+
+
+def _compile_pdf(typ_path: Path, pdf_path: Path, root: Path) -> None:
+    import typst
+
+    try:
+        typst.compile(str(typ_path), output=str(pdf_path), root=str(root),
+                      font_paths=_font_paths(), ignore_system_fonts=True)
+    except typst.TypstError as err:
+        raise DobDesignError(_typst_message(err)) from None
+
+
+def _prepare_out_dir(out_dir) -> tuple[Path, Path]:
+    """Validate ``out_dir``; return it and the existing directory to stage the files in."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError("--report", f"{out_dir} exists and is not a directory")
+    for name in (HTML_NAME, PDF_NAME):
+        if (out_dir / name).is_dir():
+            raise InputError("--report", f"{out_dir / name} is a directory")
+    # Stage next to out_dir (same file system, so the final moves are renames); if its parent
+    # does not exist yet, in the nearest ancestor that does.
+    stage_parent = out_dir.absolute().parent
+    while not stage_parent.exists():
+        stage_parent = stage_parent.parent
+    if not stage_parent.is_dir():
+        raise InputError("--report", f"{stage_parent} is not a directory")
+    return out_dir, stage_parent
+
+
+def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
+    """Write ``out_dir/tuning-report.html`` and ``out_dir/tuning-report.pdf``.
+
+    Both files are rendered into a temporary directory beside ``out_dir`` and moved into place
+    only when both are complete, so a failure leaves no half-written report.
+
+    Parameters
+    ----------
+    cert : dict
+        A certificate (schema "dob-design certificate 1"); null numbers print as
+        "not certified" or an em dash, never as a guess.
+    out_dir : path
+        Directory for the two files; created if missing.
+    figures : dict, optional
+        name -> matplotlib Figure: ``fig4`` ... ``fig8`` (the paper's Figs. 4-8), ``gamma_mu``
+        (the Gamma-mu chart) and any others (shown with their name as caption). They are
+        inlined in the HTML as base64 PNG and embedded in the PDF as SVG. The caller keeps
+        ownership (they are not closed).
+
+    Returns
+    -------
+    dict
+        ``{"html": Path, "pdf": Path}``.
+
+    Raises
+    ------
+    InputError
+        ``out_dir`` is a file (field ``--report``), or ``cert``/``figures`` are malformed.
+    DobDesignError
+        typst failed to compile the PDF.
+    """
+    out_dir, stage_parent = _prepare_out_dir(out_dir)
+    view = report_view(cert)
+    figures = _check_figures(figures)
+    html_env, typ_env = _environments()
+
+    items = _figure_list(figures, cert)
+    stage = Path(tempfile.mkdtemp(prefix=".tuning-report-", dir=stage_parent))
+    try:
+        build = stage / "typst"
+        build.mkdir()
+        for item in items:
+            png = _png_bytes(item["fig"])
+            item["data_uri"] = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+            svg_name = f"{item['key']}.svg"
+            item["fig"].savefig(build / svg_name, format="svg", metadata={"Date": None})
+            item["file"] = svg_name
+            del item["fig"]
+        fig_by_section = {}
+        for item in items:
+            fig_by_section.setdefault(item["section"], []).append(item)
+
+        html = html_env.get_template("report.html.j2").render(v=view, figs=fig_by_section)
+        if "http://" in html or "https://" in html:
+            raise DobDesignError("the HTML report would contain a web address; refusing to "
+                                 "write it (check the certificate's text fields)")
+        (stage / HTML_NAME).write_text(html, encoding="utf-8")
+
+        typ_src = typ_env.get_template("report.typ.j2").render(v=view, figs=fig_by_section)
+        typ_path = build / "report.typ"
+        typ_path.write_text(typ_src, encoding="utf-8")
+        _compile_pdf(typ_path, stage / PDF_NAME, build)
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        paths = {}
+        for key, name in (("pdf", PDF_NAME), ("html", HTML_NAME)):
+            os.replace(stage / name, out_dir / name)
+            paths[key] = out_dir / name
+        return {"html": paths["html"], "pdf": paths["pdf"]}
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
