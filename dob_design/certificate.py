@@ -1,0 +1,214 @@
+"""Stage 7 of the pipeline: from the problem to a certified design by Theorem 2.
+
+``certify(problem)`` derives the quasi-steady state, solves the Lyapunov equation, picks the
+level set from the initial condition, bounds kappa1, kappa2, kappa3 (sampled and certified), and
+applies Theorem 2 to get eps_bar and mu*. The design is called certified only when every constant
+is certified; then it is validated by simulation and audited against the paper's numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+from dataclasses import dataclass, field
+from importlib import metadata
+
+import numpy as np
+
+from .audit import paper_audit
+from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
+                     kappa2_bound, kappa3_bound)
+from .errors import InputError
+from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
+from .problem import Problem
+from .quasi_steady_state import derive
+from .theorems import TheoremResult, theorem2_design, theorem2_eps_for_mu
+from .validation import validate
+
+__all__ = ["Certificate", "certify", "SCHEMA"]
+
+SCHEMA = "dob-design certificate 1"
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version()}
+    for pkg in ("dob-design", "casadi", "numpy", "scipy", "cvxpy", "clarabel"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _consistent(bound: Bound) -> Bound:
+    """Withdraw a certified value that lies on the wrong side of an attained one."""
+    if bound.certified is None or not math.isfinite(bound.sampled):
+        return bound
+    wrong = (bound.certified < bound.sampled if bound.kind == "max"
+             else bound.certified > bound.sampled)
+    if wrong or not math.isfinite(bound.certified):
+        bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
+                        f"attained value {bound.sampled:.6g}" if wrong else
+                        "the enclosure is unbounded (the time budget did not suffice)")
+        bound.certified = None
+    return bound
+
+
+@dataclass
+class Certificate:
+    """A Theorem 2 design for a problem, with its evidence. See :meth:`to_json`."""
+
+    problem: Problem
+    lyapunov: ErrorLyapunov
+    delta_e: float
+    delta_eta: Bound
+    l: float
+    kappa1: Bound
+    kappa2: Bound
+    kappa3: Bound
+    inertia_ratio: Bound
+    theorem: TheoremResult | None
+    certified: bool
+    verdict: str
+    settings: dict
+    timings: dict = field(default_factory=dict)
+    mu_query: dict | None = None
+    validation: dict | None = None
+    audit: dict | None = None
+
+    @property
+    def mu_star(self) -> float | None:
+        return None if self.theorem is None else self.theorem.mu_star
+
+    @property
+    def constants(self) -> dict:
+        return {"kappa1": self.kappa1, "kappa2": self.kappa2, "kappa3": self.kappa3}
+
+    def to_json(self) -> dict:
+        """The certificate as JSON-ready data (schema ``dob-design certificate 1``)."""
+        p, m, ly = self.problem, self.problem.model, self.lyapunov
+        th = self.theorem
+        gamma = p.gamma
+        bw = (gamma[0, 0] / self.mu_star if self.mu_star and p.gamma_is_scalar else None)
+        return {
+            "schema": SCHEMA,
+            "problem": {"name": p.name, "model": m.name, "description": m.description,
+                        "n": m.n, "reference": p.reference.name,
+                        "disturbance": p.disturbance.name,
+                        "period": self.settings.get("period"),
+                        "q0": p.q0.tolist(), "dq0": p.dq0.tolist()},
+            "controller": "simplified", "theorem": "Theorem 2", "eps": p.eps,
+            "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
+            "theta_names": list(m.theta_names), "theta_nominal": m.theta_nominal.tolist(),
+            "theta_box": m.theta_box.tolist(), "theta_actual": m.theta_actual.tolist(),
+            "P_e": ly.P_e.tolist(), "lambda": ly.lam, "lambda_max_P_e": ly.lambda_max,
+            "lambda_min_P_e": ly.lambda_min, "lyapunov_residual": ly.residual,
+            "level_set": {"l": self.l, "delta_e": self.delta_e,
+                          "delta_eta": self.delta_eta.to_json()},
+            "kappa1": self.kappa1.to_json(), "kappa2": self.kappa2.to_json(),
+            "kappa3": self.kappa3.to_json(),
+            "norm_Minv_Mbar": self.inertia_ratio.to_json(),
+            "alpha": None,
+            "eps_bar": None if th is None else th.eps_bar,
+            "eps_bar1": None if th is None else th.eps_bar1,
+            "eps_bar2": None if th is None else th.eps_bar2,
+            "mu_star": self.mu_star if self.certified else None,
+            "bandwidth_star": bw if self.certified else None,
+            "certified": self.certified, "verdict": self.verdict,
+            "mu_query": self.mu_query, "validation": self.validation,
+            "paper_audit": self.audit, "timings": self.timings,
+            "reproducibility": {"versions": _versions(), **self.settings},
+        }
+
+
+def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
+            time_budget: float = 40.0, mu: float | None = None, validate_design: bool = True,
+            random_plants: int = 16, audit: bool | None = None, progress=None,
+            command: str | None = None) -> Certificate:
+    """Certify the simplified DOB of ``problem`` by Theorem 2.
+
+    Parameters
+    ----------
+    problem : Problem
+    seed : int
+        Seed of every random choice (sampling, random validation plants).
+    samples : int
+        Random points for each sampled constant.
+    time_budget : float
+        Seconds for the branch and bound of kappa2 (kappa1 and kappa3 converge in a few seconds).
+    mu : float, optional
+        Also report the eps that Theorem 2 guarantees for this mu (and validate at it).
+    progress : callable, optional
+        ``progress(stage_name)`` before each stage.
+    """
+    if not (isinstance(samples, int) and samples >= 100):
+        raise InputError("samples", f"must be an integer >= 100, got {samples!r}")
+    if not time_budget > 0:
+        raise InputError("time_budget", f"must be positive, got {time_budget!r}")
+    if mu is not None and not (np.isfinite(mu) and mu > 0):
+        raise InputError("mu", f"must be a positive number, got {mu!r}")
+    rng = np.random.default_rng(seed)
+    timings: dict = {}
+    step = progress or (lambda name: None)
+
+    def timed(name, fn, *args, **kw):
+        step(name)
+        t0 = time.perf_counter()
+        out = fn(*args, **kw)
+        timings[name] = time.perf_counter() - t0
+        return out
+
+    qss = timed("quasi-steady state", derive, problem)
+    ly = timed("lyapunov", error_lyapunov, problem.Kp, problem.Kd)
+    qr = problem.reference(0.0)
+    e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
+    delta_e = float(np.linalg.norm(e0))
+    d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0))
+    l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None else d_eta.sampled)
+    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000)))
+    k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000)))
+    cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
+                            samples=min(samples, 50000)))
+    period = problem.closed_loop(problem.controller("ctc")).period
+    k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
+                           samples=samples, time_budget=time_budget))
+    consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
+    missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
+    theorem = None
+    if not missing:
+        theorem = theorem2_design(k1.certified, k2.certified, k3.certified, ly.lam,
+                                  ly.lambda_max, ly.lambda_min, l, problem.eps)
+    certified = theorem is not None and theorem.mu_star is not None
+    if certified:
+        verdict = (f"Certified by Theorem 2: every 0 < mu < mu* = {theorem.mu_star:.4g} keeps "
+                   f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
+    elif missing:
+        verdict = "Not certified: " + "; ".join(missing) + "."
+    else:
+        verdict = f"Not certified: {theorem.reason}."
+    settings = {"seed": seed, "samples": samples, "time_budget_s": time_budget,
+                "period": period, "command": command}
+    cert = Certificate(problem, ly, delta_e, d_eta, l, k1, k2, k3, cmm, theorem, certified,
+                       verdict, settings, timings)
+    if mu is not None:
+        if all(b.certified is not None for b in (k1, k2, k3)):
+            q = theorem2_eps_for_mu(mu, k1.certified, k2.certified, k3.certified, ly.lam,
+                                    ly.lambda_max, ly.lambda_min, l)
+            cert.mu_query = {"mu": mu, "eps_guaranteed": q.eps_guaranteed
+                             if math.isfinite(q.eps_guaranteed) else None,
+                             "eps_bar": q.eps_bar, "reason": q.reason}
+        else:
+            cert.mu_query = {"mu": mu, "eps_guaranteed": None,
+                             "reason": "the constants are not all certified"}
+    if audit is None:
+        audit = problem.name == "paper-2dof"
+    if audit:
+        cert.audit = timed("paper audit", paper_audit, cert)
+    if validate_design:
+        mu_val = mu if mu is not None else (theorem.mu_star if certified else None)
+        if mu_val is not None:
+            cert.validation = timed("validation", validate, problem, mu_val, seed=seed,
+                                    random_plants=random_plants)
+    timings["total"] = sum(timings.values())
+    return cert

@@ -1,0 +1,68 @@
+"""Stage 8 of the pipeline: simulation as a falsifier of the certificate.
+
+The closed loop at the certified mu is simulated for every vertex of the parameter box, the
+"actual" plant and seeded random plants, each with the problem's disturbance; the largest
+steady-state error (max of ||q_r - q|| over the second half of the run) is compared with eps.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import SolverError
+from .problem import Problem
+from .simulation import simulate
+
+__all__ = ["validate"]
+
+
+def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
+             t_final: float | None = None, envelope_points: int = 400, progress=None) -> dict:
+    """Simulate the simplified DOB at ``mu`` over the box vertices, the actual plant and random
+    plants; return a JSON-ready summary with the error envelope over all runs."""
+    start = time.perf_counter()
+    model = problem.model
+    rng = np.random.default_rng(seed)
+    lo, hi = model.theta_box[:, 0], model.theta_box[:, 1]
+    plants = [("actual", model.theta_actual), ("nominal", model.theta_nominal)]
+    plants += [(f"vertex {i}", v) for i, v in enumerate(model.box_vertices())]
+    plants += [(f"random {i}", lo + (hi - lo) * rng.random(lo.size))
+               for i in range(random_plants)]
+    period = problem.closed_loop(problem.controller("ctc")).period
+    if t_final is None:
+        t_final = max(40.0, 2 * period) if period else 40.0
+    loop = problem.closed_loop(problem.controller("dob", mu=mu))
+    runs, envelope, t = [], None, None
+    for k, (label, theta) in enumerate(plants):
+        try:
+            r = simulate(loop, t_final=t_final, plant=theta, q0=problem.q0, dq0=problem.dq0,
+                         rtol=1e-8, atol=1e-10, dt=0.01)
+        except SolverError as exc:
+            runs.append({"label": label, "theta": np.asarray(theta).tolist(),
+                         "steady_state_error": None, "max_error": None, "failed": str(exc)})
+            continue
+        s = r.summary()
+        runs.append({"label": label, "theta": np.asarray(theta).tolist(),
+                     "steady_state_error": s["steady_state_error"], "max_error": s["max_error"]})
+        envelope = r.error_norm if envelope is None else np.maximum(envelope, r.error_norm)
+        t = r.t
+        if progress is not None:
+            progress(k + 1, len(plants))
+    ok = [r for r in runs if r["steady_state_error"] is not None]
+    failed = len(runs) - len(ok)
+    worst = max(ok, key=lambda r: r["steady_state_error"]) if ok else None
+    idx = np.unique(np.linspace(0, t.size - 1, envelope_points).astype(int)) if t is not None \
+        else np.array([], int)
+    return {
+        "mu": mu, "runs": len(runs), "failed_runs": failed, "t_final": t_final,
+        "max_steady_state_error": worst["steady_state_error"] if worst else None,
+        "worst_run": worst["label"] if worst else None,
+        "within_eps": bool(worst is not None and failed == 0
+                           and worst["steady_state_error"] <= problem.eps),
+        "runs_detail": runs,
+        "envelope": {"t": t[idx].tolist() if t is not None else [],
+                     "max_error": envelope[idx].tolist() if envelope is not None else []},
+        "time_s": time.perf_counter() - start,
+    }
