@@ -17,6 +17,7 @@ from importlib import metadata
 import numpy as np
 
 from .audit import paper_audit
+from .bounds.lmi import assumption1_lmi
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                      kappa2_bound, kappa3_bound)
 from .errors import InputError
@@ -73,6 +74,7 @@ class Certificate:
     verdict: str
     settings: dict
     timings: dict = field(default_factory=dict)
+    assumption1: dict | None = None
     mu_query: dict | None = None
     validation: dict | None = None
     audit: dict | None = None
@@ -109,6 +111,7 @@ class Certificate:
             "kappa1": self.kappa1.to_json(), "kappa2": self.kappa2.to_json(),
             "kappa3": self.kappa3.to_json(),
             "norm_Minv_Mbar": self.inertia_ratio.to_json(),
+            "assumption_1": self.assumption1,
             "alpha": None,
             "eps_bar": None if th is None else th.eps_bar,
             "eps_bar1": None if th is None else th.eps_bar1,
@@ -166,6 +169,7 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     delta_e = float(np.linalg.norm(e0))
     d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0))
     l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None else d_eta.sampled)
+    a1 = timed("assumption 1", assumption1_lmi, problem.model)
     k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000)))
     k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000)))
     cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
@@ -175,6 +179,8 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                            samples=samples, time_budget=time_budget))
     consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
     missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
+    if not a1["certified"] and a1["reason"] != "no multi-affine form of M for this model":
+        missing.append(f"Assumption 1 ({a1['reason']})")
     theorem = None
     if not missing:
         theorem = theorem2_design(k1.certified, k2.certified, k3.certified, ly.lam,
@@ -190,7 +196,7 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     settings = {"seed": seed, "samples": samples, "time_budget_s": time_budget,
                 "period": period, "command": command}
     cert = Certificate(problem, ly, delta_e, d_eta, l, k1, k2, k3, cmm, theorem, certified,
-                       verdict, settings, timings)
+                       verdict, settings, timings, assumption1=a1)
     if mu is not None:
         if all(b.certified is not None for b in (k1, k2, k3)):
             q = theorem2_eps_for_mu(mu, k1.certified, k2.certified, k3.certified, ly.lam,

@@ -98,6 +98,12 @@ def test_fmt(x, text):
     assert fmt(x) == text
 
 
+def test_fmt_numpy_scalars():
+    import numpy as np
+
+    assert fmt(np.int64(20000)) == "20000" and fmt(np.float64(232.8147)) == "232.8"
+
+
 def test_fmt_keeps_four_significant_digits(rng):
     for x in 10.0 ** rng.uniform(-9, 9, 200):
         assert abs(float(fmt(x)) - x) <= 5e-4 * x
@@ -226,6 +232,8 @@ def test_bad_input(cert, tmp_path):
         render_report(cert, tmp_path / "out", figures={"fig4": "not a figure"})
     with pytest.raises(InputError):
         render_report({"schema": "something else 2", "certified": True}, tmp_path / "out")
+    with pytest.raises(InputError, match="mu_star"):
+        render_report(dict(cert, mu_star=None), tmp_path / "out")
     assert list(tmp_path.iterdir()) == []
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 import base64
 import io
 import math
+import numbers
 import os
 import shutil
 import tempfile
@@ -67,8 +68,8 @@ def fmt(x, digits: int = 4) -> str:
         return "\u2014"
     if isinstance(x, bool):
         return "yes" if x else "no"
-    if isinstance(x, int):
-        return str(x)
+    if isinstance(x, numbers.Integral):
+        return str(int(x))
     if isinstance(x, str):
         return x
     x = float(x)
@@ -128,7 +129,8 @@ def typst_escape(text) -> str:
 
 def typst_string(text) -> TypstRaw:
     """A Typst string literal (for code-mode arguments such as image paths)."""
-    body = str(text).replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n")
+    body = str(text).replace("\\", "\\\\").replace('"', '\\"')
+    body = body.replace("\n", "\\n").replace("\r", "\\r").replace("\t", "\\t")
     return TypstRaw(f'"{body}"')
 
 
@@ -256,8 +258,11 @@ def report_view(cert: dict) -> dict:
     schema = cert.get("schema")
     if schema is not None and not str(schema).startswith(SCHEMA_PREFIX):
         raise InputError("certificate", f"unknown schema {schema!r}")
-    if "certified" not in cert:
-        raise InputError("certificate", "has no 'certified' field")
+    if not isinstance(cert.get("certified"), bool):
+        raise InputError("certificate", "needs 'certified': true or false")
+    if cert["certified"] and cert.get("mu_star") is None:
+        # a report must never claim a guarantee without its number
+        raise InputError("certificate", "'certified' is true but 'mu_star' is null")
 
     problem = dict(cert.get("problem") or {})
     for key in ("name", "model", "description", "n", "reference", "disturbance", "period",
@@ -272,7 +277,8 @@ def report_view(cert: dict) -> dict:
     actual = cert.get("theta_actual") or []
     params = []
     for i, name in enumerate(names):
-        lo, hi = (box[i] if i < len(box) and box[i] is not None else (None, None))
+        bounds = box[i] if i < len(box) else None
+        lo, hi = bounds if isinstance(bounds, (list, tuple)) and len(bounds) == 2 else (None, None)
         params.append({"name": name, "min": lo, "max": hi,
                        "nominal": nominal[i] if i < len(nominal) else None,
                        "actual": actual[i] if i < len(actual) else None})
@@ -329,7 +335,7 @@ def report_view(cert: dict) -> dict:
     return {
         "title": "DOB tuning report",
         "subtitle": problem["name"] or problem["model"] or "design problem",
-        "certified": bool(cert.get("certified")),
+        "certified": cert["certified"],
         "verdict": cert.get("verdict"),
         "missing": missing,
         "eps": cert.get("eps"),
@@ -391,25 +397,25 @@ def _figure_list(figures: dict, cert: dict) -> list[dict]:
     for key in PAPER_FIGURES:
         if key in figures:
             items.append({"key": key, "fig": figures[key], "section": "paper",
-                          "caption": FIGURE_CAPTIONS[key], "own": False})
+                          "caption": FIGURE_CAPTIONS[key]})
     for key, fig in figures.items():
         if key not in PAPER_FIGURES and key != "gamma_mu":
             items.append({"key": key, "fig": fig, "section": "other",
-                          "caption": FIGURE_CAPTIONS.get(key, key), "own": False})
+                          "caption": FIGURE_CAPTIONS.get(key, key)})
     env = charts.envelope_chart(cert)
     if env is not None:
-        items.append({"key": "envelope", "fig": env, "section": "envelope", "own": True,
+        items.append({"key": "envelope", "fig": env, "section": "envelope",
                       "caption": "Envelope of the validation runs: the largest tracking error "
                                  "||q_r(t) - q(t)|| over all runs at each time, against eps "
                                  "(dashed)."})
     runs = charts.runs_chart(cert)
     if runs is not None:
-        items.append({"key": "runs", "fig": runs, "section": "runs", "own": True,
+        items.append({"key": "runs", "fig": runs, "section": "runs",
                       "caption": "Steady-state error of each validation run against eps "
                                  "(dashed)."})
     if "gamma_mu" in figures:
         items.append({"key": "gamma_mu", "fig": figures["gamma_mu"], "section": "gamma_mu",
-                      "caption": FIGURE_CAPTIONS["gamma_mu"], "own": False})
+                      "caption": FIGURE_CAPTIONS["gamma_mu"]})
     return items
 
 
