@@ -92,3 +92,58 @@ def paper_figures(problem: Problem | None = None, mu: float = 1e-3, c: float = 5
     ax.set_title("Fig. 8: tracking error with uncertainty and disturbance")
     figs["fig8"] = fig8
     return figs, results
+
+
+def bandwidth_sweep(problem: Problem, bandwidths, t_final: float = 40.0, plant="actual"):
+    """Simulated steady-state error and peak torque of the simplified DOB against Gamma/mu.
+
+    For a scalar Gamma the simplified loop depends on Gamma/mu only (eqs. (21)-(22) contain
+    Gamma and mu only as Gamma/mu), so one simulation per bandwidth covers the (Gamma, mu) plane.
+    """
+    import numpy as np
+
+    from . import simulate_paper
+
+    gamma0 = float(problem.gamma[0, 0])
+    errs, torques = [], []
+    for bw in bandwidths:
+        r = simulate_paper("dob", plant=plant, mu=gamma0 / bw, t_final=t_final, problem=problem)
+        s = r.summary()
+        errs.append(s["steady_state_error"])
+        torques.append(s["max_torque"])
+    return np.array(errs), np.array(torques)
+
+
+def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
+    """The certified region of the (Gamma, mu) plane against the simulated steady-state error.
+
+    kappa1 and kappa2 do not depend on a scalar Gamma and kappa3 is proportional to it, so
+    mu*(Gamma) = mu*(Gamma_0) Gamma / Gamma_0: the certified region lies below that line.
+    """
+    import numpy as np
+
+    plt = _pyplot()
+    gamma0 = float(problem.gamma[0, 0])
+    gammas = np.logspace(1, 3.5, 60) if gammas is None else np.asarray(gammas)
+    bandwidths = np.logspace(0, 9.5, 24) if bandwidths is None else np.asarray(bandwidths)
+    errs, _ = bandwidth_sweep(problem, bandwidths)
+    mus = np.logspace(-9, 0, 120)
+    G, MU = np.meshgrid(gammas, mus)
+    err = np.exp(np.interp(np.log(G / MU), np.log(bandwidths), np.log(errs)))
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    mesh = ax.pcolormesh(G, MU, np.log10(err), shading="auto", cmap="viridis")
+    fig.colorbar(mesh, ax=ax, label=r"simulated steady-state error, $\log_{10}$ rad")
+    ax.contour(G, MU, err, levels=[problem.eps], colors="white", linestyles="--")
+    mu_star = cert["mu_star"]
+    ax.plot(gammas, mu_star * gammas / gamma0, "r-", lw=2,
+            label=r"certified $\mu^*(\Gamma)$ (Theorem 2)")
+    ax.plot([], [], "w--", label=f"simulated error = eps = {problem.eps:g}")
+    ax.plot([gamma0], [1e-3], "k*", ms=10, label=r"paper: $\Gamma$ = 170, $\mu$ = 0.001")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$\Gamma$ (scalar gain, $\Gamma I$)")
+    ax.set_ylabel(r"$\mu$")
+    ax.set_title(r"Certified region (below the red line) and simulated error; the loop depends "
+                 r"on $\Gamma/\mu$ only", fontsize="medium")
+    ax.legend(loc="lower right", fontsize="small")
+    return fig

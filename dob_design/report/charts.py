@@ -86,10 +86,14 @@ def runs_chart(cert: dict, ax=None):
         return None
     fig, ax = _axes(ax)
     vertex = [p for p in points if p[2].startswith("vertex")]
-    named = [p for p in points if not p[2].startswith("vertex")]
+    random = [p for p in points if p[2].startswith("random")]
+    named = [p for p in points if not p[2].startswith(("vertex", "random"))]
     if vertex:
         ax.scatter([p[0] for p in vertex], [p[1] for p in vertex], s=12, color=MUTED,
                    label="box vertices", zorder=3)
+    if random:
+        ax.scatter([p[0] for p in random], [p[1] for p in random], s=14, marker="^",
+                   color="#9bb7cf", label="random plants", zorder=3)
     for p in named:
         ax.scatter([p[0]], [p[1]], s=22, color=LINE, zorder=4)
         ax.annotate(p[2], (p[0], p[1]), xytext=(4, 3), textcoords="offset points", fontsize=7,

@@ -183,6 +183,8 @@ SYMBOLS = {
     "e": ("<i>e</i>", "$e$"),
     "eta_tilde": ("\u03b7\u0303", "$tilde(eta)$"),
     "dq": ("<i>q\u0307</i>", "$dot(q)$"),
+    "norm_Minv_Mbar": ("\u2016<i>M</i><sup>\u22121</sup><i>M\u0304</i>\u2016",
+                       "$norm(M^(-1) macron(M))$"),
 }
 
 
@@ -209,9 +211,20 @@ def _entry(raw: dict | None, name: str) -> dict:
     if isinstance(wc, dict):
         for key, value in wc.items():
             point.append({"name": key, "text": fmt_vector(value)})
+    elif wc is not None:
+        point.append({"name": "", "text": fmt_vector(wc)})
+    # How the enclosure was found: boxes and convergence of a branch and bound, when recorded.
+    search = []
+    if raw.get("boxes") is not None:
+        search.append(f"{fmt(raw['boxes'])} boxes")
+    if raw.get("converged") is False:
+        search.append("stopped before convergence" + (f" ({raw['note']})" if raw.get("note")
+                                                       else ""))
+    elif raw.get("note"):
+        search.append(str(raw["note"]))
     return {"name": name, "sampled": raw.get("sampled"), "certified": raw.get("certified"),
             "method": raw.get("method"), "gap": raw.get("gap"), "reason": raw.get("reason"),
-            "time_s": raw.get("time_s"), "worst_case": point}
+            "time_s": raw.get("time_s"), "worst_case": point, "search": "; ".join(search)}
 
 
 def _matrix(a) -> dict:
@@ -233,14 +246,18 @@ def _matrix(a) -> dict:
 
 def _runs_shown(runs: list, limit: int = 12) -> tuple[list, int]:
     """The runs to tabulate: all if few, else the worst ``limit`` by steady-state error plus the
-    named (non-vertex) runs, in certificate order."""
+    failed runs and the named plants ("actual", "nominal"), in certificate order."""
     if len(runs) <= limit + 4:
         return runs, 0
+
     def key(r):
         v = r.get("steady_state_error")
         return -math.inf if v is None else v
+
     worst = set(id(r) for r in sorted(runs, key=key, reverse=True)[:limit])
-    named = set(id(r) for r in runs if not str(r.get("label", "")).startswith("vertex"))
+    named = set(id(r) for r in runs
+                if r.get("failed") or r.get("steady_state_error") is None
+                or not str(r.get("label", "")).startswith(("vertex", "random")))
     shown = [r for r in runs if id(r) in worst or id(r) in named]
     return shown, len(runs) - len(shown)
 
@@ -284,6 +301,8 @@ def report_view(cert: dict) -> dict:
                        "actual": actual[i] if i < len(actual) else None})
 
     constants = [_entry(cert.get(k), k) for k in CONSTANT_KEYS]
+    if isinstance(cert.get("norm_Minv_Mbar"), dict):  # enters kappa2 through d/dt eta*
+        constants.append(_entry(cert["norm_Minv_Mbar"], "norm_Minv_Mbar"))
     alpha = cert.get("alpha")
     if isinstance(alpha, dict):
         for k in ("alpha1", "alpha2"):
@@ -309,7 +328,8 @@ def report_view(cert: dict) -> dict:
         runs = list(validation.get("runs_detail") or [])
         shown, hidden = _runs_shown(runs)
         validation_view = {k: validation.get(k) for k in
-                           ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run")}
+                           ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run",
+                            "failed_runs", "t_final")}
         validation_view.update(runs_shown=shown, runs_hidden=hidden,
                                has_envelope=bool((validation.get("envelope") or {}).get("t")))
     else:
@@ -317,16 +337,29 @@ def report_view(cert: dict) -> dict:
 
     audit = cert.get("paper_audit")
     if isinstance(audit, dict):
-        audit_view = {"items": list(audit.get("items") or []),
+        items = []
+        for item in audit.get("items") or []:
+            item = dict(item)
+            items.append({"name": item.get("name", ""), "published": item.get("published"),
+                          "sampled": item.get("sampled"),
+                          "certified": item.get("certified", item.get("tool")),
+                          "valid": item.get("valid"), "note": item.get("note")})
+        audit_view = {"items": items,
                       "published": dict(audit.get("published") or {}),
                       "eps_from_paper_numbers": audit.get("eps_from_paper_numbers"),
-                      "mu_star_from_paper_numbers": audit.get("mu_star_from_paper_numbers")}
+                      "mu_star_from_paper_numbers": audit.get("mu_star_from_paper_numbers"),
+                      "mu_star_theorem2_from_paper_kappas":
+                          audit.get("mu_star_theorem2_from_paper_kappas"),
+                      "eps_guaranteed_at_paper_mu": audit.get("eps_guaranteed_at_paper_mu"),
+                      "notes": [str(n) for n in audit.get("notes") or []]}
     else:
         audit_view = None
 
     timings = cert.get("timings") or {}
-    timing_rows = [{"stage": k, "seconds": v} for k, v in timings.items()]
-    total = sum(v for v in timings.values() if isinstance(v, (int, float)))
+    timing_rows = [{"stage": k, "seconds": v} for k, v in timings.items() if k != "total"]
+    total = timings.get("total")
+    if total is None and timing_rows:
+        total = sum(r["seconds"] for r in timing_rows if isinstance(r["seconds"], (int, float)))
     repro = dict(cert.get("reproducibility") or {})
     for key in ("versions", "seed", "samples", "command", "time_budget_s"):
         repro.setdefault(key, None)
@@ -354,6 +387,7 @@ def report_view(cert: dict) -> dict:
         "lambda": cert.get("lambda"),
         "lambda_max_P_e": cert.get("lambda_max_P_e"),
         "lambda_min_P_e": cert.get("lambda_min_P_e"),
+        "lyapunov_residual": cert.get("lyapunov_residual"),
         "level": level_view,
         "constants": constants,
         "alpha": alpha_view,
@@ -364,7 +398,7 @@ def report_view(cert: dict) -> dict:
         "validation": validation_view,
         "audit": audit_view,
         "timings": timing_rows,
-        "timings_total": total if timing_rows else None,
+        "timings_total": total,
         "repro": repro,
         "schema": cert.get("schema"),
     }
