@@ -126,7 +126,7 @@ class Certificate:
 
 
 def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
-            time_budget: float = 40.0, mu: float | None = None, validate_design: bool = True,
+            time_budget: float = 30.0, mu: float | None = None, validate_design: bool = True,
             random_plants: int = 16, audit: bool | None = None, progress=None,
             command: str | None = None) -> Certificate:
     """Certify the simplified DOB of ``problem`` by Theorem 2.

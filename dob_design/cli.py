@@ -148,7 +148,7 @@ def tune(
     controller: FormName = typer.Option("simplified", help="DOB form to certify"),
     samples: int = typer.Option(100000, help="random samples per constant"),
     seed: int = typer.Option(0, help="seed of every random choice"),
-    time_budget: float = typer.Option(40.0, help="seconds for the kappa2 branch and bound"),
+    time_budget: float = typer.Option(30.0, help="seconds for the kappa2 branch and bound"),
     mu: Optional[float] = typer.Option(None, help="report the eps guaranteed for this mu"),
     validate_runs: bool = typer.Option(True, "--validate/--no-validate",
                                        help="simulate the design over the box"),

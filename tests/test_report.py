@@ -55,7 +55,7 @@ def _not_certified(cert):
     cert["mu_query"] = None
     for item in cert["paper_audit"]["items"]:
         if item["name"] in ("kappa2", "eps_bar", "mu_star"):
-            item.update(tool=None, valid=None, note="no certified value to compare with")
+            item.update(certified=None, valid=None, note="no certified value to compare with")
     return cert
 
 
@@ -253,6 +253,24 @@ def test_runs_chart(example):
     fig = runs_chart(example)
     assert fig.axes[0].get_yscale() == "log"
     assert runs_chart({}) is None
+
+
+def test_engine_variants(cert, tmp_path):
+    """Keys the engine may write differently: an audit "tool" column, no tolerance for a queried
+    mu, a failed validation run, timings without a total."""
+    for item in cert["paper_audit"]["items"]:
+        item["tool"] = item.pop("certified")
+    cert["paper_audit"]["items"][0]["tool"] = 3.752
+    cert["mu_query"] = {"mu": 0.01, "eps_guaranteed": None, "reason": "mu above every mu*"}
+    cert["validation"]["runs_detail"][3].update(steady_state_error=None, max_error=None,
+                                                failed="cvodes: too much work")
+    cert["validation"]["failed_runs"] = 1
+    del cert["timings"]["total"]
+    paths = render_report(cert, tmp_path / "out")
+    for doc in ("\n".join(_pdf_pages(paths["pdf"])), paths["html"].read_text(encoding="utf-8")):
+        assert "3.752" in doc and "mu above every mu*" in doc and "1 failed" in doc
+        total = sum(cert["timings"].values())
+        assert f"{fmt(total, 3)} s" in doc
 
 
 def test_full_form_and_other_model(cert, tmp_path):

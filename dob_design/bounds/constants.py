@@ -266,7 +266,7 @@ def _affine_in_theta(model, expr) -> bool:
     return not ca.depends_on(ca.jacobian(ca.vec(expr), model.theta), model.theta)
 
 
-def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=1e-3,
+def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=5e-3,
                  time_budget=10.0) -> Bound:
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar]."""
     model, n = qss.problem.model, qss.problem.model.n
@@ -280,7 +280,7 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
     return matrix_norm_bound("kappa1", mf, rng, samples, rtol, time_budget)
 
 
-def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=1e-3, time_budget=10.0,
+def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, time_budget=10.0,
                              name="norm_Minv_Mbar") -> Bound:
     """max over q, theta of ||M^-1 M_bar|| (spectral norm; alpha1 of Theorem 1)."""
     M = model.M_expr
