@@ -221,6 +221,31 @@ def tune(
         render_report(data, report, figures=_report_figures(problem, data))
 
 
+@app.command()
+def report(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json"),
+    out: Path = typer.Option(Path("reports"), help="directory for the HTML and PDF report"),
+):
+    """Write the tuning report (HTML and PDF) of a saved certificate."""
+    from .certificate import SCHEMA
+    from .problem import paper_problem
+    from .report import render_report
+
+    if not certificate.is_file():
+        raise InputError("CERTIFICATE", f"{certificate} is not a file")
+    try:
+        data = json.loads(certificate.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError("CERTIFICATE", f"{certificate} is not valid JSON ({exc})") from None
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        raise InputError("CERTIFICATE", f"{certificate} is not a {SCHEMA!r} file")
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a directory")
+    problem = paper_problem(eps=data["eps"], gamma=data["gamma"])
+    paths = render_report(data, out, figures=_report_figures(problem, data))
+    console.print(f"wrote {paths['html']} and {paths['pdf']}")
+
+
 def _report_figures(problem, data) -> dict:
     """Figures for the report: the paper's Figs. 4-8 and the Gamma-mu chart."""
     from .figures import gamma_mu_figure, paper_figures

@@ -38,7 +38,7 @@ def _style(ax):
 
 def _legend(ax):
     """Above the axes, right-aligned: the curves fill the plot area on a log scale."""
-    ax.legend(fontsize=8, frameon=False, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2,
+    ax.legend(fontsize=8, frameon=False, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=3,
               borderaxespad=0.2)
 
 
@@ -94,10 +94,12 @@ def runs_chart(cert: dict, ax=None):
     if random:
         ax.scatter([p[0] for p in random], [p[1] for p in random], s=14, marker="^",
                    color="#9bb7cf", label="random plants", zorder=3)
+    middle = sorted(p[1] for p in named)[len(named) // 2] if named else 0.0
     for p in named:
         ax.scatter([p[0]], [p[1]], s=22, color=LINE, zorder=4)
-        ax.annotate(p[2], (p[0], p[1]), xytext=(4, 3), textcoords="offset points", fontsize=7,
-                    color=LINE)
+        # named plants are usually neighbours (runs 0 and 1): the upper label goes above
+        ax.annotate(p[2], (p[0], p[1]), xytext=(5, 4 if p[1] >= middle else -10),
+                    textcoords="offset points", fontsize=7, color=LINE)
     _eps_line(ax, cert.get("eps"))
     ax.set_yscale("log")
     ax.set_xlabel("validation run", fontsize=9)

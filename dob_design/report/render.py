@@ -52,6 +52,7 @@ PAPER_FIGURES = ("fig4", "fig5", "fig6", "fig7", "fig8")
 CONSTANT_KEYS = ("kappa1", "kappa2", "kappa3")
 
 PNG_DPI = 150
+SVG_MAX_BYTES = 600_000
 
 
 # ------------------------------------------------------------------------------ formatting
@@ -423,6 +424,19 @@ def _png_bytes(fig) -> bytes:
     return buf.getvalue()
 
 
+def _pdf_image(fig, key: str, png: bytes, build: Path) -> str:
+    """Write the figure for typst: SVG (vector, sharp in print) unless that is heavy (meshes,
+    many markers), then the PNG already made for the HTML. Returns the file name."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="svg", metadata={"Date": None})
+    if buf.tell() <= SVG_MAX_BYTES:
+        name, data = f"{key}.svg", buf.getvalue()
+    else:
+        name, data = f"{key}.png", png
+    (build / name).write_bytes(data)
+    return name
+
+
 def _figure_list(figures: dict, cert: dict) -> list[dict]:
     """Figures in report order, each with key, caption and section."""
     from . import charts
@@ -481,8 +495,8 @@ def _typst_message(err) -> str:
     where = ""
     for line in (getattr(err, "diagnostic", "") or "").splitlines():
         line = line.strip()
-        if line.startswith("\u250c\u2500"):
-            where = " at " + line[2:].strip()
+        if line.startswith("\u250c\u2500"):  # "┌─ path/report.typ:81:49"
+            where = " at " + line[2:].strip().replace("\\", "/").rsplit("/", 1)[-1]
             break
     return f"typst could not compile the report: {message.splitlines()[0]}{where}"
 
@@ -531,8 +545,8 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
     figures : dict, optional
         name -> matplotlib Figure: ``fig4`` ... ``fig8`` (the paper's Figs. 4-8), ``gamma_mu``
         (the Gamma-mu chart) and any others (shown with their name as caption). They are
-        inlined in the HTML as base64 PNG and embedded in the PDF as SVG. The caller keeps
-        ownership (they are not closed).
+        inlined in the HTML as base64 PNG and embedded in the PDF as SVG (as the PNG when the
+        SVG would be heavy). The caller keeps ownership (they are not closed).
 
     Returns
     -------
@@ -559,9 +573,7 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
         for item in items:
             png = _png_bytes(item["fig"])
             item["data_uri"] = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
-            svg_name = f"{item['key']}.svg"
-            item["fig"].savefig(build / svg_name, format="svg", metadata={"Date": None})
-            item["file"] = svg_name
+            item["file"] = _pdf_image(item["fig"], item["key"], png, build)
             del item["fig"]
         fig_by_section = {}
         for item in items:
