@@ -20,10 +20,12 @@ from .audit import paper_audit
 from .bounds.lmi import assumption1_lmi
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                      kappa2_bound, kappa3_bound)
+from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
 from .errors import InputError
 from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
 from .problem import Problem
-from .quasi_steady_state import derive
+from .quasi_steady_state import derive, derive_full
+from .theorem1 import choose_alpha, condition18, initial_psi_bounds
 from .theorems import TheoremResult, theorem2_design, theorem2_eps_for_mu
 from .validation import validate
 
@@ -40,6 +42,12 @@ def _versions() -> dict:
         except metadata.PackageNotFoundError:
             out[pkg] = None
     return out
+
+
+def _utc_now() -> str:
+    from datetime import datetime, timezone
+
+    return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def _consistent(bound: Bound) -> Bound:
@@ -75,6 +83,9 @@ class Certificate:
     settings: dict
     timings: dict = field(default_factory=dict)
     assumption1: dict | None = None
+    form: str = "simplified"
+    alpha: dict | None = None
+    extra: float = 1.0
     mu_query: dict | None = None
     validation: dict | None = None
     audit: dict | None = None
@@ -96,11 +107,13 @@ class Certificate:
         return {
             "schema": SCHEMA,
             "problem": {"name": p.name, "model": m.name, "description": m.description,
-                        "n": m.n, "reference": p.reference.name,
-                        "disturbance": p.disturbance.name,
+                        "n": m.n, "reference": p.reference.describe("rad"),
+                        "disturbance": p.disturbance.describe("N m"),
                         "period": self.settings.get("period"),
                         "q0": p.q0.tolist(), "dq0": p.dq0.tolist()},
-            "controller": "simplified", "theorem": "Theorem 2", "eps": p.eps,
+            "controller": self.form,
+            "theorem": "Theorem 2" if self.form == "simplified" else "Theorem 1",
+            "eps": p.eps,
             "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
             "theta_names": list(m.theta_names), "theta_nominal": m.theta_nominal.tolist(),
             "theta_box": m.theta_box.tolist(), "theta_actual": m.theta_actual.tolist(),
@@ -112,13 +125,18 @@ class Certificate:
             "kappa3": self.kappa3.to_json(),
             "norm_Minv_Mbar": self.inertia_ratio.to_json(),
             "assumption_1": self.assumption1,
-            "alpha": None,
+            "alpha": self.alpha,
             "eps_bar": None if th is None else th.eps_bar,
             "eps_bar1": None if th is None else th.eps_bar1,
             "eps_bar2": None if th is None else th.eps_bar2,
             "mu_star": self.mu_star if self.certified else None,
             "bandwidth_star": bw if self.certified else None,
             "certified": self.certified, "verdict": self.verdict,
+            "equations": ["(4) computed torque", "(21)-(22) simplified DOB",
+                          "(23) closed loop in (e, eta)", "(24)/(26) eta* (repaired)",
+                          "(25) V = e' P_e e + eta~' eta~ / 2", "Theorem 2",
+                          "Assumption 1 (m- I <= M <= m+ I)"],
+            "created": _utc_now(),
             "mu_query": self.mu_query, "validation": self.validation,
             "paper_audit": self.audit, "timings": self.timings,
             "reproducibility": {"versions": _versions(), **self.settings},
@@ -128,8 +146,9 @@ class Certificate:
 def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
             time_budget: float = 30.0, mu: float | None = None, validate_design: bool = True,
             random_plants: int = 16, audit: bool | None = None, progress=None,
-            command: str | None = None) -> Certificate:
-    """Certify the simplified DOB of ``problem`` by Theorem 2.
+            command: str | None = None, form: str = "simplified", gamma_zeta=None,
+            gamma_chi=None, alpha: float | None = None) -> Certificate:
+    """Certify the simplified DOB of ``problem`` by Theorem 2, or the full DOB by Theorem 1.
 
     Parameters
     ----------
@@ -144,7 +163,14 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         Also report the eps that Theorem 2 guarantees for this mu (and validate at it).
     progress : callable, optional
         ``progress(stage_name)`` before each stage.
+    form : "simplified" or "full"
+        Theorem 2 (simplified DOB (21)-(22), Gamma) or Theorem 1 (full DOB (7), (10), (12) with
+        ``gamma_zeta`` and ``gamma_chi``, both the problem's Gamma by default).
+    alpha : float, optional
+        Weight of the Theorem 1 Lyapunov function (chosen on a grid when omitted).
     """
+    if form not in ("simplified", "full"):
+        raise InputError("controller", f"unknown form {form!r}; use 'simplified' or 'full'")
     if not (isinstance(samples, int) and samples >= 100):
         raise InputError("samples", f"must be an integer >= 100, got {samples!r}")
     if not time_budget > 0:
@@ -162,19 +188,54 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         timings[name] = time.perf_counter() - t0
         return out
 
-    qss = timed("quasi-steady state", derive, problem)
     ly = timed("lyapunov", error_lyapunov, problem.Kp, problem.Kd)
     qr = problem.reference(0.0)
     e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
     delta_e = float(np.linalg.norm(e0))
-    d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0))
-    l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None else d_eta.sampled)
+    period = problem.closed_loop(problem.controller("ctc")).period
     a1 = timed("assumption 1", assumption1_lmi, problem.model)
+    qss = timed("quasi-steady state", derive, problem)
     k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000)))
-    k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000)))
     cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
                             samples=min(samples, 50000)))
-    period = problem.closed_loop(problem.controller("ctc")).period
+    alpha_info = None
+    if form == "simplified":
+        d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0))
+        l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None
+                        else d_eta.sampled)
+        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000)))
+        extra = 1.0
+    else:
+        fq = timed("quasi-steady state (full)", derive_full, problem, gamma_zeta, gamma_chi)
+        p1, p2 = initial_psi_bounds(fq, e0, np.zeros(problem.model.n))
+        d_psi1 = _consistent(vertex_norm_bound("delta_psi1", problem.model, p1, "psi1(0)"))
+        d_eta = _consistent(vertex_norm_bound("delta_eta", problem.model, p2, "psi2(0)"))
+        grid_rows = None
+        if alpha is None:
+            alpha, grid_rows = timed("alpha", choose_alpha, fq, ly, k1.sampled, delta_e,
+                                     d_psi1.sampled, d_eta.sampled, period, rng)
+            if alpha is None:
+                alpha = 1.0
+        elif not (np.isfinite(alpha) and alpha > 0):
+            raise InputError("alpha", f"must be a positive number, got {alpha!r}")
+        qss = fq.weighted(alpha)
+        c1 = d_psi1.certified if d_psi1.certified is not None else d_psi1.sampled
+        c2 = d_eta.certified if d_eta.certified is not None else d_eta.sampled
+        l = ly.lambda_max * delta_e**2 + 0.5 * c1**2 + 0.5 * alpha * c2**2
+        k3 = _consistent(timed("kappa3", theorem1_kappa3_bound, fq, alpha, rng,
+                               samples=min(samples, 50000)))
+        a2 = _consistent(kappa3_bound(qss, rng, samples=min(samples, 50000),
+                                      gamma=fq.gamma_zeta))
+        extra = max(1.0, alpha)
+        c18 = condition18(cmm.certified or cmm.sampled, a2.certified or a2.sampled,
+                          fq.gamma_zeta, fq.gamma_chi)
+        alpha_info = {"alpha": alpha, "alpha1": cmm.to_json(), "alpha2": a2.to_json(),
+                      "alpha0": alpha * float(np.linalg.norm(fq.gamma_zeta - fq.gamma_chi, 2)),
+                      "condition18": c18, "delta_psi1": d_psi1.to_json(),
+                      "gamma_zeta": fq.gamma_zeta.tolist(), "gamma_chi": fq.gamma_chi.tolist(),
+                      "grid": grid_rows,
+                      "note": "kappa3 is certified directly, so (18) is not needed for the "
+                              "proof; alpha maximises the mu* of the sampled constants"}
     k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
                            samples=samples, time_budget=time_budget))
     consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
@@ -184,10 +245,11 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     theorem = None
     if not missing:
         theorem = theorem2_design(k1.certified, k2.certified, k3.certified, ly.lam,
-                                  ly.lambda_max, ly.lambda_min, l, problem.eps)
+                                  ly.lambda_max, ly.lambda_min, l, problem.eps, extra=extra)
     certified = theorem is not None and theorem.mu_star is not None
+    name = "Theorem 2" if form == "simplified" else "Theorem 1"
     if certified:
-        verdict = (f"Certified by Theorem 2: every 0 < mu < mu* = {theorem.mu_star:.4g} keeps "
+        verdict = (f"Certified by {name}: every 0 < mu < mu* = {theorem.mu_star:.4g} keeps "
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     elif missing:
         verdict = "Not certified: " + "; ".join(missing) + "."
@@ -196,11 +258,12 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     settings = {"seed": seed, "samples": samples, "time_budget_s": time_budget,
                 "period": period, "command": command}
     cert = Certificate(problem, ly, delta_e, d_eta, l, k1, k2, k3, cmm, theorem, certified,
-                       verdict, settings, timings, assumption1=a1)
+                       verdict, settings, timings, assumption1=a1, form=form,
+                       alpha=alpha_info, extra=extra)
     if mu is not None:
         if all(b.certified is not None for b in (k1, k2, k3)):
             q = theorem2_eps_for_mu(mu, k1.certified, k2.certified, k3.certified, ly.lam,
-                                    ly.lambda_max, ly.lambda_min, l)
+                                    ly.lambda_max, ly.lambda_min, l, extra=extra)
             cert.mu_query = {"mu": mu, "eps_guaranteed": q.eps_guaranteed
                              if math.isfinite(q.eps_guaranteed) else None,
                              "eps_bar": q.eps_bar, "reason": q.reason}
@@ -208,13 +271,16 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
             cert.mu_query = {"mu": mu, "eps_guaranteed": None,
                              "reason": "the constants are not all certified"}
     if audit is None:
-        audit = problem.name == "paper-2dof"
+        audit = problem.name == "paper-2dof" and form == "simplified"
     if audit:
         cert.audit = timed("paper audit", paper_audit, cert)
     if validate_design:
         mu_val = mu if mu is not None else (theorem.mu_star if certified else None)
         if mu_val is not None:
+            ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
+                    problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],
+                                       gamma_chi=alpha_info["gamma_chi"]))
             cert.validation = timed("validation", validate, problem, mu_val, seed=seed,
-                                    random_plants=random_plants)
+                                    random_plants=random_plants, controller=ctrl)
     timings["total"] = sum(timings.values())
     return cert

@@ -24,7 +24,7 @@ from .controller import FullDOB, LoopSymbols, SimplifiedDOB
 from .problem import Problem
 from .signals import T_SYM
 
-__all__ = ["QuasiSteadyState", "derive"]
+__all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full"]
 
 
 def _loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX) -> tuple[LoopSymbols, dict]:
@@ -79,6 +79,8 @@ class QuasiSteadyState:
     H: ca.SX = field(repr=False)
     B: ca.SX = field(repr=False)
     functions: dict = field(repr=False, default_factory=dict)
+    #: weight w of the fast variable in the level set V = e' P_e e + w |eta~|^2 / 2
+    fast_weight: float = 1.0
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,
@@ -136,3 +138,118 @@ def derive(problem: Problem) -> QuasiSteadyState:
                             theta=model.theta, F=F, eta_star=eta_star,
                             eta_star_closed=eta_star_closed, e_dot=e_dot,
                             eta_star_dot=eta_star_dot, g=g, H=H, B=B)
+
+
+@dataclass(frozen=True, eq=False)
+class FullQuasiSteadyState:
+    """Quasi-steady state of the full DOB (7), (10), (12) and the quantities of Theorem 1.
+
+    Fast states (xi_f, chi) = ((zeta - dq)/mu, chi); psi = [xi~; chi~ + Gz xi~] with
+    ``mu psi' = A_psi psi - mu psi*'``, ``psi* = [xi*; chi* + Gz xi*]`` (= [-Gz^-1 v; eta*]).
+
+    Attributes
+    ----------
+    xi_star, chi_star : casadi.SX
+        Solved from the mu = 0 equilibrium of the fast dynamics.
+    xi_star_closed, chi_star_closed : casadi.SX
+        Closed forms (15)/(26): ``-Gz^-1 v`` and ``M_bar^-1 (M v + N - tau_d)``.
+    A_psi : casadi.SX
+        Jacobian of ``mu psi'`` in psi (independent of psi: the fast dynamics are affine).
+    e_dot : casadi.SX
+        Error dynamics with the fast states at psi* + psi.
+    psi_star, psi_star_dot : casadi.SX
+        ``psi*`` and its derivative along the loop.
+    """
+
+    problem: Problem
+    gamma_zeta: np.ndarray
+    gamma_chi: np.ndarray
+    t: ca.SX = field(repr=False)
+    e: ca.SX = field(repr=False)
+    psi: ca.SX = field(repr=False)
+    theta: ca.SX = field(repr=False)
+    fast: ca.SX = field(repr=False)
+    F: ca.SX = field(repr=False)
+    xi_star: ca.SX = field(repr=False)
+    chi_star: ca.SX = field(repr=False)
+    xi_star_closed: ca.SX = field(repr=False)
+    chi_star_closed: ca.SX = field(repr=False)
+    A_psi: ca.SX = field(repr=False)
+    e_dot: ca.SX = field(repr=False)
+    psi_star: ca.SX = field(repr=False)
+    psi_star_dot: ca.SX = field(repr=False)
+
+    def function(self, name: str) -> ca.Function:
+        """Compiled expression ``name`` of (t, e, psi, theta) (``F`` takes the fast states)."""
+        third = self.fast if name == "F" else self.psi
+        return ca.Function(name, [self.t, self.e, third, self.theta], [getattr(self, name)])
+
+    def weighted(self, alpha: float) -> QuasiSteadyState:
+        """The kappa2 problem of Theorem 1 in the shape of the simplified one.
+
+        kappa2 bounds ``||P_psi psi*'||``, ``P_psi = diag(I, alpha I)``; psi* depends on the loop
+        only through psi2 (the error dynamics see ``-M^-1 M_bar psi2``), which plays the part of
+        eta~ with level-set weight alpha: ``V = e' P_e e + |psi1|^2/2 + alpha |psi2|^2/2``.
+        """
+        n = self.problem.model.n
+        w = ca.SX.sym("psi2", n)
+        sub = ca.vertcat(ca.SX.zeros(n), w)
+        scale = ca.diag(ca.vertcat(ca.DM.ones(n), alpha * ca.DM.ones(n)))
+        s_closed = ca.mtimes(scale, self.psi_star)
+        s_dot = ca.substitute(ca.mtimes(scale, self.psi_star_dot), self.psi, sub)
+        g = ca.substitute(s_dot, w, ca.SX.zeros(n))
+        H = ca.jacobian(s_dot, w)
+        M = self.problem.model.M(self.problem.reference.derivatives[0] - self.e[:n],
+                                 self.theta)
+        M_bar = ca.substitute(M, self.theta, ca.DM(self.problem.model.theta_nominal))
+        return QuasiSteadyState(
+            problem=self.problem, t=self.t, e=self.e, eta=w, eta_tilde=w, theta=self.theta,
+            F=ca.SX.zeros(n), eta_star=s_closed, eta_star_closed=s_closed,
+            e_dot=ca.substitute(self.e_dot, self.psi, sub), eta_star_dot=s_dot, g=g, H=H,
+            B=-ca.solve(M, M_bar), fast_weight=float(alpha))
+
+
+def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiSteadyState:
+    """Derive xi*, chi*, A_psi and psi*' for the full DOB from :class:`FullDOB` itself."""
+    from .controller import spd_matrix
+
+    model, n = problem.model, problem.model.n
+    Gz = spd_matrix("gamma_zeta", problem.gamma if gamma_zeta is None else gamma_zeta, n)
+    Gc = spd_matrix("gamma_chi", problem.gamma if gamma_chi is None else gamma_chi, n)
+    e = ca.SX.sym("e", 2 * n)
+    psi = ca.SX.sym("psi", 2 * n)
+    fast = ca.SX.sym("fast", 2 * n)  # (xi_f, chi)
+    mu = ca.SX.sym("mu")
+    zc = ca.SX.sym("zc", 2 * n)  # controller state (zeta, chi)
+    syms, x = _loop_symbols(problem, e, zc)
+    law = FullDOB(Kp=problem.Kp, Kd=problem.Kd, mu=mu, gamma_zeta=Gz, gamma_chi=Gc).law(syms)
+    ddq = ca.solve(x["M"], law.tau + x["tau_d"] - x["N"])
+    xi_f, chi = fast[:n], fast[n:]
+    state = ca.vertcat(x["dq"] + mu * xi_f, chi)  # zeta = dq + mu xi_f
+    # mu xi_f' = zeta' - ddq;  mu chi' = mu * (chi' from the controller)
+    F = ca.vertcat(law.xc_dot[:n] - ddq, mu * law.xc_dot[n:])
+    F = ca.substitute(ca.substitute(F, zc, state), mu, 1.0)  # mu cancels (tested)
+    A = ca.jacobian(F, fast)
+    b = ca.substitute(F, fast, ca.SX.zeros(2 * n))
+    star = -ca.solve(A, b)
+    xi_star, chi_star = star[:n], star[n:]
+    M, M_bar, N, v = x["M"], x["M_bar"], x["N"], x["v"]
+    xi_closed = -ca.solve(ca.DM(Gz), v)
+    chi_closed = ca.solve(M_bar, ca.mtimes(M, v) + N - x["tau_d"])
+    psi_star = ca.vertcat(xi_closed, chi_closed + ca.mtimes(Gz, xi_closed))
+    # fast states at psi* + psi: xi = xi* + psi1, chi = chi* + psi2 - Gz psi1
+    at = ca.vertcat(xi_closed + psi[:n], chi_closed + psi[n:] - ca.mtimes(Gz, psi[:n]))
+    Fpsi = ca.substitute(F, fast, at)
+    Fpsi = ca.vertcat(Fpsi[:n], Fpsi[n:] + ca.mtimes(Gz, Fpsi[:n]))
+    A_psi = ca.jacobian(Fpsi, psi)
+    ddq_loop = ca.substitute(ca.substitute(ca.substitute(ddq, zc, state), fast, at), mu, 1.0)
+    e_dot = ca.vertcat(e[n:], x["ddqr"] - ddq_loop)
+    A_e = np.block([[np.zeros((n, n)), np.eye(n)], [-problem.Kp, -problem.Kd]])
+    e_dot_split = ca.mtimes(A_e, e) + ca.mtimes(ca.jacobian(e_dot, psi), psi)
+    psi_star_dot = (ca.jacobian(psi_star, T_SYM)
+                    + ca.mtimes(ca.jacobian(psi_star, e), e_dot_split))
+    return FullQuasiSteadyState(problem=problem, gamma_zeta=Gz, gamma_chi=Gc, t=T_SYM, e=e,
+                                psi=psi, theta=model.theta, fast=fast, F=F, xi_star=xi_star,
+                                chi_star=chi_star, xi_star_closed=xi_closed,
+                                chi_star_closed=chi_closed, A_psi=A_psi, e_dot=e_dot,
+                                psi_star=psi_star, psi_star_dot=psi_star_dot)

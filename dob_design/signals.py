@@ -82,9 +82,6 @@ class Signal:
         ``(s, s', ..., s^(order))``.
     function : casadi.Function
         ``t -> (s, s', ..., s^(order))``.
-    bound : ndarray
-        Upper bound of ``||s^(k)(t)||`` over all t for each k (from the sinusoid amplitudes; None
-        for a general expression).
     """
 
     name: str
@@ -121,6 +118,21 @@ class Signal:
         out = self.function.map(t.size)(t.reshape(1, -1))
         out = out if isinstance(out, (list, tuple)) else [out]
         return [np.array(v) for v in out]
+
+    def describe(self, unit: str = "") -> str:
+        """The signal as a formula per component, e.g. ``[0.5236 sin(0.6283 t); 0.2618 + ...]``."""
+        if not self.components and not self.offset:
+            return str(self.expr)
+        parts = []
+        offset = list(self.offset) or [0.0] * self.n
+        for j in range(self.n):
+            terms = [f"{offset[j]:.4g}"] if offset[j] else []
+            for c in self.components:
+                if c.joint == j:
+                    ph = f" + {c.phase:.4g}" if c.phase else ""
+                    terms.append(f"{c.amplitude:.4g} sin({c.omega:.4g} t{ph})")
+            parts.append(" + ".join(terms) or "0")
+        return "[" + "; ".join(parts) + "]" + (f" {unit}" if unit else "")
 
     def amplitude_bounds(self) -> np.ndarray | None:
         """Per derivative k, a bound on ||s^(k)(t)|| valid for all t (triangle inequality)."""

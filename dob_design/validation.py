@@ -19,9 +19,11 @@ __all__ = ["validate"]
 
 
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
-             t_final: float | None = None, envelope_points: int = 400, progress=None) -> dict:
-    """Simulate the simplified DOB at ``mu`` over the box vertices, the actual plant and random
-    plants; return a JSON-ready summary with the error envelope over all runs."""
+             t_final: float | None = None, envelope_points: int = 400, progress=None,
+             controller=None) -> dict:
+    """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
+    box vertices, the actual plant and random plants; return a JSON-ready summary with the
+    error envelope over all runs."""
     start = time.perf_counter()
     model = problem.model
     rng = np.random.default_rng(seed)
@@ -33,7 +35,8 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     period = problem.closed_loop(problem.controller("ctc")).period
     if t_final is None:
         t_final = max(40.0, 2 * period) if period else 40.0
-    loop = problem.closed_loop(problem.controller("dob", mu=mu))
+    loop = problem.closed_loop(controller if controller is not None
+                               else problem.controller("dob", mu=mu))
     runs, envelope, t = [], None, None
     for k, (label, theta) in enumerate(plants):
         try:
@@ -56,7 +59,7 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     idx = np.unique(np.linspace(0, t.size - 1, envelope_points).astype(int)) if t is not None \
         else np.array([], int)
     return {
-        "mu": mu, "runs": len(runs), "failed_runs": failed, "t_final": t_final,
+        "mu": mu, "controller": loop.controller.name, "runs": len(runs), "failed_runs": failed, "t_final": t_final,
         "max_steady_state_error": worst["steady_state_error"] if worst else None,
         "worst_run": worst["label"] if worst else None,
         "within_eps": bool(worst is not None and failed == 0

@@ -31,7 +31,8 @@ from .branch_and_bound import maximize
 from .interval import CentredForm, IntervalFunction
 
 __all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
-           "delta_eta_bound", "matrix_norm_bound", "matrix_min_eig_bound", "MARGIN"]
+           "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_norm_bound",
+           "matrix_min_eig_bound", "MARGIN"]
 
 #: Relative safety margin applied to every certified number on top of outward rounding, for the
 #: floating-point error of the numpy eigenvalue and norm computations on the enclosures.
@@ -67,7 +68,8 @@ class Bound:
         return self.certified is not None
 
     def to_json(self) -> dict:
-        return {"sampled": self.sampled, "certified": self.certified, "method": self.method,
+        return {"kind": self.kind, "sampled": self.sampled, "certified": self.certified,
+                "method": self.method,
                 "gap": self.gap, "reason": self.reason, "worst_case": self.worst_case,
                 "time_s": self.time_s, **self.details}
 
@@ -311,22 +313,54 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budg
         else " over (q, theta)")
 
 
-def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0) -> Bound:
-    """delta_eta = max over the parameter box of ||eta*(0)||, eta~(0) = -eta*(0).
+def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
+    """max over the parameter box of ||expr(theta)|| for an expression affine in theta.
 
-    eta* is affine in theta (checked symbolically), so ||eta*(0)|| is convex in theta and its
-    maximum over the box is attained at a vertex: enumerating the vertices is exact.
+    Its norm is convex in theta, so the maximum over the box is attained at a vertex:
+    enumerating the vertices is exact.
     """
     start = time.perf_counter()
-    model = qss.problem.model
-    expr = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e), ca.vertcat(t0, e0))
     if not _affine_in_theta(model, expr):
-        return Bound("delta_eta", "max", np.nan, None, "none", {},
-                     reason="eta*(0) is not affine in theta for this model")
-    f = ca.Function("eta_star0", [model.theta], [expr])
+        return Bound(name, "max", np.nan, None, "none", {},
+                     reason=f"{what} is not affine in theta for this model")
+    f = ca.Function(name, [model.theta], [expr])
     V = model.box_vertices().T
     vals = np.linalg.norm(np.array(f.map(V.shape[1])(V)), axis=0)
     k = int(np.argmax(vals))
-    return Bound("delta_eta", "max", float(vals[k]), float(vals[k]) * (1 + MARGIN),
-                 "vertex enumeration (eta*(0) affine in theta, its norm convex)",
+    return Bound(name, "max", float(vals[k]), float(vals[k]) * (1 + MARGIN),
+                 f"vertex enumeration ({what} affine in theta, its norm convex)",
                  {"theta": V[:, k].tolist()}, time_s=time.perf_counter() - start)
+
+
+def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0) -> Bound:
+    """delta_eta = max over the parameter box of ||eta*(0)||, eta~(0) = -eta*(0) (exact)."""
+    expr = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e), ca.vertcat(t0, e0))
+    return vertex_norm_bound("delta_eta", qss.problem.model, expr, "eta*(0)")
+
+
+def theorem1_matrix(fqss, alpha) -> ca.SX:
+    """-(P_psi A_psi + A_psi' P_psi)/2 of Theorem 1 in (q, theta); alpha may be symbolic.
+
+    A_psi = [[-Gz, -R], [-(Gz - Gc) Gz, -Gz R]], R = M^-1 M_bar (tested against the derived
+    Jacobian of the fast dynamics), P_psi = diag(I, alpha I).
+    """
+    model = fqss.problem.model
+    n = model.n
+    Gz, Gc = fqss.gamma_zeta, fqss.gamma_chi
+    M = model.M_expr
+    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
+    R = ca.solve(M, M_bar)
+    A = ca.vertcat(ca.horzcat(-ca.DM(Gz), -R),
+                   ca.horzcat(-ca.DM((Gz - Gc) @ Gz), -ca.mtimes(ca.DM(Gz), R)))
+    P = ca.diag(ca.vertcat(ca.SX.ones(n), alpha * ca.SX.ones(n)))
+    PA = ca.mtimes(P, A)
+    return -(PA + PA.T) / 2
+
+
+def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
+                          time_budget=15.0) -> Bound:
+    """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)."""
+    mf = _MatrixOverQTheta(fqss.problem.model, theorem1_matrix(fqss, float(alpha)),
+                           "theorem1_kappa3")
+    return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, time_budget,
+                                method=" over (q, theta)")

@@ -1,23 +1,646 @@
 """kappa2 = max ||d/dt eta*|| over one period, Omega_l and the parameter box (Theorem 2).
 
 Sampled by seeded vectorised sampling biased to the boundary V = l and the box vertices, then
-multi-start IPOPT; certified by interval branch and bound over (t, e) with the structure below.
+multi-start IPOPT; certified by branch and bound over (t, e) with affine arithmetic (first-order
+Taylor forms with rigorous remainders) of the structured objective below, evaluated by C code
+generated from the CasADi instruction lists and compiled at run time (numpy fallback).
 """
 
 from __future__ import annotations
 
+import ctypes
+import hashlib
+import itertools
+import math
+import os
+import shutil
+import subprocess
+import tempfile
 import time
 
 import casadi as ca
 import numpy as np
 
+from ..errors import InputError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .constants import MARGIN, Bound, _batched, _mapped, _stack
-from .interval import CentredForm, IntervalFunction
+from .interval import _OP_NAMES, CentredForm, IntervalFunction
 
 __all__ = ["kappa2_bound"]
+
+# ----------------------------------------------------------------------------------------------
+# Affine arithmetic (first-order Taylor forms with a rigorous remainder) over SX instruction lists
+# ----------------------------------------------------------------------------------------------
+#
+# Over a box y = c + diag(r) eps, eps in [-1, 1]^d, every intermediate x of the straight-line code
+# is enclosed by a form  x in x0 + sum_j x_j eps_j + [-xe, xe]  (xe >= 0), valid for every point of
+# the box (the same eps for all intermediates, so correlations through the inputs are kept).
+# Products and nonlinear functions push their second-order terms into xe (Lagrange remainders),
+# so on small boxes the linear part is the exact first-order expansion and xe = O(r^2).
+#
+# Soundness model (as in interval.py): IEEE double with round-to-nearest, no FMA contraction.
+# Every operation adds a bound of its own rounding error to xe: a result of k correctly rounded
+# operations errs by at most k 2^-53 relative per term, covered by the 2^-52 / 2^-50 multiples of
+# the magnitudes below; nonnegative sums of a few dozen terms are rounded up by the factor
+# (1 + 2^-46) plus 1e-300 (absolute, subnormal range).  libm sin/cos are assumed accurate to a
+# relative 4e-15 plus 1e-300 (the margin interval.py uses).  Overflow or an undefined operation
+# (division by a form containing zero, sqrt of a negative range) makes xe infinite or NaN; the
+# bound of that box is then +inf (nothing certified there).
+
+_U2 = 2.0**-52
+_U8 = 2.0**-50
+_RU = 1.0 + 2.0**-46
+_TA = 1e-300
+_LREL = 4e-15
+_LABS = 1e-300
+
+#: CasADi op codes the affine evaluator translates.
+_AA_OPS = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN, ca.OP_ADD, ca.OP_SUB,
+           ca.OP_MUL, ca.OP_DIV, ca.OP_NEG, ca.OP_TWICE, ca.OP_SQ, ca.OP_INV, ca.OP_SIN,
+           ca.OP_COS, ca.OP_SQRT}
+
+
+def _ru(x):
+    return x * _RU + _TA
+
+
+def _aa_add(a, b):
+    c = a[0] + b[0]
+    lin = a[1] + b[1]
+    e = _ru(a[2] + b[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
+    return c, lin, e
+
+
+def _aa_sub(a, b):
+    c = a[0] - b[0]
+    lin = a[1] - b[1]
+    e = _ru(a[2] + b[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
+    return c, lin, e
+
+
+def _aa_neg(a):
+    return -a[0], -a[1], a[2]
+
+
+def _aa_twice(a):
+    return 2.0 * a[0], 2.0 * a[1], 2.0 * a[2]
+
+
+def _aa_mulc(a, k):
+    c = a[0] * k
+    lin = a[1] * k
+    e = _ru(abs(k) * a[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
+    return c, lin, e
+
+
+def _aa_divc(a, k):
+    c = a[0] / k
+    lin = a[1] / k
+    e = _ru(a[2] / abs(k) + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
+    return c, lin, e
+
+
+def _aa_mul(a, b):
+    sa = np.abs(a[1]).sum(axis=0)
+    sb = np.abs(b[1]).sum(axis=0)
+    aa, ab = np.abs(a[0]), np.abs(b[0])
+    c = a[0] * b[0]
+    lin = a[0] * b[1] + b[0] * a[1]
+    e = _ru(aa * b[2] + ab * a[2] + (sa + a[2]) * (sb + b[2])
+            + _U2 * (np.abs(c) + aa * sb + ab * sa))
+    return c, lin, e
+
+
+def _aa_sq(a):
+    R = np.abs(a[1]).sum(axis=0) + a[2]
+    h = 0.5 * R * R
+    c = a[0] * a[0] + h
+    lin = (2.0 * a[0]) * a[1]
+    e = _ru(2.0 * np.abs(a[0]) * a[2] + h + _U2 * (np.abs(c) + h + np.abs(lin).sum(axis=0)))
+    return c, lin, e
+
+
+def _aa_inv(a):
+    x0 = a[0]
+    sa = np.abs(a[1]).sum(axis=0)
+    R = _ru(sa + a[2])
+    m = np.abs(x0) - R
+    m = m - np.abs(m) * _U8 - _TA  # rounded down: min |x| over the form
+    bad = ~(m > 0)
+    s = 1.0 / x0
+    k = -(s * s)
+    rem = _ru(R * R / (x0 * x0 * np.where(bad, 1.0, m)))
+    remh = 0.5 * rem
+    c = s + np.sign(x0) * remh
+    lin = k * a[1]
+    ak = np.abs(k)
+    e = _ru(ak * a[2] + remh + _U8 * (np.abs(s) + np.abs(c) + remh + ak * (sa + a[2])))
+    e = np.where(bad, np.inf, e)
+    return c, lin, e
+
+
+def _aa_sqrt(a):
+    x0 = a[0]
+    sa = np.abs(a[1]).sum(axis=0)
+    R = _ru(sa + a[2])
+    m = x0 - R
+    m = m - np.abs(m) * _U8 - _TA
+    bad = ~(m > 0)
+    s = np.sqrt(np.where(bad, 1.0, x0))
+    k = 0.5 / s
+    # sqrt(x) = sqrt(x0) + (x - x0) / (2 sqrt(x0)) - (x - x0)^2 / (8 xi^1.5), xi >= m
+    mm = np.where(bad, 1.0, m)
+    rem = _ru(R * R / (8.0 * mm * np.sqrt(mm)))
+    remh = 0.5 * rem
+    c = s - remh
+    lin = k * a[1]
+    e = _ru(k * a[2] + remh + _U8 * (s + np.abs(c) + remh + k * (sa + a[2])))
+    e = np.where(bad, np.inf, e)
+    return c, lin, e
+
+
+def _aa_trig(a, cosine):
+    x0 = a[0]
+    sa = np.abs(a[1]).sum(axis=0)
+    R = _ru(sa + a[2])
+    s0, c0 = np.sin(x0), np.cos(x0)
+    if cosine:  # cos x = cos x0 - sin x0 (x - x0) - cos(xi) (x - x0)^2 / 2
+        v0, d0 = c0, -s0
+    else:       # sin x = sin x0 + cos x0 (x - x0) - sin(xi) (x - x0)^2 / 2
+        v0, d0 = s0, c0
+    M2 = np.minimum(1.0, np.abs(v0) + R + 2 * _LREL)
+    rem = _ru(0.5 * R * R * M2)
+    lin = d0 * a[1]
+    ad = np.abs(d0)
+    e = _ru(ad * a[2] + rem + _LREL * np.abs(v0) + _LABS
+            + (_LREL * ad + _LABS) * (sa + a[2]) + _U2 * np.abs(lin).sum(axis=0))
+    wide = ~(sa * (1 + _U2) + e <= 2.0)  # the form is wider than [-1, 1]: use that instead
+    if wide.any():
+        v0 = np.where(wide, 0.0, v0)
+        lin = np.where(wide, 0.0, lin)
+        e = np.where(wide, 1.0, e)
+    return v0, lin, e
+
+
+def _instructions(f: ca.Function):
+    """Decode the instruction list; MUL/DIV by a known constant become mulc/divc, x*x sq."""
+    ops = []
+    consts: dict[int, float] = {}
+    for k in range(f.n_instructions()):
+        op = f.instruction_id(k)
+        if op not in _AA_OPS:
+            raise InputError("f", f"affine arithmetic: unsupported CasADi operation "
+                                  f"{_OP_NAMES.get(op, op)} in '{f.name()}'")
+        i = list(f.instruction_input(k))
+        o = list(f.instruction_output(k))
+        if op == ca.OP_OUTPUT:
+            ops.append(("out", o[0], o[1], i[0]))
+            continue
+        w = o[0]
+        if op == ca.OP_INPUT:
+            ops.append(("in", w, i[0], i[1]))
+            consts.pop(w, None)
+            continue
+        if op == ca.OP_CONST:
+            c = float(f.instruction_constant(k))
+            ops.append(("const", w, c))
+            consts[w] = c
+            continue
+        if op == ca.OP_ASSIGN:
+            ops.append(("copy", w, i[0]))
+            if i[0] in consts:
+                consts[w] = consts[i[0]]
+            else:
+                consts.pop(w, None)
+            continue
+        a = i[0]
+        b = i[1] if len(i) > 1 else None
+        ca_, cb = consts.get(a), consts.get(b) if b is not None else None
+        fin = lambda v: v is not None and math.isfinite(v) and v != 0.0  # noqa: E731
+        if op == ca.OP_MUL and a == b:
+            ops.append(("sq", w, a))
+        elif op == ca.OP_MUL and fin(cb):
+            ops.append(("mulc", w, a, cb))
+        elif op == ca.OP_MUL and fin(ca_):
+            ops.append(("mulc", w, b, ca_))
+        elif op == ca.OP_DIV and fin(cb):
+            ops.append(("divc", w, a, cb))
+        else:
+            name = {ca.OP_ADD: "add", ca.OP_SUB: "sub", ca.OP_MUL: "mul", ca.OP_DIV: "div",
+                    ca.OP_NEG: "neg", ca.OP_TWICE: "twice", ca.OP_SQ: "sq", ca.OP_INV: "inv",
+                    ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_SQRT: "sqrt"}[op]
+            ops.append((name, w, a) + ((b,) if b is not None and name in
+                                       ("add", "sub", "mul", "div") else ()))
+        consts.pop(w, None)
+    return ops
+
+
+_C_HELPERS = r"""
+#include <math.h>
+#include <string.h>
+#define NF (D + 2)
+static const double U2 = 0x1p-52, U8 = 0x1p-50, RU = 1.0 + 0x1p-46, TA = 1e-300;
+static const double LREL = 4e-15, LABS = 1e-300;
+static inline double ru(double x) { return x * RU + TA; }
+static inline double slin(const double *a) { double s = 0; for (int i = 0; i < D; i++) s += fabs(a[1 + i]); return s; }
+static inline void aa_add(double *z, const double *a, const double *b) {
+  double t[NF]; t[0] = a[0] + b[0]; double s = 0;
+  for (int i = 1; i <= D; i++) { t[i] = a[i] + b[i]; s += fabs(t[i]); }
+  t[D + 1] = ru(a[D + 1] + b[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
+static inline void aa_sub(double *z, const double *a, const double *b) {
+  double t[NF]; t[0] = a[0] - b[0]; double s = 0;
+  for (int i = 1; i <= D; i++) { t[i] = a[i] - b[i]; s += fabs(t[i]); }
+  t[D + 1] = ru(a[D + 1] + b[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
+static inline void aa_neg(double *z, const double *a) {
+  double t[NF]; for (int i = 0; i <= D; i++) t[i] = -a[i]; t[D + 1] = a[D + 1]; memcpy(z, t, sizeof t); }
+static inline void aa_twice(double *z, const double *a) {
+  double t[NF]; for (int i = 0; i < NF; i++) t[i] = 2.0 * a[i]; memcpy(z, t, sizeof t); }
+static inline void aa_mulc(double *z, const double *a, double k) {
+  double t[NF]; t[0] = a[0] * k; double s = 0;
+  for (int i = 1; i <= D; i++) { t[i] = a[i] * k; s += fabs(t[i]); }
+  t[D + 1] = ru(fabs(k) * a[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
+static inline void aa_divc(double *z, const double *a, double k) {
+  double t[NF]; t[0] = a[0] / k; double s = 0;
+  for (int i = 1; i <= D; i++) { t[i] = a[i] / k; s += fabs(t[i]); }
+  t[D + 1] = ru(a[D + 1] / fabs(k) + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
+static inline void aa_mul(double *z, const double *a, const double *b) {
+  double t[NF]; double sa = slin(a), sb = slin(b), aa = fabs(a[0]), ab = fabs(b[0]);
+  t[0] = a[0] * b[0];
+  for (int i = 1; i <= D; i++) t[i] = a[0] * b[i] + b[0] * a[i];
+  t[D + 1] = ru(aa * b[D + 1] + ab * a[D + 1] + (sa + a[D + 1]) * (sb + b[D + 1])
+                + U2 * (fabs(t[0]) + aa * sb + ab * sa));
+  memcpy(z, t, sizeof t); }
+static inline void aa_sq(double *z, const double *a) {
+  double t[NF]; double R = slin(a) + a[D + 1]; double h = 0.5 * R * R, s = 0;
+  t[0] = a[0] * a[0] + h;
+  for (int i = 1; i <= D; i++) { t[i] = (2.0 * a[0]) * a[i]; s += fabs(t[i]); }
+  t[D + 1] = ru(2.0 * fabs(a[0]) * a[D + 1] + h + U2 * (fabs(t[0]) + h + s));
+  memcpy(z, t, sizeof t); }
+static inline void aa_inv(double *z, const double *a) {
+  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
+  double m = fabs(x0) - R; m = m - fabs(m) * U8 - TA;
+  int bad = !(m > 0);
+  double s = 1.0 / x0, k = -(s * s);
+  double rem = ru(R * R / (x0 * x0 * (bad ? 1.0 : m))), remh = 0.5 * rem;
+  t[0] = s + (x0 > 0 ? remh : -remh);
+  for (int i = 1; i <= D; i++) t[i] = k * a[i];
+  double ak = fabs(k);
+  t[D + 1] = ru(ak * a[D + 1] + remh + U8 * (fabs(s) + fabs(t[0]) + remh + ak * (sa + a[D + 1])));
+  if (bad) t[D + 1] = INFINITY;
+  memcpy(z, t, sizeof t); }
+static inline void aa_div(double *z, const double *a, const double *b) {
+  double t[NF]; aa_inv(t, b); aa_mul(z, a, t); }
+static inline void aa_sqrt(double *z, const double *a) {
+  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
+  double m = x0 - R; m = m - fabs(m) * U8 - TA;
+  int bad = !(m > 0);
+  double s = sqrt(bad ? 1.0 : x0), k = 0.5 / s, mm = bad ? 1.0 : m;
+  double rem = ru(R * R / (8.0 * mm * sqrt(mm))), remh = 0.5 * rem;
+  t[0] = s - remh;
+  for (int i = 1; i <= D; i++) t[i] = k * a[i];
+  t[D + 1] = ru(k * a[D + 1] + remh + U8 * (s + fabs(t[0]) + remh + k * (sa + a[D + 1])));
+  if (bad) t[D + 1] = INFINITY;
+  memcpy(z, t, sizeof t); }
+static inline void aa_trig(double *z, const double *a, int cosine) {
+  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
+  double s0 = sin(x0), c0 = cos(x0);
+  double v0 = cosine ? c0 : s0, d0 = cosine ? -s0 : c0;
+  double M2 = fmin(1.0, fabs(v0) + R + 2 * LREL);
+  double rem = ru(0.5 * R * R * M2), s = 0, ad = fabs(d0);
+  t[0] = v0;
+  for (int i = 1; i <= D; i++) { t[i] = d0 * a[i]; s += fabs(t[i]); }
+  t[D + 1] = ru(ad * a[D + 1] + rem + LREL * fabs(v0) + LABS + (LREL * ad + LABS) * (sa + a[D + 1])
+                + U2 * s);
+  if (!(sa * (1 + U2) + t[D + 1] <= 2.0)) { for (int i = 0; i <= D; i++) t[i] = 0.0; t[D + 1] = 1.0; }
+  memcpy(z, t, sizeof t); }
+"""
+
+
+def _c_source(ops, name, d, sz_w, n_out):
+    """Straight-line C for one SX function: forms of the outputs over N boxes.
+
+    ``C``, ``R``: (d, N) centres and radii (column k is box k); ``out``: (N, n_out, d + 2).
+    """
+    lines = [f"#define D {d}", _C_HELPERS,
+             f"void {name}(long N, const double *C, const double *R, double *out) {{",
+             f"  double w[{max(1, sz_w)}][NF];",
+             "  for (long k = 0; k < N; k++) {",
+             f"    double *o = out + k * {n_out} * NF;"]
+    for op in ops:
+        kind, w = op[0], op[1]
+        if kind == "out":
+            lines.append(f"    memcpy(o + {op[2]} * NF, w[{op[3]}], sizeof w[0]);")
+        elif kind == "in":
+            j = op[3]
+            lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][0] = C[{j} * N + k]; "
+                         f"w[{w}][{1 + j}] = R[{j} * N + k];")
+        elif kind == "const":
+            c = op[2]
+            if math.isfinite(c):
+                lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][0] = {c!r};")
+            else:
+                lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][D + 1] = INFINITY;")
+        elif kind == "copy":
+            lines.append(f"    memcpy(w[{w}], w[{op[2]}], sizeof w[0]);")
+        elif kind in ("mulc", "divc"):
+            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}], {op[3]!r});")
+        elif kind in ("add", "sub", "mul", "div"):
+            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}], w[{op[3]}]);")
+        elif kind in ("sin", "cos"):
+            lines.append(f"    aa_trig(w[{w}], w[{op[2]}], {1 if kind == 'cos' else 0});")
+        else:
+            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}]);")
+    lines += ["  }", "}"]
+    return "\n".join(lines) + "\n"
+
+_C_BOUND = r"""
+#include <math.h>
+#include <string.h>
+#define MAXN 8
+#define MAXD 12
+static const double RU = 1.0 + 0x1p-46, TA = 1e-300, SL = 0x1p-42;
+static inline double ru(double x) { return x * RU + TA; }
+/* Per box: max over parameter vertices v and over the corners of the eps box of
+   ||c_v + L_v eps|| + ||e_v|| + kap (wc + gw . eps), plus K sqrt(w0) / 2 (see _Kappa2Problem). */
+void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
+                     const double *V, const double *absV, const double *K, const double *wc,
+                     const double *gw, const double *whi, double *ub, double *score) {
+  int NF = d + 2, m = n * (p + 1);
+  for (long k = 0; k < N; k++) {
+    const double *f = forms + k * (long)m * NF;
+    const double *g = gw + k * d;
+    double *sc = score + k * d;
+    for (int j = 0; j < d; j++) sc[j] = 0.0;
+    if (!(whi[k] >= 0.0)) { ub[k] = -INFINITY; continue; }
+    double w0 = fmin(fmax(wc[k], whi[k] / 16.0), whi[k]);
+    double sq = sqrt(w0), kap = w0 > 0 ? K[k] / (2.0 * sq) : 0.0, cst = K[k] * sq * 0.5;
+    if (w0 > 0) { kap = ru(kap); cst = ru(cst); }
+    if (!(K[k] < INFINITY)) { ub[k] = INFINITY; continue; }
+    double lwabs = 0; for (int j = 0; j < d; j++) lwabs += fabs(g[j]);
+    double wslack = kap * SL * (fabs(wc[k]) + lwabs);
+    double best = -INFINITY; int bestv = -1;
+    double bl[MAXN][MAXD];
+    int bad = 0;
+    for (int v = 0; v < nv && !bad; v++) {
+      double cv[MAXN], lv[MAXN][MAXD], ev2 = 0, A = 0;
+      for (int i = 0; i < n; i++) {
+        const double *f0 = f + i * NF;
+        double c = f0[0], mag = fabs(f0[0]), e = f0[d + 1];
+        for (int j = 0; j < d; j++) lv[i][j] = f0[1 + j];
+        for (int q = 0; q < p; q++) {
+          const double *fq = f + (n + q * n + i) * NF;
+          double x = V[q * nv + v];
+          c += fq[0] * x; mag += fabs(fq[0] * x); e += fq[d + 1] * absV[q * nv + v];
+          for (int j = 0; j < d; j++) lv[i][j] += fq[1 + j] * x;
+        }
+        double lsum = 0;
+        for (int j = 0; j < d; j++) {
+          double lm = fabs(f0[1 + j]);
+          for (int q = 0; q < p; q++) lm += fabs(f[(n + q * n + i) * NF + 1 + j] * V[q * nv + v]);
+          mag += lm; lsum += fabs(lv[i][j]);
+        }
+        cv[i] = c;
+        e = ru(e + SL * (mag + fabs(c) + lsum));
+        ev2 += e * e;
+        A += (fabs(c) + lsum) * (fabs(c) + lsum);
+      }
+      double Ev = ru(sqrt(ru(ev2)));
+      double qb = ru(sqrt(A)) + Ev + kap * (wc[k] + lwabs) + wslack;
+      if (!(qb == qb) || qb == INFINITY) { bad = 1; break; }
+      if (qb <= best) continue;
+      double u[MAXN], s[MAXD], lw = 0;
+      for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i][j]; }
+      for (int j = 0; j < d; j++) { s[j] = -1.0; lw -= g[j]; }
+      double vmax = -INFINITY;
+      long nc = 1L << d;
+      for (long gi = 0; gi < nc; gi++) {
+        double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
+        double val = sqrt(ss) + kap * lw;
+        if (val > vmax) vmax = val;
+        if (gi + 1 == nc) break;
+        int j = __builtin_ctzl((unsigned long)(gi + 1));
+        s[j] = -s[j];
+        for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i][j];
+        lw += 2.0 * s[j] * g[j];
+      }
+      double val = ru(vmax) + Ev + kap * wc[k] + wslack;
+      if (val > best) { best = val; bestv = v; memcpy(bl, lv, sizeof bl); }
+    }
+    if (bad || !(best == best)) { ub[k] = INFINITY; continue; }
+    ub[k] = ru((best + cst) * (1.0 + 0x1p-40));
+    if (bestv >= 0)
+      for (int j = 0; j < d; j++) {
+        double ss = 0; for (int i = 0; i < n; i++) ss += bl[i][j] * bl[i][j];
+        sc[j] = sqrt(ss) + kap * fabs(g[j]);
+      }
+  }
+}
+"""
+
+_CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
+           "-fno-unsafe-math-optimizations"]
+_LIBS: dict = {}
+
+
+def _compiler():
+    if os.environ.get("DOB_DESIGN_NO_CC"):
+        return None
+    return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
+
+
+def _build_library(source: str, tag: str):
+    """Compile ``source`` into a shared library (cached by content hash) and load it.
+
+    None when no C compiler is available, compilation fails, or DOB_DESIGN_NO_CC is set; the
+    callers then use the numpy implementation of the same arithmetic.
+    """
+    cc = _compiler()
+    if cc is None:
+        return None
+    key = hashlib.sha256("\0".join([source, cc, *_CFLAGS]).encode()).hexdigest()[:20]
+    if key in _LIBS:
+        return _LIBS[key]
+    base = os.environ.get("DOB_DESIGN_CACHE") or os.path.join(
+        tempfile.gettempdir(), f"dob_design_cc_{os.getuid() if hasattr(os, 'getuid') else 0}")
+    lib = None
+    try:
+        os.makedirs(base, exist_ok=True)
+        so = os.path.join(base, f"{tag}_{key}.so")
+        if not os.path.exists(so):
+            with tempfile.TemporaryDirectory(dir=base) as tmp:
+                src = os.path.join(tmp, f"{tag}.c")
+                with open(src, "w") as fh:
+                    fh.write(source)
+                out = os.path.join(tmp, f"{tag}.so")
+                subprocess.run([cc, *_CFLAGS, src, "-o", out, "-lm"], check=True,
+                               capture_output=True, timeout=300)
+                os.replace(out, so)
+        lib = ctypes.CDLL(so)
+    except (OSError, subprocess.SubprocessError):
+        lib = None
+    _LIBS[key] = lib
+    return lib
+
+
+_dp = ctypes.POINTER(ctypes.c_double)
+
+
+def _ptr(a: np.ndarray):
+    return a.ctypes.data_as(_dp)
+
+
+def _box_form_inputs(L, H):
+    """Centres and radii with [L, H] inside [C - R, C + R] in exact arithmetic."""
+    C = 0.5 * L + 0.5 * H
+    C = np.minimum(np.maximum(C, L), H)
+    R = np.maximum(C - L, H - C)
+    R = R + R * _U8 + _TA
+    return C, R
+
+
+class _AffineFunction:
+    """Affine-arithmetic enclosure of an SX function of one dense input over boxes.
+
+    ``forms(L, H)`` returns ``(c, lin, e)`` shaped (m, N), (m, d, N), (m, N): every output k at
+    every point ``C + R eps`` of box j lies in ``c[k, j] + lin[k, :, j] @ eps +- e[k, j]``, with
+    ``C, R = _box_form_inputs(L, H)``.  Generated C when a compiler is available (``compiled``),
+    otherwise the numpy implementation of the same operations.
+    """
+
+    def __init__(self, f: ca.Function, use_c: bool = True, threads: int = 2):
+        if f.n_in() != 1 or f.n_out() != 1 or not f.sparsity_in(0).is_dense():
+            raise InputError("f", "affine evaluation needs one dense input and one output")
+        self.name = f.name()
+        self.ops = _instructions(f)
+        self.d, self.m, self.sz_w = f.nnz_in(0), f.nnz_out(0), f.sz_w()
+        self.threads = max(1, int(threads))
+        self._fn = None
+        if use_c:
+            cname = "aa_" + "".join(ch if ch.isalnum() else "_" for ch in self.name)
+            lib = _build_library(_c_source(self.ops, cname, self.d, self.sz_w, self.m), cname)
+            if lib is not None:
+                fn = getattr(lib, cname)
+                fn.restype = None
+                fn.argtypes = [ctypes.c_long, _dp, _dp, _dp]
+                self._fn = fn
+
+    @property
+    def compiled(self) -> bool:
+        return self._fn is not None
+
+    def raw(self, C, R) -> np.ndarray:
+        """Forms as one array (N, m, d + 2): [c, lin..., e] (compiled path only)."""
+        C = np.ascontiguousarray(C, dtype=float)
+        R = np.ascontiguousarray(R, dtype=float)
+        N = C.shape[1]
+        out = np.empty((N, self.m, self.d + 2))
+        if N == 0:
+            return out
+        chunks = np.array_split(np.arange(N), min(self.threads, max(1, N // 256)))
+        if len(chunks) == 1:
+            self._fn(N, _ptr(C), _ptr(R), _ptr(out))
+            return out
+
+        def run(idx):
+            Cs = np.ascontiguousarray(C[:, idx])
+            Rs = np.ascontiguousarray(R[:, idx])
+            o = np.empty((idx.size, self.m, self.d + 2))
+            self._fn(idx.size, _ptr(Cs), _ptr(Rs), _ptr(o))
+            return o
+
+        return np.concatenate(list(_pool().map(run, chunks)), axis=0)
+
+    def forms(self, C, R, numpy: bool = False):
+        if self._fn is not None and not numpy:
+            out = self.raw(C, R)
+            return (out[:, :, 0].T.copy(), out[:, :, 1:-1].transpose(1, 2, 0).copy(),
+                    out[:, :, -1].T.copy())
+        return self.forms_numpy(C, R)
+
+    def forms_numpy(self, C, R):
+        C = np.asarray(C, dtype=float)
+        R = np.asarray(R, dtype=float)
+        d, N = self.d, C.shape[1]
+        w: dict = {}
+        zero_l = np.zeros((d, N))
+        zero = np.zeros(N)
+        outs = [None] * self.m
+        with np.errstate(all="ignore"):
+            for op in self.ops:
+                kind, s = op[0], op[1]
+                if kind == "out":
+                    outs[op[2]] = w[op[3]]
+                elif kind == "in":
+                    lin = np.zeros((d, N))
+                    lin[op[3]] = R[op[3]]
+                    w[s] = (C[op[3]].copy(), lin, zero)
+                elif kind == "const":
+                    c = op[2]
+                    if math.isfinite(c):
+                        w[s] = (np.full(N, c), zero_l, zero)
+                    else:
+                        w[s] = (zero, zero_l, np.full(N, np.inf))
+                elif kind == "copy":
+                    w[s] = w[op[2]]
+                elif kind == "add":
+                    w[s] = _aa_add(w[op[2]], w[op[3]])
+                elif kind == "sub":
+                    w[s] = _aa_sub(w[op[2]], w[op[3]])
+                elif kind == "mul":
+                    w[s] = _aa_mul(w[op[2]], w[op[3]])
+                elif kind == "div":
+                    w[s] = _aa_mul(w[op[2]], _aa_inv(w[op[3]]))
+                elif kind == "mulc":
+                    w[s] = _aa_mulc(w[op[2]], op[3])
+                elif kind == "divc":
+                    w[s] = _aa_divc(w[op[2]], op[3])
+                elif kind == "neg":
+                    w[s] = _aa_neg(w[op[2]])
+                elif kind == "twice":
+                    w[s] = _aa_twice(w[op[2]])
+                elif kind == "sq":
+                    w[s] = _aa_sq(w[op[2]])
+                elif kind == "inv":
+                    w[s] = _aa_inv(w[op[2]])
+                elif kind == "sqrt":
+                    w[s] = _aa_sqrt(w[op[2]])
+                elif kind == "sin":
+                    w[s] = _aa_trig(w[op[2]], False)
+                elif kind == "cos":
+                    w[s] = _aa_trig(w[op[2]], True)
+                else:  # pragma: no cover - _instructions only emits the kinds above
+                    raise InputError("f", f"internal: unknown affine op {kind}")
+        c = np.stack([o[0] for o in outs])
+        lin = np.stack([o[1] for o in outs])
+        e = np.stack([o[2] for o in outs])
+        bad = ~np.isfinite(c) | ~np.isfinite(lin).all(axis=1) | ~(e < np.inf)
+        e = np.where(bad, np.inf, e)
+        return np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), e
+
+
+_POOL = None
+
+
+def _pool():
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)))
+    return _POOL
+
+
+def _spectral_upper(A: np.ndarray) -> np.ndarray:
+    """Upper bound of ||A||_2 for a stack (..., n, n): closed form for 2x2 (with a rounding
+    allowance), Frobenius norm otherwise."""
+    F2 = (A * A).sum(axis=(-2, -1))
+    if A.shape[-1] == 2 and A.shape[-2] == 2:
+        det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+        disc = np.maximum(0.0, F2 * F2 - 4.0 * det * det) + 16 * 2.0**-53 * F2 * F2
+        s2 = np.minimum(F2, 0.5 * (F2 + np.sqrt(disc)))
+        return np.sqrt(s2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + _TA
+    return np.sqrt(F2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + _TA
 
 
 def _feasible_e(e: np.ndarray, P: np.ndarray, l: float):
@@ -33,16 +656,32 @@ class _Kappa2Problem:
     """kappa2 = max ||d/dt eta*|| over t in one period, (e, eta~) in Omega_l, theta in the box.
 
     Structure used for the bound (exact, checked symbolically): d/dt eta* = g + H eta~ with
-    g = g0(t, e) + G1(t, e) theta affine in theta and H = D (-M^-1 M_bar), D = d eta*/d e2
-    affine in theta too. Over a (t, e) box and the eta~ disk of radius
-    rho(e) = sqrt(2 (l - e' P_e e)):
-    ``||g + H eta~|| <= max_v (||mid_g(v)|| + ||rad_g(v)||)
-    + max_v (||mid_D(v)|| + ||rad_D(v)||) c_MM rho``, v the parameter-box vertices (each term is
-    convex in theta) and c_MM a certified bound of ||M^-1 M_bar|| over (q, theta).
+    g = g0(t, e) + G1(t, e) (theta - theta_nom) affine in theta.  On the eta~ disk of radius
+    rho(e) = sqrt(w(e)), w = 2 (l - e' P_e e):
+
+        ||g + H eta~|| <= max_v ||g_v(y)|| + K rho(e),   K >= sup ||H|| over the (t, e) box and
+                                                          the whole parameter box,
+
+    v the parameter-box vertices (||g|| is convex in theta).  Per (t, e) box [C - R, C + R],
+    y = C + R eps:
+
+    * affine arithmetic gives g_v(y) in c_v + L_v eps +- e_v (first-order Taylor form with a
+      rigorous remainder, :class:`_AffineFunction` over the instruction list of g_aug = (g0, G1));
+    * rho = sqrt(w) <= sqrt(w0)/2 + w / (2 sqrt(w0)) for any w0 > 0 (tangent of the concave
+      sqrt), and w(C + R eps) <= w(C) + grad w(C) . R eps (w is concave), so
+      ``||g_v|| + K rho <= ||c_v + L_v eps|| + ||e_v|| + kap (w(C) + gw . eps) + K sqrt(w0)/2``,
+      kap = K / (2 sqrt(w0)): a convex function of eps, maximised exactly at the corners of the
+      eps box.  The tangent removes the decoupling of ||g|| (largest on V = l) and rho (largest
+      inside); the bound is exact to first order where w(y) = w0;
+    * K: affine arithmetic of H over (t, e) and the parameters H depends on, maximised over the
+      parameter corners (||H|| is convex in the affine part), plus the (t, e) spread.
+
+    The former centred-form bound (:meth:`upper_centred`) is kept as the fallback for
+    instruction lists the affine evaluator does not translate.
     """
 
     def __init__(self, qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period: float,
-                 c_MM: float):
+                 c_MM: float, use_c: bool = True):
         model, n = qss.problem.model, qss.problem.model.n
         self.n, self.p, self.l, self.P, self.period = n, model.n_theta, l, lyap.P_e, period
         self.theta_lo, self.theta_hi = model.theta_box[:, 0], model.theta_box[:, 1]
@@ -62,9 +701,8 @@ class _Kappa2Problem:
         D0 = ca.substitute(D, qss.theta, th_nom)
         DG = ca.jacobian(ca.vec(D), qss.theta)
         self.affine = self.affine and not ca.depends_on(DG, qss.theta)
-        daug = ca.Function("D_aug", [y], [ca.densify(ca.vertcat(ca.vec(D0), ca.vec(DG)))])
-        self.g_enc = CentredForm(gaug)
-        self.D_enc = CentredForm(daug)
+        self._daug = ca.Function("D_aug", [y], [ca.densify(ca.vertcat(ca.vec(D0), ca.vec(DG)))])
+        self._gaug = gaug
         self.c_MM = float(c_MM)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
@@ -72,14 +710,195 @@ class _Kappa2Problem:
         self.H_exact = _batched(Hf, {})
         self.f_exact = _batched(qss.function("eta_star_dot"), {})
         self.V = model.box_vertices().T - model.theta_nominal[:, None]  # offsets, (p, nv)
+        self.absV = np.abs(self.V)
         self.theta_nominal = model.theta_nominal
         Pinv = np.linalg.inv(self.P)
         ebox = np.sqrt(l * np.diag(Pinv))
         self.lo = np.concatenate([[0.0], -ebox])
         self.hi = np.concatenate([[period], ebox])
         self.f_sym = (qss.function("eta_star_dot"), qss)
+        self.Pabs = np.abs(self.P)
+        # affine-arithmetic machinery
+        self.method = "affine"
+        try:
+            self.g_aa = _AffineFunction(gaug, use_c=use_c)
+            hdep = [j for j in range(self.p) if ca.depends_on(qss.H, qss.theta[j])]
+            self.h_dep = np.array(hdep, dtype=int)
+            zh = ca.vertcat(y, *[qss.theta[j] for j in hdep]) if hdep else y
+            self.h_aa = _AffineFunction(ca.Function("H_box", [zh], [ca.densify(qss.H)]),
+                                        use_c=use_c)
+        except InputError:
+            self.method = "centred"
+        if self.method == "centred":
+            self.g_enc = CentredForm(gaug)
+            self.D_enc = CentredForm(self._daug)
+        self._bound_fn = None
+        if use_c and self.method == "affine" and self.g_aa.compiled:
+            lib = _build_library(_C_BOUND, "k2_bound")
+            if lib is not None and n <= 8 and 1 + 2 * n <= 12:
+                fn = lib.k2_vertex_bound
+                fn.restype = None
+                fn.argtypes = [ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 9
+                self._bound_fn = fn
+        self.numpy_only = False
 
-    def upper(self, L, H):
+    # -- the bound ------------------------------------------------------------------------------
+
+    @property
+    def compiled(self) -> bool:
+        return self.method == "affine" and self._bound_fn is not None
+
+    def _geometry(self, L, H, C, R):
+        """qlo <= e' P e on the box, w(C), gw (w(C + R eps) <= w(C) + gw . eps), whi >= w."""
+        l = self.l
+        N = L.shape[1]
+        (qlo_i, _), = self.quad_enc([L[1:]], [H[1:]])
+        ec, er = C[1:], R[1:]
+        Pe = self.P @ ec
+        qc = np.einsum("iN,iN->N", ec, Pe)
+        mag = np.einsum("iN,ij,jN->N", np.abs(ec), self.Pabs, np.abs(ec))
+        gq = 2 * np.abs(Pe) * er  # |grad q| R
+        # convex q: q(C + d) >= q(C) + grad q . d  (tangent plane)
+        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l) - _TA
+        qlo = np.maximum(np.maximum(qlo_i.ravel(), qlo_t), 0.0)
+        wc = 2 * (l - qc)
+        wc = wc + 2.0**-44 * (l + mag) * 2 + _TA
+        gw = np.zeros((1 + 2 * self.n, N))
+        gw[1:] = -4 * Pe * er
+        wc = wc + 2.0**-44 * np.abs(gw).sum(axis=0)
+        whi = 2 * (l - qlo)
+        whi = whi + np.abs(whi) * 2.0**-50
+        whi = np.where(qlo <= l, np.maximum(whi, 0.0), -1.0)
+        return wc, gw, whi
+
+    def _K(self, C, R, numpy=False):
+        """K >= sup ||H|| over the (t, e) boxes and the whole parameter box."""
+        n, N = self.n, C.shape[1]
+        dh = self.h_dep.size
+        tc = (self.theta_lo + self.theta_hi)[self.h_dep] / 2
+        tr = (self.theta_hi - self.theta_lo)[self.h_dep] / 2
+        tr = tr + tr * _U8 + _TA
+        Cz = np.concatenate([C, np.repeat(tc[:, None], N, axis=1)])
+        Rz = np.concatenate([R, np.repeat(tr[:, None], N, axis=1)])
+        c, lin, e = self.h_aa.forms(Cz, Rz, numpy=numpy)      # (n*n, N), (n*n, dz, N)
+        dy = C.shape[0]
+        spread = np.abs(lin[:, :dy]).sum(axis=1) + e
+        lt = lin[:, dy:]                                        # (n*n, dh, N)
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=dh))).T  # (dh, nc)
+        Mc = c[:, None, :] + np.einsum("kjN,jc->kcN", lt, corners)  # (n*n, nc, N)
+        spread = spread + 2.0**-44 * (np.abs(c) + np.abs(lt).sum(axis=1))
+        A = Mc.reshape(n, n, -1, N).transpose(3, 2, 1, 0)       # column-major -> (N, nc, n, n)
+        s = _spectral_upper(A).max(axis=1)
+        Ey = np.sqrt((spread**2).sum(axis=0) * (1 + 2.0**-46)) * (1 + 2.0**-46) + _TA
+        K = (s + Ey) * (1 + 2.0**-46)
+        return np.where(np.isfinite(K), K, np.inf)
+
+    def upper(self, L, H, numpy=False, scores=False):
+        """Sound upper bound of kappa2 over each (t, e) box (-inf if outside e' P e <= l)."""
+        if self.method != "affine":
+            ub = self.upper_centred(L, H)
+            return (ub, None) if scores else ub
+        L = np.asarray(L, dtype=float)
+        H = np.asarray(H, dtype=float)
+        N = L.shape[1]
+        C, R = _box_form_inputs(L, H)
+        wc, gw, whi = self._geometry(L, H, C, R)
+        feas = whi >= 0
+        ub = np.full(N, -np.inf)
+        sc = np.zeros((L.shape[0], N))
+        idx = np.flatnonzero(feas)
+        if idx.size:
+            Cf, Rf = C[:, idx], R[:, idx]
+            K = self._K(Cf, Rf, numpy=numpy or self.numpy_only)
+            if self._bound_fn is not None and not (numpy or self.numpy_only):
+                ubf, scf = self._vertex_bound_c(Cf, Rf, K, wc[idx], gw[:, idx], whi[idx])
+            else:
+                ubf, scf = self._vertex_bound_numpy(Cf, Rf, K, wc[idx], gw[:, idx], whi[idx])
+            ub[idx] = ubf
+            sc[:, idx] = scf
+        ub = np.where(np.isnan(ub), np.inf, ub)
+        return (ub, sc) if scores else ub
+
+    def _vertex_bound_c(self, C, R, K, wc, gw, whi):
+        forms = self.g_aa.raw(C, R)
+        N = C.shape[1]
+        d = C.shape[0]
+        V = np.ascontiguousarray(self.V)
+        aV = np.ascontiguousarray(self.absV)
+        K = np.ascontiguousarray(K)
+        wc = np.ascontiguousarray(wc)
+        gwT = np.ascontiguousarray(gw.T)
+        whi = np.ascontiguousarray(whi)
+        ub = np.empty(N)
+        sc = np.empty((N, d))
+        nv = V.shape[1]
+
+        def run(sl):
+            a, b = sl
+            self._bound_fn(b - a, self.n, self.p, d, nv, _ptr(forms[a:b]), _ptr(V), _ptr(aV),
+                           _ptr(K[a:b]), _ptr(wc[a:b]), _ptr(gwT[a:b]), _ptr(whi[a:b]),
+                           _ptr(ub[a:b]), _ptr(sc[a:b]))
+
+        parts = min(2, max(1, N // 256))
+        cuts = np.linspace(0, N, parts + 1).astype(int)
+        sls = [(int(cuts[i]), int(cuts[i + 1])) for i in range(parts)]
+        if parts == 1:
+            run(sls[0])
+        else:
+            list(_pool().map(run, sls))
+        return ub, sc.T
+
+    def _vertex_bound_numpy(self, C, R, K, wc, gw, whi, chunk=256):
+        n, p = self.n, self.p
+        c, lin, e = self.g_aa.forms(C, R, numpy=True)     # (m, N), (m, d, N), (m, N)
+        N, d = C.shape[1], C.shape[0]
+        V, aV = self.V, self.absV
+        ub = np.empty(N)
+        sc = np.zeros((d, N))
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=d))).T  # (d, nc)
+        SL = 2.0**-42
+        for a in range(0, N, chunk):
+            s = slice(a, min(N, a + chunk))
+            c0, cG = c[:n, s], c[n:, s].reshape(p, n, -1)
+            l0, lG = lin[:n, :, s], lin[n:, :, s].reshape(p, n, d, -1)
+            e0, eG = e[:n, s], e[n:, s].reshape(p, n, -1)
+            cv = c0[:, None] + np.einsum("pik,pv->ivk", cG, V)              # (n, nv, k)
+            lv = l0[:, None] + np.einsum("pijk,pv->ivjk", lG, V)           # (n, nv, d, k)
+            mag = (np.abs(c0)[:, None] + np.einsum("pik,pv->ivk", np.abs(cG), aV)
+                   + np.abs(l0).sum(axis=1)[:, None]
+                   + np.einsum("pik,pv->ivk", np.abs(lG).sum(axis=2), aV))
+            lsum = np.abs(lv).sum(axis=2)
+            ev = e0[:, None] + np.einsum("pik,pv->ivk", eG, aV)
+            ev = _ru(ev + SL * (mag + np.abs(cv) + lsum))
+            Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                      # (nv, k)
+            w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
+            sq = np.sqrt(w0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                kap = np.where(w0 > 0, _ru(K[s] / (2.0 * sq)), 0.0)
+            cst = np.where(w0 > 0, _ru(K[s] * sq * 0.5), 0.0)
+            g = gw[:, s]
+            lwabs = np.abs(g).sum(axis=0)
+            wslack = kap * SL * (np.abs(wc[s]) + lwabs)
+            u = cv[:, :, None] + np.einsum("ivjk,jc->ivck", lv, corners)    # (n, nv, nc, k)
+            nrm = np.sqrt((u**2).sum(axis=0))                                # (nv, nc, k)
+            lw = np.einsum("jk,jc->ck", g, corners)                          # (nc, k)
+            val = nrm + kap * lw
+            vmax = val.max(axis=1)                                           # (nv, k)
+            tot = _ru(vmax) + Ev + (kap * wc[s] + wslack)
+            best = tot.max(axis=0)
+            bv = tot.argmax(axis=0)
+            cols = np.arange(best.size)
+            lb = lv[:, bv, :, cols]                                          # (k, n, d)
+            sc[:, s] = (np.sqrt((lb**2).sum(axis=1)) + kap[:, None] * np.abs(g.T)).T
+            out = _ru((best + cst) * (1.0 + 2.0**-40))
+            bad = ~np.isfinite(K[s]) | np.isnan(out)
+            out[bad] = np.inf
+            ub[s] = out
+        ub = np.where(whi >= 0, ub, -np.inf)
+        return ub, sc
+
+    def upper_centred(self, L, H):
+        """The centred-form bound (fallback): ||g|| + c_MM || |D| || rho, decoupled."""
         n, p = self.n, self.p
         N = L.shape[1]
         (qlo, _), = self.quad_enc([L[1:]], [H[1:]])
@@ -97,8 +916,6 @@ class _Kappa2Problem:
         dlo, dhi = self.D_enc.box(L, H)
         dmid, drad = (dlo + dhi) / 2, (dhi - dlo) / 2
         nn = n * n
-        # entrywise max over the parameter box of |D| (affine in theta), then the spectral norm
-        # of that nonnegative matrix bounds ||D|| for every theta (|A| <= B => ||A|| <= ||B||)
         DGm = dmid[nn:].reshape(p, nn, N)
         DGr = drad[nn:].reshape(p, nn, N)
         centre = dmid[:nn] + np.einsum("pkN,p->kN", DGm, self.theta_mid)
