@@ -25,7 +25,7 @@ from .errors import InputError
 from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
 from .problem import Problem
 from .quasi_steady_state import derive, derive_full
-from .theorem1 import choose_alpha, condition18, initial_psi_bounds
+from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
 from .theorems import TheoremResult, theorem2_design, theorem2_eps_for_mu
 from .validation import validate
 
@@ -218,7 +218,6 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                 alpha = 1.0
         elif not (np.isfinite(alpha) and alpha > 0):
             raise InputError("alpha", f"must be a positive number, got {alpha!r}")
-        qss = fq.weighted(alpha)
         c1 = d_psi1.certified if d_psi1.certified is not None else d_psi1.sampled
         c2 = d_eta.certified if d_eta.certified is not None else d_eta.sampled
         l = ly.lambda_max * delta_e**2 + 0.5 * c1**2 + 0.5 * alpha * c2**2
@@ -236,8 +235,12 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                       "grid": grid_rows,
                       "note": "kappa3 is certified directly, so (18) is not needed for the "
                               "proof; alpha maximises the mu* of the sampled constants"}
-    k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
-                           samples=samples, time_budget=time_budget))
+    if form == "simplified":
+        k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
+                               samples=samples, time_budget=time_budget))
+    else:
+        k2 = _consistent(timed("kappa2", theorem1_kappa2_bound, fq, alpha, ly, l, period, cmm,
+                               rng, samples, time_budget))
     consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
     missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
     if not a1["certified"] and a1["reason"] != "no multi-affine form of M for this model":

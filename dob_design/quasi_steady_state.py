@@ -184,19 +184,28 @@ class FullQuasiSteadyState:
         third = self.fast if name == "F" else self.psi
         return ca.Function(name, [self.t, self.e, third, self.theta], [getattr(self, name)])
 
-    def weighted(self, alpha: float) -> QuasiSteadyState:
-        """The kappa2 problem of Theorem 1 in the shape of the simplified one.
+    def psi_star_dot_function(self) -> ca.Function:
+        """``(t, e, psi2, theta) -> d/dt psi*`` (psi1 does not enter: the error dynamics see
+        only ``-M^-1 M_bar psi2``)."""
+        n = self.problem.model.n
+        w = ca.SX.sym("psi2", n)
+        expr = ca.substitute(self.psi_star_dot, self.psi, ca.vertcat(ca.SX.zeros(n), w))
+        return ca.Function("psi_star_dot", [self.t, self.e, w, self.theta], [expr])
 
-        kappa2 bounds ``||P_psi psi*'||``, ``P_psi = diag(I, alpha I)``; psi* depends on the loop
-        only through psi2 (the error dynamics see ``-M^-1 M_bar psi2``), which plays the part of
-        eta~ with level-set weight alpha: ``V = e' P_e e + |psi1|^2/2 + alpha |psi2|^2/2``.
+    def block(self, alpha: float, which: int) -> QuasiSteadyState:
+        """One block of psi* (0: xi* = -Gz^-1 v, 1: chi* + Gz xi* = eta*) as a kappa2 problem.
+
+        kappa2 of Theorem 1 bounds ``||P_psi psi*'||`` over
+        ``V = e' P_e e + |psi1|^2/2 + alpha |psi2|^2/2 <= l``; psi* depends on the loop only through
+        psi2, which plays the part of eta~ with level-set weight alpha (``fast_weight``), and
+        ``||P_psi psi*'||^2 <= max ||psi1*'||^2 + alpha^2 max ||psi2*'||^2``.
         """
         n = self.problem.model.n
         w = ca.SX.sym("psi2", n)
         sub = ca.vertcat(ca.SX.zeros(n), w)
-        scale = ca.diag(ca.vertcat(ca.DM.ones(n), alpha * ca.DM.ones(n)))
-        s_closed = ca.mtimes(scale, self.psi_star)
-        s_dot = ca.substitute(ca.mtimes(scale, self.psi_star_dot), self.psi, sub)
+        rows = slice(0, n) if which == 0 else slice(n, 2 * n)
+        s_closed = self.psi_star[rows]
+        s_dot = ca.substitute(self.psi_star_dot[rows], self.psi, sub)
         g = ca.substitute(s_dot, w, ca.SX.zeros(n))
         H = ca.jacobian(s_dot, w)
         M = self.problem.model.M(self.problem.reference.derivatives[0] - self.e[:n],

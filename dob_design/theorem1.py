@@ -14,7 +14,7 @@ import numpy as np
 from .bounds.constants import _batched, theorem1_matrix
 from .theorems import theorem2_design
 
-__all__ = ["choose_alpha", "initial_psi_bounds", "condition18"]
+__all__ = ["choose_alpha", "initial_psi_bounds", "condition18", "theorem1_kappa2_bound"]
 
 
 def initial_psi_bounds(fqss, e0, chi0):
@@ -55,8 +55,7 @@ def choose_alpha(fqss, lyap, kappa1, delta_e, psi1_0, psi2_0, period, rng, sampl
     th = lo[:, None] + (hi - lo)[:, None] * rng.random((lo.size, samples))
     corner = rng.random(samples) < 0.5
     th[:, corner] = np.where(rng.random((lo.size, corner.sum())) < 0.5, lo[:, None], hi[:, None])
-    w1 = fqss.weighted(1.0)
-    f = _batched(w1.function("eta_star_dot"), {})
+    f = _batched(fqss.psi_star_dot_function(), {})
     t = rng.uniform(0, period or 0.0, samples)
     Lc = np.linalg.cholesky(np.linalg.inv(lyap.P_e))
     u = rng.normal(size=(2 * n, samples))
@@ -83,3 +82,40 @@ def choose_alpha(fqss, lyap, kappa1, delta_e, psi1_0, psi2_0, period, rng, sampl
         if r.mu_star is not None and (best is None or r.mu_star > best["mu_star_sampled"]):
             best = rows[-1]
     return (best["alpha"] if best else None), rows
+
+
+def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, time_budget):
+    """kappa2 of Theorem 1: max ||P_psi psi*'|| <= sqrt(max ||psi1*'||^2 + alpha^2 max ||psi2*'||^2),
+    each maximum certified by the kappa2 branch and bound with level-set weight alpha."""
+    import time
+
+    from .bounds import Bound, kappa2_bound
+    from .bounds.constants import MARGIN
+
+    start = time.perf_counter()
+    parts = [kappa2_bound(fqss.block(alpha, k), lyap, l, period, c_MM, rng, samples=samples,
+                          time_budget=time_budget * share)
+             for k, share in ((0, 0.3), (1, 0.7))]
+    f = fqss.psi_star_dot_function()
+    n = fqss.problem.model.n
+    sampled, worst = -np.inf, {}
+    for b in parts:  # attained values: the joint norm at each part's worst-case point
+        wc = b.worst_case
+        if not wc:
+            continue
+        v = np.array(f(wc["t"], wc["e"], wc["eta_tilde"], wc["theta"])).ravel()
+        val = float(np.sqrt((v[:n] ** 2).sum() + alpha**2 * (v[n:] ** 2).sum()))
+        if val > sampled:
+            sampled, worst = val, {**wc, "psi2": wc["eta_tilde"]}
+    certified = None
+    reason = None
+    if all(b.certified is not None for b in parts):
+        certified = float(np.sqrt(parts[0].certified**2 + alpha**2 * parts[1].certified**2)
+                          * (1 + MARGIN))
+    else:
+        reason = "; ".join(f"block {k + 1}: {b.reason}" for k, b in enumerate(parts)
+                           if b.certified is None)
+    return Bound("kappa2", "max", sampled, certified,
+                 "sqrt(max||psi1*'||^2 + alpha^2 max||psi2*'||^2), each block by "
+                 + parts[1].method, worst, reason=reason, time_s=time.perf_counter() - start,
+                 details={"block1": parts[0].to_json(), "block2": parts[1].to_json()})

@@ -59,21 +59,53 @@ def test_fast_dynamics_are_affine_and_mu_free(fq, rng):
         np.testing.assert_allclose(b - c, 2 * (a - c), rtol=1e-8, atol=1e-8)
 
 
-def test_weighted_lower_block_is_the_simplified_eta_star_dot(rng):
+def test_blocks_are_the_simplified_eta_star_dot_and_xi_star_dot(rng):
     p = paper_problem()
-    simple, w = derive(p), derive_full(p).weighted(1.0)
+    simple, full = derive(p), derive_full(p)
+    b1, b2 = full.block(0.25, 0), full.block(0.25, 1)
+    f = full.psi_star_dot_function()
     for _ in range(20):
         t, e, psi, th = point(p.model, rng)
         a = val(simple.function("eta_star_dot"), t, e, psi[2:], th).ravel()
-        b = val(w.function("eta_star_dot"), t, e, psi[2:], th).ravel()
-        np.testing.assert_allclose(b[2:], a, rtol=1e-9, atol=1e-9)
-    w2 = derive_full(p).weighted(0.25)
-    t, e, psi, th = point(p.model, rng)
-    np.testing.assert_allclose(val(w2.function("eta_star_dot"), t, e, psi[2:], th).ravel()[2:],
-                               0.25 * val(w.function("eta_star_dot"), t, e, psi[2:], th).ravel()[2:])
-    assert w2.fast_weight == 0.25
+        np.testing.assert_allclose(val(b2.function("eta_star_dot"), t, e, psi[2:], th).ravel(),
+                                   a, rtol=1e-9, atol=1e-9)
+        both = val(f, t, e, psi[2:], th).ravel()
+        np.testing.assert_allclose(both[2:], a, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(val(b1.function("eta_star_dot"), t, e, psi[2:], th).ravel(),
+                                   both[:2], rtol=1e-9, atol=1e-12)
+    assert b1.fast_weight == b2.fast_weight == 0.25
 
 
 def test_condition18_equal_gains():
     c = condition18(2.0, 80.0, 170 * np.eye(2), 170 * np.eye(2))
     assert c["alpha_min"] == pytest.approx(4.0 / (4 * 170 * 80)) and c["alpha_max"] is None
+
+
+@pytest.mark.slow
+def test_weighted_kappa2_encloses_random_points(rng):
+    """kappa2 of Theorem 1 (level-set weight alpha on psi2) against fresh feasible points."""
+    from dob_design.bounds import inertia_ratio_norm_bound, kappa2_bound
+    from dob_design.lyapunov import error_lyapunov
+
+    p = paper_problem()
+    alpha, l = 0.02, 0.8
+    w = derive_full(p).block(alpha, 1)
+    ly = error_lyapunov(p.Kp, p.Kd)
+    cmm = inertia_ratio_norm_bound(p.model, np.random.default_rng(1), samples=2000)
+    b = kappa2_bound(w, ly, l, 40.0, cmm, np.random.default_rng(2), samples=20000,
+                     time_budget=8)
+    assert b.certified is not None and b.certified >= b.sampled
+    f = w.function("eta_star_dot")
+    lo, hi = p.model.theta_box.T
+    Lc = np.linalg.cholesky(np.linalg.inv(ly.P_e))
+    N = 20000
+    u = rng.normal(size=(4, N))
+    u /= np.linalg.norm(u, axis=0)
+    share = rng.random(N)
+    e = Lc @ u * np.sqrt(share * l) * (1 - 1e-9)
+    v = rng.normal(size=(2, N))
+    v /= np.linalg.norm(v, axis=0)
+    psi2 = v * np.sqrt(2 * (1 - share) * l / alpha)  # on V = l exactly
+    th = np.where(rng.random((6, N)) < 0.5, lo[:, None], hi[:, None])
+    vals = np.linalg.norm(np.array(f.map(N)(rng.uniform(0, 40, (1, N)), e, psi2, th)), axis=0)
+    assert vals.max() <= b.certified

@@ -46,15 +46,27 @@ def _gap(upper, best):
     return np.inf if upper > best else 0.0
 
 
+def _evaluate(upper, L, H):
+    """upper(L, H) -> (ub, scores or None); an upper returning a tuple supplies split scores."""
+    out = upper(L, H)
+    if isinstance(out, tuple):
+        ub, sc = out
+        return np.asarray(ub, dtype=float), (None if sc is None else np.asarray(sc, float))
+    return np.asarray(out, dtype=float), None
+
+
 def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
              split=None, max_boxes=2_000_000, initial_splits=None,
-             progress=None, scale=None) -> BranchAndBoundResult:
+             progress=None, scale=None, level_factor=0.7,
+             attain_fraction=1.0) -> BranchAndBoundResult:
     """Certified maximum of an objective over the box ``[lo, hi]``.
 
     Parameters
     ----------
     upper, attained : callable
-        See the module docstring.
+        See the module docstring.  ``upper`` may also return ``(ub, scores)`` with scores
+        shaped (d, N): the box is then split along its dimension of largest score (e.g. the
+        contribution of each dimension to the overestimation), instead of ``scale * width``.
     lo, hi : array_like, shape (d,)
     rtol : float
         Stop when ``upper - best <= rtol |best|``.
@@ -67,10 +79,20 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     initial_splits : array_like of int, shape (d,), optional
         Uniform number of cells per dimension to start from.
     scale : array_like, shape (d,), optional
-        Sensitivity of the objective to each variable; the box is split along the dimension
-        with the largest ``scale * width`` (relative width when omitted).
+        Sensitivity of the objective to each variable; without split scores the box is split
+        along the dimension with the largest ``scale * width`` (relative width when omitted).
     progress : callable, optional
         Called after every iteration with (elapsed s, current upper bound, best, boxes alive).
+    level_factor : float
+        Boxes are refined level by level: only boxes with an upper bound above the level
+        ``best + gap`` are kept in the (best-first) working set, the others wait in a pool, and
+        the level's gap shrinks by this factor whenever the working set empties.  Every
+        iteration then costs O(batch) instead of O(boxes alive).
+    attain_fraction : float
+        Share of the new boxes (those of largest upper bound) at which ``attained`` is called.
+
+    The bound returned is always ``max(best attained, max ub over all boxes kept)``, boxes
+    being discarded only when their upper bound is at most the best attained value.
     """
     start = time.perf_counter()
     lo = np.asarray(lo, dtype=float)
@@ -87,22 +109,85 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         grids_hi = np.meshgrid(*[c[1:] for c in cells], indexing="ij")
         L = np.stack([g.ravel() for g in grids])
         H = np.stack([g.ravel() for g in grids_hi])
+        # exact cell edges shared by neighbours; the outer edges are lo and hi themselves
     else:
         L, H = lo[:, None].copy(), hi[:, None].copy()
-    ub = upper(L, H)
+
+    def split_dims(Ls, Hs, sc):
+        if sc is not None:
+            rel = np.where(mask[:, None] & (Hs > Ls), sc, -np.inf)
+            bad = ~np.isfinite(rel).any(axis=0) | (rel.max(axis=0) <= 0)
+            dim = np.argmax(rel, axis=0)
+            if bad.any():
+                fb = np.where(mask[:, None], (Hs - Ls) * weight[:, None], -1.0)
+                dim[bad] = np.argmax(fb[:, bad], axis=0)
+            return dim.astype(np.int8 if d < 127 else np.int64)
+        rel = np.where(mask[:, None], (Hs - Ls) * weight[:, None], -1.0)
+        return np.argmax(rel, axis=0).astype(np.int8 if d < 127 else np.int64)
+
+    ub, sc = _evaluate(upper, L, H)
+    dim = split_dims(L, H, sc)
     vals, pts = attained(L, H)
     k = int(np.argmax(vals))
     best, best_pt = float(vals[k]), pts[:, k].copy()
     iterations = 0
     total = L.shape[1]
     converged = False
+    # working set (ub > level) and pool (best < ub <= level)
+    pool = []  # list of (L, H, ub, dim)
+
+    pool_max = [-np.inf]  # max ub in the pool (always <= level)
+
+    def current_upper(ub_act):
+        m = max(best, pool_max[0])
+        if ub_act.size:
+            m = max(m, float(ub_act.max()))
+        return m
+
+    U0 = max(best, float(ub.max())) if ub.size else best
+    scale_b = abs(best) if best != 0 else 1.0
+    level_gap = max(0.5 * (U0 - best), rtol * scale_b)
+    level = best + level_gap
     while True:
         keep = ub > best
-        L, H, ub = L[:, keep], H[:, keep], ub[keep]
-        U = max(best, float(ub.max())) if ub.size else best
-        if _gap(U, best) <= rtol or ub.size == 0:
-            converged = True
-            break
+        L, H, ub, dim = L[:, keep], H[:, keep], ub[keep], dim[keep]
+        low = ub <= level
+        if low.any():
+            pool.append((L[:, low], H[:, low], ub[low], dim[low]))
+            pool_max[0] = max(pool_max[0], float(ub[low].max()))
+            L, H, ub, dim = L[:, ~low], H[:, ~low], ub[~low], dim[~low]
+        if ub.size == 0:
+            U = current_upper(ub)
+            if _gap(U, best) <= rtol:
+                converged = True
+                break
+            # lower the level: bring back the pool boxes above it
+            level_gap = max(level_gap * level_factor, 0.5 * rtol * scale_b)
+            level = best + level_gap
+            Ls, Hs, us, ds = [], [], [], []
+            newpool = []
+            for P in pool:
+                sel = P[2] > best
+                if not sel.any():
+                    continue
+                up = sel & (P[2] > level)
+                if up.any():
+                    Ls.append(P[0][:, up]); Hs.append(P[1][:, up])
+                    us.append(P[2][up]); ds.append(P[3][up])
+                rest = sel & ~up
+                if rest.any():
+                    newpool.append((P[0][:, rest], P[1][:, rest], P[2][rest], P[3][rest]))
+            pool = newpool
+            pool_max[0] = max((float(P[2].max()) for P in pool), default=-np.inf)
+            if Ls:
+                L, H = np.concatenate(Ls, axis=1), np.concatenate(Hs, axis=1)
+                ub, dim = np.concatenate(us), np.concatenate(ds)
+            if len(pool) > 64:  # consolidate
+                pool = [(np.concatenate([P[0] for P in pool], axis=1),
+                         np.concatenate([P[1] for P in pool], axis=1),
+                         np.concatenate([P[2] for P in pool]),
+                         np.concatenate([P[3] for P in pool]))]
+            continue
         if time.perf_counter() - start > time_budget or total > max_boxes or not mask.any():
             break
         iterations += 1
@@ -110,28 +195,35 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         idx = np.argpartition(-ub, m - 1)[:m] if m < ub.size else np.arange(ub.size)
         rest = np.ones(ub.size, bool)
         rest[idx] = False
-        Ls, Hs = L[:, idx], H[:, idx]
-        rel = np.where(mask[:, None], (Hs - Ls) * weight[:, None], -1.0)
-        dim = np.argmax(rel, axis=0)
+        Ls, Hs, ds = L[:, idx], H[:, idx], dim[idx].astype(np.int64)
         cols = np.arange(m)
-        mid = 0.5 * (Ls[dim, cols] + Hs[dim, cols])
+        mid = 0.5 * (Ls[ds, cols] + Hs[ds, cols])
         L1, H1 = Ls.copy(), Hs.copy()
-        H1[dim, cols] = mid
+        H1[ds, cols] = mid
         L2, H2 = Ls.copy(), Hs.copy()
-        L2[dim, cols] = mid
+        L2[ds, cols] = mid
         Lc, Hc = np.concatenate([L1, L2], axis=1), np.concatenate([H1, H2], axis=1)
-        ubc = upper(Lc, Hc)
-        vals, pts = attained(Lc, Hc)
+        ubc, scc = _evaluate(upper, Lc, Hc)
+        # a child lies inside its parent: the parent's bound holds for it too
+        ubc = np.minimum(ubc, np.concatenate([ub[idx], ub[idx]]))
+        dimc = split_dims(Lc, Hc, scc)
+        if attain_fraction < 1.0:
+            na = max(1, int(np.ceil(attain_fraction * ubc.size)))
+            sel = np.argpartition(-ubc, na - 1)[:na] if na < ubc.size else np.arange(ubc.size)
+            vals, pts = attained(Lc[:, sel], Hc[:, sel])
+        else:
+            vals, pts = attained(Lc, Hc)
         k = int(np.argmax(vals))
         if vals[k] > best:
             best, best_pt = float(vals[k]), pts[:, k].copy()
         L = np.concatenate([L[:, rest], Lc], axis=1)
         H = np.concatenate([H[:, rest], Hc], axis=1)
         ub = np.concatenate([ub[rest], ubc])
+        dim = np.concatenate([dim[rest], dimc])
         total += 2 * m
         if progress is not None:
-            progress(time.perf_counter() - start, max(best, float(ub.max())), best, ub.size)
-    U = max(best, float(ub.max())) if ub.size else best
+            progress(time.perf_counter() - start, current_upper(ub), best, ub.size)
+    U = current_upper(ub)
     return BranchAndBoundResult(upper=U, best=best, best_point=best_pt, gap=_gap(U, best),
                                 boxes=total, iterations=iterations, converged=converged,
                                 time_s=time.perf_counter() - start)

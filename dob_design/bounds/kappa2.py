@@ -362,80 +362,152 @@ _C_BOUND = r"""
 #define MAXD 12
 static const double RU = 1.0 + 0x1p-46, TA = 1e-300, SL = 0x1p-42;
 static inline double ru(double x) { return x * RU + TA; }
+/* upper bound of the spectral norm of an n x n matrix (column-major): 2x2 closed form with a
+   rounding allowance, Frobenius norm otherwise */
+static double spec_up(const double *A, int n) {
+  double F2 = 0; for (int i = 0; i < n * n; i++) F2 += A[i] * A[i];
+  if (n == 2) {
+    double det = A[0] * A[3] - A[1] * A[2];
+    double disc = fmax(0.0, F2 * F2 - 4.0 * det * det) + 16 * 0x1p-53 * F2 * F2;
+    double s2 = fmin(F2, 0.5 * (F2 + sqrt(disc)));
+    return ru(sqrt(ru(s2)));
+  }
+  return ru(sqrt(ru(F2)));
+}
+/* combine the affine forms of an affine-in-theta quantity at parameter vertex v:
+   rows i of block 0 plus sum_q V[q, v] * rows i of block q + 1 (m0 rows per block) */
+static void at_vertex(const double *f, int m0, int p, int d, int nv, int v, const double *V,
+                      const double *absV, int i, double *c, double *l, double *e, double *lsum) {
+  int NF = d + 2;
+  const double *f0 = f + i * NF;
+  double cc = f0[0], mag = fabs(f0[0]), ee = f0[d + 1];
+  for (int j = 0; j < d; j++) { l[j] = f0[1 + j]; mag += fabs(f0[1 + j]); }
+  for (int q = 0; q < p; q++) {
+    const double *fq = f + (m0 + q * m0 + i) * NF;
+    double x = V[q * nv + v];
+    cc += fq[0] * x; mag += fabs(fq[0] * x); ee += fq[d + 1] * absV[q * nv + v];
+    for (int j = 0; j < d; j++) { l[j] += fq[1 + j] * x; mag += fabs(fq[1 + j] * x); }
+  }
+  double ls = 0; for (int j = 0; j < d; j++) ls += fabs(l[j]);
+  *c = cc; *lsum = ls;
+  *e = ru(ee + SL * (mag + fabs(cc) + ls));
+}
 /* Per box: max over parameter vertices v and over the corners of the eps box of
-   ||c_v + L_v eps|| + ||e_v|| + kap (wc + gw . eps), plus K sqrt(w0) / 2 (see _Kappa2Problem). */
+   ||c_v + L_v eps|| + ||e_v|| + kap_v (wc + gw . eps) + K_v sqrt(w0) / 2 (see _Kappa2Problem),
+   K_v = min(KH, cMM * sup_box ||D_v||).  Vertices are visited from the most promising one
+   (largest value at eps = 0) and skipped when a triangle-inequality bound cannot beat the best. */
+#include <stdlib.h>
+#define NW 5
+static const double WF[NW] = {0.0, 1.0, 0.25, 0.0625, 0.015625};
+static double corner_max(int n, int d, const double *cv, const double *lv, const double *g,
+                         double kap) {
+  double u[MAXN], s[MAXD], lw = 0;
+  for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i * MAXD + j]; }
+  for (int j = 0; j < d; j++) { s[j] = -1.0; lw -= g[j]; }
+  double vmax = -INFINITY;
+  long nc = 1L << d;
+  for (long gi = 0; gi < nc; gi++) {
+    double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
+    double val = sqrt(ss) + kap * lw;
+    if (val > vmax) vmax = val;
+    if (gi + 1 == nc) break;
+    int j = __builtin_ctzl((unsigned long)(gi + 1));
+    s[j] = -s[j];
+    for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
+    lw += 2.0 * s[j] * g[j];
+  }
+  return vmax;
+}
 void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
-                     const double *V, const double *absV, const double *K, const double *wc,
-                     const double *gw, const double *whi, double *ub, double *score) {
-  int NF = d + 2, m = n * (p + 1);
+                     const double *dforms, const double *V, const double *absV,
+                     const double *KH, double cMM, const double *wc, const double *gw,
+                     const double *whi, double *ub, double *score) {
+  int NF = d + 2, m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
+  double *CV = malloc(sizeof(double) * nv * MAXN), *LV = malloc(sizeof(double) * nv * MAXN * MAXD);
+  double *EV = malloc(sizeof(double) * nv), *KA = malloc(sizeof(double) * nv);
+  double *CS = malloc(sizeof(double) * nv), *QB = malloc(sizeof(double) * nv);
+  double *KV = malloc(sizeof(double) * nv), *CN = malloc(sizeof(double) * nv);
+  double *LT = malloc(sizeof(double) * nv);
   for (long k = 0; k < N; k++) {
     const double *f = forms + k * (long)m * NF;
+    const double *fd = dforms + k * (long)md * NF;
     const double *g = gw + k * d;
     double *sc = score + k * d;
     for (int j = 0; j < d; j++) sc[j] = 0.0;
     if (!(whi[k] >= 0.0)) { ub[k] = -INFINITY; continue; }
-    double w0 = fmin(fmax(wc[k], whi[k] / 16.0), whi[k]);
-    double sq = sqrt(w0), kap = w0 > 0 ? K[k] / (2.0 * sq) : 0.0, cst = K[k] * sq * 0.5;
-    if (w0 > 0) { kap = ru(kap); cst = ru(cst); }
-    if (!(K[k] < INFINITY)) { ub[k] = INFINITY; continue; }
+    double ubest = INFINITY; int nw = whi[k] > 0 ? NW : 1;
     double lwabs = 0; for (int j = 0; j < d; j++) lwabs += fabs(g[j]);
-    double wslack = kap * SL * (fabs(wc[k]) + lwabs);
-    double best = -INFINITY; int bestv = -1;
-    double bl[MAXN][MAXD];
     int bad = 0;
+    /* per-vertex data, independent of the tangent point */
     for (int v = 0; v < nv && !bad; v++) {
-      double cv[MAXN], lv[MAXN][MAXD], ev2 = 0, A = 0;
+      double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD, ev2 = 0, ltri = 0, cn = 0;
       for (int i = 0; i < n; i++) {
-        const double *f0 = f + i * NF;
-        double c = f0[0], mag = fabs(f0[0]), e = f0[d + 1];
-        for (int j = 0; j < d; j++) lv[i][j] = f0[1 + j];
-        for (int q = 0; q < p; q++) {
-          const double *fq = f + (n + q * n + i) * NF;
-          double x = V[q * nv + v];
-          c += fq[0] * x; mag += fabs(fq[0] * x); e += fq[d + 1] * absV[q * nv + v];
-          for (int j = 0; j < d; j++) lv[i][j] += fq[1 + j] * x;
-        }
-        double lsum = 0;
-        for (int j = 0; j < d; j++) {
-          double lm = fabs(f0[1 + j]);
-          for (int q = 0; q < p; q++) lm += fabs(f[(n + q * n + i) * NF + 1 + j] * V[q * nv + v]);
-          mag += lm; lsum += fabs(lv[i][j]);
-        }
-        cv[i] = c;
-        e = ru(e + SL * (mag + fabs(c) + lsum));
-        ev2 += e * e;
-        A += (fabs(c) + lsum) * (fabs(c) + lsum);
+        double e, ls;
+        at_vertex(f, n, p, d, nv, v, V, absV, i, &cv[i], lv + i * MAXD, &e, &ls);
+        ev2 += e * e; cn += cv[i] * cv[i];
       }
-      double Ev = ru(sqrt(ru(ev2)));
-      double qb = ru(sqrt(A)) + Ev + kap * (wc[k] + lwabs) + wslack;
-      if (!(qb == qb) || qb == INFINITY) { bad = 1; break; }
-      if (qb <= best) continue;
-      double u[MAXN], s[MAXD], lw = 0;
-      for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i][j]; }
-      for (int j = 0; j < d; j++) { s[j] = -1.0; lw -= g[j]; }
-      double vmax = -INFINITY;
-      long nc = 1L << d;
-      for (long gi = 0; gi < nc; gi++) {
-        double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
-        double val = sqrt(ss) + kap * lw;
-        if (val > vmax) vmax = val;
-        if (gi + 1 == nc) break;
-        int j = __builtin_ctzl((unsigned long)(gi + 1));
-        s[j] = -s[j];
-        for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i][j];
-        lw += 2.0 * s[j] * g[j];
-      }
-      double val = ru(vmax) + Ev + kap * wc[k] + wslack;
-      if (val > best) { best = val; bestv = v; memcpy(bl, lv, sizeof bl); }
-    }
-    if (bad || !(best == best)) { ub[k] = INFINITY; continue; }
-    ub[k] = ru((best + cst) * (1.0 + 0x1p-40));
-    if (bestv >= 0)
       for (int j = 0; j < d; j++) {
-        double ss = 0; for (int i = 0; i < n; i++) ss += bl[i][j] * bl[i][j];
-        sc[j] = sqrt(ss) + kap * fabs(g[j]);
+        double ss = 0; for (int i = 0; i < n; i++) ss += lv[i * MAXD + j] * lv[i * MAXD + j];
+        ltri += sqrt(ss);
       }
+      double Dc[MAXN * MAXN], sp2 = 0, ltmp[MAXD];
+      for (int i = 0; i < nn; i++) {
+        double e, ls;
+        at_vertex(fd, nn, p, d, nv, v, V, absV, i, &Dc[i], ltmp, &e, &ls);
+        sp2 += (ls + e) * (ls + e);
+      }
+      double Kv = ru(cMM * ru(spec_up(Dc, n) + ru(sqrt(ru(sp2)))));
+      if (KH[k] < Kv) Kv = KH[k];
+      KV[v] = Kv; EV[v] = ru(sqrt(ru(ev2)));
+      CN[v] = ru(sqrt(cn)); LT[v] = ru(ltri) * (1 + 0x1p-40);
+      double chk = CN[v] + LT[v] + EV[v] + Kv;
+      if (!(chk == chk) || chk == INFINITY) bad = 1;
+    }
+    if (bad) { ub[k] = INFINITY; continue; }
+    for (int iw = 0; iw < nw; iw++) {
+    /* tangent points of sqrt: any w0 > 0 gives a valid bound, the smallest is kept */
+    double w0 = iw == 0 ? fmin(fmax(wc[k], whi[k] / 16.0), whi[k]) : whi[k] * WF[iw];
+    double sq = sqrt(w0);
+    int first = -1; double firstval = -INFINITY;
+    for (int v = 0; v < nv; v++) {
+      double Kv = KV[v];
+      double kap = w0 > 0 ? ru(Kv / (2.0 * sq)) : 0.0, cst = w0 > 0 ? ru(Kv * sq * 0.5) : 0.0;
+      double wslack = kap * SL * (fabs(wc[k]) + lwabs);
+      KA[v] = kap; CS[v] = EV[v] + kap * wc[k] + wslack + cst;
+      QB[v] = ru(CN[v] + LT[v]) + kap * lwabs + CS[v];
+      double cval = CN[v] + CS[v];
+      if (cval > firstval) { firstval = cval; first = v; }
+    }
+    if (first < 0) { ubest = INFINITY; break; }
+    double best = -INFINITY; int bestv = -1;
+    for (int t = -1; t < nv; t++) {
+      int v = t < 0 ? first : t;
+      if (t == first) continue;
+      if (QB[v] <= best) continue;
+      double val = ru(corner_max(n, d, CV + v * MAXN, LV + v * MAXN * MAXD, g, KA[v])) + CS[v];
+      if (val > best) { best = val; bestv = v; }
+    }
+    if (!(best == best)) { ubest = INFINITY; break; }
+    best = ru(best * (1.0 + 0x1p-40));
+    if (!(best < ubest)) continue;
+    ubest = best;
+    if (bestv >= 0) {
+      /* split heuristic: first-order change of the objective along j and curvature of the
+         norm (the caller adds the affine-arithmetic remainder growth per dimension) */
+      const double *bc = CV + bestv * MAXN, *bl = LV + bestv * MAXN * MAXD;
+      double cn = 0;
+      for (int i = 0; i < n; i++) cn += bc[i] * bc[i];
+      cn = sqrt(cn) + 1e-300;
+      for (int j = 0; j < d; j++) {
+        double ss = 0, dg = 0;
+        for (int i = 0; i < n; i++) { ss += bl[i * MAXD + j] * bl[i * MAXD + j]; dg += bc[i] * bl[i * MAXD + j]; }
+        sc[j] = fabs(dg / cn + KA[bestv] * g[j]) + ss / cn;
+      }
+    }
+    }
+    ub[k] = ubest;
   }
+  free(CV); free(LV); free(EV); free(KA); free(CS); free(QB); free(KV); free(CN); free(LT);
 }
 """
 
@@ -673,15 +745,24 @@ class _Kappa2Problem:
       kap = K / (2 sqrt(w0)): a convex function of eps, maximised exactly at the corners of the
       eps box.  The tangent removes the decoupling of ||g|| (largest on V = l) and rho (largest
       inside); the bound is exact to first order where w(y) = w0;
-    * K: affine arithmetic of H over (t, e) and the parameters H depends on, maximised over the
-      parameter corners (||H|| is convex in the affine part), plus the (t, e) spread.
+    * K per vertex: ||H eta~|| = ||D (-M^-1 M_bar) eta~|| <= c_MM ||D(theta)|| rho with D affine
+      in theta, so ||g(theta)|| + c_MM ||D(theta)|| rho is convex in theta and the vertices
+      suffice; sup over the box of ||D_v|| from the affine forms of D_aug.  (Optionally, with
+      ``use_h_aa``, also K <= affine-arithmetic bound of ||H|| over the parameter box; it is
+      looser here, the remainder of M^-1 over the 15 % box is large.)
+    * per box the tangent point w0 is taken from {clip(w(C)), whi, whi/4, whi/16, whi/64}
+      (whi >= w on the box) and the smallest bound kept; boxes are first contracted to the
+      ellipsoid e' P_e e <= l (:meth:`contract`), children never exceed their parent's bound.
+
+    Remaining overestimation: ~2 % at a point (||D B|| <= ||D|| ||B||), growing ~ r^2 with the
+    box radius r, mostly in t and in the second joint's position error (see calibrate_splits).
 
     The former centred-form bound (:meth:`upper_centred`) is kept as the fallback for
     instruction lists the affine evaluator does not translate.
     """
 
     def __init__(self, qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period: float,
-                 c_MM: float, use_c: bool = True):
+                 c_MM: float, use_c: bool = True, use_h_aa: bool = False):
         model, n = qss.problem.model, qss.problem.model.n
         self.n, self.p, self.l, self.P, self.period = n, model.n_theta, l, lyap.P_e, period
         self.theta_lo, self.theta_hi = model.theta_box[:, 0], model.theta_box[:, 1]
@@ -703,7 +784,11 @@ class _Kappa2Problem:
         self.affine = self.affine and not ca.depends_on(DG, qss.theta)
         self._daug = ca.Function("D_aug", [y], [ca.densify(ca.vertcat(ca.vec(D0), ca.vec(DG)))])
         self._gaug = gaug
-        self.c_MM = float(c_MM)
+        # Level set V = e' P e + weight |eta~|^2 / 2: the eta~ radius is sqrt(w / weight), so the
+        # bounds on ||H|| are scaled by 1 / sqrt(weight) (weight 1 for Theorem 2).
+        self.weight = float(getattr(qss, "fast_weight", 1.0))
+        self.radius_scale = 1.0 / np.sqrt(self.weight)
+        self.c_MM = float(c_MM) * self.radius_scale
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
         self.g_exact = _batched(gaug, {})
@@ -720,27 +805,32 @@ class _Kappa2Problem:
         self.Pabs = np.abs(self.P)
         # affine-arithmetic machinery
         self.method = "affine"
+        self.h_aa = None
         try:
             self.g_aa = _AffineFunction(gaug, use_c=use_c)
-            hdep = [j for j in range(self.p) if ca.depends_on(qss.H, qss.theta[j])]
-            self.h_dep = np.array(hdep, dtype=int)
-            zh = ca.vertcat(y, *[qss.theta[j] for j in hdep]) if hdep else y
-            self.h_aa = _AffineFunction(ca.Function("H_box", [zh], [ca.densify(qss.H)]),
-                                        use_c=use_c)
+            self.d_aa = _AffineFunction(self._daug, use_c=use_c)
+            if use_h_aa:
+                hdep = [j for j in range(self.p) if ca.depends_on(qss.H, qss.theta[j])]
+                self.h_dep = np.array(hdep, dtype=int)
+                zh = ca.vertcat(y, *[qss.theta[j] for j in hdep]) if hdep else y
+                self.h_aa = _AffineFunction(ca.Function("H_box", [zh], [ca.densify(qss.H)]),
+                                            use_c=use_c)
         except InputError:
             self.method = "centred"
         if self.method == "centred":
             self.g_enc = CentredForm(gaug)
             self.D_enc = CentredForm(self._daug)
         self._bound_fn = None
-        if use_c and self.method == "affine" and self.g_aa.compiled:
+        if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
             lib = _build_library(_C_BOUND, "k2_bound")
             if lib is not None and n <= 8 and 1 + 2 * n <= 12:
                 fn = lib.k2_vertex_bound
                 fn.restype = None
-                fn.argtypes = [ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 9
+                fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 5
+                               + [ctypes.c_double] + [_dp] * 5)
                 self._bound_fn = fn
         self.numpy_only = False
+        self.split_curvature = None
 
     # -- the bound ------------------------------------------------------------------------------
 
@@ -770,6 +860,54 @@ class _Kappa2Problem:
         whi = whi + np.abs(whi) * 2.0**-50
         whi = np.where(qlo <= l, np.maximum(whi, 0.0), -1.0)
         return wc, gw, whi
+
+    def contract(self, L, H, passes=2):
+        """Shrink (t, e) boxes to a box containing their part of e' P e <= l.
+
+        Per error coordinate i, with b = sum_{k != i} P_ik e_k in [b_lo, b_hi] and the rest of the
+        quadratic form >= r_lo = lambda_min(P_{-i,-i}) ||e_{-i}||^2_min, a feasible e_i satisfies
+        P_ii x^2 + 2 x b + r_lo <= l for some b, so (when l >= r_lo) x lies between the outer
+        roots (-b_hi - sqrt(b_hi^2 + P_ii (l - r_lo))) / P_ii and
+        (-b_lo + sqrt(b_lo^2 + P_ii (l - r_lo))) / P_ii.
+        Returns the contracted boxes and a mask of boxes that may contain a feasible point.
+        """
+        L = L.copy()
+        H = H.copy()
+        P, l = self.P, self.l
+        m = P.shape[0]
+        ok = np.ones(L.shape[1], bool)
+        if not hasattr(self, "_lam_sub"):
+            self._lam_sub = np.array([
+                max(0.0, np.linalg.eigvalsh(np.delete(np.delete(P, i, 0), i, 1))[0]
+                    * (1 - 1e-9) - 1e-12 * np.abs(P).max()) for i in range(m)])
+        with np.errstate(invalid="ignore"):
+            for _ in range(passes):
+                for i in range(m):
+                    lo, hi = L[1:], H[1:]
+                    others = [k for k in range(m) if k != i]
+                    Pi = P[i, others][:, None]
+                    blo = np.where(Pi >= 0, Pi * lo[others], Pi * hi[others]).sum(axis=0)
+                    bhi = np.where(Pi >= 0, Pi * hi[others], Pi * lo[others]).sum(axis=0)
+                    mig = np.maximum(np.maximum(lo[others], -hi[others]), 0.0)
+                    rlo = self._lam_sub[i] * (mig**2).sum(axis=0) * (1 - 1e-12)
+                    cc = P[i, i] * (l - rlo)
+                    # with l >= r_lo the two outer roots bracket 0 and bound every feasible x
+                    # (x >= 0: x b_lo <= x b;  x <= 0: x b_hi <= x b); otherwise no contraction
+                    good = cc >= 0
+                    cc = np.maximum(cc, 0.0)
+                    sp = np.sqrt(blo**2 + cc)
+                    sm = np.sqrt(bhi**2 + cc)
+                    xp = (-blo + sp) / P[i, i]
+                    xm = (-bhi - sm) / P[i, i]
+                    slack = 1e-12 * (np.abs(blo) + np.abs(bhi) + sp + sm + 1.0) / P[i, i]
+                    xp = xp + slack
+                    xm = xm - slack
+                    L[1 + i] = np.where(good, np.maximum(L[1 + i], xm), L[1 + i])
+                    H[1 + i] = np.where(good, np.minimum(H[1 + i], xp), H[1 + i])
+                    bad = L[1 + i] > H[1 + i]
+                    ok &= ~bad
+                    H[1 + i] = np.where(bad, L[1 + i], H[1 + i])
+        return L, H, ok
 
     def _K(self, C, R, numpy=False):
         """K >= sup ||H|| over the (t, e) boxes and the whole parameter box."""
@@ -801,31 +939,64 @@ class _Kappa2Problem:
         L = np.asarray(L, dtype=float)
         H = np.asarray(H, dtype=float)
         N = L.shape[1]
+        L, H, ok = self.contract(L, H)
         C, R = _box_form_inputs(L, H)
         wc, gw, whi = self._geometry(L, H, C, R)
-        feas = whi >= 0
+        feas = (whi >= 0) & ok
         ub = np.full(N, -np.inf)
         sc = np.zeros((L.shape[0], N))
         idx = np.flatnonzero(feas)
         if idx.size:
             Cf, Rf = C[:, idx], R[:, idx]
-            K = self._K(Cf, Rf, numpy=numpy or self.numpy_only)
-            if self._bound_fn is not None and not (numpy or self.numpy_only):
-                ubf, scf = self._vertex_bound_c(Cf, Rf, K, wc[idx], gw[:, idx], whi[idx])
+            numpy = numpy or self.numpy_only
+            KH = (self._K(Cf, Rf, numpy=numpy) * self.radius_scale if self.h_aa is not None
+                  else np.full(idx.size, np.inf))
+            if self._bound_fn is not None and not numpy:
+                ubf, scf = self._vertex_bound_c(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
             else:
-                ubf, scf = self._vertex_bound_numpy(Cf, Rf, K, wc[idx], gw[:, idx], whi[idx])
+                ubf, scf = self._vertex_bound_numpy(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
             ub[idx] = ubf
             sc[:, idx] = scf
         ub = np.where(np.isnan(ub), np.inf, ub)
+        ub = np.where(ub > 0, ub * (1 + MARGIN), ub)
+        if scores and self.split_curvature is not None:
+            sc = 0.5 * sc + 0.75 * self.split_curvature[:, None] * R**2
         return (ub, sc) if scores else ub
 
-    def _vertex_bound_c(self, C, R, K, wc, gw, whi):
+    def calibrate_splits(self, centres: np.ndarray, frac: float = 0.01):
+        """Per-dimension growth of the bound with the box radius (second-order part), measured
+        at a few feasible centres (d, k): a_j with ub(r e_j) - ub(0) ~ alpha_j r + a_j r^2.
+        Only steers the choice of the split dimension (no effect on soundness)."""
+        d, k = centres.shape
+        r0 = frac * (self.hi - self.lo)
+        self.split_curvature = None
+        pts = [centres]
+        for fac in (1.0, 2.0):
+            for j in range(d):
+                R = np.zeros((d, k))
+                R[j] = fac * r0[j]
+                pts.append((centres - R, centres + R))
+        u0 = self.upper(centres, centres)
+        a = np.zeros(d)
+        for j in range(d):
+            R1 = np.zeros((d, k)); R1[j] = r0[j]
+            u1 = self.upper(centres - R1, centres + R1)
+            u2 = self.upper(centres - 2 * R1, centres + 2 * R1)
+            ok = np.isfinite(u0) & np.isfinite(u1) & np.isfinite(u2)
+            if ok.any():
+                a[j] = max(0.0, float(np.median((u2[ok] - 2 * u1[ok] + u0[ok])
+                                                / (2 * r0[j] ** 2))))
+        self.split_curvature = a
+        return a
+
+    def _vertex_bound_c(self, C, R, KH, wc, gw, whi):
         forms = self.g_aa.raw(C, R)
+        dforms = self.d_aa.raw(C, R)
         N = C.shape[1]
         d = C.shape[0]
         V = np.ascontiguousarray(self.V)
         aV = np.ascontiguousarray(self.absV)
-        K = np.ascontiguousarray(K)
+        KH = np.ascontiguousarray(KH, dtype=float)
         wc = np.ascontiguousarray(wc)
         gwT = np.ascontiguousarray(gw.T)
         whi = np.ascontiguousarray(whi)
@@ -835,9 +1006,9 @@ class _Kappa2Problem:
 
         def run(sl):
             a, b = sl
-            self._bound_fn(b - a, self.n, self.p, d, nv, _ptr(forms[a:b]), _ptr(V), _ptr(aV),
-                           _ptr(K[a:b]), _ptr(wc[a:b]), _ptr(gwT[a:b]), _ptr(whi[a:b]),
-                           _ptr(ub[a:b]), _ptr(sc[a:b]))
+            self._bound_fn(b - a, self.n, self.p, d, nv, _ptr(forms[a:b]), _ptr(dforms[a:b]),
+                           _ptr(V), _ptr(aV), _ptr(KH[a:b]), self.c_MM, _ptr(wc[a:b]),
+                           _ptr(gwT[a:b]), _ptr(whi[a:b]), _ptr(ub[a:b]), _ptr(sc[a:b]))
 
         parts = min(2, max(1, N // 256))
         cuts = np.linspace(0, N, parts + 1).astype(int)
@@ -848,53 +1019,82 @@ class _Kappa2Problem:
             list(_pool().map(run, sls))
         return ub, sc.T
 
-    def _vertex_bound_numpy(self, C, R, K, wc, gw, whi, chunk=256):
-        n, p = self.n, self.p
+    def _at_vertices(self, c, lin, e, m0):
+        """Affine forms of an affine-in-theta quantity (blocks of m0 rows: value at nominal,
+        then one block per parameter) at every parameter vertex: c (m0, nv, k),
+        lin (m0, nv, d, k), e (m0, nv, k) (rounding of the combination included in e)."""
+        p, V, aV = self.p, self.V, self.absV
+        c0, cG = c[:m0], c[m0:].reshape(p, m0, -1)
+        l0, lG = lin[:m0], lin[m0:].reshape((p, m0) + lin.shape[1:])
+        e0, eG = e[:m0], e[m0:].reshape(p, m0, -1)
+        cv = c0[:, None] + np.einsum("pik,pv->ivk", cG, V)
+        lv = l0[:, None] + np.einsum("pijk,pv->ivjk", lG, V)
+        mag = (np.abs(c0)[:, None] + np.einsum("pik,pv->ivk", np.abs(cG), aV)
+               + np.abs(l0).sum(axis=1)[:, None]
+               + np.einsum("pik,pv->ivk", np.abs(lG).sum(axis=2), aV))
+        lsum = np.abs(lv).sum(axis=2)
+        ev = e0[:, None] + np.einsum("pik,pv->ivk", eG, aV)
+        ev = _ru(ev + 2.0**-42 * (mag + np.abs(cv) + lsum))
+        return cv, lv, ev, lsum
+
+    def _vertex_bound_numpy(self, C, R, KH, wc, gw, whi, chunk=256):
+        n = self.n
         c, lin, e = self.g_aa.forms(C, R, numpy=True)     # (m, N), (m, d, N), (m, N)
+        dc, dlin, de = self.d_aa.forms(C, R, numpy=True)
         N, d = C.shape[1], C.shape[0]
-        V, aV = self.V, self.absV
         ub = np.empty(N)
         sc = np.zeros((d, N))
         corners = np.array(list(itertools.product((-1.0, 1.0), repeat=d))).T  # (d, nc)
         SL = 2.0**-42
         for a in range(0, N, chunk):
             s = slice(a, min(N, a + chunk))
-            c0, cG = c[:n, s], c[n:, s].reshape(p, n, -1)
-            l0, lG = lin[:n, :, s], lin[n:, :, s].reshape(p, n, d, -1)
-            e0, eG = e[:n, s], e[n:, s].reshape(p, n, -1)
-            cv = c0[:, None] + np.einsum("pik,pv->ivk", cG, V)              # (n, nv, k)
-            lv = l0[:, None] + np.einsum("pijk,pv->ivjk", lG, V)           # (n, nv, d, k)
-            mag = (np.abs(c0)[:, None] + np.einsum("pik,pv->ivk", np.abs(cG), aV)
-                   + np.abs(l0).sum(axis=1)[:, None]
-                   + np.einsum("pik,pv->ivk", np.abs(lG).sum(axis=2), aV))
-            lsum = np.abs(lv).sum(axis=2)
-            ev = e0[:, None] + np.einsum("pik,pv->ivk", eG, aV)
-            ev = _ru(ev + SL * (mag + np.abs(cv) + lsum))
+            cv, lv, ev, _ = self._at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
             Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                      # (nv, k)
-            w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
-            sq = np.sqrt(w0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                kap = np.where(w0 > 0, _ru(K[s] / (2.0 * sq)), 0.0)
-            cst = np.where(w0 > 0, _ru(K[s] * sq * 0.5), 0.0)
-            g = gw[:, s]
-            lwabs = np.abs(g).sum(axis=0)
-            wslack = kap * SL * (np.abs(wc[s]) + lwabs)
-            u = cv[:, :, None] + np.einsum("ivjk,jc->ivck", lv, corners)    # (n, nv, nc, k)
-            nrm = np.sqrt((u**2).sum(axis=0))                                # (nv, nc, k)
-            lw = np.einsum("jk,jc->ck", g, corners)                          # (nc, k)
-            val = nrm + kap * lw
-            vmax = val.max(axis=1)                                           # (nv, k)
-            tot = _ru(vmax) + Ev + (kap * wc[s] + wslack)
-            best = tot.max(axis=0)
-            bv = tot.argmax(axis=0)
-            cols = np.arange(best.size)
-            lb = lv[:, bv, :, cols]                                          # (k, n, d)
-            sc[:, s] = (np.sqrt((lb**2).sum(axis=1)) + kap[:, None] * np.abs(g.T)).T
-            out = _ru((best + cst) * (1.0 + 2.0**-40))
-            bad = ~np.isfinite(K[s]) | np.isnan(out)
-            out[bad] = np.inf
-            ub[s] = out
+            Dc, _, Dev, Dls = self._at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
+            A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)      # (k, nv, n, n)
+            sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))           # (nv, k)
+            Kv = _ru(self.c_MM * _ru(_spectral_upper(A).T + sp))            # (nv, k)
+            Kv = np.minimum(Kv, KH[s][None, :])
+            ubs = np.full(best_shape := (min(N, a + chunk) - a,), np.inf)
+            scs = np.zeros((d, best_shape[0]))
+            for fw in (None, 1.0, 0.25, 0.0625, 0.015625):
+                if fw is None:
+                    w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
+                else:
+                    w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
+                sq = np.sqrt(w0)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
+                cst = np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
+                g = gw[:, s]
+                lwabs = np.abs(g).sum(axis=0)
+                wslack = kap * SL * (np.abs(wc[s]) + lwabs)
+                u = cv[:, :, None] + np.einsum("ivjk,jc->ivck", lv, corners)    # (n, nv, nc, k)
+                nrm = np.sqrt((u**2).sum(axis=0))                                # (nv, nc, k)
+                lw = np.einsum("jk,jc->ck", g, corners)                          # (nc, k)
+                vmax = (nrm + kap[:, None, :] * lw[None]).max(axis=1)            # (nv, k)
+                tot = _ru(vmax) + Ev + kap * wc[s] + wslack + cst
+                best = tot.max(axis=0)
+                bv = tot.argmax(axis=0)
+                cols = np.arange(best.size)
+                lb = lv[:, bv, :, cols]                                          # (k, n, d)
+                cb = cv[:, bv, cols].T                                           # (k, n)
+                cn = np.sqrt((cb**2).sum(axis=1)) + 1e-300
+                ss = (lb**2).sum(axis=1)                                         # (k, d)
+                dg = np.einsum("kn,knd->kd", cb, lb) / cn[:, None]
+                ln = np.sqrt(ss)
+                lt = ln.sum(axis=1, keepdims=True)
+                scb = np.abs(dg + kap[bv, cols][:, None] * g.T) + ss / cn[:, None]
+                sc[:, s] = scb.T
+                out = _ru(best * (1.0 + 2.0**-40))
+                out[np.isnan(out)] = np.inf
+                better = out < ubs
+                ubs = np.where(better, out, ubs)
+                scs[:, better] = scb.T[:, better]
+            ub[s] = ubs
+            sc[:, s] = scs
         ub = np.where(whi >= 0, ub, -np.inf)
+        sc[~np.isfinite(sc)] = 0.0
         return ub, sc
 
     def upper_centred(self, L, H):
@@ -940,6 +1140,7 @@ class _Kappa2Problem:
         C = (L + H) / 2
         t = C[:1]
         e, rho = _feasible_e(C[1:], self.P, self.l)
+        rho = rho * self.radius_scale
         y = np.concatenate([t, e])
         (ga,) = self.g_exact(y)
         N = y.shape[1]
@@ -969,7 +1170,7 @@ class _Kappa2Problem:
         e = Lc @ u * np.sqrt(s * self.l)
         w = rng.normal(size=(n, count))
         w /= np.linalg.norm(w, axis=0)
-        eta = w * np.sqrt(2 * np.maximum(0.0, (1 - s) * self.l))
+        eta = w * np.sqrt(2 * np.maximum(0.0, (1 - s) * self.l) / self.weight)
         theta = self.theta_lo[:, None] + (self.theta_hi - self.theta_lo)[:, None] * rng.random(
             (p, count))
         vert = rng.random(count) < 0.7
@@ -984,7 +1185,7 @@ class _Kappa2Problem:
         n = self.n
         z = ca.vertcat(qss.t, qss.e, qss.eta_tilde, qss.theta)
         obj = ca.sumsqr(qss.eta_star_dot)
-        cons = ca.bilin(self.P, qss.e, qss.e) + 0.5 * ca.sumsqr(qss.eta_tilde)
+        cons = ca.bilin(self.P, qss.e, qss.e) + 0.5 * self.weight * ca.sumsqr(qss.eta_tilde)
         solver = ca.nlpsol("kappa2_polish", "ipopt", {"x": z, "f": -obj, "g": cons},
                            {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
                             "ipopt.max_iter": 200, "ipopt.tol": 1e-10})
@@ -999,7 +1200,7 @@ class _Kappa2Problem:
                 continue
             x = np.clip(np.array(sol["x"]).ravel(), lbx, ubx)
             t, e, eta, th = x[:1], x[1:1 + 2 * n], x[1 + 2 * n:1 + 3 * n], x[1 + 3 * n:]
-            V = e @ self.P @ e + 0.5 * eta @ eta
+            V = e @ self.P @ e + 0.5 * self.weight * eta @ eta
             if V > self.l:  # pull back inside Omega_l so the value is attained at a feasible point
                 s = np.sqrt(self.l / V) * (1 - 1e-12)
                 e, eta = e * s, eta * s
@@ -1026,10 +1227,13 @@ class _Kappa2Problem:
 
 def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c_MM: Bound,
                  rng, samples=100000, starts=8, rtol=0.05, time_budget=30.0,
-                 batch=2048) -> Bound:
+                 batch=8192, use_c=True, attain_fraction=0.25, _upper_hook=None) -> Bound:
     """kappa2 = max ||d/dt eta*|| over one period of t, Omega_l and the parameter box.
 
     ``c_MM`` is the certified bound of ||M^-1 M_bar|| (:func:`inertia_ratio_norm_bound`).
+    ``use_c`` False forces the numpy implementation of the affine arithmetic (same bound).
+    ``_upper_hook`` (testing only) wraps the box bound, e.g. to check that a broken bound is
+    caught by the consistency checks (certified None with a reason).
     """
     start = time.perf_counter()
     if period is None:
@@ -1038,7 +1242,7 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     if c_MM.certified is None:
         return Bound("kappa2", "max", np.nan, None, "none", {},
                      reason="||M^-1 M_bar|| could not be certified")
-    prob = _Kappa2Problem(qss, lyap, l, float(period), c_MM.certified)
+    prob = _Kappa2Problem(qss, lyap, l, float(period), c_MM.certified, use_c=use_c)
     t, e, eta, theta = prob.samples(rng, samples)
     vals = prob.point_values(t, e, eta, theta)
     top = np.argsort(vals)[-starts:]
@@ -1054,25 +1258,68 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
                      prob.worst_case(best_pt), reason="d/dt eta* is not affine in theta for "
                      "this model; the structured bound does not apply",
                      time_s=time.perf_counter() - start)
-    res = maximize(prob.upper, prob.attained,
-                   prob.lo, prob.hi, rtol=rtol,
+    n = prob.n
+    if prob.method == "affine":
+        # split steering calibrated at random feasible points (the samples are seeded)
+        prob.calibrate_splits(np.concatenate([t[None, :256], e[:, :256]]))
+
+        def upper(L, H):
+            return prob.upper(L, H, scores=True)
+        scale = None
+    else:
+        upper = prob.upper
+        scale = prob.sensitivity(t[top], e[:, top], eta[:, top], theta[:, top])
+    if _upper_hook is not None:
+        upper = _upper_hook(upper)
+    res = maximize(upper, prob.attained, prob.lo, prob.hi, rtol=rtol,
                    time_budget=max(0.0, time_budget - (time.perf_counter() - start)),
                    batch=batch, split=np.ones(prob.lo.size, bool),
-                   initial_splits=initial_splits(prob),
-                   scale=prob.sensitivity(t[top], e[:, top], eta[:, top], theta[:, top]))
+                   initial_splits=initial_splits(prob), scale=scale,
+                   max_boxes=10**9, attain_fraction=attain_fraction)
     if res.best > best_s:
         best_s, best_pt = res.best, res.best_point
+        polished, polished_pt = prob.polish(best_pt[:, None])  # refine the branch-and-bound point
+        if polished > best_s:
+            best_s, best_pt = polished, polished_pt
+    details = {"boxes": res.boxes, "converged": res.converged,
+               "note": None if res.converged else f"time budget at gap {res.gap:.3g}",
+               "samples": samples, "ipopt_starts": starts, "sampling_s": t_sample,
+               "polish_s": t_polish, "branch_and_bound_s": res.time_s,
+               "boxes_per_s": res.boxes / max(res.time_s, 1e-9), "bound": prob.method,
+               "compiled": prob.compiled}
+    # Consistency checks: the box bound must dominate every value actually attained.  (i) At
+    # the best points found (their (t, e) as point boxes) and (ii) the branch-and-bound result
+    # against the sampled maximum.  A failure means a bug, never a bound: report no certificate.
+    pts = [best_pt] + [starts_x[:, k] for k in range(starts_x.shape[1])]
+    Y = np.stack([q[:1 + 2 * n] for q in pts], axis=1)
+    Vals = np.array([prob.point_values(q[:1], q[1:1 + 2 * n, None], q[1 + 2 * n:1 + 3 * n, None],
+                                       q[1 + 3 * n:, None])[0] for q in pts])
+    Yb = np.clip(Y, prob.lo[:, None], prob.hi[:, None])
+    ubp = upper(Yb, Yb)
+    ubp = ubp[0] if isinstance(ubp, tuple) else ubp
+    reason = None
+    if not np.all(ubp >= Vals * (1 - 1e-12)):
+        k = int(np.argmin(ubp - Vals))
+        reason = (f"consistency check failed: the box bound {ubp[k]:.6g} at a sampled point is "
+                  f"below the value {Vals[k]:.6g} attained there (bug in the bound)")
+    elif res.upper < best_s * (1 - 1e-12):
+        reason = (f"consistency check failed: the branch-and-bound upper bound {res.upper:.6g} "
+                  f"is below the sampled value {best_s:.6g} (bug in the bound)")
+    method = ("branch and bound over (t, e): affine arithmetic (first-order Taylor forms with "
+              "rigorous remainders, generated C" + (")" if prob.compiled else " / numpy)")
+              + " of ||g|| + K rho on the parameter-box vertices, tangent bound of rho = "
+              "sqrt(2 (l - e' P_e e)), boxes contracted to e' P_e e <= l "
+              "(d/dt eta* = g + H eta~, g affine in theta, K >= ||H||)"
+              if prob.method == "affine" else
+              "interval branch and bound over (t, e) (centred form, boxes outside "
+              "e' P_e e <= l discarded), closed-form maximum over the eta~ disk and the "
+              "parameter-box vertices (d/dt eta* = g + H eta~, g affine in theta)")
+    if reason is not None:
+        return Bound("kappa2", "max", best_s, None, method, prob.worst_case(best_pt),
+                     reason=reason, time_s=time.perf_counter() - start, details=details)
     certified = max(res.upper, best_s)
-    return Bound("kappa2", "max", best_s, certified,
-                 "interval branch and bound over (t, e) (centred form, boxes outside "
-                 "e' P_e e <= l discarded), closed-form maximum over the eta~ disk and the "
-                 "parameter-box vertices (d/dt eta* = g + H eta~, g affine in theta)",
-                 prob.worst_case(best_pt), time_s=time.perf_counter() - start,
-                 details={"boxes": res.boxes, "converged": res.converged,
-                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}",
-                          "samples": samples, "ipopt_starts": starts,
-                          "sampling_s": t_sample, "polish_s": t_polish,
-                          "branch_and_bound_s": res.time_s})
+    return Bound("kappa2", "max", best_s, certified, method, prob.worst_case(best_pt),
+                 time_s=time.perf_counter() - start, details=details)
 
 
 def initial_splits(prob: _Kappa2Problem, cells_per_second=1.0, per_error_axis=4):

@@ -1,0 +1,166 @@
+"""kappa2: structure identities, soundness of the certified bound, consistency checks.
+
+Seeded and short: the certified value on short budgets is loose but must be an upper bound of
+every value at fresh random feasible points, including V = l and parameter-box vertices.
+"""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dob_design.bounds import kappa2 as K2
+from dob_design.bounds.constants import Bound
+from dob_design.lyapunov import error_lyapunov
+from dob_design.quasi_steady_state import derive
+
+L_PAPER = 2.735927708164806
+C_MM = 2.1680553156051325  # certified ||M^-1 M_bar|| of the paper's model (constants.py)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    from dob_design.problem import paper_problem
+
+    p = paper_problem()
+    qss = derive(p)
+    lyap = error_lyapunov(p.Kp, p.Kd)
+    return p, qss, lyap
+
+
+@pytest.fixture(scope="module")
+def prob(setup):
+    _, qss, lyap = setup
+    return K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
+
+
+def _cmm():
+    return Bound("norm_Minv_Mbar", "max", C_MM, C_MM, "test", {})
+
+
+def _fresh_points(prob, rng, count):
+    """Feasible points: uniform in Omega_l, on V = l, and at parameter-box vertices."""
+    n, p = prob.n, prob.p
+    t = rng.uniform(0, prob.period, count)
+    Lc = np.linalg.cholesky(np.linalg.inv(prob.P))
+    u = rng.normal(size=(2 * n + n, count))
+    u /= np.linalg.norm(u, axis=0)
+    r = np.where(rng.random(count) < 0.5, 1.0, rng.random(count) ** 0.25)  # half on V = l
+    # V = e' P e + |eta|^2 / 2 = l r^2: split the unit direction between e and eta~
+    e = Lc @ u[:2 * n] * np.sqrt(L_PAPER) * r
+    eta = u[2 * n:] * np.sqrt(2 * L_PAPER) * r
+    V = np.einsum("iN,ij,jN->N", e, prob.P, e) + 0.5 * (eta**2).sum(axis=0)
+    s = np.sqrt(np.minimum(1.0, L_PAPER / V)) * (1 - 1e-12)
+    e, eta = e * s, eta * s
+    theta = prob.theta_lo[:, None] + (prob.theta_hi - prob.theta_lo)[:, None] * rng.random(
+        (p, count))
+    vert = rng.random(count) < 0.5
+    corner = rng.random((p, count)) < 0.5
+    theta[:, vert] = np.where(corner, prob.theta_lo[:, None], prob.theta_hi[:, None])[:, vert]
+    return t, e, eta, theta
+
+
+def test_structure_identity(setup):
+    p, qss, _ = setup
+    n = p.model.n
+    rng = np.random.default_rng(3)
+    f = qss.function("eta_star_dot")
+    g = qss.function("g")
+    Hf = qss.function("H")
+    D = ca.Function("D", [qss.t, qss.e, qss.theta],
+                    [ca.jacobian(qss.eta_star_closed, qss.e)[:, n:]])
+    q = p.reference.derivatives[0] - qss.e[:n]
+    Mb = p.model.M(q, ca.DM(p.model.theta_nominal))
+    M = p.model.M(q, qss.theta)
+    B = ca.Function("B", [qss.t, qss.e, qss.theta], [-ca.solve(M, Mb)])
+    lo, hi = p.model.theta_box[:, 0], p.model.theta_box[:, 1]
+    for _ in range(50):
+        t = rng.uniform(0, 40)
+        e = rng.normal(size=2 * n)
+        eta = rng.normal(size=n)
+        th = lo + (hi - lo) * rng.random(lo.size)
+        lhs = np.array(f(t, e, eta, th)).ravel()
+        Hv = np.array(Hf(t, e, eta, th))
+        rhs = np.array(g(t, e, eta, th)).ravel() + Hv @ eta
+        assert np.allclose(lhs, rhs, rtol=1e-10, atol=1e-9)
+        assert np.allclose(Hv, np.array(D(t, e, th)) @ np.array(B(t, e, th)),
+                           rtol=1e-10, atol=1e-9)
+
+
+def test_affine_forms_enclose_and_c_matches_numpy(prob):
+    rng = np.random.default_rng(5)
+    N = 2000
+    Cb = prob.lo[:, None] + (prob.hi - prob.lo)[:, None] * rng.random((5, N))
+    Rb = np.abs(rng.normal(size=(5, N))) * 10.0 ** rng.uniform(-4, -1, N)
+    C, R = K2._box_form_inputs(Cb - Rb, Cb + Rb)
+    c, lin, e = prob.g_aa.forms(C, R, numpy=True)
+    if prob.g_aa.compiled:
+        c2, lin2, e2 = prob.g_aa.forms(C, R)
+        assert np.array_equal(c, c2) and np.array_equal(lin, lin2) and np.array_equal(e, e2)
+    for _ in range(5):
+        eps = rng.uniform(-1, 1, (5, N))
+        eps[:, : N // 3] = np.sign(eps[:, : N // 3])
+        Y = C + R * eps
+        (gv,) = prob.g_exact(Y)
+        pred = c + np.einsum("mdN,dN->mN", lin, (Y - C) / R)
+        assert np.all(np.abs(gv - pred) <= e)
+
+
+def test_box_bound_c_and_numpy_dominate_points(prob):
+    rng = np.random.default_rng(7)
+    t, e, eta, th = _fresh_points(prob, rng, 4000)
+    vals = prob.point_values(t, e, eta, th)
+    y = np.concatenate([t[None], e])
+    r = np.abs(rng.normal(size=y.shape)) * 10.0 ** rng.uniform(-4, -1.5, y.shape[1])
+    L = np.clip(y - r * rng.random(y.shape), prob.lo[:, None], prob.hi[:, None])
+    H = np.clip(y + r * rng.random(y.shape), prob.lo[:, None], prob.hi[:, None])
+    ub_np = prob.upper(L, H, numpy=True)
+    assert np.all(ub_np >= vals)
+    if prob.compiled:
+        ub_c = prob.upper(L, H)
+        assert np.all(ub_c >= vals)
+        assert np.allclose(ub_c, ub_np, rtol=1e-9)
+
+
+def test_certified_dominates_fresh_points(setup):
+    _, qss, lyap = setup
+    k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(0),
+                        samples=20000, time_budget=12.0)
+    assert k.certified is not None, k.reason
+    assert k.certified >= k.sampled
+    prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
+    rng = np.random.default_rng(11)
+    t, e, eta, th = _fresh_points(prob, rng, 20000)
+    vals = prob.point_values(t, e, eta, th)
+    assert np.all(vals <= k.certified)
+    # the sampled value is attained at its reported point
+    wc = k.worst_case
+    v = prob.point_values(np.array([wc["t"]]), np.array(wc["e"])[:, None],
+                          np.array(wc["eta_tilde"])[:, None], np.array(wc["theta"])[:, None])
+    assert v[0] == pytest.approx(k.sampled, rel=1e-9)
+    assert np.array(wc["e"]) @ prob.P @ np.array(wc["e"]) \
+        + 0.5 * np.sum(np.array(wc["eta_tilde"]) ** 2) <= L_PAPER * (1 + 1e-12)
+
+
+def test_reduced_problem_numpy_fallback(setup):
+    _, qss, lyap = setup
+    l = 0.3
+    k = K2.kappa2_bound(qss, lyap, l, 40.0, _cmm(), np.random.default_rng(1), samples=5000,
+                        starts=2, time_budget=6.0, use_c=False)
+    assert k.certified is not None and np.isfinite(k.certified), k.reason
+    assert k.certified >= k.sampled
+    assert k.details["compiled"] is False
+
+
+def test_broken_bound_is_caught(setup):
+    _, qss, lyap = setup
+
+    def halve(upper):
+        def broken(L, H):
+            ub, sc = upper(L, H)
+            return 0.5 * ub, sc
+        return broken
+
+    k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(2),
+                        samples=5000, starts=2, time_budget=3.0, _upper_hook=halve)
+    assert k.certified is None
+    assert "consistency check failed" in k.reason
