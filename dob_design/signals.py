@@ -110,7 +110,9 @@ class Signal:
 
     def __call__(self, t):
         """Values ``(s, s', ...)`` at a scalar t, as 1-D numpy arrays."""
-        return tuple(np.array(v).reshape(-1) for v in self.function(float(t)))
+        out = self.function(float(t))
+        out = out if isinstance(out, (list, tuple)) else [out]
+        return tuple(np.array(v).reshape(-1) for v in out)
 
     def evaluate(self, t) -> list[np.ndarray]:
         """Values on a time grid: list of arrays shaped (n, len(t)), one per derivative."""

@@ -144,7 +144,8 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
             m = max(m, float(ub_act.max()))
         return m
 
-    U0 = max(best, float(ub.max())) if ub.size else best
+    finite = ub[np.isfinite(ub)]
+    U0 = max(best, float(finite.max())) if finite.size else best  # infinite bounds never pool
     scale_b = abs(best) if best != 0 else 1.0
     level_gap = max(0.5 * (U0 - best), rtol * scale_b)
     level = best + level_gap
@@ -160,6 +161,8 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
             U = current_upper(ub)
             if _gap(U, best) <= rtol:
                 converged = True
+                break
+            if time.perf_counter() - start > time_budget:
                 break
             # lower the level: bring back the pool boxes above it
             level_gap = max(level_gap * level_factor, 0.5 * rtol * scale_b)

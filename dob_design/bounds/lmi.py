@@ -41,7 +41,7 @@ def _is_multiaffine(z, M) -> bool:
     return True
 
 
-def assumption1_lmi(model, solve=None, margin=1e-9) -> dict:
+def assumption1_lmi(model, solve=None, margin=1e-6) -> dict:
     """Certified m- and m+ of Assumption 1 by vertex LMIs (cvxpy + Clarabel), numpy-verified.
 
     Parameters
@@ -49,6 +49,9 @@ def assumption1_lmi(model, solve=None, margin=1e-9) -> dict:
     model : Manipulator
     solve : callable, optional
         ``solve(problem) -> status``; defaults to Clarabel through cvxpy (tests inject failures).
+    margin : float
+        Relative back-off of the SDP's candidate before the eigenvalue check (the interior-point
+        solution sits on the boundary of the feasible set up to the solver's tolerance).
 
     Returns
     -------
