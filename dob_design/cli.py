@@ -7,11 +7,13 @@ and exit code 2; nothing is written when an input is rejected.
 from __future__ import annotations
 
 import json
+import math
 import sys
 from enum import Enum
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -70,13 +72,30 @@ def write_json(path: Path, data: dict) -> None:
     tmp.replace(path)
 
 
+def _problem_file(option: str, path: Path):
+    """Load a problem file given on the command line (errors name the file's key path)."""
+    from .problem_file import load_problem
+
+    if not path.exists():
+        raise InputError(option, f"{path} does not exist")
+    if not path.is_file():
+        raise InputError(option, f"{path} is not a file")
+    return load_problem(path)
+
+
 @app.command()
 def simulate(
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="a problem file (dob-design init writes one) [default: the "
+        "paper's example]"),
     controller: ControllerName = typer.Option("dob", help="dob is the simplified form (21)-(22)"),
     plant: str = typer.Option("actual", help="'nominal', 'actual' or comma-separated theta"),
-    disturbance: DisturbanceName = typer.Option("sinusoid"),
+    disturbance: Optional[DisturbanceName] = typer.Option(
+        None, help="[default: the problem file's, else sinusoid]", show_default=False),
     mu: float = typer.Option(1e-3, help="filter constant mu (DOB, Ohnishi)"),
-    gamma: float = typer.Option(170.0, help="observer gain Gamma (scalar: Gamma I)"),
+    gamma: Optional[float] = typer.Option(
+        None, help="observer gain Gamma (scalar: Gamma I) [default: the problem's, 170 for the "
+        "paper]", show_default=False),
     c: float = typer.Option(500.0, help="gain of Chen's NDOB"),
     t_final: float = typer.Option(40.0, help="final time [s]"),
     rtol: float = typer.Option(1e-8, help="integrator relative tolerance"),
@@ -84,17 +103,26 @@ def simulate(
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the summary as JSON"),
     plot: Optional[Path] = typer.Option(None, help="write a figure (PNG, SVG or PDF)"),
 ):
-    """Simulate one closed loop on the paper's 2-DOF example."""
+    """Simulate one closed loop on the paper's 2-DOF example or a problem file."""
     from . import simulate_paper
+    from .problem import paper_problem
 
     _check_writable("--json", json_path)
     _check_writable("--plot", plot)
-    result = simulate_paper(controller.value, plant=_parse_plant(plant),
-                            disturbance=disturbance.value, mu=mu, gamma=gamma, c=c,
-                            t_final=t_final, rtol=rtol, atol=atol)
+    problem = paper_problem() if problem_path is None else _problem_file("--problem",
+                                                                          problem_path)
+    if disturbance is not None:
+        dist_name = disturbance.value
+    else:
+        dist_name = problem.disturbance.name if problem_path is not None else "sinusoid"
+    result = simulate_paper(controller.value, plant=_parse_plant(plant), disturbance=dist_name,
+                            mu=mu, gamma=gamma, c=c, t_final=t_final, rtol=rtol, atol=atol,
+                            problem=problem)
     summary = result.to_json()
     summary["plant"] = plant
-    table = Table(title=f"{controller.value} on the {plant} plant, {disturbance.value} disturbance")
+    summary["problem"] = problem.name
+    table = Table(title=f"{controller.value} on the {plant} plant of {problem.name}, "
+                        f"{dist_name} disturbance")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     for key in ("max_error", "steady_state_error", "max_estimation_error", "max_torque"):
@@ -112,6 +140,42 @@ def simulate(
         fig.savefig(plot, dpi=120)
 
 
+class ExampleName(str, Enum):
+    paper_2dof = "paper-2dof"
+    planar_3link = "planar-3link"
+
+
+@app.command()
+def init(
+    path: Path = typer.Argument(..., help="where to write the problem file (TOML)"),
+    example: ExampleName = typer.Option("paper-2dof", help="which commented template to write"),
+    force: bool = typer.Option(False, "--force", help="overwrite an existing file"),
+):
+    """Write a commented problem-file template (default: the paper's Section 4 example)."""
+    from .problem_file import example_toml
+
+    if path.exists() and (path.is_dir() or not force):
+        raise InputError("PATH", f"{path} is a directory" if path.is_dir() else
+                         f"{path} exists; pass --force to overwrite it")
+    _check_writable("PATH", path)
+    text = example_toml(example.value)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text, encoding="utf-8")
+    tmp.replace(path)
+    console.print(f"wrote {path} ({example.value}); edit it, then run "
+                  f"`dob-design check {path}`", markup=False, highlight=False)
+
+
+@app.command()
+def check(path: Path = typer.Argument(..., help="a problem file (TOML)")):
+    """Validate a problem file and say what it describes."""
+    from .problem_file import describe
+
+    problem = _problem_file("PATH", path)
+    console.print(describe(problem), markup=False, highlight=False, soft_wrap=True)
+    console.print(f"{path}: ok", style="bold green", markup=False, highlight=False)
+
+
 class FormName(str, Enum):
     simplified = "simplified"
     full = "full"
@@ -126,7 +190,9 @@ def _fmt(x) -> str:
 
 
 def _constants_table(data: dict) -> Table:
-    table = Table(title="Constants of Theorem 2 (simplified DOB)")
+    title = ("Constants of Theorem 2 (simplified DOB)" if data.get("controller") != "full"
+             else f"Constants of Theorem 1 (full DOB, alpha = {data['alpha']['alpha']:.4g})")
+    table = Table(title=title)
     for col in ("constant", "sampled", "certified", "gap", "method"):
         table.add_column(col, justify="left" if col in ("constant", "method") else "right",
                          overflow="fold", max_width=60 if col == "method" else None)
@@ -141,52 +207,106 @@ def _constants_table(data: dict) -> Table:
     return table
 
 
+def _gain_over_mu(gamma, mu_star) -> tuple[str, str]:
+    """The certified observer bandwidth Gamma/mu*: label and value (per joint if diagonal)."""
+    g = np.asarray(gamma, dtype=float)
+    if np.array_equal(g, g[0, 0] * np.eye(g.shape[0])):
+        label, values = "Gamma/mu* [1/s]", [g[0, 0]]
+    elif np.array_equal(g, np.diag(np.diag(g))):
+        label, values = "diag(Gamma)/mu* [1/s]", np.diag(g)
+    else:
+        label, values = "eig(Gamma)/mu* [1/s]", np.linalg.eigvalsh(g)
+    if mu_star is None:
+        return label, _fmt(None)
+    return label, ", ".join(_fmt(float(v / mu_star)) for v in values)
+
+
+def _uncertifiable(cert) -> str | None:
+    """Why no mu can satisfy Theorem 2 with these constants, or None (kappa3 > 0 is needed)."""
+    k3 = cert.kappa3
+    if math.isfinite(k3.sampled) and k3.sampled <= 0:
+        return (f"kappa3 <= 0 is attained ({k3.sampled:.4g}: Gamma M^-1 M_bar is not positive "
+                "definite somewhere in the parameter box)")
+    if cert.theorem is not None and cert.theorem.mu_star is None:
+        return cert.theorem.reason
+    return None
+
+
 @app.command()
 def tune(
-    eps: float = typer.Option(0.1, help="tracking tolerance eps [rad] of limsup ||q_r - q||"),
-    gamma: float = typer.Option(170.0, help="observer gain Gamma (scalar: Gamma I)"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="a problem file (dob-design init writes one) [default: the "
+        "paper's example]"),
+    eps: Optional[float] = typer.Option(
+        None, help="tracking tolerance eps [rad] of limsup ||q_r - q|| [default: the "
+        "problem's, 0.1 for the paper]", show_default=False),
+    gamma: Optional[float] = typer.Option(
+        None, help="observer gain Gamma (scalar: Gamma I) [default: the problem's, 170 for the "
+        "paper]", show_default=False),
     controller: FormName = typer.Option("simplified", help="DOB form to certify"),
-    samples: int = typer.Option(100000, help="random samples per constant"),
-    seed: int = typer.Option(0, help="seed of every random choice"),
-    time_budget: float = typer.Option(30.0, help="seconds for the kappa2 branch and bound"),
+    samples: Optional[int] = typer.Option(
+        None, help="random samples per constant [default: the file's settings, else 100000]",
+        show_default=False),
+    seed: Optional[int] = typer.Option(
+        None, help="seed of every random choice [default: the file's, else 0]",
+        show_default=False),
+    time_budget: Optional[float] = typer.Option(
+        None, help="seconds for the kappa2 branch and bound [default: the file's, else 30]",
+        show_default=False),
+    random_plants: Optional[int] = typer.Option(
+        None, help="random plants in the validation besides the box vertices [default: the "
+        "file's, else 16]", show_default=False),
     mu: Optional[float] = typer.Option(None, help="report the eps guaranteed for this mu"),
     validate_runs: bool = typer.Option(True, "--validate/--no-validate",
                                        help="simulate the design over the box"),
     json_path: Optional[Path] = typer.Option(None, "--json", help="write the certificate"),
     report: Optional[Path] = typer.Option(None, help="write an HTML and PDF report here"),
 ):
-    """Certify mu* for the paper's example by Theorem 2 (simplified DOB)."""
+    """Certify mu* by Theorem 2 (simplified DOB) for the paper's example or a problem file."""
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from .certificate import certify
     from .problem import paper_problem
+    from .problem_file import DEFAULT_SETTINGS
 
     _check_writable("--json", json_path)
     if report is not None and report.exists() and not report.is_dir():
         raise InputError("--report", f"{report} exists and is not a directory")
-    if controller is FormName.full:
-        raise InputError("--controller", "certification of the full form (Theorem 1) is not "
-                         "implemented yet; use --controller simplified")
-    problem = paper_problem(eps=eps, gamma=gamma)
+    if random_plants is not None and random_plants < 0:
+        raise InputError("--random-plants", f"must be >= 0, got {random_plants}")
+    problem = paper_problem() if problem_path is None else _problem_file("--problem",
+                                                                          problem_path)
+    overrides = {k: v for k, v in (("eps", eps), ("gamma", gamma)) if v is not None}
+    if overrides:  # only options given explicitly override the problem
+        problem = problem.with_(**overrides)
+    given = {"samples": samples, "seed": seed, "time_budget": time_budget,
+             "random_plants": random_plants}
+    settings = {**DEFAULT_SETTINGS, **problem.settings,
+                **{k: v for k, v in given.items() if v is not None}}
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task("starting", total=None)
-        cert = certify(problem, seed=seed, samples=samples, time_budget=time_budget, mu=mu,
-                       validate_design=validate_runs,
+        cert = certify(problem, seed=settings["seed"], samples=settings["samples"],
+                       time_budget=settings["time_budget"], mu=mu,
+                       validate_design=validate_runs, random_plants=settings["random_plants"],
                        progress=lambda name: bar.update(task, description=name),
-                       command=command)
+                       command=command, form=controller.value)
+    cause = _uncertifiable(cert)
+    if cause is not None:
+        raise InputError("eps", f"no mu certifies eps = {problem.eps:g} for this problem: "
+                         f"{cause}; narrow the uncertainty or change Gamma")
     data = cert.to_json()
     console.print(_constants_table(data))
-    summary = Table(title="Design", show_header=False)
+    summary = Table(title=f"Design ({problem.name})", show_header=False)
     summary.add_column("quantity")
     summary.add_column("value", justify="right")
     lev = data["level_set"]
     for label, value in (("delta_e", lev["delta_e"]), ("l", lev["l"]),
                          ("lambda", data["lambda"]), ("eps", data["eps"]),
-                         ("eps_bar", data["eps_bar"]), ("mu*", data["mu_star"]),
-                         ("Gamma/mu* [1/s]", data["bandwidth_star"])):
+                         ("eps_bar", data["eps_bar"]), ("mu*", data["mu_star"])):
         summary.add_row(label, _fmt(value))
+    summary.add_row(*_gain_over_mu(problem.gamma, data["mu_star"]))
     if data["mu_query"] is not None:
         q = data["mu_query"]
         summary.add_row(f"eps guaranteed at mu = {q['mu']:g}",
@@ -225,6 +345,9 @@ def tune(
 def report(
     certificate: Path = typer.Argument(..., help="a certificate written by tune --json"),
     out: Path = typer.Option(Path("reports"), help="directory for the HTML and PDF report"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from (for the "
+        "simulation figures) [default: the paper's example for its certificates]"),
 ):
     """Write the tuning report (HTML and PDF) of a saved certificate."""
     from .certificate import SCHEMA
@@ -241,19 +364,66 @@ def report(
         raise InputError("CERTIFICATE", f"{certificate} is not a {SCHEMA!r} file")
     if out.exists() and not out.is_dir():
         raise InputError("--out", f"{out} exists and is not a directory")
-    problem = paper_problem(eps=data["eps"], gamma=data["gamma"])
-    paths = render_report(data, out, figures=_report_figures(problem, data))
+    if problem_path is not None:
+        problem = _problem_file("--problem", problem_path)
+        _same_problem(problem, data)
+        problem = problem.with_(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
+    elif (data.get("problem") or {}).get("name") == "paper-2dof":
+        problem = paper_problem(eps=data["eps"], gamma=data["gamma"])
+    else:
+        problem = None
+        console.print("no simulation figures: pass --problem FILE with the certificate's "
+                      "problem file to draw them", style="yellow", markup=False)
+    figures = None if problem is None else _report_figures(problem, data)
+    paths = render_report(data, out, figures=figures)
     console.print(f"wrote {paths['html']} and {paths['pdf']}")
 
 
-def _report_figures(problem, data) -> dict:
-    """Figures for the report: the paper's Figs. 4-8 and the Gamma-mu chart."""
-    from .figures import gamma_mu_figure, paper_figures
+def _same_problem(problem, data: dict) -> None:
+    """Refuse a problem file that does not describe the certificate's model and box."""
+    model = problem.model
+    try:
+        same = (list(model.theta_names) == list(data["theta_names"])
+                and np.allclose(model.theta_nominal, data["theta_nominal"], rtol=1e-12, atol=0)
+                and np.allclose(model.theta_box, data["theta_box"], rtol=1e-12, atol=0))
+    except (KeyError, TypeError, ValueError):
+        same = False
+    if not same:
+        raise InputError("--problem", "the file describes another model or parameter box than "
+                         "the certificate")
 
-    figs, _ = paper_figures(problem)
-    if data["mu_star"] is not None:
-        figs["gamma_mu"] = gamma_mu_figure(problem, data)
-    return figs
+
+def _report_figures(problem, data) -> dict:
+    """Figures for the report: the paper's Figs. 4-8 and the Gamma-mu chart for the paper's
+    example; for any other problem the DOB at the certified mu against computed torque alone."""
+    from .problem_file import is_paper_example
+
+    if problem.name == "paper-2dof" and is_paper_example(problem):
+        from .figures import gamma_mu_figure, paper_figures
+
+        figs, _ = paper_figures(problem)
+        if data["mu_star"] is not None:
+            figs["gamma_mu"] = gamma_mu_figure(problem, data)
+        return figs
+    return _problem_figures(problem, data)
+
+
+def _problem_figures(problem, data) -> dict:
+    """The simplified DOB at mu* (or the queried mu) and computed torque alone, on the actual
+    plant with the problem's disturbance; nothing when there is no mu to show."""
+    from . import simulate_paper
+    from .figures import simulation_figure
+
+    mu = data["mu_star"] if data["mu_star"] is not None else (data.get("mu_query") or {}).get("mu")
+    if mu is None:
+        return {}
+    dist = problem.disturbance.name
+    dob = simulate_paper("dob", plant="actual", disturbance=dist, mu=mu, problem=problem)
+    ctc = simulate_paper("ctc", plant="actual", disturbance=dist, problem=problem)
+    return {"dob_actual": simulation_figure(dob, f"Simplified DOB at mu = {mu:.4g}, actual "
+                                                 f"plant, {dist} disturbance"),
+            "ctc_actual": simulation_figure(ctc, f"Computed torque alone, actual plant, {dist} "
+                                                 "disturbance")}
 
 
 def main(argv=None) -> int:

@@ -69,6 +69,13 @@ class Problem:
         if self.disturbance.n != n or self.disturbance.order < 1:
             raise InputError("disturbance", f"needs {n} components and one derivative")
 
+    @classmethod
+    def from_file(cls, path) -> "Problem":
+        """Read a problem file (TOML; ``dob-design init`` writes a commented template)."""
+        from .problem_file import load_problem
+
+        return load_problem(path)
+
     def with_(self, **changes) -> "Problem":
         """A copy with some fields replaced (validated again)."""
         return replace(self, **changes)

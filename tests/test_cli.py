@@ -38,7 +38,7 @@ def test_simulate_json(tmp_path, capsys):
     (["tune", "--eps", "-0.1"], "eps"),
     (["tune", "--gamma", "0"], "gamma"),
     (["tune", "--mu", "-1"], "mu"),
-    (["tune", "--controller", "full"], "--controller"),
+    (["tune", "--controller", "half"], "--controller"),
 ])
 def test_bad_input_is_one_line_exit_2(args, field, tmp_path, capsys):
     path = tmp_path / "x.json"
@@ -81,3 +81,19 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False
     assert len(cert["level_set"]["delta_eta"]) > 0 and cert["theta_names"][0] == "a1"
     assert len(cert["kappa2"]["worst_case"]["e"]) == 4
+
+
+@pytest.mark.slow
+def test_tune_full_form_by_theorem1(tmp_path, capsys):
+    path = tmp_path / "cert.json"
+    code, out, _ = run(["tune", "--controller", "full", "--time-budget", "6", "--samples",
+                        "5000", "--no-validate", "--json", str(path)], capsys)
+    assert code == 0 and "Theorem 1" in out
+    cert = json.loads(path.read_text())
+    assert cert["controller"] == "full" and cert["theorem"] == "Theorem 1"
+    assert cert["alpha"]["alpha"] > 0 and cert["paper_audit"] is None
+    for k in ("kappa1", "kappa2"):
+        assert cert[k]["certified"] is None or cert[k]["certified"] >= cert[k]["sampled"]
+    assert cert["kappa3"]["certified"] is None or cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
+    if cert["certified"]:
+        assert cert["mu_star"] > 1e-4  # Theorem 1's weighted V certifies a far larger mu*

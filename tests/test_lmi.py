@@ -35,7 +35,7 @@ def test_certificate_holds_at_random_points(rng):
     import itertools
 
     eigs = [np.linalg.eigvalsh(np.array(f(np.array(v)))) for v in itertools.product(*zip(zlo, zhi))]
-    assert min(e[0] for e in eigs) - res["m_minus"] < 1e-6
+    assert min(e[0] for e in eigs) - res["m_minus"] < 1e-5  # the back-off of the candidate
 
 
 def test_inaccurate_or_failed_solver_is_never_certified():
