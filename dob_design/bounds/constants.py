@@ -180,12 +180,12 @@ def matrix_norm_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_budg
                    initial_splits=_initial_splits(mf))
     best, pt = (res.best, res.best_point) if res.best >= vals[k] else (float(vals[k]), Xs[:, k])
     certified = scale * max(res.upper, best)
-    reason = None if res.converged else (f"time budget reached at gap {res.gap:.3g}")
     return Bound(name, "max", scale * best, certified,
                  "interval branch and bound (centred form) over (q, theta), norm of interval "
                  "matrix <= ||mid|| + ||rad||" + method_extra, mf.point(pt), reason=None,
                  time_s=time.perf_counter() - start,
-                 details={"boxes": res.boxes, "converged": res.converged, "note": reason})
+                 details={"boxes": res.boxes, "converged": res.converged,
+                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
 
 
 def _rohn_signs(n):
@@ -273,11 +273,9 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar]."""
     model, n = qss.problem.model, qss.problem.model.n
     W = 2 * lyap.P_e[:, n:]
-    B = ca.substitute(qss.B, qss.e, ca.SX.zeros(2 * n))  # B depends on q only through q = q_r - e1
     M = model.M_expr
     M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
-    expr = ca.mtimes(W, -ca.solve(M, M_bar))
-    del B
+    expr = ca.mtimes(W, -ca.solve(M, M_bar))  # 2 P_e B with B = [0; -M^-1 M_bar], in (q, theta)
     mf = _MatrixOverQTheta(model, expr, "kappa1_matrix")
     return matrix_norm_bound("kappa1", mf, rng, samples, rtol, time_budget)
 
