@@ -178,11 +178,16 @@ class FullQuasiSteadyState:
     e_dot: ca.SX = field(repr=False)
     psi_star: ca.SX = field(repr=False)
     psi_star_dot: ca.SX = field(repr=False)
+    functions: dict = field(repr=False, default_factory=dict)
 
     def function(self, name: str) -> ca.Function:
-        """Compiled expression ``name`` of (t, e, psi, theta) (``F`` takes the fast states)."""
-        third = self.fast if name == "F" else self.psi
-        return ca.Function(name, [self.t, self.e, third, self.theta], [getattr(self, name)])
+        """Compiled expression ``name`` of (t, e, psi, theta) (``F`` takes the fast states),
+        built once."""
+        if name not in self.functions:
+            third = self.fast if name == "F" else self.psi
+            self.functions[name] = ca.Function(name, [self.t, self.e, third, self.theta],
+                                               [getattr(self, name)])
+        return self.functions[name]
 
     def psi_star_dot_function(self) -> ca.Function:
         """``(t, e, psi2, theta) -> d/dt psi*`` (psi1 does not enter: the error dynamics see

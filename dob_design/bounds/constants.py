@@ -144,11 +144,11 @@ class _MatrixOverQTheta:
         return X
 
 
-def _initial_splits(mf: _MatrixOverQTheta, total: int = 4096) -> list[int]:
-    """A uniform starting grid of about ``total`` cells (the root box is usually too wide)."""
-    d = max(1, mf.lo.size)
-    k = max(1, int(round(total ** (1 / d))))
-    return [k] * mf.lo.size
+def _initial_splits(d: int, total: int = 4096) -> list[int]:
+    """A uniform starting grid of about ``total`` cells over d dimensions (the root box is
+    usually too wide for interval arithmetic to say anything)."""
+    k = max(1, int(round(total ** (1 / max(1, d)))))
+    return [k] * d
 
 
 def matrix_norm_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_budget,
@@ -177,7 +177,7 @@ def matrix_norm_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_budg
         return np.linalg.norm(mf.values(C), ord=2, axis=(1, 2)), C
 
     res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, time_budget=time_budget,
-                   initial_splits=_initial_splits(mf))
+                   initial_splits=_initial_splits(mf.lo.size))
     best, pt = (res.best, res.best_point) if res.best >= vals[k] else (float(vals[k]), Xs[:, k])
     certified = scale * max(res.upper, best)
     return Bound(name, "max", scale * best, certified,
@@ -249,8 +249,7 @@ def matrix_min_eig_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_b
     res = maximize(lambda L, H: -lower_eig(L, H),
                    lambda L, H: (lambda w, p: (-w, p))(*eig_at((L + H) / 2)),
                    mf.lo[free], mf.hi[free], rtol=rtol, time_budget=time_budget,
-                   initial_splits=[max(1, int(round(4096 ** (1 / max(1, free.sum())))))] *
-                   int(free.sum()))
+                   initial_splits=_initial_splits(int(free.sum())))
     if -res.best <= vals[k]:
         sampled, pt = -res.best, res.best_point
     else:
@@ -268,14 +267,19 @@ def _affine_in_theta(model, expr) -> bool:
     return not ca.depends_on(ca.jacobian(ca.vec(expr), model.theta), model.theta)
 
 
+def inertia_ratio(model) -> ca.SX:
+    """``M(q, theta)^-1 M(q, theta_nominal)`` in the model's symbols, the matrix behind kappa1,
+    kappa3 and alpha1, alpha2."""
+    M_bar = ca.substitute(model.M_expr, model.theta, ca.DM(model.theta_nominal))
+    return ca.solve(model.M_expr, M_bar)
+
+
 def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=5e-3,
                  time_budget=10.0) -> Bound:
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar]."""
     model, n = qss.problem.model, qss.problem.model.n
     W = 2 * lyap.P_e[:, n:]
-    M = model.M_expr
-    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
-    expr = ca.mtimes(W, -ca.solve(M, M_bar))  # 2 P_e B with B = [0; -M^-1 M_bar], in (q, theta)
+    expr = -ca.mtimes(W, inertia_ratio(model))  # 2 P_e B, B = [0; -M^-1 M_bar], in (q, theta)
     mf = _MatrixOverQTheta(model, expr, "kappa1_matrix")
     return matrix_norm_bound("kappa1", mf, rng, samples, rtol, time_budget)
 
@@ -283,9 +287,7 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
 def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, time_budget=10.0,
                              name="norm_Minv_Mbar") -> Bound:
     """max over q, theta of ||M^-1 M_bar|| (spectral norm; alpha1 of Theorem 1)."""
-    M = model.M_expr
-    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
-    mf = _MatrixOverQTheta(model, ca.solve(M, M_bar), "inertia_ratio")
+    mf = _MatrixOverQTheta(model, inertia_ratio(model), "inertia_ratio")
     return matrix_norm_bound(name, mf, rng, samples, rtol, time_budget)
 
 
@@ -298,13 +300,11 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budg
     """
     model = qss.problem.model
     Gamma = qss.problem.gamma if gamma is None else gamma
-    M = model.M_expr
-    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
-    X = ca.mtimes(Gamma, ca.solve(M, M_bar))
+    X = ca.mtimes(Gamma, inertia_ratio(model))
     mf = _MatrixOverQTheta(model, (X + X.T) / 2, "kappa3_matrix")
     # With w = M^-1 M_bar x, S >= k I  <=>  sym(M M_bar^-1 Gamma) - k M M_bar^-2 M >= 0, which is
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
-    vertex = _affine_in_theta(model, M)
+    vertex = _affine_in_theta(model, model.M_expr)
     return matrix_min_eig_bound(
         "kappa3", mf, rng, samples, rtol, time_budget, vertex_theta=vertex,
         method=" over q, at the vertices of the parameter box (concavity in theta)" if vertex
@@ -345,9 +345,7 @@ def theorem1_matrix(fqss, alpha) -> ca.SX:
     model = fqss.problem.model
     n = model.n
     Gz, Gc = fqss.gamma_zeta, fqss.gamma_chi
-    M = model.M_expr
-    M_bar = ca.substitute(M, model.theta, ca.DM(model.theta_nominal))
-    R = ca.solve(M, M_bar)
+    R = inertia_ratio(model)
     A = ca.vertcat(ca.horzcat(-ca.DM(Gz), -R),
                    ca.horzcat(-ca.DM((Gz - Gc) @ Gz), -ca.mtimes(ca.DM(Gz), R)))
     P = ca.diag(ca.vertcat(ca.SX.ones(n), alpha * ca.SX.ones(n)))
