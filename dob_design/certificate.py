@@ -158,7 +158,9 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     samples : int
         Random points for each sampled constant.
     time_budget : float
-        Seconds for the branch and bound of kappa2 (kappa1 and kappa3 converge in a few seconds).
+        Seconds for the branch and bound of kappa2; kappa1 gets a third of it, ||M^-1 M_bar||
+        and kappa3 half of it each, at least 10 s (for the paper's arm they converge in about
+        a second).
     mu : float, optional
         Also report the eps that Theorem 2 guarantees for this mu (and validate at it).
     progress : callable, optional
@@ -171,6 +173,9 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     """
     if form not in ("simplified", "full"):
         raise InputError("controller", f"unknown form {form!r}; use 'simplified' or 'full'")
+    if form == "full" and problem.observer_init != "zero":
+        raise InputError("controller.observer_init", "a start at the nominal estimate is "
+                         "implemented for the simplified DOB only; use \"zero\" with the full form")
     if not (isinstance(samples, int) and samples >= 100):
         raise InputError("samples", f"must be an integer >= 100, got {samples!r}")
     if not time_budget > 0:
@@ -195,15 +200,22 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     period = problem.closed_loop(problem.controller("ctc")).period
     a1 = timed("assumption 1", assumption1_lmi, problem.model)
     qss = timed("quasi-steady state", derive, problem)
-    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000)))
+    # budgets of the matrix constants (they stop when converged: about a second for the
+    # paper's arm); ||M^-1 M_bar|| feeds kappa2 and kappa3 mu* directly, kappa1 barely moves mu*
+    tb = {"kappa1": max(10.0, time_budget / 3), "norm": max(10.0, time_budget / 2),
+          "kappa3": max(10.0, time_budget / 2)}
+    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000),
+                           time_budget=tb["kappa1"]))
     cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
-                            samples=min(samples, 50000)))
+                            samples=min(samples, 50000), time_budget=tb["norm"]))
     alpha_info = None
     if form == "simplified":
-        d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0))
+        d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0,
+                                  eta0=problem.observer_eta0()))
         l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None
                         else d_eta.sampled)
-        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000)))
+        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000),
+                               time_budget=tb["kappa3"]))
         extra = 1.0
     else:
         fq = timed("quasi-steady state (full)", derive_full, problem, gamma_zeta, gamma_chi)
@@ -222,9 +234,9 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         c2 = d_eta.certified if d_eta.certified is not None else d_eta.sampled
         l = ly.lambda_max * delta_e**2 + 0.5 * c1**2 + 0.5 * alpha * c2**2
         k3 = _consistent(timed("kappa3", theorem1_kappa3_bound, fq, alpha, rng,
-                               samples=min(samples, 50000)))
+                               samples=min(samples, 50000), time_budget=tb["kappa3"]))
         a2 = _consistent(kappa3_bound(qss, rng, samples=min(samples, 50000),
-                                      gamma=fq.gamma_zeta))
+                                      gamma=fq.gamma_zeta, time_budget=tb["kappa3"]))
         extra = max(1.0, alpha)
         c18 = condition18(cmm.certified or cmm.sampled, a2.certified or a2.sampled,
                           fq.gamma_zeta, fq.gamma_chi)
@@ -283,7 +295,10 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],
                                        gamma_chi=alpha_info["gamma_chi"]))
+            worst = [(f"worst case of {b.name}", b.worst_case["theta"])
+                     for b in (k1, k2, k3, cmm) if "theta" in (b.worst_case or {})]
             cert.validation = timed("validation", validate, problem, mu_val, seed=seed,
-                                    random_plants=random_plants, controller=ctrl)
+                                    random_plants=random_plants, controller=ctrl,
+                                    extra_plants=worst)
     timings["total"] = sum(timings.values())
     return cert

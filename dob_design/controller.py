@@ -143,17 +143,25 @@ class SimplifiedDOB(_Outer):
     """The simplified DOB (21)-(22), n integrators, Gamma_zeta = Gamma_chi = Gamma.
 
     ``xi' = -(1/mu) Gamma xi + (1/mu) Gamma (M_bar^-1 tau + (1/mu) Gamma dq)``,
-    ``xi(0) = (1/mu) Gamma dq(0)``, ``tau = M_bar (xi - (1/mu) Gamma dq) - N_bar + tau_r``.
+    ``xi(0) = (1/mu) Gamma dq(0) + eta0``, ``tau = M_bar (xi - (1/mu) Gamma dq) - N_bar + tau_r``.
+
+    ``eta0`` is the initial value of eta = xi - (1/mu) Gamma dq: zero in the paper; see
+    :meth:`dob_design.problem.Problem.observer_eta0` for a start at the nominal estimate.
     """
 
     mu: float = 1e-3
     gamma: object = 170.0
+    eta0: object = None
 
     name = "dob"
     n_states_per_joint = 1
 
     def _validated_extra(self, n):
-        return {"mu": _positive("mu", self.mu), "gamma": spd_matrix("gamma", self.gamma, n)}
+        eta0 = np.zeros(n) if self.eta0 is None else np.asarray(self.eta0, float).reshape(-1)
+        if eta0.shape != (n,) or not np.all(np.isfinite(eta0)):
+            raise InputError("eta0", f"expected {n} finite values")
+        return {"mu": _positive("mu", self.mu), "gamma": spd_matrix("gamma", self.gamma, n),
+                "eta0": eta0}
 
     def law(self, s):
         G, mu = self.gamma, self.mu
@@ -164,10 +172,11 @@ class SimplifiedDOB(_Outer):
         return ControlLaw(tau=tau, xc_dot=xc_dot, d_hat=tau_r - tau, tau_r=tau_r)
 
     def initial_state(self, q0, dq0, M_bar0):
-        return self.gamma @ np.asarray(dq0, dtype=float) / self.mu
+        return self.gamma @ np.asarray(dq0, dtype=float) / self.mu + self.eta0
 
     def describe(self):
-        return {**super().describe(), "mu": self.mu, "gamma": np.asarray(self.gamma).tolist()}
+        return {**super().describe(), "mu": self.mu, "gamma": np.asarray(self.gamma).tolist(),
+                "eta0": np.asarray(self.eta0).tolist()}
 
 
 @dataclass(frozen=True)

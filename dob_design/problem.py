@@ -37,6 +37,11 @@ class Problem:
         Initial condition.
     eps : float
         Tracking tolerance of (2) [rad].
+    observer_init : "zero" or "nominal"
+        Initial state of the simplified DOB: eta(0) = 0 as in the paper, or the estimate of
+        the nominal model, eta(0) = M_bar(q0)^-1 N_bar(q0, dq0) (the quasi-steady state of the
+        nominal plant without disturbance), which keeps eta~(0), hence the level set, small
+        when gravity is large.
     """
 
     model: Manipulator
@@ -50,6 +55,7 @@ class Problem:
     eps: float = 0.1
     name: str = "problem"
     settings: dict = field(default_factory=dict)
+    observer_init: str = "zero"
 
     def __post_init__(self):
         n = self.model.n
@@ -68,6 +74,9 @@ class Problem:
             raise InputError("reference", f"needs {n} components and three derivatives")
         if self.disturbance.n != n or self.disturbance.order < 1:
             raise InputError("disturbance", f"needs {n} components and one derivative")
+        if self.observer_init not in ("zero", "nominal"):
+            raise InputError("observer_init", f"must be 'zero' or 'nominal', got "
+                             f"{self.observer_init!r}")
 
     @classmethod
     def from_file(cls, path) -> "Problem":
@@ -85,8 +94,19 @@ class Problem:
         g = self.gamma
         return bool(np.allclose(g, g[0, 0] * np.eye(self.model.n), rtol=0, atol=0))
 
+    def observer_eta0(self) -> np.ndarray:
+        """eta(0) of the simplified DOB (see ``observer_init``)."""
+        if self.observer_init == "zero":
+            return np.zeros(self.model.n)
+        th = self.model.theta_nominal
+        M_bar = np.array(self.model.M(self.q0, th))
+        N_bar = np.array(self.model.N(self.q0, self.dq0, th)).ravel()
+        return np.linalg.solve(M_bar, N_bar)
+
     def controller(self, name: str = "dob", mu: float = 1e-3, **options):
         """A controller of this problem's gains by CLI name."""
+        if name == "dob":
+            options.setdefault("eta0", self.observer_eta0())
         return make_controller(name, self.model.n, Kp=self.Kp, Kd=self.Kd, mu=mu,
                                gamma=self.gamma, **options)
 

@@ -114,10 +114,14 @@ def problem_from_dict(data: dict, default_name: str = "problem") -> Problem:
         raise InputError("name", f"expected a non-empty string, got {_what(name)}")
     model, kind = _model(top.table("model"))
     n = model.n
-    ctrl = top.table("controller", keys=("Kp", "Kd", "gamma"))
+    ctrl = top.table("controller", keys=("Kp", "Kd", "gamma", "observer_init"))
     Kp = _gain(ctrl.get("Kp"), "controller.Kp", n)
     Kd = _gain(ctrl.get("Kd"), "controller.Kd", n)
     gamma = _gain(ctrl.get("gamma"), "controller.gamma", n)
+    observer_init = ctrl.get("observer_init", "zero")
+    if observer_init not in ("zero", "nominal"):
+        raise InputError("controller.observer_init",
+                         f"expected \"zero\" or \"nominal\", got {_what(observer_init)}")
     reference = _signal(top.table("reference"), "reference", n, order=3)
     dist_table = top.table("disturbance", required=False)
     disturbance = (sum_of_sinusoids("none", n, [], order=1) if dist_table is None
@@ -132,7 +136,7 @@ def problem_from_dict(data: dict, default_name: str = "problem") -> Problem:
     try:
         problem = Problem(model=model, reference=reference, disturbance=disturbance, Kp=Kp,
                           Kd=Kd, gamma=gamma, q0=q0, dq0=dq0, eps=eps, name=name.strip(),
-                          settings=settings)
+                          settings=settings, observer_init=observer_init)
     except InputError as exc:  # the same checks as above; keep the key path of the file
         raise InputError(fields.get(exc.field, exc.field), exc.problem) from None
     if problem.name == "paper-2dof":
@@ -576,6 +580,8 @@ def _paper_difference(problem: Problem) -> str | None:
     m, r = problem.model, ref.model
     if m.name != r.name:
         return "model.kind"
+    if problem.observer_init != ref.observer_init:
+        return "controller.observer_init"
     for i, nm in enumerate(r.theta_names):
         if not (np.array_equal(m.theta_box[i], r.theta_box[i])
                 and m.theta_nominal[i] == r.theta_nominal[i]

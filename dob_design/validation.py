@@ -1,8 +1,10 @@
 """Stage 8 of the pipeline: simulation as a falsifier of the certificate.
 
-The closed loop at the certified mu is simulated for every vertex of the parameter box, the
-"actual" plant and seeded random plants, each with the problem's disturbance; the largest
-steady-state error (max of ||q_r - q|| over the second half of the run) is compared with eps.
+The closed loop at the certified mu is simulated for the vertices of the parameter box (all of
+them up to ``max_vertices``, else a seeded random subset that keeps the all-lower and all-upper
+corners), the "actual" and nominal plants, the worst cases the bounds found and seeded random
+plants, each with the problem's disturbance; the largest steady-state error (max of ||q_r - q||
+over the second half of the run) is compared with eps.
 """
 
 from __future__ import annotations
@@ -20,16 +22,23 @@ __all__ = ["validate"]
 
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
              t_final: float | None = None, envelope_points: int = 400, progress=None,
-             controller=None) -> dict:
+             controller=None, max_vertices: int = 64, extra_plants=()) -> dict:
     """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
-    box vertices, the actual plant and random plants; return a JSON-ready summary with the
-    error envelope over all runs."""
+    box vertices, the actual plant, ``extra_plants`` ((label, theta) pairs) and random plants;
+    return a JSON-ready summary with the error envelope over all runs."""
     start = time.perf_counter()
     model = problem.model
     rng = np.random.default_rng(seed)
     lo, hi = model.theta_box[:, 0], model.theta_box[:, 1]
     plants = [("actual", model.theta_actual), ("nominal", model.theta_nominal)]
-    plants += [(f"vertex {i}", v) for i, v in enumerate(model.box_vertices())]
+    vertices = model.box_vertices()
+    chosen = np.arange(len(vertices))
+    if len(vertices) > max_vertices:
+        inner = rng.choice(np.arange(1, len(vertices) - 1), max(0, max_vertices - 2),
+                           replace=False)
+        chosen = np.sort(np.concatenate([[0, len(vertices) - 1], inner]))
+    plants += [(f"vertex {i}", vertices[i]) for i in chosen]
+    plants += [(label, np.asarray(theta, dtype=float)) for label, theta in extra_plants]
     plants += [(f"random {i}", lo + (hi - lo) * rng.random(lo.size))
                for i in range(random_plants)]
     period = problem.closed_loop(problem.controller("ctc")).period
@@ -59,7 +68,11 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     idx = np.unique(np.linspace(0, t.size - 1, envelope_points).astype(int)) if t is not None \
         else np.array([], int)
     return {
-        "mu": mu, "controller": loop.controller.name, "runs": len(runs), "failed_runs": failed, "t_final": t_final,
+        "mu": mu, "controller": loop.controller.name, "runs": len(runs), "failed_runs": failed,
+        "t_final": t_final,
+        "vertices": {"total": len(vertices), "simulated": int(chosen.size),
+                     "selection": "all" if chosen.size == len(vertices)
+                     else f"seeded random subset (seed {seed}) with both extreme corners"},
         "max_steady_state_error": worst["steady_state_error"] if worst else None,
         "worst_run": worst["label"] if worst else None,
         "within_eps": bool(worst is not None and failed == 0

@@ -75,7 +75,9 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
     assert cert["eps_bar"] == min(cert["eps_bar1"], cert["eps_bar2"])
     v = cert["validation"]
-    assert v["within_eps"] and v["runs"] == 66 + 16 and v["max_steady_state_error"] < 0.1
+    assert v["vertices"] == {"total": 64, "simulated": 64, "selection": "all"}
+    # 64 vertices, actual, nominal, 16 random plants and the 4 worst cases of the bounds
+    assert v["within_eps"] and v["runs"] == 66 + 16 + 4 and v["max_steady_state_error"] < 0.1
     assert cert["mu_query"]["mu"] == 1e-3
     audit = {i["name"]: i["valid"] for i in cert["paper_audit"]["items"]}
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False

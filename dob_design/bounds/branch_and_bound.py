@@ -58,7 +58,7 @@ def _evaluate(upper, L, H):
 def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
              split=None, max_boxes=2_000_000, initial_splits=None,
              progress=None, scale=None, level_factor=0.7,
-             attain_fraction=1.0) -> BranchAndBoundResult:
+             attain_fraction=1.0, incumbent=None) -> BranchAndBoundResult:
     """Certified maximum of an objective over the box ``[lo, hi]``.
 
     Parameters
@@ -75,7 +75,8 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     batch : int
         Boxes split per iteration (the most promising ones).
     split : array_like of bool, shape (d,), optional
-        Dimensions that may be split (others are kept whole); all by default.
+        Dimensions that may be split (others keep their cells of the starting grid); all by
+        default.
     initial_splits : array_like of int, shape (d,), optional
         Uniform number of cells per dimension to start from.
     scale : array_like, shape (d,), optional
@@ -90,6 +91,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         iteration then costs O(batch) instead of O(boxes alive).
     attain_fraction : float
         Share of the new boxes (those of largest upper bound) at which ``attained`` is called.
+    incumbent : (float, array), optional
+        A value attained at a known feasible point (e.g. the best of a sampling run) and that
+        point: boxes are pruned against it from the start.
 
     The bound returned is always ``max(best attained, max ub over all boxes kept)``, boxes
     being discarded only when their upper bound is at most the best attained value.
@@ -103,7 +107,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     mask = np.ones(d, bool) if split is None else np.asarray(split, bool)
     mask &= hi > lo
     if initial_splits is not None:
-        cells = [np.linspace(lo[i], hi[i], int(k) + 1) if mask[i] else np.array([lo[i], hi[i]])
+        # the starting grid may also cut dimensions that are not split later (e.g. a discrete
+        # index enumerated one cell per value)
+        cells = [np.linspace(lo[i], hi[i], int(k) + 1) if hi[i] > lo[i] else np.array([lo[i], hi[i]])
                  for i, k in enumerate(initial_splits)]
         grids = np.meshgrid(*[c[:-1] for c in cells], indexing="ij")
         grids_hi = np.meshgrid(*[c[1:] for c in cells], indexing="ij")
@@ -130,6 +136,8 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     vals, pts = attained(L, H)
     k = int(np.argmax(vals))
     best, best_pt = float(vals[k]), pts[:, k].copy()
+    if incumbent is not None and incumbent[0] > best:
+        best, best_pt = float(incumbent[0]), np.asarray(incumbent[1], dtype=float).copy()
     iterations = 0
     total = L.shape[1]
     converged = False

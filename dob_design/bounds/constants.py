@@ -6,7 +6,8 @@ For every constant two numbers are produced (:class:`Bound`):
   multi-start IPOPT for kappa2, and the box centres visited by branch and bound), with the point;
 * ``certified``: a sound enclosure over the whole domain (upper bound of a max, lower bound of a
   min) from interval branch and bound over the CasADi expression graph
-  (:mod:`dob_design.bounds.interval`), Rohn's vertex theorem for symmetric interval matrices, or
+  (:mod:`dob_design.bounds.interval`) with M^-1 M_bar enclosed by a preconditioned residual
+  (:mod:`dob_design.bounds.inertia_ratio`), Rohn's vertex theorem for symmetric interval matrices, or
   vertex enumeration where the dependence is affine. ``None`` with a ``reason`` when it could not
   be certified.
 
@@ -28,15 +29,12 @@ from ..errors import InputError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
-from .interval import CentredForm, IntervalFunction
+from .inertia_ratio import AffineInRatio, RatioSingularValues
+from .interval import MARGIN
 
 __all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
-           "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_norm_bound",
-           "matrix_min_eig_bound", "MARGIN"]
-
-#: Relative safety margin applied to every certified number on top of outward rounding, for the
-#: floating-point error of the numpy eigenvalue and norm computations on the enclosures.
-MARGIN = 1e-10
+           "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
+           "inverse_norm_bound", "MARGIN"]
 
 
 @dataclass
@@ -95,171 +93,160 @@ def _mapped(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return flat.reshape(rows, -1, cols).transpose(1, 0, 2)
 
 
-class _MatrixOverQTheta:
-    """A dense matrix expression of (q, theta) restricted to the variables it depends on."""
-
-    def __init__(self, model, expr: ca.SX, name: str):
-        expr = ca.densify(expr)
-        self.rows, self.cols = expr.shape
-        syms, lo, hi, labels = [], [], [], []
-        for i in range(model.n):
-            if ca.depends_on(expr, model.q[i]):
-                syms.append(model.q[i]); lo.append(-np.pi); hi.append(np.pi)
-                labels.append(("q", i))
-        for j in range(model.n_theta):
-            if ca.depends_on(expr, model.theta[j]):
-                syms.append(model.theta[j]); lo.append(model.theta_box[j, 0])
-                hi.append(model.theta_box[j, 1]); labels.append(("theta", j))
-        self.model, self.labels = model, labels
-        self.x = ca.vertcat(*syms) if syms else ca.SX(0, 1)
-        self.lo, self.hi = np.array(lo), np.array(hi)
-        self.f = ca.Function(name, [self.x], [expr])
-        self.enclosure = CentredForm(self.f)
-        self._eval = _batched(self.f, {})
-
-    def values(self, X: np.ndarray) -> np.ndarray:
-        """Exact values at points X (d, N) -> (N, rows, cols)."""
-        return _mapped(self._eval(X)[0], self.rows, self.cols)
-
-    def interval(self, L, H):
-        lo, hi = self.enclosure.box(L, H)
-        return _stack(lo, self.rows, self.cols), _stack(hi, self.rows, self.cols)
-
-    def point(self, x: np.ndarray) -> dict:
-        """A point of the domain as {"q": [...], "theta": [...]}, unused variables nominal/0."""
-        q = np.zeros(self.model.n)
-        th = self.model.theta_nominal.copy()
-        for (kind, i), v in zip(self.labels, x):
-            (q if kind == "q" else th)[i] = v
-        return {"q": q.tolist(), "theta": th.tolist()}
-
-    def samples(self, rng, count: int) -> np.ndarray:
-        """Seeded samples: uniform, plus parameter-box vertices with random angles."""
-        d = self.lo.size
-        X = self.lo[:, None] + (self.hi - self.lo)[:, None] * rng.random((d, count))
-        is_theta = np.array([k == "theta" for k, _ in self.labels], bool)
-        vert = rng.random((d, count // 2)) < 0.5
-        Xv = X[:, : count // 2]
-        Xv[is_theta] = np.where(vert[is_theta], self.lo[is_theta, None], self.hi[is_theta, None])
-        return X
+def _initial_splits(labels, total: int = 4096) -> list[int]:
+    """A uniform starting grid of about ``total`` cells over the joint angles (the root box is
+    too wide in q for interval arithmetic to say anything; the parameters enter affinely and
+    are split by the branch and bound where needed)."""
+    dq = sum(kind == "q" for kind, _ in labels)
+    k = max(1, int(round(total ** (1 / max(1, dq)))))
+    return [k if kind == "q" else 1 for kind, _ in labels]
 
 
-def _initial_splits(d: int, total: int = 4096) -> list[int]:
-    """A uniform starting grid of about ``total`` cells over d dimensions (the root box is
-    usually too wide for interval arithmetic to say anything)."""
-    k = max(1, int(round(total ** (1 / max(1, d)))))
-    return [k] * d
-
-
-def matrix_norm_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_budget,
-                      scale=1.0, method_extra="") -> Bound:
-    """max ||scale * X(q, theta)||_2 over the domain: sampled and certified by branch and bound.
-
-    Per box: ``||X|| <= ||mid|| + || rad ||`` for the interval matrix [mid - rad, mid + rad]
-    (|Delta| <= rad entrywise implies ||Delta||_2 <= ||rad||_2).
-    """
-    start = time.perf_counter()
-    Xs = mf.samples(rng, samples)
-    vals = np.linalg.norm(mf.values(Xs), ord=2, axis=(1, 2))
-    k = int(np.argmax(vals))
-
-    def upper(L, H):
-        lo, hi = mf.interval(L, H)
-        ok = np.isfinite(lo).all(axis=(1, 2)) & np.isfinite(hi).all(axis=(1, 2))
-        ub = np.full(ok.size, np.inf)
-        mid, rad = (lo[ok] + hi[ok]) / 2, (hi[ok] - lo[ok]) / 2
-        ub[ok] = (np.linalg.norm(mid, ord=2, axis=(1, 2))
-                  + np.linalg.norm(rad, ord=2, axis=(1, 2))) * (1 + MARGIN)
-        return ub
-
-    def attained(L, H):
-        C = (L + H) / 2
-        return np.linalg.norm(mf.values(C), ord=2, axis=(1, 2)), C
-
-    res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, time_budget=time_budget,
-                   initial_splits=_initial_splits(mf.lo.size))
-    best, pt = (res.best, res.best_point) if res.best >= vals[k] else (float(vals[k]), Xs[:, k])
-    certified = scale * max(res.upper, best)
-    return Bound(name, "max", scale * best, certified,
-                 "interval branch and bound (centred form) over (q, theta), norm of interval "
-                 "matrix <= ||mid|| + ||rad||" + method_extra, mf.point(pt), reason=None,
-                 time_s=time.perf_counter() - start,
-                 details={"boxes": res.boxes, "converged": res.converged,
-                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
+def _sensitivity(mf, X: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Median over the points X (d, N) of ||dS/dx_i||_F per free variable (central differences):
+    steers the split dimension of the branch and bound (split the variable of largest
+    sensitivity * width), never the bound itself."""
+    out = []
+    for i in np.flatnonzero(free):
+        h = 1e-6 * (mf.hi[i] - mf.lo[i])
+        Xp, Xm = X.copy(), X.copy()
+        Xp[i] += h
+        Xm[i] -= h
+        dS = (mf.values(Xp) - mf.values(Xm)) / (2 * h)
+        out.append(float(np.median(np.linalg.norm(dS, axis=(1, 2)))))
+    out = np.array(out)
+    return np.where(np.isfinite(out) & (out > 0), out, out[np.isfinite(out)].max(initial=1.0))
 
 
 def _rohn_signs(n):
     return np.array([(1.0,) + z for z in itertools.product((1.0, -1.0), repeat=n - 1)])
 
 
-def matrix_min_eig_bound(name, mf: _MatrixOverQTheta, rng, samples, rtol, time_budget,
-                         vertex_theta=False, method="") -> Bound:
-    """min lambda_min(S(q, theta)) of a symmetric matrix expression, sampled and certified.
+def _eig_lower(mid, rad):
+    """Rohn: the symmetric interval matrix [mid - rad, mid + rad] has all eigenvalues >=
+    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z))."""
+    mid = (mid + mid.transpose(0, 2, 1)) / 2
+    rad = np.maximum(rad, rad.transpose(0, 2, 1))
+    b = np.full(mid.shape[0], np.inf)
+    for z in _rohn_signs(mid.shape[1]):
+        b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
+    return b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
 
-    Per box, Rohn's theorem: the symmetric interval matrix [mid - rad, mid + rad] has all
-    eigenvalues >= min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z)).
+
+def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budget,
+                         vertex_theta=False, method="") -> Bound:
+    """min over the domain of lambda_min(S) of a symmetric matrix expression S(q, theta),
+    sampled and certified by branch and bound with Rohn's rule (:func:`_eig_lower`) per box.
+
     With ``vertex_theta`` the parameters are not split but enumerated at the vertices of their
-    box (valid when the minimum over the box is attained at a vertex; the caller proves it).
+    box (valid when the minimum over the box is attained at a vertex; the caller proves it):
+    the vertex index is one more (unsplit) dimension of the branch and bound, so a vertex whose
+    values stay far above the minimum is pruned on a coarse grid of the joint angles.
     """
     start = time.perf_counter()
-    n = mf.rows
-    Z = _rohn_signs(n)
     is_theta = np.array([k == "theta" for k, _ in mf.labels], bool)
-    if vertex_theta and is_theta.any():
+    vertex = vertex_theta and bool(is_theta.any())
+    if vertex:
         axes = [np.array([mf.lo[i], mf.hi[i]]) for i in np.flatnonzero(is_theta)]
         V = np.stack([g.ravel() for g in np.meshgrid(*axes, indexing="ij")])  # (p, nv)
     else:
         V = np.zeros((0, 1))
     nv = V.shape[1]
-    free = ~is_theta if vertex_theta else np.ones_like(is_theta)
+    free = ~is_theta if vertex else np.ones_like(is_theta)
 
-    def full(L):  # free-variable boxes (f, N) -> all variables (d, N * nv), vertex-major
-        N = L.shape[1]
-        out = np.empty((mf.lo.size, nv * N))
-        out[free] = np.tile(L, (1, nv))
-        if vertex_theta and is_theta.any():
-            out[is_theta] = np.repeat(V, N, axis=1)
-        return out
+    def full(Y):  # (free variables; vertex index cell) (f + 1, N) -> all variables (d, N)
+        X = np.empty((mf.lo.size, Y.shape[1]))
+        X[free] = Y[:-1]
+        if vertex:
+            X[is_theta] = V[:, np.clip(np.floor(Y[-1]).astype(int), 0, nv - 1)]
+        return X
 
-    def lower_eig(L, H):
-        lo, hi = mf.interval(full(L), full(H))
+    def lower(L, H):
+        lo, hi = mf.interval(full(L), _with_free(L, H))
         ok = np.isfinite(lo).all(axis=(1, 2)) & np.isfinite(hi).all(axis=(1, 2))
         lb = np.full(ok.size, -np.inf)
-        lo, hi = lo[ok], hi[ok]
-        mid, rad = (lo + hi) / 2, (hi - lo) / 2
-        mid = (mid + mid.transpose(0, 2, 1)) / 2
-        rad = np.maximum(rad, rad.transpose(0, 2, 1))
-        b = np.full(mid.shape[0], np.inf)
-        for z in Z:
-            b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
-        scale = np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2))
-        lb[ok] = b - MARGIN * scale
-        return lb.reshape(nv, -1).min(axis=0)
+        if ok.any():
+            lb[ok] = _eig_lower((lo[ok] + hi[ok]) / 2, (hi[ok] - lo[ok]) / 2)
+        return lb
 
-    def eig_at(C):  # exact lambda_min at free-variable points, minimised over the vertices
-        X = full(C)
-        w = np.linalg.eigvalsh(mf.values(X))[:, 0].reshape(nv, -1)
-        k = np.argmin(w, axis=0)
-        cols = np.arange(C.shape[1])
-        return w[k, cols], X.reshape(X.shape[0], nv, -1)[:, k, cols]
+    def _with_free(L, H):  # the upper corner of the free variables, the same vertex as L
+        return full(np.vstack([H[:-1], L[-1:]]))
 
-    Xs = mf.samples(rng, max(1, samples // nv))[free]
-    vals, pts = eig_at(Xs)
+    def value_at(Y):
+        X = full(Y)
+        return np.linalg.eigvalsh(mf.values(X))[:, 0], X
+
+    Xs = mf.samples(rng, samples)
+    vals = np.linalg.eigvalsh(mf.values(Xs))[:, 0]
     k = int(np.argmin(vals))
-    res = maximize(lambda L, H: -lower_eig(L, H),
-                   lambda L, H: (lambda w, p: (-w, p))(*eig_at((L + H) / 2)),
-                   mf.lo[free], mf.hi[free], rtol=rtol, time_budget=time_budget,
-                   initial_splits=_initial_splits(int(free.sum())))
-    if -res.best <= vals[k]:
+    labels = [lb for lb, f in zip(mf.labels, free) if f]
+    scale = np.append(_sensitivity(mf, Xs[:, np.argsort(vals)[:200]], free), 0.0)
+    grid = _initial_splits(labels, total=max(64, 4096 // nv)) + [nv]
+    res = maximize(lambda L, H: -lower(L, H),
+                   lambda L, H: (lambda w, p: (-w, p))(*value_at((L + H) / 2)),
+                   np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
+                   time_budget=time_budget, initial_splits=grid,
+                   split=np.append(np.ones(int(free.sum()), bool), False),
+                   incumbent=(-vals[k], Xs[:, k]), scale=scale)
+    if -res.best < vals[k]:
         sampled, pt = -res.best, res.best_point
     else:
-        sampled, pt = float(vals[k]), pts[:, k]
+        sampled, pt = float(vals[k]), Xs[:, k]
     certified = min(-res.upper, sampled)
     return Bound(name, "min", sampled, certified,
-                 "interval branch and bound (centred form) with Rohn's vertex theorem for the "
-                 "symmetric interval matrix" + method, mf.point(pt),
-                 time_s=time.perf_counter() - start,
+                 f"interval branch and bound ({mf.ratio.describe()}) with Rohn's vertex theorem "
+                 "for the symmetric interval matrix" + method,
+                 mf.point(pt), time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "converged": res.converged,
+                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
+
+
+def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, time_budget,
+                       what: str) -> Bound:
+    """max over (q, theta) of ||N^-1||_2 = 1 / min sigma_min(N), N = M_bar^-1 M Q, sampled and
+    certified by branch and bound with :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues`
+    (needs M affine in theta)."""
+    start = time.perf_counter()
+    if not _affine_in_theta(model, model.M_expr):
+        return Bound(name, "max", np.nan, None, "none", {},
+                     reason="M is not affine in theta for this model")
+    sv = RatioSingularValues(model, Q)
+    free = np.ones(sv.lo.size, bool)
+    sigma = lambda X: np.linalg.svd(sv.values(X), compute_uv=False)[:, -1]
+    Xs = sv.samples(rng, samples)
+    vals = sigma(Xs)
+    k = int(np.argmin(vals))
+    sens = _sensitivity(sv, Xs[:, np.argsort(vals)[:200]], free)
+    is_q = np.array([kind == "q" for kind, _ in sv.labels])
+
+    def upper(L, H):  # of -sigma_min^2 ... as -sigma lower bound, with split scores
+        lb = sv.lower_sq(L, H)
+        w = (H - L) * sens[:, None]
+        best = max(float(vals[k]), 1e-12)
+        scores = np.where(is_q[:, None], w, w**2 / (2 * best))
+        return -np.sqrt(np.maximum(lb, 0.0)) * (1 - MARGIN), scores
+
+    def attained(L, H):
+        C = (L + H) / 2
+        return -sigma(C), C
+
+    res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, time_budget=time_budget,
+                   initial_splits=_initial_splits(sv.labels), incumbent=(-vals[k], Xs[:, k]))
+    if -res.best < vals[k]:
+        s_min, pt = -res.best, res.best_point
+    else:
+        s_min, pt = float(vals[k]), Xs[:, k]
+    s_lo = min(-res.upper, s_min)
+    certified, reason = None, None
+    if s_lo > 0:
+        certified = (1.0 / s_lo) * (1 + MARGIN)
+    else:
+        reason = f"no positive lower bound of sigma_min({what}) within the time budget"
+    return Bound(name, "max", 1.0 / s_min, certified,
+                 f"1 / min sigma_min({what}) by interval branch and bound ({sv.describe()})",
+                 sv.point(pt), reason=reason, time_s=time.perf_counter() - start,
+                 details={"boxes": res.boxes, "converged": res.converged,
+                          "sigma_min": {"sampled": s_min, "certified": s_lo},
                           "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
 
 
@@ -269,26 +256,31 @@ def _affine_in_theta(model, expr) -> bool:
 
 def inertia_ratio(model) -> ca.SX:
     """``M(q, theta)^-1 M(q, theta_nominal)`` in the model's symbols, the matrix behind kappa1,
-    kappa3 and alpha1, alpha2."""
+    kappa3 and alpha1, alpha2 (symbolic; the bounds enclose it by
+    :class:`~dob_design.bounds.inertia_ratio.InertiaRatioEnclosure`)."""
     M_bar = ca.substitute(model.M_expr, model.theta, ca.DM(model.theta_nominal))
     return ca.solve(model.M_expr, M_bar)
 
 
 def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=5e-3,
                  time_budget=10.0) -> Bound:
-    """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar]."""
+    """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar].
+
+    With W = 2 P_e[:, n:] = U S V' (thin SVD; W has full column rank since P_e > 0) and
+    T = M_bar^-1 M: ||W M^-1 M_bar|| = ||W T^-1|| = 1 / sigma_min(T V S^-1).
+    """
     model, n = qss.problem.model, qss.problem.model.n
-    W = 2 * lyap.P_e[:, n:]
-    expr = -ca.mtimes(W, inertia_ratio(model))  # 2 P_e B, B = [0; -M^-1 M_bar], in (q, theta)
-    mf = _MatrixOverQTheta(model, expr, "kappa1_matrix")
-    return matrix_norm_bound("kappa1", mf, rng, samples, rtol, time_budget)
+    _, S, Vt = np.linalg.svd(2 * lyap.P_e[:, n:], full_matrices=False)
+    return inverse_norm_bound("kappa1", model, Vt.T / S[None, :], rng, samples, rtol,
+                              time_budget, "M_bar^-1 M V S^-1")
 
 
 def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, time_budget=10.0,
                              name="norm_Minv_Mbar") -> Bound:
-    """max over q, theta of ||M^-1 M_bar|| (spectral norm; alpha1 of Theorem 1)."""
-    mf = _MatrixOverQTheta(model, inertia_ratio(model), "inertia_ratio")
-    return matrix_norm_bound(name, mf, rng, samples, rtol, time_budget)
+    """max over q, theta of ||M^-1 M_bar|| = 1 / min sigma_min(M_bar^-1 M) (spectral norm;
+    alpha1 of Theorem 1)."""
+    return inverse_norm_bound(name, model, np.eye(model.n), rng, samples, rtol, time_budget,
+                              "M_bar^-1 M")
 
 
 def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budget=10.0,
@@ -299,9 +291,9 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budg
     the non-symmetric Gamma M^-1 M_bar do not bound it.)
     """
     model = qss.problem.model
-    Gamma = qss.problem.gamma if gamma is None else gamma
-    X = ca.mtimes(Gamma, inertia_ratio(model))
-    mf = _MatrixOverQTheta(model, (X + X.T) / 2, "kappa3_matrix")
+    Gamma = ca.DM(qss.problem.gamma if gamma is None else gamma)
+    mf = AffineInRatio(model, lambda R: (ca.mtimes(Gamma, R) + ca.mtimes(Gamma, R).T) / 2,
+                       "kappa3_matrix")
     # With w = M^-1 M_bar x, S >= k I  <=>  sym(M M_bar^-1 Gamma) - k M M_bar^-2 M >= 0, which is
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
     vertex = _affine_in_theta(model, model.M_expr)
@@ -330,22 +322,28 @@ def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
                  {"theta": V[:, k].tolist()}, time_s=time.perf_counter() - start)
 
 
-def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0) -> Bound:
-    """delta_eta = max over the parameter box of ||eta*(0)||, eta~(0) = -eta*(0) (exact)."""
-    expr = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e), ca.vertcat(t0, e0))
-    return vertex_norm_bound("delta_eta", qss.problem.model, expr, "eta*(0)")
+def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0,
+                    eta0=None) -> Bound:
+    """delta_eta = max over the parameter box of ||eta~(0)|| = ||eta(0) - eta*(0)|| (exact),
+    eta(0) = ``eta0`` (zero, the paper's start, by default)."""
+    eta_star0 = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e),
+                              ca.vertcat(t0, e0))
+    eta0 = np.zeros(qss.problem.model.n) if eta0 is None else np.asarray(eta0, dtype=float)
+    return vertex_norm_bound("delta_eta", qss.problem.model, ca.DM(eta0) - eta_star0,
+                             "eta~(0) = eta(0) - eta*(0)")
 
 
-def theorem1_matrix(fqss, alpha) -> ca.SX:
-    """-(P_psi A_psi + A_psi' P_psi)/2 of Theorem 1 in (q, theta); alpha may be symbolic.
+def theorem1_matrix(fqss, alpha, R=None) -> ca.SX:
+    """-(P_psi A_psi + A_psi' P_psi)/2 of Theorem 1; alpha may be symbolic.
 
     A_psi = [[-Gz, -R], [-(Gz - Gc) Gz, -Gz R]], R = M^-1 M_bar (tested against the derived
-    Jacobian of the fast dynamics), P_psi = diag(I, alpha I).
+    Jacobian of the fast dynamics), P_psi = diag(I, alpha I). In (q, theta) by default, or in a
+    given (symbolic) R.
     """
     model = fqss.problem.model
     n = model.n
     Gz, Gc = fqss.gamma_zeta, fqss.gamma_chi
-    R = inertia_ratio(model)
+    R = inertia_ratio(model) if R is None else R
     A = ca.vertcat(ca.horzcat(-ca.DM(Gz), -R),
                    ca.horzcat(-ca.DM((Gz - Gc) @ Gz), -ca.mtimes(ca.DM(Gz), R)))
     P = ca.diag(ca.vertcat(ca.SX.ones(n), alpha * ca.SX.ones(n)))
@@ -356,7 +354,7 @@ def theorem1_matrix(fqss, alpha) -> ca.SX:
 def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
                           time_budget=15.0) -> Bound:
     """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)."""
-    mf = _MatrixOverQTheta(fqss.problem.model, theorem1_matrix(fqss, float(alpha)),
-                           "theorem1_kappa3")
+    mf = AffineInRatio(fqss.problem.model, lambda R: theorem1_matrix(fqss, float(alpha), R),
+                       "theorem1_kappa3")
     return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, time_budget,
                                 method=" over (q, theta)")

@@ -44,7 +44,7 @@ import numpy as np
 
 from dob_design.errors import InputError
 
-__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS"]
+__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN"]
 
 _INF = math.inf
 _MAXF = float(np.finfo(float).max)
@@ -57,6 +57,10 @@ _TINY = 2.0**-1074  # smallest subnormal
 _REL = 4e-15  # relative margin for libm results (numpy vs. glibc differ by <= 5 ulps)
 _ABS = 1e-300  # absolute margin for libm results (subnormal range)
 _TRIG_REL = 1e-12  # relative slack when deciding whether an interval contains an extremum/pole
+
+#: Relative safety margin applied to every certified number computed from enclosures by numpy
+#: linear algebra (eigenvalues, spectral norms), for its floating-point error.
+MARGIN = 1e-10
 
 _OP_NAMES = {getattr(ca, n): n for n in dir(ca) if n.startswith("OP_")}
 
@@ -870,6 +874,7 @@ class CentredForm:
         self._FJ = IntervalFunction(ca.Function(f.name() + "_val_jac", [x], [ynz, J]))
         sp = J.sparsity()
         rows = np.asarray(sp.row(), dtype=np.int64)
+        self._rows = rows
         self._cols = np.asarray(sp.get_col(), dtype=np.int64)
         from scipy.sparse import csr_matrix
 
@@ -940,6 +945,32 @@ class CentredForm:
             c = np.clip(0.5 * lo + 0.5 * hi, lo, hi)
             reff = _up(_maximum(c - lo, hi - c))
         return self._enclose(c, lo, hi, reff)
+
+    def first_order(self, lo, hi, columns):
+        """The parts of the centred form over the boxes [lo, hi] (n, N), for callers that
+        combine several outputs linearly before taking magnitudes (which keeps first-order
+        cancellations): for every x in a box, f(x) = f(c) + J(x - c) with f(c) in [cl, ch]
+        and J in [jl, jh] entrywise (mean-value theorem; exact real values).
+
+        Returns c (n, N), cl, ch (m, N), and jl, jh (m, len(columns), N), the Jacobian
+        enclosure restricted to the given input columns (the other inputs must have zero
+        width).
+        """
+        lo = np.asarray(lo, dtype=float)
+        hi = np.asarray(hi, dtype=float)
+        c = np.clip(0.5 * lo + 0.5 * hi, lo, hi)
+        (_, _), (jl, jh) = self._FJ([lo], [hi])
+        (cl, ch), = self._F([c], [c])
+        columns = np.asarray(columns, dtype=np.int64)
+        m, N = self.m, lo.shape[1]
+        JL = np.zeros((m, columns.size, N))
+        JH = np.zeros((m, columns.size, N))
+        for k, col in enumerate(columns):
+            sel = np.flatnonzero(self._cols == col)
+            out_rows = self._rows[sel]
+            JL[out_rows, k] = jl[sel]
+            JH[out_rows, k] = jh[sel]
+        return c, cl, ch, JL, JH
 
     def _enclose(self, c, blo, bhi, reff):
         (pl, ph), (jl, jh) = self._FJ([blo], [bhi])

@@ -1,4 +1,4 @@
-"""Planar n-link revolute chains, derived symbolically from the Lagrangian.
+"""Planar n-link revolute chains, derived symbolically from their kinematics and energies.
 
 Each link i has mass m_i, length l_i, centre of mass at distance lc_i along the link and inertia
 I_i about its centre of mass; joint angles are relative, gravity acts along -y. The dynamics are
@@ -6,8 +6,9 @@ written in the inertial parameters that enter them linearly,
 
     theta = (m_i, h_i = m_i lc_i, J_i = I_i + m_i lc_i^2) for each link,
 
-so M, C and G are linear in theta (the property the kappa2 bound exploits). M is the Hessian of
-the kinetic energy in dq, C comes from the Christoffel symbols of M and G from the potential.
+so M, C and G are linear in theta (the property the kappa2 bound exploits). M is written in
+closed form from the link Jacobians (equal to the Hessian of the kinetic energy in dq), C comes
+from the Christoffel symbols of M and G from the potential.
 """
 
 from __future__ import annotations
@@ -44,6 +45,38 @@ def inertial_parameters(m, lc, inertia) -> np.ndarray:
     return np.stack([m, m * lc, inertia + m * lc**2], axis=1).reshape(-1)
 
 
+def _inertia_matrix(theta: ca.SX, q: ca.SX, length: np.ndarray) -> ca.SX:
+    """M = sum_k m_k Jv_k' Jv_k + I_k Jw_k' Jw_k in closed form, in the relative angles only.
+
+    With phi_a = q_1 + ... + q_a the absolute angle of link a, the columns of the COM Jacobian of
+    link k are sums of l_a (-sin phi_a, cos phi_a), and their dot products are
+    cos(phi_b - phi_a) = cos(q_{a+1} + ... + q_b): written that way M depends on q_2 ... q_n
+    only and every entry is a short sum of cosines (what makes its interval enclosure tight).
+    In theta: m_k multiplies the l_a l_b terms, h_k = m_k lc_k the l_a lc_k terms and
+    J_k = I_k + m_k lc_k^2 the rest.
+    """
+    n = q.numel()
+
+    def cos_between(a, b):  # cos(phi_b - phi_a)
+        lo, hi = min(a, b), max(a, b)
+        return ca.cos(sum(q[s] for s in range(lo + 1, hi + 1))) if hi > lo else 1.0
+
+    M = ca.SX.zeros(n, n)
+    for i in range(n):
+        for j in range(i, n):
+            entry = 0
+            for k in range(j, n):
+                m_k, h_k, J_k = theta[3 * k], theta[3 * k + 1], theta[3 * k + 2]
+                entry += m_k * sum(length[a] * length[b] * cos_between(a, b)
+                                   for a in range(i, k) for b in range(j, k))
+                entry += h_k * (sum(length[a] * cos_between(a, k) for a in range(i, k))
+                                + sum(length[b] * cos_between(b, k) for b in range(j, k)))
+                entry += J_k
+            M[i, j] = entry
+            M[j, i] = entry
+    return M
+
+
 def _check_links(name, values, n, positive=True):
     arr = np.asarray(values, dtype=float).reshape(-1)
     if arr.size != n:
@@ -77,24 +110,14 @@ def planar_chain(masses, lengths, coms, inertias, uncertainty=0.15, actual=None,
     q = ca.SX.sym("q", n)
     dq = ca.SX.sym("dq", n)
     theta = ca.SX.sym("theta", 3 * n)
-    T = 0
+    M = _inertia_matrix(theta, q, length)
     U = 0
     phi = 0
-    dphi = 0
     y_o = 0  # height of joint i
-    v_o = ca.SX.zeros(2)  # its velocity, in the frame of link 1 (T does not depend on q1)
     for i in range(n):
-        mi, hi, Ji = theta[3 * i], theta[3 * i + 1], theta[3 * i + 2]
         phi = phi + q[i]
-        rel = phi - q[0]
-        dphi = dphi + dq[i]
-        e_perp = ca.vertcat(-ca.sin(rel), ca.cos(rel))
-        # COM velocity v_o + lc dphi e_perp: T_i = m/2 |v_o|^2 + h dphi v_o.e_perp + J/2 dphi^2
-        T = T + 0.5 * mi * ca.dot(v_o, v_o) + hi * dphi * ca.dot(v_o, e_perp) + 0.5 * Ji * dphi**2
-        U = U + gravity * (mi * y_o + hi * ca.sin(phi))
+        U = U + gravity * (theta[3 * i] * y_o + theta[3 * i + 1] * ca.sin(phi))
         y_o = y_o + length[i] * ca.sin(phi)
-        v_o = v_o + length[i] * dphi * e_perp
-    M = ca.simplify(ca.hessian(T, dq)[0])
     C = christoffel_C(M, q, dq)
     G = ca.gradient(U, q)
     nominal = inertial_parameters(m, lc, inertia)
