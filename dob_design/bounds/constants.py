@@ -124,13 +124,16 @@ def _rohn_signs(n):
 
 def _eig_lower(mid, rad):
     """Rohn: the symmetric interval matrix [mid - rad, mid + rad] has all eigenvalues >=
-    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z))."""
-    mid = (mid + mid.transpose(0, 2, 1)) / 2
-    rad = np.maximum(rad, rad.transpose(0, 2, 1))
+    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z)); -inf where an entry is not
+    finite (nothing proved)."""
+    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
+    mid = np.where(bad[:, None, None], 0.0, (mid + mid.transpose(0, 2, 1)) / 2)
+    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, rad.transpose(0, 2, 1)))
     b = np.full(mid.shape[0], np.inf)
     for z in _rohn_signs(mid.shape[1]):
         b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
-    return b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
+    b = b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
+    return np.where(bad, -np.inf, b)
 
 
 def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budget,

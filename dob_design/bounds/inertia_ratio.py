@@ -327,11 +327,14 @@ class AffineInRatio:
 
 def _weyl_lower(mid, rad):
     """lambda_min over the symmetric interval matrix [mid +- rad] >= lambda_min(mid) - ||rad||_2,
-    ||rad||_2 <= sqrt(||rad||_1 ||rad||_inf); float errors covered by the relative MARGIN."""
-    mid = (mid + np.swapaxes(mid, -1, -2)) / 2
-    rad = np.maximum(rad, np.swapaxes(rad, -1, -2))
+    ||rad||_2 <= sqrt(||rad||_1 ||rad||_inf); float errors covered by the relative MARGIN; -inf
+    where an entry is not finite."""
+    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
+    mid = np.where(bad[:, None, None], 0.0, (mid + np.swapaxes(mid, -1, -2)) / 2)
+    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, np.swapaxes(rad, -1, -2)))
     r = np.sqrt(rad.sum(axis=1).max(axis=1) * rad.sum(axis=2).max(axis=1)) * (1 + MARGIN)
-    return np.linalg.eigvalsh(mid)[:, 0] - r - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + r)
+    b = np.linalg.eigvalsh(mid)[:, 0] - r - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + r)
+    return np.where(bad, -np.inf, b)
 
 
 class RatioSingularValues:
