@@ -29,6 +29,7 @@ import numpy as np
 from .errors import InputError
 from .model import PAPER_TABLE1, inertial_parameters, paper_two_link, planar_chain
 from .problem import Problem, paper_problem
+from .validation import VALIDATION_VERTICES
 from .signals import Sinusoid, common_period, sum_of_sinusoids
 
 try:  # tomllib is in the standard library from Python 3.11
@@ -669,9 +670,11 @@ def describe(problem: Problem) -> str:
     out.append(f"tolerance: eps = {problem.eps:g} rad (limsup ||q_r - q|| <= eps)")
     s = {**DEFAULT_SETTINGS, **problem.settings}
     vertices = 2**free
+    shown = (f"{vertices} box vertices" if vertices <= VALIDATION_VERTICES else
+             f"{VALIDATION_VERTICES} of the {vertices} box vertices (seeded subset)")
     out.append(f"settings: samples {s['samples']}, seed {s['seed']}, time budget "
-               f"{s['time_budget']:g} s; validation simulates {vertices} box vertices + actual "
-               f"+ nominal + {s['random_plants']} random plants")
+               f"{s['time_budget']:g} s; validation simulates {shown} + actual + nominal + "
+               f"the worst cases of the bounds + {s['random_plants']} random plants")
     with np.errstate(all="ignore"):  # a note on absurd numbers must not fail the description
         out.extend(_notes(problem, vertices))
     return "\n".join(out)
@@ -695,7 +698,7 @@ def _notes(problem: Problem, vertices: int) -> list[str]:
                 notes.append(f"note: at a corner of the box link {i + 1} has I = J - h^2/m = "
                              f"{jlo - hhi**2 / mlo:.3g} kg m^2 < 0 (not physical); M(q) was "
                              "still found positive definite at every vertex sampled")
-    if vertices > 256:
-        notes.append(f"note: {vertices} box vertices make the validation long; "
-                     "fix parameters that are known (relative = 0) to shorten it")
+    if vertices > 64:
+        notes.append(f"note: {vertices} box vertices multiply the cost of kappa2 and of the "
+                     "matrix constants; fix parameters that are known (relative = 0)")
     return notes

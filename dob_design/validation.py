@@ -17,12 +17,15 @@ from .errors import SolverError
 from .problem import Problem
 from .simulation import simulate
 
-__all__ = ["validate"]
+__all__ = ["validate", "VALIDATION_VERTICES"]
+
+#: Box vertices simulated at most (a larger box is represented by a seeded subset).
+VALIDATION_VERTICES = 64
 
 
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
              t_final: float | None = None, envelope_points: int = 400, progress=None,
-             controller=None, max_vertices: int = 64, extra_plants=()) -> dict:
+             controller=None, max_vertices: int = VALIDATION_VERTICES, extra_plants=()) -> dict:
     """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
     box vertices, the actual plant, ``extra_plants`` ((label, theta) pairs) and random plants;
     return a JSON-ready summary with the error envelope over all runs."""

@@ -155,13 +155,13 @@ def test_check_says_what_the_file_describes(tmp_path, capsys):
     code, out, err = run(["check", path], capsys)
     assert code == 0 and err == ""
     for text in ("3-DOF", "m3", "J3", "diag(170, 120, 80)", "Kp = 4 I", "common period: 20 s",
-                 "512 box vertices", "eps = 0.05", "ok"):
+                 "8 box vertices", "eps = 0.05", "ok"):
         assert text in out, text
     problem = load_problem(path)
     assert problem.model.n == 3 and not problem.gamma_is_scalar
-    np.testing.assert_allclose(problem.model.theta_box[6], [0.8, 1.2])  # m3 +- 20 %
-    np.testing.assert_allclose(problem.model.theta_box[0], [2.85, 3.15])  # m1 +- 5 %
-    assert problem.model.theta_actual[0] == 3.1
+    np.testing.assert_allclose(problem.model.theta_box[6], [0.9, 1.1])  # m3 +- 10 %
+    np.testing.assert_allclose(problem.model.theta_box[0], [3.0, 3.0])  # m1 known
+    assert problem.model.theta_actual[6] == 1.08 and problem.observer_init == "nominal"
 
 
 def test_describe_the_paper_problem():
@@ -250,7 +250,7 @@ BAD = [
      "model.uncertainty.ranges.m3", "greater than max"),
     ("planar", lambda d: _set(d, ("model", "uncertainty", "ranges"), {"m2": [2.5, 3.0]}),
      "model.uncertainty.ranges.m2", "nominal"),
-    ("planar", lambda d: _set(d, ("model", "actual", "masses"), [3.1, 1.95, 2.0]),
+    ("planar", lambda d: _set(d, ("model", "actual", "masses"), [3.0, 2.0, 2.0]),
      "model.actual", "m3 = 2 lies outside"),
     ("planar", lambda d: _set(d, ("model", "parameters"), {}), "model.parameters",
      "not used by kind = 'planar'"),
@@ -509,44 +509,38 @@ def time_limit(seconds: float):
 
 @pytest.mark.slow
 def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
-    # The example with only the payload link uncertain (8 box vertices instead of 512).
-    doc = planar_doc()
-    doc["model"]["uncertainty"]["relative"] = {"m3": 0.2, "h3": 0.2, "J3": 0.2}
-    doc["model"]["actual"] = {"masses": [3.0, 2.0, 1.15]}
-    arm = write(tmp_path, doc, "arm.toml")
+    # The packaged example: a horizontal 3-link arm, payload link uncertain (8 box vertices).
+    arm = write(tmp_path, planar_doc(), "arm.toml")
     cert_path = tmp_path / "cert.json"
-    args = ["tune", "--problem", arm, "--eps", "0.05", "--time-budget", "3", "--samples", "3000",
-            "--random-plants", "2", "--json", cert_path]
+    args = ["tune", "--problem", arm, "--eps", "0.05", "--time-budget", "20", "--samples",
+            "20000", "--random-plants", "2", "--json", cert_path]
     try:
         from dob_design.report import render_report  # noqa: F401
         report = tmp_path / "out"
         args += ["--report", report]
     except ImportError:
         report = None
-    with time_limit(300.0):
+    with time_limit(400.0):
         code, out, err = run(args, capsys)
     assert code == 0, err
     cert = json.loads(cert_path.read_text())
     assert cert["problem"]["name"] == "planar-3link" and cert["problem"]["n"] == 3
     assert cert["gamma"] == np.diag([170.0, 120.0, 80.0]).tolist()  # certified as given
     assert cert["eps"] == 0.05 and len(cert["theta_names"]) == 9 and cert["paper_audit"] is None
-    for key, kind in (("kappa1", "max"), ("kappa2", "max"), ("kappa3", "min")):
+    for key, kind in (("kappa1", "max"), ("kappa2", "max"), ("kappa3", "min"),
+                      ("norm_Minv_Mbar", "max")):
         b = cert[key]
-        if b["certified"] is not None:
-            assert (b["certified"] >= b["sampled"]) if kind == "max" else \
-                (b["certified"] <= b["sampled"])
-        else:
-            assert b["reason"]
+        assert b["certified"] is not None, (key, b["reason"])
+        assert (b["certified"] >= b["sampled"]) if kind == "max" else \
+            (b["certified"] <= b["sampled"])
     assert cert["kappa3"]["sampled"] > 0
-    assert cert["certified"] == (cert["mu_star"] is not None)
-    assert "diag(Gamma)/mu* [1/s]" in out  # the bandwidth per joint (or "not certified")
-    if cert["certified"]:
-        v = cert["validation"]
-        assert v["within_eps"] and v["max_steady_state_error"] <= 0.05
-        assert v["runs"] == 8 + 2 + 2
-    else:
-        assert cert["verdict"].startswith("Not certified") and cert["validation"] is None
-        assert "Not certified" in out
+    assert cert["certified"] is True and cert["mu_star"] > 0, cert["verdict"]
+    assert "diag(Gamma)/mu* [1/s]" in out
+    v = cert["validation"]
+    assert v["mu"] == cert["mu_star"] and v["failed_runs"] == 0
+    assert v["within_eps"] and v["max_steady_state_error"] <= 0.05
+    # 8 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
+    assert v["vertices"]["total"] == 8 and v["runs"] == 8 + 2 + 2 + 4
     if report is not None:
         html = (report / "tuning-report.html").read_text(encoding="utf-8")
         assert (report / "tuning-report.pdf").stat().st_size > 0
