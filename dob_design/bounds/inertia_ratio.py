@@ -280,7 +280,7 @@ class AffineInRatio:
 
     def _apply(self, R: np.ndarray) -> np.ndarray:
         """E at matrices R (N, n, n) -> (N, rows, cols)."""
-        N, n = R.shape[0], self.model.n
+        N = R.shape[0]
         if N not in self._maps:
             self._maps[N] = self._E.map(N)
         out = np.array(self._maps[N](_vec(R)))  # (rows*cols, N), column-major
@@ -293,7 +293,7 @@ class AffineInRatio:
     def interval(self, L, H):
         """Lower and upper bounds of E over the boxes [L, H] (d, N), each (N, rows, cols)."""
         X0, D = self.ratio.box(L, H)
-        N, n = X0.shape[0], self.model.n
+        N = X0.shape[0]
         with np.errstate(all="ignore"):
             mid = self._apply(X0)
             vecD, vecX = _vec(D).T, np.abs(_vec(X0).T)
@@ -342,9 +342,10 @@ class RatioSingularValues:
 
     The norms of R are inverse singular values of such N: ||R|| = 1 / sigma_min(T) and
     ||W R|| = 1 / sigma_min(T V S^-1) (see the module docstring). N is affine in theta,
-    N = (B_0 + sum_j theta_j B_j) Q with B_j = M_bar^-1 M_j enclosed over the q part of the box
-    (``RatioEnclosure(model, "basis")``). F = N'N is operator convex in theta, so it lies above
-    its tangent at the centre c of the parameter box:
+    N = (I + sum_j delta_j B_j) Q, delta = theta - theta_nominal, with B_j = M_bar^-1 M_j over
+    the q part of the box (``RatioEnclosure(model, "basis")``, its first-order parts combined
+    with the delta_j before magnitudes are taken). F = N'N is operator convex in theta, so it
+    lies above its tangent at the centre c of the parameter box:
 
         F(theta) >= Tg(theta) = N_c' N(theta) + N(theta)' N_c - N_c' N_c,
 
