@@ -516,8 +516,8 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     # The packaged example: a horizontal 3-link arm, payload link uncertain (8 box vertices).
     arm = write(tmp_path, planar_doc(), "arm.toml")
     cert_path = tmp_path / "cert.json"
-    # kappa2 becomes finite after about 185k boxes (16 s here): 40 s leaves a margin of 2.5
-    args = ["tune", "--problem", arm, "--eps", "0.05", "--time-budget", "40", "--samples",
+    # kappa2 is finite (441) after 5 s here: 20 s leaves a margin of 4
+    args = ["tune", "--problem", arm, "--eps", "0.05", "--time-budget", "20", "--samples",
             "20000", "--random-plants", "2", "--json", cert_path]
     try:
         from dob_design.report import render_report  # noqa: F401

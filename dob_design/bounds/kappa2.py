@@ -1322,8 +1322,15 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
                  time_s=time.perf_counter() - start, details=details)
 
 
-def initial_splits(prob: _Kappa2Problem, cells_per_second=1.0, per_error_axis=4):
-    """Starting grid for kappa2: the period cut into about one-second cells, each error axis in
-    four (the root box is far too wide for interval arithmetic to say anything)."""
+def initial_splits(prob: _Kappa2Problem, cells_per_second=1.0, total=10240):
+    """Starting grid for kappa2 (the root box is far too wide for affine arithmetic to say
+    anything): the period cut into one-second cells, each error axis into the most cells of
+    4, 3, 2 that keep the grid within ``total`` cells, and the time cells then multiplied (up to
+    4 times) while the grid stays within ``total``: [40, 4, 4, 4, 4] for the paper's arm,
+    [80, 2, ..., 2] for a 3-link arm over a 20 s period (measured there: kappa2 certified 111
+    in 30 s, against 542 from [20, 4, ..., 4])."""
     t_cells = max(1, int(np.ceil(prob.period * cells_per_second)))
-    return [t_cells] + [per_error_axis] * (2 * prob.n)
+    m = 2 * prob.n
+    per_axis = next((k for k in (4, 3) if t_cells * k**m <= total), 2)
+    t_cells *= int(np.clip(total // (t_cells * per_axis**m), 1, 4))
+    return [t_cells] + [per_axis] * m
