@@ -269,9 +269,15 @@ def tune(
     from .problem import paper_problem
     from .problem_file import DEFAULT_SETTINGS
 
-    _check_writable("--json", json_path)
+    # the certificate may go into the report's directory, which tune creates
+    json_in_report = (json_path is not None and report is not None
+                      and json_path.parent.resolve() == report.resolve())
+    if not json_in_report:
+        _check_writable("--json", json_path)
     if report is not None and report.exists() and not report.is_dir():
         raise InputError("--report", f"{report} exists and is not a directory")
+    if json_in_report:
+        _check_writable("--report", report)
     if random_plants is not None and random_plants < 0:
         raise InputError("--random-plants", f"must be >= 0, got {random_plants}")
     problem = paper_problem() if problem_path is None else _problem_file("--problem",
@@ -334,6 +340,8 @@ def tune(
     style = "bold green" if data["certified"] else "bold red"
     console.print(data["verdict"], style=style)
     if json_path is not None:
+        if json_in_report:
+            report.mkdir(exist_ok=True)
         write_json(json_path, data)
     if report is not None:
         from .report import render_report

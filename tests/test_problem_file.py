@@ -522,6 +522,9 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     try:
         from dob_design.report import render_report  # noqa: F401
         report = tmp_path / "out"
+        # the certificate into the report's directory, which tune creates
+        cert_path = report / "cert.json"
+        args[args.index("--json") + 1] = cert_path
         args += ["--report", report]
     except ImportError:
         report = None
