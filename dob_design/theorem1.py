@@ -11,7 +11,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .bounds.constants import _batched, theorem1_matrix
+from .bounds.arrays import _batched
+from .bounds.constants import theorem1_matrix
 from .theorems import theorem2_design
 
 __all__ = ["choose_alpha", "initial_psi_bounds", "condition18", "theorem1_kappa2_bound"]

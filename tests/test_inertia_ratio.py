@@ -512,35 +512,30 @@ def paper_grid(paper_setup):
     return ratio_numpy(model, q, th, "M")
 
 
-def test_paper_norm_bound(paper_setup, paper_grid):
-    p = paper_setup[0]
-    b = inertia_ratio_norm_bound(p.model, np.random.default_rng(7), samples=20000)
-    grid_max = np.linalg.norm(paper_grid, 2, axis=(1, 2)).max()
+def _check_norm_against_grid(b, model, W, grid):
+    """A max ||W R|| bound against the brute-force grid of R: certified, tight, attained."""
+    grid_max = np.linalg.norm(W @ grid, 2, axis=(1, 2)).max()
     assert b.certified is not None and b.certified >= b.sampled
     assert b.gap < 0.01
     assert b.certified >= grid_max
     assert abs(b.sampled - grid_max) <= 1e-3 * grid_max
     # the reported worst case attains the sampled value
     wc = b.worst_case
-    R = np.linalg.solve(np.array(p.model.M(wc["q"], wc["theta"])),
-                        np.array(p.model.M(wc["q"], p.model.theta_nominal)))
-    assert np.isclose(np.linalg.norm(R, 2), b.sampled, rtol=1e-9)
+    R = np.linalg.solve(np.array(model.M(wc["q"], wc["theta"])),
+                        np.array(model.M(wc["q"], model.theta_nominal)))
+    assert np.isclose(np.linalg.norm(W @ R, 2), b.sampled, rtol=1e-9)
+
+
+def test_paper_norm_bound(paper_setup, paper_grid):
+    p = paper_setup[0]
+    b = inertia_ratio_norm_bound(p.model, np.random.default_rng(7), samples=20000)
+    _check_norm_against_grid(b, p.model, np.eye(p.model.n), paper_grid)
 
 
 def test_paper_kappa1(paper_setup, paper_grid):
     p, qss, lyap = paper_setup
-    n = p.model.n
     b = kappa1_bound(qss, lyap, np.random.default_rng(8), samples=20000)
-    W = 2 * lyap.P_e[:, n:]
-    grid_max = np.linalg.norm(W @ paper_grid, 2, axis=(1, 2)).max()
-    assert b.certified is not None and b.certified >= b.sampled
-    assert b.gap < 0.01
-    assert b.certified >= grid_max
-    assert abs(b.sampled - grid_max) <= 1e-3 * grid_max
-    wc = b.worst_case
-    R = np.linalg.solve(np.array(p.model.M(wc["q"], wc["theta"])),
-                        np.array(p.model.M(wc["q"], p.model.theta_nominal)))
-    assert np.isclose(np.linalg.norm(W @ R, 2), b.sampled, rtol=1e-9)
+    _check_norm_against_grid(b, p.model, 2 * lyap.P_e[:, p.model.n:], paper_grid)
 
 
 def test_paper_kappa3(paper_setup, paper_grid):

@@ -18,7 +18,6 @@ parameters over their box, t over one common period of the reference and the dis
 
 from __future__ import annotations
 
-import itertools
 import time
 from dataclasses import dataclass, field
 
@@ -29,7 +28,7 @@ from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .inertia_ratio import AffineInRatio, RatioSingularValues
-from .interval import MARGIN
+from .interval import MARGIN, _eig_lower
 
 __all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
@@ -71,27 +70,6 @@ class Bound:
                 "time_s": self.time_s, **self.details}
 
 
-def _batched(f: ca.Function, cache: dict):
-    """Evaluate ``f`` column-wise on arrays (k, N) through a cached ``f.map(N)``."""
-    def run(*args):
-        N = args[0].shape[1]
-        if N not in cache:
-            cache[N] = f.map(N)
-        out = cache[N](*args)
-        return [np.array(o) for o in out] if isinstance(out, (list, tuple)) else [np.array(out)]
-    return run
-
-
-def _stack(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """(rows*cols, N) column-major nonzeros -> (N, rows, cols)."""
-    return flat.reshape(cols, rows, -1).transpose(2, 1, 0)
-
-
-def _mapped(flat: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """casadi map output (rows, cols*N) -> (N, rows, cols)."""
-    return flat.reshape(rows, -1, cols).transpose(1, 0, 2)
-
-
 def _initial_splits(labels, total: int = 4096) -> list[int]:
     """A uniform starting grid of about ``total`` cells over the joint angles (the root box is
     too wide in q for interval arithmetic to say anything; the parameters enter affinely and
@@ -115,24 +93,6 @@ def _sensitivity(mf, X: np.ndarray, free: np.ndarray) -> np.ndarray:
         out.append(float(np.median(np.linalg.norm(dS, axis=(1, 2)))))
     out = np.array(out)
     return np.where(np.isfinite(out) & (out > 0), out, out[np.isfinite(out)].max(initial=1.0))
-
-
-def _rohn_signs(n):
-    return np.array([(1.0,) + z for z in itertools.product((1.0, -1.0), repeat=n - 1)])
-
-
-def _eig_lower(mid, rad):
-    """Rohn: the symmetric interval matrix [mid - rad, mid + rad] has all eigenvalues >=
-    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z)); -inf where an entry is not
-    finite (nothing proved)."""
-    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
-    mid = np.where(bad[:, None, None], 0.0, (mid + mid.transpose(0, 2, 1)) / 2)
-    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, rad.transpose(0, 2, 1)))
-    b = np.full(mid.shape[0], np.inf)
-    for z in _rohn_signs(mid.shape[1]):
-        b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
-    b = b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
-    return np.where(bad, -np.inf, b)
 
 
 def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budget,

@@ -35,7 +35,8 @@ import itertools
 import casadi as ca
 import numpy as np
 
-from .interval import MARGIN, CentredForm, _dn, _up
+from .arrays import _batched, _mapped, _stack, _vec
+from .interval import MARGIN, CentredForm, _dn, _eig_lower, _up, _weyl_lower
 
 __all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues"]
 
@@ -45,12 +46,6 @@ _TINY = 1e-300
 def _up_sum(x: np.ndarray, k: int) -> np.ndarray:
     """Round up a float sum of k nonnegative products (relative error <= k 2^-53)."""
     return x * (1.0 + (k + 2) * 2.0**-51) + _TINY
-
-
-def _vec(A: np.ndarray) -> np.ndarray:
-    """(N, r, c) -> (r*c, N) column-major vec of each matrix."""
-    N, r, c = A.shape
-    return A.transpose(0, 2, 1).reshape(N, r * c).T
 
 
 def _inverse_cholesky(A: np.ndarray) -> np.ndarray:
@@ -65,12 +60,6 @@ def _inverse_cholesky(A: np.ndarray) -> np.ndarray:
             except np.linalg.LinAlgError:
                 pass
         return out
-
-
-def _stack(flat: np.ndarray, rows: int, cols: int | None = None) -> np.ndarray:
-    """(rows*cols, N) column-major nonzeros -> (N, rows, cols) (cols = rows by default)."""
-    cols = rows if cols is None else cols
-    return flat.reshape(cols, rows, -1).transpose(2, 1, 0)
 
 
 def _free_parameters(model) -> list[int]:
@@ -88,6 +77,21 @@ def _fixed_M(model) -> ca.SX:
     if fixed:
         M = ca.substitute(M, ca.vertcat(*[model.theta[j] for j in fixed]), ca.DM(box[fixed, 0]))
     return M
+
+
+def _domain_point(model, labels, x, offsets=False) -> dict:
+    """Variables x in the order of ``labels`` as {"q": [...], "theta": [...]}; variables not
+    listed are 0 (angles) or nominal (parameters). With ``offsets`` the parameter coordinates
+    are offsets from the nominal values (clipped back into the box, which the outward-rounded
+    offset box exceeds by a few ulps)."""
+    q = np.zeros(model.n)
+    th = model.theta_nominal.copy()
+    for (kind, i), v in zip(labels, x):
+        if kind == "q":
+            q[i] = v
+        else:
+            th[i] = float(np.clip(th[i] + v, *model.theta_box[i])) if offsets else v
+    return {"q": q.tolist(), "theta": th.tolist()}
 
 
 class RatioEnclosure:
@@ -142,13 +146,12 @@ class RatioEnclosure:
         self.cols = B.shape[1]
         K = ca.SX.sym("K", n, n)
         X0 = ca.SX.sym("X0", n, self.cols)
-        self._pair = ca.Function("A_B", [self.x], [A, B])
+        self._pair_batched = _batched(ca.Function("A_B", [self.x], [A, B]), {})
         z = ca.vertcat(self.x, ca.vec(K), ca.vec(X0))
         Y = ca.mtimes(K, B - ca.mtimes(A, X0))
         self._res_enc = CentredForm(ca.Function("preconditioned", [z], [ca.vertcat(
             ca.vec(ca.mtimes(ca.mtimes(K, A), K.T) - ca.DM.eye(n)), ca.vec(Y),
             ca.vec(ca.mtimes(K.T, Y)))]))
-        self._maps: dict = {}
 
     def describe(self) -> str:
         what = {"M": "M^-1 M_bar", "M_bar": "M_bar^-1 M", "basis": "M_bar^-1 M_j"}[self.inverse]
@@ -156,13 +159,8 @@ class RatioEnclosure:
 
     def _matrices(self, X: np.ndarray):
         """A and B at points X (d, N) -> arrays (N, n, n) and (N, n, cols)."""
-        N = X.shape[1]
-        if N not in self._maps:
-            self._maps[N] = self._pair.map(N)
-        As, Bs = self._maps[N](X)
-        n = self.n
-        return (np.array(As).reshape(n, N, n).transpose(1, 0, 2),
-                np.array(Bs).reshape(n, N, self.cols).transpose(1, 0, 2))
+        As, Bs = self._pair_batched(X)
+        return _mapped(As, self.n, self.n), _mapped(Bs, self.n, self.cols)
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """A^-1 B at points X (d, N) -> (N, n, n) (floating point)."""
@@ -270,21 +268,16 @@ class AffineInRatio:
             raise ValueError(f"{name}: the expression is not affine in R")
         self.rows, self.cols = expr.shape
         self.name = name
-        self._E = ca.Function(name, [ca.vec(Rs)], [ca.vec(expr)])
+        self._E = _batched(ca.Function(name, [ca.vec(Rs)], [ca.vec(expr)]), {})
         self._J = np.abs(np.array(ca.evalf(ca.jacobian(ca.vec(expr), ca.vec(Rs)))))
         self._Jk = int(max(1, (self._J > 0).sum(axis=1).max(initial=1)))
         self._E0 = np.abs(np.array(ca.evalf(ca.substitute(ca.vec(expr), ca.vec(Rs),
                                                           ca.DM.zeros(n * n))))).ravel()
-        self._maps: dict = {}
         self.labels, self.lo, self.hi = self.ratio.labels, self.ratio.lo, self.ratio.hi
 
     def _apply(self, R: np.ndarray) -> np.ndarray:
         """E at matrices R (N, n, n) -> (N, rows, cols)."""
-        N = R.shape[0]
-        if N not in self._maps:
-            self._maps[N] = self._E.map(N)
-        out = np.array(self._maps[N](_vec(R)))  # (rows*cols, N), column-major
-        return out.reshape(self.cols, self.rows, N).transpose(2, 1, 0)
+        return _stack(self._E(_vec(R))[0], self.rows, self.cols)
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """E(R(x)) at points X (d, N) -> (N, rows, cols)."""
@@ -308,11 +301,7 @@ class AffineInRatio:
 
     def point(self, x: np.ndarray) -> dict:
         """A point of the domain as {"q": [...], "theta": [...]}, unused variables nominal/0."""
-        q = np.zeros(self.model.n)
-        th = self.model.theta_nominal.copy()
-        for (kind, i), v in zip(self.labels, x):
-            (q if kind == "q" else th)[i] = v
-        return {"q": q.tolist(), "theta": th.tolist()}
+        return _domain_point(self.model, self.labels, x)
 
     def samples(self, rng, count: int) -> np.ndarray:
         """Seeded samples: uniform, half of them at parameter-box vertices."""
@@ -323,18 +312,6 @@ class AffineInRatio:
         Xv = X[:, : count // 2]
         Xv[is_theta] = np.where(vert[is_theta], self.lo[is_theta, None], self.hi[is_theta, None])
         return X
-
-
-def _weyl_lower(mid, rad):
-    """lambda_min over the symmetric interval matrix [mid +- rad] >= lambda_min(mid) - ||rad||_2,
-    ||rad||_2 <= sqrt(||rad||_1 ||rad||_inf); float errors covered by the relative MARGIN; -inf
-    where an entry is not finite."""
-    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
-    mid = np.where(bad[:, None, None], 0.0, (mid + np.swapaxes(mid, -1, -2)) / 2)
-    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, np.swapaxes(rad, -1, -2)))
-    r = np.sqrt(rad.sum(axis=1).max(axis=1) * rad.sum(axis=2).max(axis=1)) * (1 + MARGIN)
-    b = np.linalg.eigvalsh(mid)[:, 0] - r - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + r)
-    return np.where(bad, -np.inf, b)
 
 
 class RatioSingularValues:
@@ -422,8 +399,6 @@ class RatioSingularValues:
     def lower_sq(self, L: np.ndarray, H: np.ndarray) -> np.ndarray:
         """Lower bound of min sigma_min(N)^2 over each box [L, H] (d, N); -inf where unproved.
         The parameter coordinates are offsets from the nominal values (exact floats)."""
-        from .constants import _eig_lower  # Rohn's rule, shared with the other bounds
-
         dq, n, N = self.dq, self.n, L.shape[1]
         X0, factor, k_cols, ok, Yp, Zp, r = self.basis.first_order(L[:dq], H[:dq])
         tc = np.clip(0.5 * (L[dq:] + H[dq:]), L[dq:], H[dq:]).T            # (N, k): tangent point
@@ -456,14 +431,7 @@ class RatioSingularValues:
 
     def point(self, x: np.ndarray) -> dict:
         """A point as {"q": [...], "theta": [...]} (offsets added to the nominal values)."""
-        q = np.zeros(self.model.n)
-        th = self.model.theta_nominal.copy()
-        for (kind, i), v in zip(self.labels, x):
-            if kind == "q":
-                q[i] = v
-            else:
-                th[i] = float(np.clip(th[i] + v, *self.model.theta_box[i]))
-        return {"q": q.tolist(), "theta": th.tolist()}
+        return _domain_point(self.model, self.labels, x, offsets=True)
 
     samples = AffineInRatio.samples
 

@@ -36,6 +36,7 @@ much tighter than the plain enclosure on small boxes.
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Sequence
 
@@ -986,3 +987,44 @@ class CentredForm:
         lo = _maximum(lo, pl)
         hi = _minimum(hi, ph)
         return lo, hi
+
+
+# ----------------------------------------------------------------------------------------------
+# Symmetric interval matrices [mid - rad, mid + rad], stacked (N, n, n): lower bounds of
+# lambda_min over every symmetric matrix in them (float errors covered by MARGIN).
+# ----------------------------------------------------------------------------------------------
+
+
+def _symmetric(mid, rad):
+    """Symmetrised midpoint and radius (an enclosure of the symmetric matrices in the interval
+    matrix), zeroed where an entry is not finite; ``bad`` flags those."""
+    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
+    mid = np.where(bad[:, None, None], 0.0, (mid + mid.transpose(0, 2, 1)) / 2)
+    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, rad.transpose(0, 2, 1)))
+    return bad, mid, rad
+
+
+def _rohn_signs(n):
+    return np.array([(1.0,) + z for z in itertools.product((1.0, -1.0), repeat=n - 1)])
+
+
+def _eig_lower(mid, rad):
+    """Rohn: the symmetric interval matrix [mid - rad, mid + rad] has all eigenvalues >=
+    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z)); -inf where an entry is not
+    finite (nothing proved)."""
+    bad, mid, rad = _symmetric(mid, rad)
+    b = np.full(mid.shape[0], np.inf)
+    for z in _rohn_signs(mid.shape[1]):
+        b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
+    b = b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
+    return np.where(bad, -np.inf, b)
+
+
+def _weyl_lower(mid, rad):
+    """lambda_min over the symmetric interval matrix [mid +- rad] >= lambda_min(mid) - ||rad||_2,
+    ||rad||_2 <= sqrt(||rad||_1 ||rad||_inf); float errors covered by the relative MARGIN; -inf
+    where an entry is not finite."""
+    bad, mid, rad = _symmetric(mid, rad)
+    r = np.sqrt(rad.sum(axis=1).max(axis=1) * rad.sum(axis=2).max(axis=1)) * (1 + MARGIN)
+    b = np.linalg.eigvalsh(mid)[:, 0] - r - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + r)
+    return np.where(bad, -np.inf, b)

@@ -25,7 +25,8 @@ from ..errors import InputError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
-from .constants import MARGIN, Bound, _batched, _mapped, _stack
+from .arrays import _batched, _mapped, _stack
+from .constants import MARGIN, Bound
 from .interval import _OP_NAMES, CentredForm, IntervalFunction
 
 __all__ = ["kappa2_bound"]
@@ -1082,8 +1083,6 @@ class _Kappa2Problem:
                 cn = np.sqrt((cb**2).sum(axis=1)) + 1e-300
                 ss = (lb**2).sum(axis=1)                                         # (k, d)
                 dg = np.einsum("kn,knd->kd", cb, lb) / cn[:, None]
-                ln = np.sqrt(ss)
-                lt = ln.sum(axis=1, keepdims=True)
                 scb = np.abs(dg + kap[bv, cols][:, None] * g.T) + ss / cn[:, None]
                 sc[:, s] = scb.T
                 out = _ru(best * (1.0 + 2.0**-40))
