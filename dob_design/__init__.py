@@ -13,9 +13,11 @@ Naming follows Ha & Back: ``kappa1``, ``kappa2``, ``kappa3``, ``mu_star``, ``eta
 from .closed_loop import ClosedLoop
 from .controller import (ChenNDOB, ComputedTorque, FullDOB, OhnishiDOB, SimplifiedDOB,
                          make_controller)
-from .errors import DobDesignError, InputError, SolverError
+from .errors import (DobDesignError, InputError, NotRealisable, SolverError,
+                     WallClockCapExceeded)
 from .model import Manipulator, paper_two_link, planar_chain
 from .problem import Problem, paper_problem
+from .settings import Settings
 from .signals import Signal, disturbance, paper_disturbance, paper_reference, sum_of_sinusoids
 from .simulation import SimulationResult, simulate
 
@@ -25,7 +27,15 @@ __all__ = ["Manipulator", "paper_two_link", "planar_chain", "Signal", "paper_ref
            "paper_disturbance", "disturbance", "sum_of_sinusoids", "ComputedTorque",
            "SimplifiedDOB", "FullDOB", "ChenNDOB", "OhnishiDOB", "make_controller", "ClosedLoop",
            "simulate", "SimulationResult", "Problem", "paper_problem", "simulate_paper",
-           "DobDesignError", "InputError", "SolverError"]
+           "DobDesignError", "InputError", "SolverError", "NotRealisable",
+           "WallClockCapExceeded", "Settings", "certify"]
+
+
+def certify(problem, settings=None, **options):
+    """Certify a problem (see :func:`dob_design.certificate.certify`)."""
+    from .certificate import certify as _certify
+
+    return _certify(problem, settings=settings, **options)
 
 
 def simulate_paper(controller: str = "dob", plant="actual", disturbance: str = "sinusoid",

@@ -21,17 +21,19 @@ from .bounds.lmi import assumption1_lmi
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                      kappa2_bound, kappa3_bound)
 from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
+from .budget import wall_clock_cap
 from .errors import InputError
 from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
 from .problem import Problem
 from .quasi_steady_state import derive, derive_full
+from .settings import Settings
 from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
 from .theorems import TheoremResult, theorem2_design, theorem2_eps_for_mu
 from .validation import validate
 
 __all__ = ["Certificate", "certify", "SCHEMA"]
 
-SCHEMA = "dob-design certificate 1"
+SCHEMA = "dob-design certificate 2"
 
 
 def _versions() -> dict:
@@ -52,14 +54,23 @@ def _utc_now() -> str:
 
 def _consistent(bound: Bound) -> Bound:
     """Withdraw a certified value that lies on the wrong side of an attained one."""
-    if bound.certified is None or not math.isfinite(bound.sampled):
+    if bound.certified is None:
+        return bound
+    if not math.isfinite(bound.certified):
+        bound.reason = (f"the enclosure is unbounded ({bound.certified}) after "
+                        f"{bound.details.get('boxes', '?')} boxes: the work budget did not "
+                        "suffice")
+        bound.certified = None
+        return bound
+    if not math.isfinite(bound.sampled):
+        bound.reason = "no value was attained at a feasible point, so nothing checks the bound"
+        bound.certified = None
         return bound
     wrong = (bound.certified < bound.sampled if bound.kind == "max"
              else bound.certified > bound.sampled)
-    if wrong or not math.isfinite(bound.certified):
+    if wrong:
         bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
-                        f"attained value {bound.sampled:.6g}" if wrong else
-                        "the enclosure is unbounded (the time budget did not suffice)")
+                        f"attained value {bound.sampled:.6g}")
         bound.certified = None
     return bound
 
@@ -89,6 +100,8 @@ class Certificate:
     mu_query: dict | None = None
     validation: dict | None = None
     audit: dict | None = None
+    status: str = "not certified"
+    bandwidth: float | None = None
 
     @property
     def mu_star(self) -> float | None:
@@ -99,11 +112,10 @@ class Certificate:
         return {"kappa1": self.kappa1, "kappa2": self.kappa2, "kappa3": self.kappa3}
 
     def to_json(self) -> dict:
-        """The certificate as JSON-ready data (schema ``dob-design certificate 1``)."""
+        """The certificate as JSON-ready data (schema ``dob-design certificate 2``)."""
         p, m, ly = self.problem, self.problem.model, self.lyapunov
         th = self.theorem
         gamma = p.gamma
-        bw = (gamma[0, 0] / self.mu_star if self.mu_star and p.gamma_is_scalar else None)
         return {
             "schema": SCHEMA,
             "problem": {"name": p.name, "model": m.name, "description": m.description,
@@ -132,8 +144,9 @@ class Certificate:
             "eps_bar1": None if th is None else th.eps_bar1,
             "eps_bar2": None if th is None else th.eps_bar2,
             "mu_star": self.mu_star if self.certified else None,
-            "bandwidth_star": bw if self.certified else None,
-            "certified": self.certified, "verdict": self.verdict,
+            "bandwidth_star": self.bandwidth if self.certified else None,
+            "mu_star_found": self.mu_star, "bandwidth_found": self.bandwidth,
+            "certified": self.certified, "status": self.status, "verdict": self.verdict,
             "equations": ["(4) computed torque", "(21)-(22) simplified DOB",
                           "(23) closed loop in (e, eta)", "(24)/(26) eta* (repaired)",
                           "(25) V = e' P_e e + eta~' eta~ / 2", "Theorem 2",
@@ -145,9 +158,8 @@ class Certificate:
         }
 
 
-def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
-            time_budget: float = 30.0, mu: float | None = None, validate_design: bool = True,
-            random_plants: int = 16, audit: bool | None = None, progress=None,
+def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
+            validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
             gamma_chi=None, alpha: float | None = None) -> Certificate:
     """Certify the simplified DOB of ``problem`` by Theorem 2, or the full DOB by Theorem 1.
@@ -155,14 +167,10 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     Parameters
     ----------
     problem : Problem
-    seed : int
-        Seed of every random choice (sampling, random validation plants).
-    samples : int
-        Random points for each sampled constant.
-    time_budget : float
-        Seconds for the branch and bound of kappa2; kappa1 gets a third of it, ||M^-1 M_bar||
-        and kappa3 half of it each, at least 10 s (for the paper's arm they converge in about
-        a second).
+    settings : Settings, optional
+        Work budgets, gap tolerances, sampling counts, seed, the realisable bandwidth and the
+        wall-clock safety cap (:class:`~dob_design.settings.Settings`; its defaults when
+        omitted).  The certified numbers depend on the problem and these settings only.
     mu : float, optional
         Also report the eps that Theorem 2 guarantees for this mu (and validate at it).
     progress : callable, optional
@@ -172,19 +180,30 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         ``gamma_zeta`` and ``gamma_chi``, both the problem's Gamma by default).
     alpha : float, optional
         Weight of the Theorem 1 Lyapunov function (chosen on a grid when omitted).
+
+    Raises
+    ------
+    WallClockCapExceeded
+        When ``settings.wall_clock_cap_s`` passes before the work is done (no certificate).
     """
+    s = Settings() if settings is None else settings
+    if not isinstance(s, Settings):
+        raise InputError("settings", f"must be a dob_design.Settings, got {type(s).__name__}")
     if form not in ("simplified", "full"):
         raise InputError("controller", f"unknown form {form!r}; use 'simplified' or 'full'")
     if form == "full" and problem.observer_init != "zero":
         raise InputError("controller.observer_init", "a start at the nominal estimate is "
                          "implemented for the simplified DOB only; use \"zero\" with the full form")
-    if not (isinstance(samples, int) and samples >= 100):
-        raise InputError("samples", f"must be an integer >= 100, got {samples!r}")
-    if not time_budget > 0:
-        raise InputError("time_budget", f"must be positive, got {time_budget!r}")
     if mu is not None and not (np.isfinite(mu) and mu > 0):
         raise InputError("mu", f"must be a positive number, got {mu!r}")
-    rng = np.random.default_rng(seed)
+    with wall_clock_cap(s.wall_clock_cap_s):
+        return _certify(problem, s, mu, validate_design, audit, progress, command, form,
+                        gamma_zeta, gamma_chi, alpha)
+
+
+def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,
+             gamma_zeta, gamma_chi, alpha) -> Certificate:
+    rng = np.random.default_rng(s.seed)
     timings: dict = {}
     step = progress or (lambda name: None)
 
@@ -202,22 +221,19 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
     period = problem.closed_loop(problem.controller("ctc")).period
     a1 = timed("assumption 1", assumption1_lmi, problem.model)
     qss = timed("quasi-steady state", derive, problem)
-    # budgets of the matrix constants (they stop when converged: about a second for the
-    # paper's arm); ||M^-1 M_bar|| feeds kappa2 and kappa3 mu* directly, kappa1 barely moves mu*
-    tb = {"kappa1": max(10.0, time_budget / 3), "norm": max(10.0, time_budget / 2),
-          "kappa3": max(10.0, time_budget / 2)}
-    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=min(samples, 50000),
-                           time_budget=tb["kappa1"]))
+    ms = s.matrix_samples
+    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=ms,
+                           rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes))
     cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
-                            samples=min(samples, 50000), time_budget=tb["norm"]))
+                            samples=ms, rtol=s.norm_rtol, max_boxes=s.norm_boxes))
     alpha_info = None
     if form == "simplified":
         d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0,
                                   eta0=problem.observer_eta0()))
         l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None
                         else d_eta.sampled)
-        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=min(samples, 50000),
-                               time_budget=tb["kappa3"]))
+        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=ms,
+                               rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes))
         extra = 1.0
     else:
         fq = timed("quasi-steady state (full)", derive_full, problem, gamma_zeta, gamma_chi)
@@ -236,9 +252,9 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         c2 = d_eta.certified if d_eta.certified is not None else d_eta.sampled
         l = ly.lambda_max * delta_e**2 + 0.5 * c1**2 + 0.5 * alpha * c2**2
         k3 = _consistent(timed("kappa3", theorem1_kappa3_bound, fq, alpha, rng,
-                               samples=min(samples, 50000), time_budget=tb["kappa3"]))
-        a2 = _consistent(kappa3_bound(qss, rng, samples=min(samples, 50000),
-                                      gamma=fq.gamma_zeta, time_budget=tb["kappa3"]))
+                               samples=ms, max_boxes=s.kappa3_boxes))
+        a2 = _consistent(kappa3_bound(qss, rng, samples=ms, gamma=fq.gamma_zeta,
+                                      rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes))
         extra = max(1.0, alpha)
         c18 = condition18(cmm.certified or cmm.sampled, a2.certified or a2.sampled,
                           fq.gamma_zeta, fq.gamma_chi)
@@ -251,13 +267,14 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                               "proof; alpha maximises the mu* of the sampled constants"}
     if form == "simplified":
         k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
-                               samples=samples, time_budget=time_budget))
+                               samples=s.samples, rtol=s.kappa2_rtol,
+                               max_boxes=s.kappa2_boxes))
     else:
         k2 = _consistent(timed("kappa2", theorem1_kappa2_bound, fq, alpha, ly, l, period, cmm,
-                               rng, samples, time_budget))
+                               rng, s.samples, s.kappa2_boxes, rtol=s.kappa2_rtol))
     consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
     missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
-    if not a1["certified"] and a1["reason"] != "no multi-affine form of M for this model":
+    if not a1["certified"]:
         missing.append(f"Assumption 1 ({a1['reason']})")
     theorem = None
     if not missing:
@@ -265,18 +282,26 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                                   ly.lambda_max, ly.lambda_min, l, problem.eps, extra=extra)
     certified = theorem is not None and theorem.mu_star is not None
     name = "Theorem 2" if form == "simplified" else "Theorem 1"
-    if certified:
+    bandwidth = (None if not certified
+                 else float(np.linalg.eigvalsh(problem.gamma)[-1]) / theorem.mu_star)
+    status = "certified" if certified else "not certified"
+    if certified and not bandwidth <= s.max_bandwidth:
+        status = "not realisable"
+        certified = False
+        verdict = (f"Not realisable: {name} certifies mu* = {theorem.mu_star:.4g}, an observer "
+                   f"bandwidth Gamma/mu* = {bandwidth:.3g} rad/s above the realisable "
+                   f"{s.max_bandwidth:.3g} rad/s (setting max_bandwidth).")
+    elif certified:
         verdict = (f"Certified by {name}: every 0 < mu < mu* = {theorem.mu_star:.4g} keeps "
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     elif missing:
         verdict = "Not certified: " + "; ".join(missing) + "."
     else:
         verdict = f"Not certified: {theorem.reason}."
-    settings = {"seed": seed, "samples": samples, "time_budget_s": time_budget,
-                "period": period, "command": command}
+    settings = {**s.to_json(), "period": period, "command": command}
     cert = Certificate(problem, ly, delta_e, d_eta, l, k1, k2, k3, cmm, theorem, certified,
                        verdict, settings, timings, assumption1=a1, form=form,
-                       alpha=alpha_info, extra=extra)
+                       alpha=alpha_info, extra=extra, status=status, bandwidth=bandwidth)
     if mu is not None:
         if all(b.certified is not None for b in (k1, k2, k3)):
             q = theorem2_eps_for_mu(mu, k1.certified, k2.certified, k3.certified, ly.lam,
@@ -291,7 +316,7 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
         audit = problem.name == "paper-2dof" and form == "simplified"
     if audit:
         cert.audit = timed("paper audit", paper_audit, cert)
-    if validate_design:
+    if validate_design and status != "not realisable":
         mu_val = mu if mu is not None else (theorem.mu_star if certified else None)
         if mu_val is not None:
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
@@ -299,8 +324,8 @@ def certify(problem: Problem, seed: int = 0, samples: int = 100_000,
                                        gamma_chi=alpha_info["gamma_chi"]))
             worst = [(f"worst case of {b.name}", b.worst_case["theta"])
                      for b in (k1, k2, k3, cmm) if "theta" in (b.worst_case or {})]
-            cert.validation = timed("validation", validate, problem, mu_val, seed=seed,
-                                    random_plants=random_plants, controller=ctrl,
-                                    extra_plants=worst)
+            cert.validation = timed("validation", validate, problem, mu_val, seed=s.seed,
+                                    random_plants=s.random_plants, controller=ctrl,
+                                    extra_plants=worst, max_steps=s.validation_max_steps)
     timings["total"] = sum(timings.values())
     return cert

@@ -18,7 +18,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .errors import DobDesignError, InputError
+from .errors import DobDesignError, InputError, NotRealisable
 
 #: Typer's usage-error base class (Typer vendors click; this finds it without a private import).
 _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
@@ -59,6 +59,8 @@ def _parse_plant(text: str):
 
 
 def _check_writable(option: str, path: Optional[Path]) -> None:
+    if path is not None and path.is_dir():
+        raise InputError(option, f"{path} is a directory; give a file name")
     if path is not None and path.parent.exists() and not path.parent.is_dir():
         raise InputError(option, f"{path.parent} is not a directory")
     if path is not None and not path.parent.exists():
@@ -251,8 +253,12 @@ def tune(
         None, help="seed of every random choice [default: the file's, else 0]",
         show_default=False),
     time_budget: Optional[float] = typer.Option(
-        None, help="seconds for the kappa2 branch and bound [default: the file's, else 30]",
+        None, help="wall-clock safety cap in seconds: hitting it stops the run with exit code "
+        "3, it never changes the certificate [default: the file's, else 600]",
         show_default=False),
+    kappa2_boxes: Optional[int] = typer.Option(
+        None, help="work budget of the kappa2 branch and bound in boxes [default: the "
+        "file's, else 4000000]", show_default=False),
     random_plants: Optional[int] = typer.Option(
         None, help="random plants in the validation besides the box vertices [default: the "
         "file's, else 16]", show_default=False),
@@ -267,7 +273,7 @@ def tune(
 
     from .certificate import certify
     from .problem import paper_problem
-    from .problem_file import DEFAULT_SETTINGS
+    from .settings import Settings
 
     # the certificate may go into the report's directory, which tune creates
     json_in_report = (json_path is not None and report is not None
@@ -285,19 +291,27 @@ def tune(
     overrides = {k: v for k, v in (("eps", eps), ("gamma", gamma)) if v is not None}
     if overrides:  # only options given explicitly override the problem
         problem = problem.with_(**overrides)
-    given = {"samples": samples, "seed": seed, "time_budget": time_budget,
-             "random_plants": random_plants}
-    settings = {**DEFAULT_SETTINGS, **problem.settings,
-                **{k: v for k, v in given.items() if v is not None}}
+    given = {"samples": samples, "seed": seed, "wall_clock_cap_s": time_budget,
+             "random_plants": random_plants, "kappa2_boxes": kappa2_boxes}
+    options = {"samples": "--samples", "seed": "--seed", "wall_clock_cap_s": "--time-budget",
+               "random_plants": "--random-plants", "kappa2_boxes": "--kappa2-boxes"}
+    settings = Settings(**problem.settings)
+    for key, value in given.items():
+        if value is not None:
+            try:
+                settings = settings.replace(**{key: value})
+            except InputError as exc:
+                raise InputError(options[key], exc.problem) from None
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True) as bar:
         task = bar.add_task("starting", total=None)
-        cert = certify(problem, seed=settings["seed"], samples=settings["samples"],
-                       time_budget=settings["time_budget"], mu=mu,
-                       validate_design=validate_runs, random_plants=settings["random_plants"],
+        cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                        progress=lambda name: bar.update(task, description=name),
                        command=command, form=controller.value)
+    if cert.status == "not realisable":
+        raise NotRealisable(cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the "
+                            "uncertainty")
     cause = _uncertifiable(cert)
     if cause is not None:
         raise InputError("eps", f"no mu certifies eps = {problem.eps:g} for this problem: "
@@ -445,7 +459,7 @@ def main(argv=None) -> int:
         return 1
     except DobDesignError as exc:
         print(f"dob-design: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "exit_code", 2)
     except _USAGE_ERROR as exc:
         print(f"dob-design: error: {' '.join(exc.format_message().split())}", file=sys.stderr)
         return 2

@@ -120,12 +120,14 @@ class ClosedLoop:
             self._cache[key] = self.outputs.map(size)
         return self._cache[key]
 
-    def integrator(self, tgrid: np.ndarray, rtol: float, atol: float) -> ca.Function:
-        """A cvodes (BDF) integrator on ``tgrid``, compiled once per grid and tolerance."""
-        key = (tgrid[0], tgrid[-1], tgrid.size, float(np.sum(tgrid)), rtol, atol)
+    def integrator(self, tgrid: np.ndarray, rtol: float, atol: float,
+                   max_num_steps: int = 200000) -> ca.Function:
+        """A cvodes (BDF) integrator on ``tgrid``, compiled once per grid and tolerance;
+        ``max_num_steps`` caps the steps between two output times."""
+        key = (tgrid[0], tgrid[-1], tgrid.size, float(np.sum(tgrid)), rtol, atol, max_num_steps)
         if key not in self._cache:
             dae = {"x": self.x, "p": self.model.theta, "t": T_SYM, "ode": self.ode}
-            opts = {"abstol": atol, "reltol": rtol, "max_num_steps": 200000}
+            opts = {"abstol": atol, "reltol": rtol, "max_num_steps": int(max_num_steps)}
             self._cache[key] = ca.integrator("closed_loop", "cvodes", dae, float(tgrid[0]),
                                              tgrid.tolist(), opts)
         return self._cache[key]

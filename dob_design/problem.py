@@ -13,7 +13,7 @@ from .closed_loop import PAPER_DQ0, PAPER_Q0, ClosedLoop
 from .controller import make_controller, spd_matrix
 from .errors import InputError
 from .model import Manipulator, paper_two_link
-from .signals import Signal, disturbance as disturbance_by_name, paper_reference
+from .signals import Signal, commensurate, disturbance as disturbance_by_name, paper_reference
 
 __all__ = ["Problem", "paper_problem"]
 
@@ -74,6 +74,10 @@ class Problem:
             raise InputError("reference", f"needs {n} components and three derivatives")
         if self.disturbance.n != n or self.disturbance.order < 1:
             raise InputError("disturbance", f"needs {n} components and one derivative")
+        # frequencies as exact multiples of one base frequency: the loop repeats exactly
+        ref, dist = commensurate(self.reference, self.disturbance)
+        object.__setattr__(self, "reference", ref)
+        object.__setattr__(self, "disturbance", dist)
         if self.observer_init not in ("zero", "nominal"):
             raise InputError("observer_init", f"must be 'zero' or 'nominal', got "
                              f"{self.observer_init!r}")

@@ -29,6 +29,7 @@ import numpy as np
 from .errors import InputError
 from .model import PAPER_TABLE1, inertial_parameters, paper_two_link, planar_chain
 from .problem import Problem, paper_problem
+from .settings import Settings
 from .validation import VALIDATION_VERTICES
 from .signals import Sinusoid, common_period, sum_of_sinusoids
 
@@ -38,13 +39,10 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10 with the tomli bac
     import tomli as tomllib
 
 __all__ = ["load_problem", "problem_from_dict", "default_toml", "example_toml", "EXAMPLES",
-           "describe", "is_paper_example", "DEFAULT_SETTINGS"]
+           "describe", "is_paper_example"]
 
 #: Templates shipped in ``dob_design/problems``: example name -> file name.
 EXAMPLES = {"paper-2dof": "default.toml", "planar-3link": "planar-3link.toml"}
-
-#: Settings used where the file's ``[settings]`` table leaves them out (the CLI's defaults).
-DEFAULT_SETTINGS = {"samples": 100_000, "seed": 0, "time_budget": 30.0, "random_plants": 16}
 
 #: No quantity of a manipulator in SI units comes near this; larger numbers only overflow later.
 MAX_MAGNITUDE = 1e9
@@ -558,18 +556,24 @@ def _signal(table: _Table, path: str, n: int, order: int):
 
 
 def _settings(table: _Table | None) -> dict:
-    out = dict(DEFAULT_SETTINGS)
+    """The ``[settings]`` table: any field of :class:`~dob_design.settings.Settings` (what the
+    file leaves out keeps the default); ``time_budget`` is the wall-clock safety cap [s]."""
     if table is None:
-        return out
-    t = _Table(table.data, "settings", tuple(DEFAULT_SETTINGS))
-    if "samples" in t.data:
-        out["samples"] = _integer(t.data["samples"], t.key("samples"), 100)
-    if "seed" in t.data:
-        out["seed"] = _integer(t.data["seed"], t.key("seed"), 0)
-    if "time_budget" in t.data:
-        out["time_budget"] = _number(t.data["time_budget"], t.key("time_budget"), positive=True)
-    if "random_plants" in t.data:
-        out["random_plants"] = _integer(t.data["random_plants"], t.key("random_plants"), 0)
+        return {}
+    names = Settings.field_names()
+    t = _Table(table.data, "settings", names + ("time_budget",))
+    out = {}
+    for key, value in t.data.items():
+        field = "wall_clock_cap_s" if key == "time_budget" else key
+        default = getattr(Settings(), field)
+        if isinstance(default, int) and not isinstance(default, bool):
+            out[field] = _integer(value, t.key(key), 0)
+        else:
+            out[field] = _number(value, t.key(key), positive=True)
+        try:
+            Settings(**{field: out[field]})
+        except InputError as exc:
+            raise InputError(t.key(key), exc.problem) from None
     return out
 
 
@@ -668,13 +672,14 @@ def describe(problem: Problem) -> str:
     out.append(f"initial condition: q0 = {_short(problem.q0)} rad, dq0 = {_short(problem.dq0)} "
                f"rad/s, ||e(0)|| = {np.linalg.norm(e0):.4g}")
     out.append(f"tolerance: eps = {problem.eps:g} rad (limsup ||q_r - q|| <= eps)")
-    s = {**DEFAULT_SETTINGS, **problem.settings}
+    s = Settings(**problem.settings)
     vertices = 2**free
     shown = (f"{vertices} box vertices" if vertices <= VALIDATION_VERTICES else
              f"{VALIDATION_VERTICES} of the {vertices} box vertices (seeded subset)")
-    out.append(f"settings: samples {s['samples']}, seed {s['seed']}, time budget "
-               f"{s['time_budget']:g} s; validation simulates {shown} + actual + nominal + "
-               f"the worst cases of the bounds + {s['random_plants']} random plants")
+    out.append(f"settings: samples {s.samples}, seed {s.seed}, kappa2 budget "
+               f"{s.kappa2_boxes} boxes at gap {s.kappa2_rtol:g}, wall-clock cap "
+               f"{s.wall_clock_cap_s:g} s; validation simulates {shown} + actual + nominal + "
+               f"the worst cases of the bounds + {s.random_plants} random plants")
     with np.errstate(all="ignore"):  # a note on absurd numbers must not fail the description
         out.extend(_notes(problem, vertices))
     return "\n".join(out)

@@ -17,7 +17,8 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Signal", "Sinusoid", "sum_of_sinusoids", "paper_reference", "paper_disturbance",
-           "constant_disturbance", "no_disturbance", "disturbance", "common_period"]
+           "constant_disturbance", "no_disturbance", "disturbance", "common_period",
+           "commensurate", "PERIOD_MARGIN"]
 
 #: The time symbol every signal is written in.
 T_SYM = ca.SX.sym("t")
@@ -55,6 +56,54 @@ def common_period(omegas, max_period: float = 1e4) -> float | None:
     omega0 = ref * num / den  # every omega_k is an integer multiple of omega0
     period = 2 * math.pi / omega0
     return period if period <= max_period else None
+
+
+#: Relative widening of the one-period time window over which the constants are bounded: the
+#: period 2 pi / omega0 is computed in floating point (relative error below 1e-15).
+PERIOD_MARGIN = 1e-12
+
+#: Significant bits kept in the base frequency omega0 of commensurate signals, so that every
+#: frequency n omega0 with n < 2^(53 - _BASE_BITS) is a double exactly.
+_BASE_BITS = 40
+
+
+def _snap(x: float, bits: int = _BASE_BITS) -> float:
+    """x rounded to ``bits`` significant bits (relative change at most 2^-bits)."""
+    m, e = math.frexp(x)
+    return math.ldexp(round(m * 2**bits) / 2**bits, e)
+
+
+def commensurate(*signals: "Signal") -> tuple["Signal", ...]:
+    """The signals with their frequencies made exact integer multiples of one base frequency.
+
+    Frequencies that are rational multiples of each other (to the 1e-9 of
+    :func:`common_period`) are replaced by ``n_k omega0`` with omega0 rounded to 40 significant
+    bits, so each ``n_k omega0`` is a double exactly and the signals, as evaluated, repeat
+    exactly with the period ``2 pi / omega0`` (the relative change of each frequency is below
+    1e-9).  Signals without sinusoids, or whose frequencies share no period, are returned as
+    they are.
+    """
+    comps = [c for sig in signals for c in sig.components]
+    omegas = [abs(c.omega) for c in comps if c.omega != 0]
+    period = common_period(omegas)
+    if not omegas or period is None:
+        return signals
+    omega0 = _snap(2 * math.pi / period)
+    out = []
+    for sig in signals:
+        if not sig.components:
+            out.append(sig)
+            continue
+        new = []
+        for c in sig.components:
+            k = round(abs(c.omega) / omega0)
+            if c.omega != 0 and not (0 < k < 2 ** (53 - _BASE_BITS)):
+                return signals
+            w = math.copysign(k * omega0, c.omega) if c.omega != 0 else 0.0
+            new.append(Sinusoid(c.joint, c.amplitude, w, c.phase))
+        out.append(sum_of_sinusoids(sig.name, sig.n, new, offset=list(sig.offset) or None,
+                                    order=sig.order))
+    return tuple(out)
 
 
 def _fname(name: str) -> str:

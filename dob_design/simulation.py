@@ -97,8 +97,13 @@ class SimulationResult:
         return fig
 
 
+#: Pieces a run with a step cap is integrated in (the cap is checked after each).
+_CAPPED_PIECES = 20
+
+
 def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float = 0.01,
-             rtol: float = 1e-8, atol: float = 1e-10, q0=None, dq0=None) -> SimulationResult:
+             rtol: float = 1e-8, atol: float = 1e-10, q0=None, dq0=None,
+             max_steps: int | None = None) -> SimulationResult:
     """Integrate the closed loop from t = 0 to ``t_final`` with cvodes (BDF, Newton).
 
     Parameters
@@ -114,6 +119,10 @@ def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float 
         cvodes relative and absolute tolerances.
     q0, dq0 : array_like, optional
         Initial condition (the paper's by default).
+    max_steps : int, optional
+        Step cap of the whole run: the run is integrated in twenty pieces and stopped with a
+        :class:`SolverError` as soon as more steps than this have been taken (checked after
+        each piece; no output interval may need more either).  None: one piece, no cap.
     """
     t_final = float(t_final)
     if not np.isfinite(t_final) or t_final <= 0:
@@ -126,22 +135,39 @@ def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float 
     theta = loop.model.parameters(plant)
     steps = max(1, int(round(t_final / dt)))
     tgrid = np.linspace(0.0, t_final, steps + 1)
-    x0 = loop.initial_state(q0, dq0)
-    F = loop.integrator(tgrid, rtol, atol)
+    x0 = np.asarray(loop.initial_state(q0, dq0), dtype=float).ravel()
+    if max_steps is None:
+        pieces = [np.arange(tgrid.size)]
+        per_interval = 200000
+    else:
+        if not (isinstance(max_steps, int) and max_steps > 0):
+            raise InputError("max_steps", f"must be a positive integer, got {max_steps!r}")
+        cuts = np.unique(np.linspace(0, tgrid.size - 1, _CAPPED_PIECES + 1).astype(int))
+        pieces = [np.arange(a, b + 1) for a, b in zip(cuts[:-1], cuts[1:])]
+        per_interval = max_steps
     start = time.perf_counter()
-    try:
-        xs = np.array(F(x0=x0, p=theta)["xf"])
-    except RuntimeError as exc:
-        raise SolverError(f"cvodes failed: {str(exc).splitlines()[-1]}") from None
-    wall = time.perf_counter() - start
-    st = F.stats()
-    stats = {"solver": "cvodes (BDF)", "rtol": rtol, "atol": atol, "wall_time_s": wall,
-             "success": bool(st.get("success", True))}
-    for k in ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "njevals"):
-        if k in st:
-            stats[k] = int(np.sum(st[k]))
-    if not stats["success"]:
-        raise SolverError(f"cvodes did not reach t = {t_final}: {st.get('return_status', '?')}")
+    # each piece's output starts at its first grid time (the previous piece's last column)
+    columns, stats = [x0[:, None]], {"solver": "cvodes (BDF)", "rtol": rtol, "atol": atol}
+    counters = ("nsteps", "nfevals", "nlinsetups", "netfails", "nniters", "nncfails", "njevals")
+    for idx in pieces:
+        F = loop.integrator(tgrid[idx], rtol, atol, per_interval)
+        try:
+            xs = np.array(F(x0=columns[-1][:, -1], p=theta)["xf"])
+        except RuntimeError as exc:
+            raise SolverError(f"cvodes failed: {str(exc).splitlines()[-1]}") from None
+        st = F.stats()
+        for k in counters:
+            if k in st:
+                stats[k] = stats.get(k, 0) + int(np.sum(st[k]))
+        if not bool(st.get("success", True)):
+            raise SolverError(f"cvodes did not reach t = {t_final}: "
+                              f"{st.get('return_status', '?')}")
+        if max_steps is not None and stats.get("nsteps", 0) > max_steps:
+            raise SolverError(f"step cap: more than {max_steps} cvodes steps before "
+                              f"t = {tgrid[idx[-1]]:g} s of {t_final:g} s")
+        columns.append(xs[:, 1:])
+    xs = np.concatenate(columns, axis=1)
+    stats.update(wall_time_s=time.perf_counter() - start, success=True)
     n = loop.n
     outs = loop.outputs_on_grid(tgrid.size)(tgrid.reshape(1, -1), xs, theta)
     qr, e, tau, d_hat, d, tau_d = (np.array(o) for o in outs)

@@ -85,7 +85,8 @@ def choose_alpha(fqss, lyap, kappa1, delta_e, psi1_0, psi2_0, period, rng, sampl
     return (best["alpha"] if best else None), rows
 
 
-def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, time_budget):
+def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, max_boxes,
+                          rtol=0.03):
     """kappa2 of Theorem 1: max ||P_psi psi*'|| <= sqrt(max ||psi1*'||^2 + alpha^2 max ||psi2*'||^2),
     each maximum certified by the kappa2 branch and bound with level-set weight alpha."""
     import time
@@ -95,7 +96,7 @@ def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, time
 
     start = time.perf_counter()
     parts = [kappa2_bound(fqss.block(alpha, k), lyap, l, period, c_MM, rng, samples=samples,
-                          time_budget=time_budget * share)
+                          max_boxes=max(1, int(max_boxes * share)), rtol=rtol)
              for k, share in ((0, 0.3), (1, 0.7))]
     f = fqss.psi_star_dot_function()
     n = fqss.problem.model.n

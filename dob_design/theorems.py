@@ -26,10 +26,23 @@ class TheoremResult:
     reason: str | None = None
 
 
+#: Relative outward rounding of every result (a handful of correctly rounded operations errs by
+#: far less): eps_bar and mu* are rounded down, a guaranteed eps up.
+ROUNDING = 1e-12
+
+
+def _down(x):
+    return x * (1 - ROUNDING) if x > 0 else x
+
+
+def _up(x):
+    return x * (1 + ROUNDING) if x > 0 else x
+
+
 def _eps_bars(kappa2, lam, lambda_min, l, eps):
     if kappa2 <= 0:
         return math.inf, math.inf
-    return lam * l / kappa2**2, lam * lambda_min * eps**2 / kappa2**2
+    return _down(lam * l / kappa2**2), _down(lam * lambda_min * eps**2 / kappa2**2)
 
 
 def theorem2_design(kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l, eps,
@@ -46,22 +59,28 @@ def theorem2_design(kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l, eps,
         return TheoremResult(e1, e2, eps_bar, None, guaranteed,
                              "kappa3 <= 0: no mu makes the fast dynamics dominate")
     inv = 0.0 if math.isinf(eps_bar) else 1 / (4 * eps_bar)
-    mu_star = kappa3 / (kappa1**2 / 2 + inv + extra / (4 * lambda_max))
-    return TheoremResult(e1, e2, eps_bar, mu_star, min(eps, guaranteed))
+    mu_star = _down(kappa3 / (kappa1**2 / 2 + inv + extra / (4 * lambda_max)))
+    return TheoremResult(e1, e2, eps_bar, mu_star, min(eps, _up(guaranteed)))
 
 
 def theorem2_eps_for_mu(mu, kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l,
                         extra=1.0) -> TheoremResult:
     """The smallest eps that Theorem 2 guarantees for a given mu (inf if none).
 
-    ``mu`` admits any ``eps_bar <= 1 / (4 (kappa3/mu - kappa1^2/2 - extra/(4 lambda_max)))``;
-    invariance of Omega_l needs ``eps_bar <= lambda l / kappa2^2`` too.
+    ``mu`` admits any ``eps_bar >= 1 / (4 (kappa3/mu - kappa1^2/2 - extra/(4 lambda_max)))``;
+    invariance of Omega_l needs ``eps_bar <= lambda l / kappa2^2`` too (no guarantee when the
+    smallest admissible eps_bar exceeds it).
     """
     e1 = _eps_bars(kappa2, lam, lambda_min, l, 1.0)[0]
-    denom = kappa3 / mu - kappa1**2 / 2 - extra / (4 * lambda_max)
+    denom = _down(kappa3 / mu - kappa1**2 / 2 - extra / (4 * lambda_max))
     if kappa3 <= 0 or denom <= 0:
         return TheoremResult(e1, math.nan, math.nan, None, math.inf,
                              f"mu = {mu:g} is too large for any eps: kappa3/mu does not dominate")
-    eps_bar = min(1 / (4 * denom), e1)
-    eps = math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min))
+    eps_bar = _up(1 / (4 * denom))  # the smallest eps_bar this mu admits
+    if eps_bar > e1:
+        return TheoremResult(e1, math.nan, eps_bar, None, math.inf,
+                             f"mu = {mu:g} is too large: the eps_bar it admits, {eps_bar:.3g}, "
+                             f"exceeds lambda l / kappa2^2 = {e1:.3g}, so Omega_l is not "
+                             "proved invariant")
+    eps = _up(math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min)))
     return TheoremResult(e1, math.nan, eps_bar, mu, eps)

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 
+from .budget import check_wall_clock
 from .errors import SolverError
 from .problem import Problem
 from .simulation import simulate
@@ -25,10 +26,14 @@ VALIDATION_VERTICES = 64
 
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
              t_final: float | None = None, envelope_points: int = 400, progress=None,
-             controller=None, max_vertices: int = VALIDATION_VERTICES, extra_plants=()) -> dict:
+             controller=None, max_vertices: int = VALIDATION_VERTICES, extra_plants=(),
+             max_steps: int | None = 200_000) -> dict:
     """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
     box vertices, the actual plant, ``extra_plants`` ((label, theta) pairs) and random plants;
-    return a JSON-ready summary with the error envelope over all runs."""
+    return a JSON-ready summary with the error envelope over all runs.
+
+    A run that fails or needs more than ``max_steps`` cvodes steps is recorded as failed, and
+    the design is then reported as "could not be validated by simulation"."""
     start = time.perf_counter()
     model = problem.model
     rng = np.random.default_rng(seed)
@@ -51,9 +56,10 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
                                else problem.controller("dob", mu=mu))
     runs, envelope, t = [], None, None
     for k, (label, theta) in enumerate(plants):
+        check_wall_clock()
         try:
             r = simulate(loop, t_final=t_final, plant=theta, q0=problem.q0, dq0=problem.dq0,
-                         rtol=1e-8, atol=1e-10, dt=0.01)
+                         rtol=1e-8, atol=1e-10, dt=0.01, max_steps=max_steps)
         except SolverError as exc:
             runs.append({"label": label, "theta": np.asarray(theta).tolist(),
                          "steady_state_error": None, "max_error": None, "failed": str(exc)})
@@ -80,6 +86,11 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
         "worst_run": worst["label"] if worst else None,
         "within_eps": bool(worst is not None and failed == 0
                            and worst["steady_state_error"] <= problem.eps),
+        "verdict": ("could not be validated by simulation: "
+                    f"{failed} of {len(runs)} runs failed" if failed else
+                    "every run within eps" if worst["steady_state_error"] <= problem.eps
+                    else f"FAILED: the run '{worst['label']}' ends above eps"),
+        "max_steps": max_steps,
         "runs_detail": runs,
         "envelope": {"t": t[idx].tolist() if t is not None else [],
                      "max_error": envelope[idx].tolist() if envelope is not None else []},

@@ -8,7 +8,14 @@ The caller supplies two functions of a batch of boxes (arrays shaped (d, N)):
   value actually attained, -inf if none) and that point (array (k, N)).
 
 The certified maximum is ``max(best attained, max ub over the boxes left)``; boxes whose upper
-bound falls below the best attained value are discarded, which never loses the maximum.
+bound falls below the best attained value are discarded, which never loses the maximum.  A NaN
+upper bound counts as +inf (the box is kept and split, never pruned).
+
+The search stops when the gap tolerance is reached or when the work budget (a number of boxes)
+is spent, never on wall-clock time: the boxes are processed in a fixed order, so the result
+depends on the objective, the box and the budgets only.  The wall-clock safety cap of
+:mod:`dob_design.budget` is checked once per iteration and ends the run with an exception,
+never with a different bound.
 """
 
 from __future__ import annotations
@@ -18,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..budget import check_wall_clock
+
 __all__ = ["maximize", "BranchAndBoundResult"]
 
 
@@ -26,7 +35,8 @@ class BranchAndBoundResult:
     """Outcome of :func:`maximize`.
 
     ``upper`` is the certified upper bound; ``best``/``best_point`` the largest value attained;
-    ``gap = (upper - best) / |best|``; ``converged`` whether the target gap was reached in time.
+    ``gap = (upper - best) / |best|``; ``converged`` whether the target gap was reached within
+    the work budget ``max_boxes``; ``time_s`` is informative only.
     """
 
     upper: float
@@ -37,6 +47,13 @@ class BranchAndBoundResult:
     iterations: int
     converged: bool
     time_s: float
+    max_boxes: int = 0
+
+    def note(self) -> str | None:
+        """None when converged, else why the search stopped (for the certificate)."""
+        if self.converged:
+            return None
+        return f"work budget of {self.max_boxes} boxes spent at gap {self.gap:.3g}"
 
 
 def _gap(upper, best):
@@ -51,12 +68,22 @@ def _evaluate(upper, L, H):
     out = upper(L, H)
     if isinstance(out, tuple):
         ub, sc = out
-        return np.asarray(ub, dtype=float), (None if sc is None else np.asarray(sc, float))
-    return np.asarray(out, dtype=float), None
+        sc = None if sc is None else np.asarray(sc, float)
+    else:
+        ub, sc = out, None
+    ub = np.asarray(ub, dtype=float)
+    return np.where(np.isnan(ub), np.inf, ub), sc
 
 
-def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
-             split=None, max_boxes=2_000_000, initial_splits=None,
+def _attained(attained, L, H):
+    """attained(L, H) with NaN values (no feasible point found) read as -inf."""
+    vals, pts = attained(L, H)
+    vals = np.asarray(vals, dtype=float)
+    return np.where(np.isnan(vals), -np.inf, vals), pts
+
+
+def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024,
+             split=None, initial_splits=None,
              progress=None, scale=None, level_factor=0.7,
              attain_fraction=1.0, incumbent=None) -> BranchAndBoundResult:
     """Certified maximum of an objective over the box ``[lo, hi]``.
@@ -70,8 +97,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     lo, hi : array_like, shape (d,)
     rtol : float
         Stop when ``upper - best <= rtol |best|``.
-    time_budget : float
-        Wall-clock seconds; on expiry the bound reached so far is returned (``converged`` False).
+    max_boxes : int
+        Work budget: no iteration starts once this many boxes have been evaluated; the bound
+        reached so far is then returned (``converged`` False).
     batch : int
         Boxes split per iteration (the most promising ones).
     split : array_like of bool, shape (d,), optional
@@ -133,7 +161,7 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
 
     ub, sc = _evaluate(upper, L, H)
     dim = split_dims(L, H, sc)
-    vals, pts = attained(L, H)
+    vals, pts = _attained(attained, L, H)
     k = int(np.argmax(vals))
     best, best_pt = float(vals[k]), pts[:, k].copy()
     if incumbent is not None and incumbent[0] > best:
@@ -170,8 +198,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
             if _gap(U, best) <= rtol:
                 converged = True
                 break
-            if time.perf_counter() - start > time_budget:
+            if total >= max_boxes:
                 break
+            check_wall_clock()
             # lower the level: bring back the pool boxes above it
             level_gap = max(level_gap * level_factor, 0.5 * rtol * scale_b)
             level = best + level_gap
@@ -199,8 +228,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
                          np.concatenate([P[2] for P in pool]),
                          np.concatenate([P[3] for P in pool]))]
             continue
-        if time.perf_counter() - start > time_budget or total > max_boxes or not mask.any():
+        if total >= max_boxes or not mask.any():
             break
+        check_wall_clock()
         iterations += 1
         m = min(batch, ub.size)
         idx = np.argpartition(-ub, m - 1)[:m] if m < ub.size else np.arange(ub.size)
@@ -221,9 +251,9 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
         if attain_fraction < 1.0:
             na = max(1, int(np.ceil(attain_fraction * ubc.size)))
             sel = np.argpartition(-ubc, na - 1)[:na] if na < ubc.size else np.arange(ubc.size)
-            vals, pts = attained(Lc[:, sel], Hc[:, sel])
+            vals, pts = _attained(attained, Lc[:, sel], Hc[:, sel])
         else:
-            vals, pts = attained(Lc, Hc)
+            vals, pts = _attained(attained, Lc, Hc)
         k = int(np.argmax(vals))
         if vals[k] > best:
             best, best_pt = float(vals[k]), pts[:, k].copy()
@@ -237,4 +267,4 @@ def maximize(upper, attained, lo, hi, rtol=0.01, time_budget=10.0, batch=1024,
     U = current_upper(ub)
     return BranchAndBoundResult(upper=U, best=best, best_point=best_pt, gap=_gap(U, best),
                                 boxes=total, iterations=iterations, converged=converged,
-                                time_s=time.perf_counter() - start)
+                                time_s=time.perf_counter() - start, max_boxes=int(max_boxes))

@@ -95,7 +95,7 @@ def _sensitivity(mf, X: np.ndarray, free: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(out) & (out > 0), out, out[np.isfinite(out)].max(initial=1.0))
 
 
-def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budget,
+def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
                          vertex_theta=False, method="") -> Bound:
     """min over the domain of lambda_min(S) of a symmetric matrix expression S(q, theta),
     sampled and certified by branch and bound with Rohn's rule (:func:`_eig_lower`) per box.
@@ -147,7 +147,7 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budge
     res = maximize(lambda L, H: -lower(L, H),
                    lambda L, H: (lambda w, p: (-w, p))(*value_at((L + H) / 2)),
                    np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
-                   time_budget=time_budget, initial_splits=grid,
+                   max_boxes=max_boxes, initial_splits=grid,
                    split=np.append(np.ones(int(free.sum()), bool), False),
                    incumbent=(-vals[k], Xs[:, k]), scale=scale)
     if -res.best < vals[k]:
@@ -159,11 +159,11 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, time_budge
                  f"interval branch and bound ({mf.ratio.describe()}) with Rohn's vertex theorem "
                  "for the symmetric interval matrix" + method,
                  mf.point(pt), time_s=time.perf_counter() - start,
-                 details={"boxes": res.boxes, "converged": res.converged,
-                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
+                 details={"boxes": res.boxes, "max_boxes": res.max_boxes,
+                          "converged": res.converged, "note": res.note()})
 
 
-def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, time_budget,
+def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
                        what: str) -> Bound:
     """max over (q, theta) of ||N^-1||_2 = 1 / min sigma_min(N), N = M_bar^-1 M Q, sampled and
     certified by branch and bound with :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues`
@@ -192,7 +192,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, time_budg
         C = (L + H) / 2
         return -sigma(C), C
 
-    res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, time_budget=time_budget,
+    res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
                    initial_splits=_initial_splits(sv.labels), incumbent=(-vals[k], Xs[:, k]))
     if -res.best < vals[k]:
         s_min, pt = -res.best, res.best_point
@@ -203,13 +203,14 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, time_budg
     if s_lo > 0:
         certified = (1.0 / s_lo) * (1 + MARGIN)
     else:
-        reason = f"no positive lower bound of sigma_min({what}) within the time budget"
+        reason = f"no positive lower bound of sigma_min({what}) within the work budget"
     return Bound(name, "max", 1.0 / s_min, certified,
                  f"1 / min sigma_min({what}) by interval branch and bound ({sv.describe()})",
                  sv.point(pt), reason=reason, time_s=time.perf_counter() - start,
-                 details={"boxes": res.boxes, "converged": res.converged,
+                 details={"boxes": res.boxes, "max_boxes": res.max_boxes,
+                          "converged": res.converged,
                           "sigma_min": {"sampled": s_min, "certified": s_lo},
-                          "note": None if res.converged else f"time budget at gap {res.gap:.3g}"})
+                          "note": res.note()})
 
 
 def _affine_in_theta(model, expr) -> bool:
@@ -225,7 +226,7 @@ def inertia_ratio(model) -> ca.SX:
 
 
 def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=5e-3,
-                 time_budget=10.0) -> Bound:
+                 max_boxes=1_000_000) -> Bound:
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar].
 
     With W = 2 P_e[:, n:] = U S V' (thin SVD; W has full column rank since P_e > 0) and
@@ -234,18 +235,18 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
     model, n = qss.problem.model, qss.problem.model.n
     _, S, Vt = np.linalg.svd(2 * lyap.P_e[:, n:], full_matrices=False)
     return inverse_norm_bound("kappa1", model, Vt.T / S[None, :], rng, samples, rtol,
-                              time_budget, "M_bar^-1 M V S^-1")
+                              max_boxes, "M_bar^-1 M V S^-1")
 
 
-def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, time_budget=10.0,
+def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, max_boxes=1_000_000,
                              name="norm_Minv_Mbar") -> Bound:
     """max over q, theta of ||M^-1 M_bar|| = 1 / min sigma_min(M_bar^-1 M) (spectral norm;
     alpha1 of Theorem 1)."""
-    return inverse_norm_bound(name, model, np.eye(model.n), rng, samples, rtol, time_budget,
+    return inverse_norm_bound(name, model, np.eye(model.n), rng, samples, rtol, max_boxes,
                               "M_bar^-1 M")
 
 
-def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budget=10.0,
+def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, max_boxes=1_000_000,
                  gamma=None) -> Bound:
     """kappa3 = min over q, theta of lambda_min of the symmetric part of Gamma M^-1 M_bar.
 
@@ -260,7 +261,7 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, time_budg
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
     vertex = _affine_in_theta(model, model.M_expr)
     return matrix_min_eig_bound(
-        "kappa3", mf, rng, samples, rtol, time_budget, vertex_theta=vertex,
+        "kappa3", mf, rng, samples, rtol, max_boxes, vertex_theta=vertex,
         method=" over q, at the vertices of the parameter box (concavity in theta)" if vertex
         else " over (q, theta)")
 
@@ -314,9 +315,9 @@ def theorem1_matrix(fqss, alpha, R=None) -> ca.SX:
 
 
 def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
-                          time_budget=15.0) -> Bound:
+                          max_boxes=1_000_000) -> Bound:
     """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)."""
     mf = AffineInRatio(fqss.problem.model, lambda R: theorem1_matrix(fqss, float(alpha), R),
                        "theorem1_kappa3")
-    return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, time_budget,
+    return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, max_boxes,
                                 method=" over (q, theta)")

@@ -24,6 +24,7 @@ import numpy as np
 from ..errors import InputError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
+from ..signals import PERIOD_MARGIN
 from .branch_and_bound import maximize
 from .arrays import _batched, _mapped, _stack
 from .constants import MARGIN, Bound
@@ -799,9 +800,12 @@ class _Kappa2Problem:
         self.absV = np.abs(self.V)
         self.theta_nominal = model.theta_nominal
         Pinv = np.linalg.inv(self.P)
-        ebox = np.sqrt(l * np.diag(Pinv))
+        # the root box holds the ellipsoid e' P e <= l (|e_i| <= sqrt(l (P^-1)_ii), rounded out
+        # with room for the error of the computed inverse) and one period of t, widened by the
+        # stated margin of signals.PERIOD_MARGIN
+        ebox = np.sqrt(l * np.diag(Pinv)) * (1 + 1e-9)
         self.lo = np.concatenate([[0.0], -ebox])
-        self.hi = np.concatenate([[period], ebox])
+        self.hi = np.concatenate([[period * (1 + PERIOD_MARGIN)], ebox])
         self.f_sym = (qss.function("eta_star_dot"), qss)
         self.Pabs = np.abs(self.P)
         # affine-arithmetic machinery
@@ -1225,7 +1229,7 @@ class _Kappa2Problem:
 
 
 def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c_MM: Bound,
-                 rng, samples=100000, starts=8, rtol=0.05, time_budget=30.0,
+                 rng, samples=100000, starts=8, rtol=0.03, max_boxes=4_000_000,
                  batch=8192, use_c=True, attain_fraction=0.25, _upper_hook=None) -> Bound:
     """kappa2 = max ||d/dt eta*|| over one period of t, Omega_l and the parameter box.
 
@@ -1270,18 +1274,17 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
         scale = prob.sensitivity(t[top], e[:, top], eta[:, top], theta[:, top])
     if _upper_hook is not None:
         upper = _upper_hook(upper)
-    res = maximize(upper, prob.attained, prob.lo, prob.hi, rtol=rtol,
-                   time_budget=max(0.0, time_budget - (time.perf_counter() - start)),
+    res = maximize(upper, prob.attained, prob.lo, prob.hi, rtol=rtol, max_boxes=max_boxes,
                    batch=batch, split=np.ones(prob.lo.size, bool),
                    initial_splits=initial_splits(prob), scale=scale,
-                   max_boxes=10**9, attain_fraction=attain_fraction)
+                   attain_fraction=attain_fraction)
     if res.best > best_s:
         best_s, best_pt = res.best, res.best_point
         polished, polished_pt = prob.polish(best_pt[:, None])  # refine the branch-and-bound point
         if polished > best_s:
             best_s, best_pt = polished, polished_pt
-    details = {"boxes": res.boxes, "converged": res.converged,
-               "note": None if res.converged else f"time budget at gap {res.gap:.3g}",
+    details = {"boxes": res.boxes, "max_boxes": res.max_boxes, "converged": res.converged,
+               "note": res.note(),
                "samples": samples, "ipopt_starts": starts, "sampling_s": t_sample,
                "polish_s": t_polish, "branch_and_bound_s": res.time_s,
                "boxes_per_s": res.boxes / max(res.time_s, 1e-9), "bound": prob.method,

@@ -362,8 +362,12 @@ def report_view(cert: dict) -> dict:
     if total is None and timing_rows:
         total = sum(r["seconds"] for r in timing_rows if isinstance(r["seconds"], (int, float)))
     repro = dict(cert.get("reproducibility") or {})
-    for key in ("versions", "seed", "samples", "command", "time_budget_s"):
+    for key in ("versions", "seed", "samples", "command", "wall_clock_cap_s"):
         repro.setdefault(key, None)
+    repro["work_budgets"] = ", ".join(
+        f"{name} {repro[f'{name}_boxes']} boxes at gap {repro[f'{name}_rtol']:g}"
+        for name in ("kappa1", "norm", "kappa3", "kappa2")
+        if repro.get(f"{name}_boxes") is not None and repro.get(f"{name}_rtol") is not None)
 
     gamma = _matrix(cert.get("gamma"))
     return {

@@ -1,0 +1,50 @@
+"""The wall-clock safety cap of a run.
+
+Certified numbers depend on work budgets (boxes, samples) only; seconds never decide what is
+certified.  The cap is a guard against a run that would take far longer than expected: when it
+is hit, :func:`check_wall_clock` raises :class:`~dob_design.errors.WallClockCapExceeded` and the
+run ends without a certificate (exit code 3 on the command line), so a loaded machine can stop a
+certification but never change it.
+
+    with wall_clock_cap(600.0):
+        cert = certify(problem)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import contextvars
+import time
+
+from .errors import WallClockCapExceeded
+
+__all__ = ["wall_clock_cap", "check_wall_clock", "remaining_seconds"]
+
+# (deadline on the perf_counter clock, cap in seconds) of the innermost active cap
+_DEADLINE: contextvars.ContextVar = contextvars.ContextVar("dob_design_deadline", default=None)
+
+
+@contextlib.contextmanager
+def wall_clock_cap(seconds: float | None):
+    """Run the enclosed block under a wall-clock cap of ``seconds`` (None: no cap)."""
+    if seconds is None:
+        yield
+        return
+    token = _DEADLINE.set((time.perf_counter() + float(seconds), float(seconds)))
+    try:
+        yield
+    finally:
+        _DEADLINE.reset(token)
+
+
+def check_wall_clock() -> None:
+    """Raise :class:`WallClockCapExceeded` if the active cap has passed."""
+    cap = _DEADLINE.get()
+    if cap is not None and time.perf_counter() > cap[0]:
+        raise WallClockCapExceeded(cap[1])
+
+
+def remaining_seconds() -> float | None:
+    """Seconds left under the active cap (None without one)."""
+    cap = _DEADLINE.get()
+    return None if cap is None else max(0.0, cap[0] - time.perf_counter())

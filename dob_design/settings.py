@@ -1,0 +1,99 @@
+"""Every budget and tolerance of a certification, with its default, in one place.
+
+Work budgets are counted in boxes and samples, never in seconds, so that the same problem,
+settings and seed give the same certificate on any machine and under any load.  The one
+setting in seconds, ``wall_clock_cap_s``, only ever stops a run (exit code 3); it never changes
+what is certified.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+from .errors import InputError
+
+__all__ = ["Settings"]
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Budgets and tolerances of :func:`~dob_design.certify`.
+
+    Attributes
+    ----------
+    seed : int
+        Seed of every random choice (sampling, random validation plants).
+    samples : int
+        Random points for kappa2 (the matrix constants use at most ``matrix_samples``).
+    matrix_samples : int
+        Random points for kappa1, kappa3 and ||M^-1 M_bar||.
+    kappa1_rtol, norm_rtol, kappa3_rtol, kappa2_rtol : float
+        Target relative gap (certified - attained) / attained of each branch and bound.
+    kappa1_boxes, norm_boxes, kappa3_boxes, kappa2_boxes : int
+        Work budget of each branch and bound: the most boxes it evaluates before it stops
+        short of its gap (the certificate then records the gap reached).
+    random_plants : int
+        Seeded random plants simulated by the validation besides the box vertices.
+    max_bandwidth : float
+        Largest observer bandwidth Gamma/mu* [rad/s] a design may need; above it the design is
+        refused as not realisable.
+    validation_max_steps : int
+        cvodes step cap of one validation run; a run that needs more is reported as not
+        validated, never waited on.
+    wall_clock_cap_s : float or None
+        Wall-clock safety cap of the whole run [s]; hitting it ends the run without a
+        certificate.
+    """
+
+    seed: int = 0
+    samples: int = 100_000
+    matrix_samples: int = 50_000
+    kappa1_rtol: float = 4e-3
+    norm_rtol: float = 4e-3
+    kappa3_rtol: float = 1e-3
+    kappa2_rtol: float = 0.03
+    kappa1_boxes: int = 1_000_000
+    norm_boxes: int = 1_000_000
+    kappa3_boxes: int = 1_000_000
+    kappa2_boxes: int = 4_000_000
+    random_plants: int = 16
+    max_bandwidth: float = 1e7
+    validation_max_steps: int = 200_000
+    wall_clock_cap_s: float | None = 600.0
+
+    def __post_init__(self):
+        ints = {"seed": 0, "samples": 100, "matrix_samples": 100, "kappa1_boxes": 1,
+                "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
+                "validation_max_steps": 100}
+        for name, least in ints.items():
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < least:
+                raise InputError(name, f"must be an integer >= {least}, got {v!r}")
+        for name in ("kappa1_rtol", "norm_rtol", "kappa3_rtol", "kappa2_rtol"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0 < v < 1):
+                raise InputError(name, f"must be a number in (0, 1), got {v!r}")
+        if not (isinstance(self.max_bandwidth, (int, float)) and math.isfinite(self.max_bandwidth)
+                and self.max_bandwidth > 0):
+            raise InputError("max_bandwidth", f"must be a positive number of rad/s, got "
+                             f"{self.max_bandwidth!r}")
+        cap = self.wall_clock_cap_s
+        if cap is not None and not (isinstance(cap, (int, float)) and cap > 0):
+            raise InputError("wall_clock_cap_s", f"must be a positive number of seconds or "
+                             f"None, got {cap!r}")
+
+    def replace(self, **changes) -> "Settings":
+        """A copy with some fields changed (validated like the constructor)."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise InputError(sorted(unknown)[0], "is not a setting")
+        return dataclasses.replace(self, **changes)
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in dataclasses.fields(cls))
