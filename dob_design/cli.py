@@ -24,13 +24,23 @@ from .errors import DobDesignError, InputError, NotRealisable
 _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  rich_markup_mode=None,  # help texts hold [rad], [s], [default: ...] literally
                   help="Design and certify disturbance-observer-based tracking controllers "
                        "for uncertain robot manipulators (Ha & Back).")
 console = Console()
 
 
+def _print_version(value: bool) -> None:
+    if value:
+        from . import __version__
+
+        print(f"dob-design {__version__}")
+        raise typer.Exit()
+
+
 @app.callback()
-def _root() -> None:
+def _root(version: bool = typer.Option(False, "--version", callback=_print_version,
+                                       is_eager=True, help="print the version and exit")) -> None:
     """Design and certify DOB tracking controllers (Ha & Back)."""
 
 
@@ -198,11 +208,14 @@ def _constants_table(data: dict) -> Table:
     for col in ("constant", "sampled", "certified", "gap", "method"):
         table.add_column(col, justify="left" if col in ("constant", "method") else "right",
                          overflow="fold", max_width=60 if col == "method" else None)
-    for name in ("kappa1", "kappa2", "kappa3"):
+    for name, label in (("kappa1", "kappa1"), ("norm_Minv_Mbar", "||M^-1 M_bar||"),
+                        ("kappa2", "kappa2"), ("kappa3", "kappa3")):
         b = data[name]
         gap = "-" if b["gap"] is None else f"{100 * b['gap']:.2f} %"
         method = b["method"] if b["certified"] is not None else f"NOT CERTIFIED: {b['reason']}"
-        table.add_row(name, _fmt(b["sampled"]), _fmt(b["certified"]), gap, method)
+        if b.get("note"):
+            method += f" ({b['note']})"
+        table.add_row(label, _fmt(b["sampled"]), _fmt(b["certified"]), gap, method)
     d_eta = data["level_set"]["delta_eta"]
     table.add_row("delta_eta", _fmt(d_eta["sampled"]), _fmt(d_eta["certified"]), "-",
                   d_eta["method"])
@@ -357,10 +370,16 @@ def tune(
         if json_in_report:
             report.mkdir(exist_ok=True)
         write_json(json_path, data)
+        console.print(f"wrote {json_path}", markup=False, highlight=False)
     if report is not None:
         from .report import render_report
 
-        render_report(data, report, figures=_report_figures(problem, data))
+        with Console(stderr=True).status("report: figures"):
+            figures = _report_figures(problem, data)
+        with Console(stderr=True).status("report: HTML and PDF"):
+            paths = render_report(data, report, figures=figures)
+        console.print(f"wrote {paths['html']} and {paths['pdf']}", markup=False,
+                      highlight=False)
 
 
 @app.command()
