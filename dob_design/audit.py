@@ -8,6 +8,8 @@ the verdict is undetermined.
 
 from __future__ import annotations
 
+import math
+
 from .theorems import theorem2_design, theorem2_eps_for_mu
 
 __all__ = ["PAPER_PUBLISHED", "paper_audit"]
@@ -86,11 +88,12 @@ def paper_audit(cert) -> dict:
         "eps_from_paper_numbers": eps_paper,
         "mu_star_from_paper_numbers": mu_paper,
         "mu_star_theorem2_from_paper_kappas": from_paper.mu_star,
-        "eps_guaranteed_at_paper_mu": at_mu,
+        "eps_guaranteed_at_paper_mu": at_mu if at_mu is not None and math.isfinite(at_mu)
+        else None,
         "notes": [
             "Table 1 has b != a2, so dM/dt = C + C' (Remark 1) does not hold for the paper's own "
             "parameters; the tool differentiates eta* symbolically instead.",
-            "kappa3 is computed from the symmetric part of Gamma M^-1 M_bar (theory.md 4); at the "
+            "kappa3 is computed from the symmetric part of Gamma M^-1 M_bar (docs/method.md, section 5); at the "
             "nominal plant Gamma M^-1 M_bar = 170 I, so no valid kappa3 exceeds 170.",
         ],
     }

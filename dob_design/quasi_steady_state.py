@@ -6,7 +6,7 @@ Everything here is derived symbolically from the model and the controller implem
   (xi_f, chi) = ((zeta - dq) / mu, chi) for the full form (7), (10), (12)) have dynamics
   ``mu d/dt fast = F(t, e, fast, theta)`` with F independent of mu and affine in the fast state;
 * the quasi-steady state solves F = 0 (mu = 0), the equilibrium of the fast states;
-* the closed forms (24), (26) (eta*) and (15) (xi*, chi*), repaired as in theory.md, are kept for
+* the closed forms (24), (26) (eta*) and (15) (xi*, chi*), repaired as in docs/method.md (section 3), are kept for
   the bounds (shorter expressions) and tested against the derivation;
 * ``d/dt eta* = g(t, e, theta) + H(t, e, theta) eta_tilde`` exactly, with g affine in theta.
 
