@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu"]
+__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING"]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,57 @@
+"""Arithmetic of the sharp certificate (dob_design.theorems.sharp) against hand computations."""
+
+import math
+
+import pytest
+
+from dob_design.theorems.sharp import SharpConstants, eps_sharp, mu_invariance, mu_star_sharp, \
+    rho_limit
+
+# the paper's example with the sampled figures of the derivation (kappa2 ~ 80, K(rho) table)
+LAM = 0.379826
+LMAX = 1 / (2 * LAM)
+PAPER = SharpConstants(kappa1=1.952, kappa3=86.74, kappa2_w=80.0, b=2.165, gamma1=0.54517,
+                       gamma2=0.67392, w=1.0, lam=LAM, lambda_max=LMAX, l_w=2.736,
+                       K=((1e-3, 3.36), (1e-2, 3.35), (0.1, 3.8), (1.0, 26.0)))
+
+
+def test_mu_invariance_is_theorem2_first_condition_at_w_1():
+    mu = mu_invariance(1.952, 86.74, 80.0, 1.0, LAM, LMAX, 2.736)
+    eps_bar1 = LAM * 2.736 / 80.0**2
+    by_hand = 86.74 / (1.952**2 / 2 + 1 / (4 * eps_bar1) + 1 / (4 * LMAX))
+    assert mu == pytest.approx(by_hand, rel=1e-11) and mu < by_hand
+    assert mu == pytest.approx(0.0563, rel=2e-3)
+    assert mu_invariance(1.952, 0.0, 80.0, 1.0, LAM, LMAX, 2.736) is None
+
+
+def test_fixed_point_uses_the_grid_value_strictly_above():
+    mu = 1e-3
+    rho, trace = rho_limit(mu, PAPER)
+    rho1 = mu * 80.0 / 86.74                # 9.2e-4: next grid value above is 1e-3 -> K = 3.36
+    assert trace[0] == pytest.approx(rho1, rel=1e-11)
+    assert rho == pytest.approx(mu * 3.36 / 86.74, rel=1e-11)
+    assert eps_sharp(mu, PAPER) == pytest.approx(0.54517 * 2.165 * mu * 3.36 / 86.74, rel=1e-11)
+    assert eps_sharp(mu, PAPER) == pytest.approx(4.6e-5, rel=0.01)
+    # a rho exactly on a grid point is covered by the next one up, never by itself
+    c = SharpConstants(**{**PAPER.__dict__, "K": ((rho1, 1.0), (1.0, 26.0))})
+    assert rho_limit(mu, c)[1][0] == pytest.approx(rho1, rel=1e-11)
+    assert c.K_above(rho1 * (1 + 1e-12)) == 26.0
+
+
+def test_eps_sharp_is_monotone_and_undefined_above_invariance():
+    mus = [10.0 ** k for k in range(-7, -1)] + [PAPER.mu_inv]
+    vals = [eps_sharp(m, PAPER) for m in mus]
+    assert all(a <= b for a, b in zip(vals, vals[1:]))
+    assert eps_sharp(PAPER.mu_inv * 1.01, PAPER) is None
+
+
+def test_design_is_limited_by_invariance_for_a_loose_eps_and_by_eps_for_a_tight_one():
+    mu, why = mu_star_sharp(0.1, PAPER)
+    assert why == "invariance" and mu == PAPER.mu_inv
+    mu, why = mu_star_sharp(1e-6, PAPER)
+    assert why == "eps" and mu < PAPER.mu_inv
+    assert eps_sharp(mu, PAPER) <= 1e-6
+    assert eps_sharp(mu * (1 + 1e-9), PAPER) > 1e-6 * (1 - 1e-6)
+    # with the constant K above the smallest grid point the design is linear: eps = g1 b mu K / k3
+    assert mu == pytest.approx(1e-6 / (0.54517 * 2.165 * 3.36 / 86.74), rel=1e-6)
+    assert math.isfinite(mu)
