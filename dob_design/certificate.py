@@ -24,7 +24,7 @@ from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
 from .budget import wall_clock_cap
 from .errors import InputError
 from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
-from .problem import Problem
+from .problem import Problem, level_set_in_joint_ranges
 from .quasi_steady_state import derive, derive_full
 from .settings import Settings
 from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
@@ -124,6 +124,7 @@ class Certificate:
                         "period": self.settings.get("period"),
                         "q0": p.q0.tolist(), "dq0": p.dq0.tolist(),
                         "observer_init": p.observer_init,
+                        "joint_ranges": p.joint_ranges.tolist(),
                         "eta0": p.observer_eta0().tolist()},
             "controller": self.form,
             "theorem": "Theorem 2" if self.form == "simplified" else "Theorem 1",
@@ -219,13 +220,15 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
     e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
     delta_e = float(np.linalg.norm(e0))
     period = problem.closed_loop(problem.controller("ctc")).period
-    a1 = timed("assumption 1", assumption1_lmi, problem.model)
+    a1 = timed("assumption 1", assumption1_lmi, problem.model,
+               joint_ranges=problem.joint_ranges, seed=s.seed)
     qss = timed("quasi-steady state", derive, problem)
     ms = s.matrix_samples
     k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=ms,
                            rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes))
     cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
-                            samples=ms, rtol=s.norm_rtol, max_boxes=s.norm_boxes))
+                            samples=ms, rtol=s.norm_rtol, max_boxes=s.norm_boxes,
+                            joint_ranges=problem.joint_ranges))
     alpha_info = None
     if form == "simplified":
         d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0,
@@ -276,6 +279,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
     missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
     if not a1["certified"]:
         missing.append(f"Assumption 1 ({a1['reason']})")
+    # the constants and Assumption 1 hold over the joint ranges: the level set must stay inside
+    a1["level_set_in_joint_ranges"] = level_set_in_joint_ranges(problem, ly.P_e, l)
+    if not a1["level_set_in_joint_ranges"]["ok"]:
+        missing.append(f"joint ranges ({a1['level_set_in_joint_ranges']['reason']})")
     theorem = None
     if not missing:
         theorem = theorem2_design(k1.certified, k2.certified, k3.certified, ly.lam,

@@ -391,9 +391,9 @@ def report(
         "simulation figures) [default: the paper's example for its certificates]"),
 ):
     """Write the tuning report (HTML and PDF) of a saved certificate."""
-    from .certificate import SCHEMA
     from .problem import paper_problem
     from .report import render_report
+    from .schema import check_certificate
 
     if not certificate.is_file():
         raise InputError("CERTIFICATE", f"{certificate} is not a file")
@@ -401,15 +401,15 @@ def report(
         data = json.loads(certificate.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError("CERTIFICATE", f"{certificate} is not valid JSON ({exc})") from None
-    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
-        raise InputError("CERTIFICATE", f"{certificate} is not a {SCHEMA!r} file")
+    # the versioned JSON Schema (dob_design/schema/): one line naming the first offending key
+    check_certificate(data, "CERTIFICATE", str(certificate))
     if out.exists() and not out.is_dir():
         raise InputError("--out", f"{out} exists and is not a directory")
     if problem_path is not None:
         problem = _problem_file("--problem", problem_path)
         _same_problem(problem, data)
         problem = problem.with_(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
-    elif (data.get("problem") or {}).get("name") == "paper-2dof":
+    elif data["problem"]["name"] == "paper-2dof":
         problem = paper_problem(eps=data["eps"], gamma=data["gamma"])
     else:
         problem = None

@@ -5,6 +5,7 @@ The embedded default is the paper's Section 4 example (:func:`paper_problem`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -13,9 +14,10 @@ from .closed_loop import PAPER_DQ0, PAPER_Q0, ClosedLoop
 from .controller import make_controller, spd_matrix
 from .errors import InputError
 from .model import Manipulator, paper_two_link
+from .model.joints import FULL_TURN_MARGIN, is_full_turn, is_periodic, joint_ranges as _joint_ranges
 from .signals import Signal, commensurate, disturbance as disturbance_by_name, paper_reference
 
-__all__ = ["Problem", "paper_problem"]
+__all__ = ["Problem", "paper_problem", "level_set_in_joint_ranges"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -42,6 +44,11 @@ class Problem:
         the nominal model, eta(0) = M_bar(q0)^-1 N_bar(q0, dq0) (the quasi-steady state of the
         nominal plant without disturbance), which keeps eta~(0), hence the level set, small
         when gravity is large.
+    joint_ranges : ndarray, shape (n, 2)
+        [lo, hi] of every joint angle [rad] over which kappa1, kappa3, ||M^-1 M_bar|| and
+        Assumption 1 are taken; a full turn [-pi - 1e-9, pi + 1e-9] per joint by default (see
+        :mod:`dob_design.model.joints`). A narrower range is only used by a certificate when
+        the level set keeps every joint inside it (:func:`level_set_in_joint_ranges`).
     """
 
     model: Manipulator
@@ -56,9 +63,11 @@ class Problem:
     name: str = "problem"
     settings: dict = field(default_factory=dict)
     observer_init: str = "zero"
+    joint_ranges: np.ndarray | None = None
 
     def __post_init__(self):
         n = self.model.n
+        object.__setattr__(self, "joint_ranges", _joint_ranges(self.joint_ranges, n))
         object.__setattr__(self, "Kp", spd_matrix("Kp", self.Kp, n))
         object.__setattr__(self, "Kd", spd_matrix("Kd", self.Kd, n))
         object.__setattr__(self, "gamma", spd_matrix("gamma", self.gamma, n))
@@ -117,6 +126,113 @@ class Problem:
     def closed_loop(self, controller, disturbance: Signal | None = None) -> ClosedLoop:
         return ClosedLoop.build(self.model, controller, self.reference,
                                 self.disturbance if disturbance is None else disturbance)
+
+
+def _sum_up(values) -> float:
+    """An upper bound of the exact sum of nonnegative floats (fsum is correctly rounded)."""
+    s = math.fsum(values)
+    return s + abs(s) * 2.0**-51 + 2.0**-1074
+
+
+def _reference_range(signal: Signal) -> np.ndarray | None:
+    """Per joint, [lo, hi] containing q_r(t) for every t: offset -+ the sum of the amplitudes of
+    its sinusoids (rounded outward); None when the signal is not a sum of sinusoids."""
+    if not signal.components and not signal.offset:
+        return None
+    offset = np.asarray(signal.offset if signal.offset else [0.0] * signal.n, dtype=float)
+    out = np.empty((signal.n, 2))
+    for j in range(signal.n):
+        amp = _sum_up([abs(c.amplitude) for c in signal.components if c.joint == j])
+        hi, lo = offset[j] + amp, offset[j] - amp
+        out[j] = lo - abs(lo) * 2.0**-51 - 2.0**-1074, hi + abs(hi) * 2.0**-51 + 2.0**-1074
+    return out
+
+
+def _inverse_diagonal_upper(P: np.ndarray) -> np.ndarray:
+    """Upper bounds of the diagonal of P^-1 for a symmetric positive definite P.
+
+    With X ~ P^-1 from floating point and E = I - P X, ||E||_2 <= eta < 1 gives
+    P^-1 = X (I - E)^-1, so |P^-1 - X|_ii <= ||X||_2 eta / (1 - eta); eta bounds the float
+    residual plus the rounding of forming it (gamma_{n+1} |P| |X|).
+    """
+    m = P.shape[0]
+    X = np.linalg.inv(P)
+    X = (X + X.T) / 2
+    E = np.eye(m) - P @ X
+    u = 2.0**-53
+    gamma = (m + 2) * u / (1 - (m + 2) * u)
+    eta = (np.sqrt((E * E).sum()) + gamma * np.sqrt(((np.abs(P) @ np.abs(X)) ** 2).sum())
+           + 1e-300) * (1 + 1e-12)
+    if not eta < 0.5:
+        return np.full(m, np.inf)
+    extra = np.sqrt((X * X).sum()) * eta / (1 - eta) * (1 + 1e-12)
+    return (np.diag(X) + extra) * (1 + 1e-12)
+
+
+def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> dict:
+    """Whether the closed loop stays inside the joint ranges of ``problem`` on the level set.
+
+    The constants are taken over ``problem.joint_ranges``; a narrowed range is only valid if the
+    closed loop cannot leave it. On Omega_l, e' P_e e <= l, so |e1_i| <= r_i =
+    sqrt(l (P_e^-1)_ii), and q = q_r(t) - e1 lies in [min q_r_i - r_i, max q_r_i + r_i], with
+    min/max q_r_i bounded by offset -+ the amplitudes of its sinusoids. A joint whose range is a
+    full turn needs no check when M is proved 2 pi periodic in q
+    (:func:`~dob_design.model.joints.is_periodic`; otherwise every joint is checked). All bounds
+    are rounded outward.
+
+    Parameters
+    ----------
+    problem : Problem
+    P_e : ndarray, shape (2n, 2n)
+        The Lyapunov matrix of V = e' P_e e + ...
+    l : float
+        The level of the invariant set Omega_l (e' P_e e <= l on it).
+
+    Returns
+    -------
+    dict
+        ``{"ok": bool, "reason": str | None, "joints": [per joint {"joint", "range",
+        "full_turn", "q_r", "r", "reach"}]}``; ``reason`` names the first joint the level set
+        leaves.
+    """
+    n = problem.model.n
+    periodic = is_periodic(problem.model)
+    full = is_full_turn(problem.joint_ranges) & periodic
+    rows = [{"joint": i + 1, "range": problem.joint_ranges[i].tolist(),
+             "full_turn": bool(full[i]), "q_r": None, "r": None, "reach": None}
+            for i in range(n)]
+    out = {"ok": True, "reason": None, "joints": rows,
+           "method": "q = q_r - e1, |e1_i| <= sqrt(l (P_e^-1)_ii) on e' P_e e <= l, q_r within "
+                     "offset -+ sum of amplitudes; a full turn needs no check when M is 2 pi "
+                     f"periodic (full turn = [-pi - {FULL_TURN_MARGIN:g}, pi + "
+                     f"{FULL_TURN_MARGIN:g}])", "periodic": periodic}
+    if full.all():
+        return out
+    qr = _reference_range(problem.reference)
+    l = float(l)
+    if qr is None or not (np.isfinite(l) and l >= 0):
+        out["ok"] = False
+        out["reason"] = ("the reference is not a sum of sinusoids, so its range is not bounded"
+                         if qr is None else f"the level l = {l!r} is not a finite number")
+        return out
+    diag = _inverse_diagonal_upper(np.asarray(P_e, dtype=float))[:n]
+    for i in range(n):
+        r = math.sqrt(l * diag[i]) * (1 + 1e-12) if np.isfinite(diag[i]) else math.inf
+        lo = qr[i, 0] - r
+        hi = qr[i, 1] + r
+        lo, hi = lo - abs(lo) * 2.0**-51, hi + abs(hi) * 2.0**-51
+        rows[i].update(q_r=qr[i].tolist(), r=float(r), reach=[float(lo), float(hi)])
+        if full[i]:
+            continue
+        a, b = problem.joint_ranges[i]
+        if out["ok"] and not (a <= lo and hi <= b):
+            out["ok"] = False
+            where = lo if lo < a else hi
+            out["reason"] = (f"the level set reaches q_{i + 1} = {where:.6g} rad, outside the "
+                             f"joint range [{a:.6g}, {b:.6g}] of joint {i + 1} (q_r in "
+                             f"[{qr[i, 0]:.6g}, {qr[i, 1]:.6g}], |e1_{i + 1}| <= {r:.4g} on "
+                             "the level set)")
+    return out
 
 
 def paper_problem(eps: float = 0.1, gamma=170.0, model: Manipulator | None = None) -> Problem:

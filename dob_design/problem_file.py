@@ -28,6 +28,7 @@ import numpy as np
 
 from .errors import InputError
 from .model import PAPER_TABLE1, inertial_parameters, paper_two_link, planar_chain
+from .model.joints import FULL_TURN_MARGIN, is_full_turn, joint_ranges
 from .problem import Problem, paper_problem
 from .settings import Settings
 from .validation import VALIDATION_VERTICES
@@ -111,8 +112,10 @@ def problem_from_dict(data: dict, default_name: str = "problem") -> Problem:
         name = default_name
     elif not isinstance(name, str) or not name.strip():
         raise InputError("name", f"expected a non-empty string, got {_what(name)}")
-    model, kind = _model(top.table("model"))
+    model_table = top.table("model")
+    model, kind = _model(model_table)
     n = model.n
+    joint_ranges = _joint_ranges(model_table.data.get("joint_ranges"), "model.joint_ranges", n)
     ctrl = top.table("controller", keys=("Kp", "Kd", "gamma", "observer_init"))
     Kp = _gain(ctrl.get("Kp"), "controller.Kp", n)
     Kd = _gain(ctrl.get("Kd"), "controller.Kd", n)
@@ -131,11 +134,12 @@ def problem_from_dict(data: dict, default_name: str = "problem") -> Problem:
     eps = _number(top.get("eps"), "eps", positive=True)
     settings = _settings(top.table("settings", required=False))
     fields = {"Kp": "controller.Kp", "Kd": "controller.Kd", "gamma": "controller.gamma",
-              "q0": "initial.q0", "dq0": "initial.dq0"}
+              "q0": "initial.q0", "dq0": "initial.dq0", "joint_ranges": "model.joint_ranges"}
     try:
         problem = Problem(model=model, reference=reference, disturbance=disturbance, Kp=Kp,
                           Kd=Kd, gamma=gamma, q0=q0, dq0=dq0, eps=eps, name=name.strip(),
-                          settings=settings, observer_init=observer_init)
+                          settings=settings, observer_init=observer_init,
+                          joint_ranges=joint_ranges)
     except InputError as exc:  # the same checks as above; keep the key path of the file
         raise InputError(fields.get(exc.field, exc.field), exc.problem) from None
     if problem.name == "paper-2dof":
@@ -284,8 +288,8 @@ _PAPER_UNITS = {"a1": "kg m^2", "a2": "kg m^2", "a3": "kg m^2", "b": "kg m^2", "
                 "g2": "N m"}
 
 
-_MODEL_KEYS = {"paper-2dof": ("kind", "parameters"),
-               "planar": ("kind", "links", "uncertainty", "actual", "gravity")}
+_MODEL_KEYS = {"paper-2dof": ("kind", "parameters", "joint_ranges"),
+               "planar": ("kind", "links", "uncertainty", "actual", "gravity", "joint_ranges")}
 
 
 def _model(table: _Table):
@@ -424,8 +428,7 @@ def _planar_model(table: _Table):
     with _KeyPaths(mapping):
         model = planar_chain(links["masses"], links["lengths"], links["coms"], links["inertias"],
                              uncertainty=0.0, actual=actual, gravity=gravity)
-        _check_box_inertia(model, box)
-        model = model.with_box(box)
+        model = model.with_box(box)  # checks M > 0 on the box (check_inertia_positive)
     desc = (f"planar {n}-link chain: masses {_short(links['masses'])} kg, lengths "
             f"{_short(links['lengths'])} m, centres of mass {_short(links['coms'])} m, inertias "
             f"{_short(links['inertias'])} kg m^2")
@@ -502,37 +505,22 @@ def _planar_actual(table: _Table, links, names, box):
     return theta
 
 
-def _check_box_inertia(model, box, evaluations: int = 50_000, max_vertices: int = 4096) -> None:
-    """M(q, theta) > 0 on the box: exact in theta (M is affine in theta, so lambda_min is concave
-    and smallest at a vertex), sampled in q."""
-    rng = np.random.default_rng(0)
-    free = np.flatnonzero(box[:, 0] < box[:, 1])
-    if 2 ** free.size <= max_vertices:
-        signs = np.array(np.meshgrid(*[[0, 1]] * free.size, indexing="ij")).reshape(
-            free.size, -1) if free.size else np.zeros((0, 1), int)
-    else:
-        signs = rng.integers(0, 2, (free.size, max_vertices))
-    V = np.repeat(box[:, :1], signs.shape[1], axis=1)
-    V[free] = np.where(signs == 1, box[free, 1:2], box[free, 0:1])
-    q_samples = max(8, evaluations // signs.shape[1])
-    Q = rng.uniform(-np.pi, np.pi, (model.n, q_samples))
-    Q[:, 0] = 0.0  # the arm stretched out
-    nv = V.shape[1]
-    f = model.M.map(nv * q_samples)
-    M = np.array(f(np.tile(Q, (1, nv)), np.repeat(V, q_samples, axis=1)))
-    n = model.n
-    M = M.reshape(n, -1, n).transpose(1, 0, 2)
-    if not np.all(np.isfinite(M)):
-        raise InputError("model.uncertainty", "the inertia matrix is not finite over the box")
-    w = np.linalg.eigvalsh((M + M.transpose(0, 2, 1)) / 2)[:, 0]
-    k = int(np.argmin(w))
-    if w[k] <= 0:
-        theta = V[:, k // q_samples]
-        where = ", ".join(f"{nm} = {_g(v)}" for nm, v in zip(model.theta_names, theta))
-        raise InputError("model.uncertainty", "the inertia matrix M(q, theta) is not positive "
-                         f"definite at the box vertex {where} (q = "
-                         f"{_short(Q[:, k % q_samples])} rad): the box holds non-physical "
-                         "parameters; narrow it")
+def _joint_ranges(value, path, n):
+    """``[[lo, hi], ...]`` [rad], one pair per joint (numbers or arithmetic in pi), lo < hi;
+    None (key absent) gives a full turn per joint. A pair a full turn wide or wider becomes the
+    full turn (M is 2 pi periodic; see :mod:`dob_design.model.joints`)."""
+    if value is None:
+        return None
+    pairs = _list(value, path, n, "pairs [min, max] (one per joint)")
+    out = []
+    for i, pair in enumerate(pairs):
+        key = f"{path}[{i}]"
+        pair = _list(pair, key, 2, "numbers [min, max]")
+        lo, hi = _number(pair[0], f"{key}[0]"), _number(pair[1], f"{key}[1]")
+        if not lo < hi:
+            raise InputError(key, f"min {_g(lo)} must be below max {_g(hi)}")
+        out.append((lo, hi))
+    return joint_ranges(out, n, path)
 
 
 # ------------------------------------------------------------------------------ signals
@@ -587,6 +575,8 @@ def _paper_difference(problem: Problem) -> str | None:
         return "model.kind"
     if problem.observer_init != ref.observer_init:
         return "controller.observer_init"
+    if not np.array_equal(problem.joint_ranges, ref.joint_ranges):
+        return "model.joint_ranges"
     for i, nm in enumerate(r.theta_names):
         if not (np.array_equal(m.theta_box[i], r.theta_box[i])
                 and m.theta_nominal[i] == r.theta_nominal[i]
@@ -637,6 +627,18 @@ def _signal_lines(signal, unit: str) -> list[str]:
     return lines
 
 
+def _joint_range_line(problem: Problem) -> str:
+    r, full = problem.joint_ranges, is_full_turn(problem.joint_ranges)
+    if full.all():
+        return (f"  joint ranges: a full turn per joint, [-pi - {FULL_TURN_MARGIN:g}, pi + "
+                f"{FULL_TURN_MARGIN:g}] rad (kappa1, kappa3, ||M^-1 M_bar||, Assumption 1 "
+                "are taken over them)")
+    parts = [f"q{i + 1} in " + ("a full turn" if full[i] else f"[{r[i, 0]:.6g}, {r[i, 1]:.6g}]")
+             for i in range(r.shape[0])]
+    return ("  joint ranges [rad]: " + ", ".join(parts) + " (kappa1, kappa3, ||M^-1 M_bar||, "
+            "Assumption 1 are taken over them; tune checks that the level set stays inside)")
+
+
 def describe(problem: Problem) -> str:
     """What a problem states, in plain text: model, box, gains, signals, initial condition, eps."""
     m = problem.model
@@ -648,6 +650,7 @@ def describe(problem: Problem) -> str:
         lo, hi = m.theta_box[i]
         out.append(f"    {nm:6} {lo:11.5g} {m.theta_nominal[i]:11.5g} {hi:11.5g} "
                    f"{m.theta_actual[i]:11.5g}  {_theta_unit(nm)}")
+    out.append(_joint_range_line(problem))
     out.append(f"controller (simplified DOB (21)-(22)): Kp = {_matrix_text(problem.Kp)} [1/s^2], "
                f"Kd = {_matrix_text(problem.Kd)} [1/s], Gamma = {_matrix_text(problem.gamma)} "
                "[1/s] (observer bandwidth Gamma/mu)")

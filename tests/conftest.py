@@ -27,3 +27,13 @@ def paper():
     from dob_design.problem import paper_problem
 
     return paper_problem()
+
+
+@pytest.fixture(scope="session")
+def fresh_certificate():
+    """A certificate of the paper's example as certify(...).to_json() writes it now (the run
+    behind tests/data/example_certificate.json: small work budgets, a few seconds), shared by
+    every test that needs a real one."""
+    from make_example_certificate import example_certificate
+
+    return example_certificate()

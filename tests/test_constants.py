@@ -29,8 +29,9 @@ def random_q_theta(model, rng, count, vertex_share=0.5):
 
 def test_kappa1_encloses_random_points(setup, rng):
     p, qss, ly = setup
-    b = kappa1_bound(qss, ly, np.random.default_rng(3), samples=2000, time_budget=5)
+    b = kappa1_bound(qss, ly, np.random.default_rng(3), samples=2000, max_boxes=100_000)
     assert b.certified >= b.sampled and b.gap < 0.01
+    assert b.details["converged"]  # measured: 23556 of the 100000 boxes
     W = 2 * ly.P_e[:, 2:]
     Mb = lambda q: np.array(p.model.M(q, p.model.theta_nominal))
     q, th = random_q_theta(p.model, rng, 20000)
@@ -42,7 +43,7 @@ def test_kappa1_encloses_random_points(setup, rng):
 
 def test_kappa3_lower_bound_and_vertex_argument(setup, rng):
     p, qss, _ = setup
-    b = kappa3_bound(qss, np.random.default_rng(3), samples=2000, time_budget=5)
+    b = kappa3_bound(qss, np.random.default_rng(3), samples=2000, max_boxes=100_000)
     assert b.certified <= b.sampled and b.gap < 0.01
     G = p.gamma
     q, th = random_q_theta(p.model, rng, 3000, vertex_share=0.0)  # interior points only
@@ -57,7 +58,10 @@ def test_kappa3_lower_bound_and_vertex_argument(setup, rng):
 
 def test_inertia_ratio_norm(setup, rng):
     p, _, _ = setup
-    b = inertia_ratio_norm_bound(p.model, np.random.default_rng(4), samples=2000, time_budget=5)
+    b = inertia_ratio_norm_bound(p.model, np.random.default_rng(4), samples=2000,
+                                 max_boxes=100_000)
+    # converges (measured: 23088 boxes) to its default gap of 0.5 %
+    assert b.details["converged"] and b.certified >= b.sampled and b.gap <= 5e-3
     q, th = random_q_theta(p.model, rng, 3000)
     for qq, tt in zip(q, th):
         X = np.linalg.solve(np.array(p.model.M(qq, tt)), np.array(p.model.M(qq, p.model.theta_nominal)))

@@ -579,11 +579,14 @@ def _random_box_points(model, rng, count):
 def test_planar_kappa3(planar_qss):
     p, qss = planar_qss
     model = p.model
-    b = kappa3_bound(qss, np.random.default_rng(10), samples=20000, time_budget=5)
-    # on a 5 s budget the certified value is far from converged (measured -104 and -150 in
-    # two runs, 41.4 with 10 s, sampled 64.5): only soundness is asserted
+    b = kappa3_bound(qss, np.random.default_rng(10), samples=20000, max_boxes=100_000)
+    # what a work budget of 100000 boxes reaches, far from converged (measured: certified
+    # -169.19 against the attained 64.78; 30000 boxes leave it at -inf, 200000 reach 24.0 and
+    # 400000 reach 61.5)
     assert b.certified is not None and np.isfinite(b.certified)
+    assert not b.details["converged"]
     assert b.certified <= b.sampled
+    assert b.certified >= -175.0
     G = np.asarray(p.gamma, float)
     G = np.diag(G) if G.ndim == 1 else G
     wc = b.worst_case
@@ -600,10 +603,13 @@ def test_planar_kappa3(planar_qss):
 def test_planar_norm_bound(models):
     model = models["planar3"]
     b = inertia_ratio_norm_bound(model, np.random.default_rng(13), samples=20000,
-                                 time_budget=5)
+                                 max_boxes=10_000)
     assert b.certified is not None, b.reason
     assert b.certified >= b.sampled
-    assert b.certified <= 4 * b.sampled   # measured ~2x on a 5 s budget: loose, not vacuous
+    # what 10000 boxes reach (measured: certified 3.1301 against the attained 1.5831, gap
+    # 97.7 %; 5000 boxes reach 5.23, 30000 reach 2.12)
+    assert not b.details["converged"]
+    assert b.gap <= 1.0 and b.certified <= 3.2
     q, th = _random_box_points(model, np.random.default_rng(14), 20000)
     norms = np.linalg.norm(ratio_numpy(model, q, th, "M"), 2, axis=(1, 2))
     assert norms.max() <= b.certified

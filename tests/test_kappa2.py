@@ -91,7 +91,7 @@ def test_affine_forms_enclose_and_c_matches_numpy(prob):
     N = 2000
     Cb = prob.lo[:, None] + (prob.hi - prob.lo)[:, None] * rng.random((5, N))
     Rb = np.abs(rng.normal(size=(5, N))) * 10.0 ** rng.uniform(-4, -1, N)
-    C, R = K2._box_form_inputs(Cb - Rb, Cb + Rb)
+    C, R = K2.box_form_inputs(Cb - Rb, Cb + Rb)
     c, lin, e = prob.g_aa.forms(C, R, numpy=True)
     if prob.g_aa.compiled:
         c2, lin2, e2 = prob.g_aa.forms(C, R)

@@ -260,6 +260,25 @@ BAD = [
      "not used by kind = 'planar'"),
     ("planar", lambda d: _set(d, ("controller", "gamma"), [170.0, -1.0, 80.0]),
      "controller.gamma[1]", "must be positive"),
+    # joint ranges
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1.0, 1.0]]),
+     "model.joint_ranges", "expected 3 pairs [min, max]"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), "all"),
+     "model.joint_ranges", "expected a list of 3 pairs"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [1.0, -1.0], [-1, 1]]),
+     "model.joint_ranges[1]", "min 1 must be below max -1"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [0.5, 0.5], [-1, 1]]),
+     "model.joint_ranges[1]", "must be below"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [-1, 1], [-1, math.inf]]),
+     "model.joint_ranges[2][1]", "finite"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [-1, 1], [math.nan, 1]]),
+     "model.joint_ranges[2][0]", "finite"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [-1], [-1, 1]]),
+     "model.joint_ranges[1]", "expected 2 numbers [min, max]"),
+    ("planar", lambda d: _set(d, ("model", "joint_ranges"), [["-pi/", 1], [-1, 1], [-1, 1]]),
+     "model.joint_ranges[0][0]", "arithmetic in pi"),
+    ("paper", lambda d: _set(d, ("model", "joint_ranges"), [[-1, 1], [-1, 1]]), "name",
+     "model.joint_ranges differs"),
 ]
 
 
@@ -270,6 +289,26 @@ def test_bad_file_is_one_line_naming_the_key(base, edit, field, words, tmp_path,
     code, out, err = run(["check", write(tmp_path, doc)], capsys)
     assert code == 2 and one_line_error(err) == field and words in err, err
     assert out == ""
+
+
+def test_joint_ranges_key(tmp_path, capsys):
+    doc = planar_doc()
+    code, out, _ = run(["check", write(tmp_path, doc)], capsys)
+    assert code == 0 and "joint ranges: a full turn per joint, [-pi - 1e-09, pi + 1e-09]" in out
+    assert np.array_equal(load_problem(write(tmp_path, doc)).joint_ranges,
+                          np.tile([-math.pi - 1e-9, math.pi + 1e-9], (3, 1)))
+    doc["model"]["joint_ranges"] = [["-pi", "pi"], [-1.2, "pi/2"], [-10.0, 10.0]]
+    code, out, _ = run(["check", write(tmp_path, doc)], capsys)
+    assert code == 0 and "q1 in a full turn, q2 in [-1.2, 1.5708], q3 in a full turn" in out
+    r = load_problem(write(tmp_path, doc)).joint_ranges
+    assert r[1].tolist() == [-1.2, math.pi / 2] and r[2, 0] < -math.pi and r[2, 1] > math.pi
+    # the commented line of each template is valid once uncommented
+    for name in EXAMPLES:
+        text = example_toml(name)
+        line = next(ln for ln in text.splitlines() if ln.startswith("# joint_ranges = "))
+        p = problem_from_dict(tomllib.loads(text.replace(line, line[2:]).replace(
+            'name = "paper-2dof"', 'name = "paper-2dof-narrow"')))
+        assert np.all(p.joint_ranges[:, 0] < p.joint_ranges[:, 1])
 
 
 def test_unreadable_files(tmp_path, capsys):

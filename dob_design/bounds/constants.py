@@ -11,8 +11,10 @@ For every constant two numbers are produced (:class:`Bound`):
   vertex enumeration where the dependence is affine. ``None`` with a ``reason`` when it could not
   be certified.
 
-Domains: joint angles range over [-pi, pi] (revolute joints; M, C, G are 2 pi periodic in q), the
-parameters over their box, t over one common period of the reference and the disturbance, and
+Domains: joint angles range over the problem's joint ranges (``Problem.joint_ranges``; by default
+a full turn [-pi - 1e-9, pi + 1e-9] per revolute joint, which covers every angle since M, C, G are
+2 pi periodic in q; a narrowed range is valid only when the level set stays inside it, checked by
+:func:`dob_design.problem.level_set_in_joint_ranges`), the parameters over their box, t over one common period of the reference and the disturbance, and
 (e, eta~) over Omega_l = {e' P_e e + |eta~|^2 / 2 <= l}.
 """
 
@@ -70,13 +72,24 @@ class Bound:
                 "time_s": self.time_s, **self.details}
 
 
-def _initial_splits(labels, total: int = 4096) -> list[int]:
-    """A uniform starting grid of about ``total`` cells over the joint angles (the root box is
-    too wide in q for interval arithmetic to say anything; the parameters enter affinely and
-    are split by the branch and bound where needed)."""
+def _initial_splits(labels, total: int = 4096, lo=None, hi=None) -> list[int]:
+    """A uniform starting grid of about ``total`` cells over the joint angles for a full turn
+    each (the root box is too wide in q for interval arithmetic to say anything; the parameters
+    enter affinely and are split by the branch and bound where needed). With the domain
+    ``lo``, ``hi`` a joint range narrower than a full turn gets proportionally fewer cells (the
+    same cell width), so that a narrowed range does not spend the work budget on a finer grid."""
     dq = sum(kind == "q" for kind, _ in labels)
     k = max(1, int(round(total ** (1 / max(1, dq)))))
-    return [k if kind == "q" else 1 for kind, _ in labels]
+    out = []
+    for i, (kind, _) in enumerate(labels):
+        if kind != "q":
+            out.append(1)
+        elif lo is None or hi is None:
+            out.append(k)
+        else:
+            share = min(1.0, (hi[i] - lo[i]) / (2 * np.pi))
+            out.append(max(1, int(np.ceil(k * share - 1e-6))))
+    return out
 
 
 def _sensitivity(mf, X: np.ndarray, free: np.ndarray) -> np.ndarray:
@@ -143,7 +156,7 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
     k = int(np.argmin(vals))
     labels = [lb for lb, f in zip(mf.labels, free) if f]
     scale = np.append(_sensitivity(mf, Xs[:, np.argsort(vals)[:200]], free), 0.0)
-    grid = _initial_splits(labels, total=max(64, 4096 // nv)) + [nv]
+    grid = _initial_splits(labels, max(64, 4096 // nv), mf.lo[free], mf.hi[free]) + [nv]
     res = maximize(lambda L, H: -lower(L, H),
                    lambda L, H: (lambda w, p: (-w, p))(*value_at((L + H) / 2)),
                    np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
@@ -156,7 +169,7 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
         sampled, pt = float(vals[k]), Xs[:, k]
     certified = min(-res.upper, sampled)
     return Bound(name, "min", sampled, certified,
-                 f"interval branch and bound ({mf.ratio.describe()}) with Rohn's vertex theorem "
+                 f"interval branch and bound ({mf.describe()}) with Rohn's vertex theorem "
                  "for the symmetric interval matrix" + method,
                  mf.point(pt), time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
@@ -164,15 +177,15 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
 
 
 def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
-                       what: str) -> Bound:
+                       what: str, joint_ranges=None) -> Bound:
     """max over (q, theta) of ||N^-1||_2 = 1 / min sigma_min(N), N = M_bar^-1 M Q, sampled and
     certified by branch and bound with :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues`
-    (needs M affine in theta)."""
+    (needs M affine in theta); q over ``joint_ranges`` (a full turn per joint by default)."""
     start = time.perf_counter()
     if not _affine_in_theta(model, model.M_expr):
         return Bound(name, "max", np.nan, None, "none", {},
                      reason="M is not affine in theta for this model")
-    sv = RatioSingularValues(model, Q)
+    sv = RatioSingularValues(model, Q, joint_ranges)
     free = np.ones(sv.lo.size, bool)
     sigma = lambda X: np.linalg.svd(sv.values(X), compute_uv=False)[:, -1]
     Xs = sv.samples(rng, samples)
@@ -193,7 +206,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
         return -sigma(C), C
 
     res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
-                   initial_splits=_initial_splits(sv.labels), incumbent=(-vals[k], Xs[:, k]))
+                   initial_splits=_initial_splits(sv.labels, 4096, sv.lo, sv.hi), incumbent=(-vals[k], Xs[:, k]))
     if -res.best < vals[k]:
         s_min, pt = -res.best, res.best_point
     else:
@@ -235,15 +248,16 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
     model, n = qss.problem.model, qss.problem.model.n
     _, S, Vt = np.linalg.svd(2 * lyap.P_e[:, n:], full_matrices=False)
     return inverse_norm_bound("kappa1", model, Vt.T / S[None, :], rng, samples, rtol,
-                              max_boxes, "M_bar^-1 M V S^-1")
+                              max_boxes, "M_bar^-1 M V S^-1", qss.problem.joint_ranges)
 
 
 def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, max_boxes=1_000_000,
-                             name="norm_Minv_Mbar") -> Bound:
+                             name="norm_Minv_Mbar", joint_ranges=None) -> Bound:
     """max over q, theta of ||M^-1 M_bar|| = 1 / min sigma_min(M_bar^-1 M) (spectral norm;
-    alpha1 of Theorem 1)."""
+    alpha1 of Theorem 1); q over ``joint_ranges`` (pass ``problem.joint_ranges``; a full turn
+    per joint by default, valid for every problem)."""
     return inverse_norm_bound(name, model, np.eye(model.n), rng, samples, rtol, max_boxes,
-                              "M_bar^-1 M")
+                              "M_bar^-1 M", joint_ranges)
 
 
 def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, max_boxes=1_000_000,
@@ -256,7 +270,7 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, max_boxes
     model = qss.problem.model
     Gamma = ca.DM(qss.problem.gamma if gamma is None else gamma)
     mf = AffineInRatio(model, lambda R: (ca.mtimes(Gamma, R) + ca.mtimes(Gamma, R).T) / 2,
-                       "kappa3_matrix")
+                       "kappa3_matrix", joint_ranges=qss.problem.joint_ranges)
     # With w = M^-1 M_bar x, S >= k I  <=>  sym(M M_bar^-1 Gamma) - k M M_bar^-2 M >= 0, which is
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
     vertex = _affine_in_theta(model, model.M_expr)
@@ -318,6 +332,6 @@ def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
                           max_boxes=1_000_000) -> Bound:
     """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)."""
     mf = AffineInRatio(fqss.problem.model, lambda R: theorem1_matrix(fqss, float(alpha), R),
-                       "theorem1_kappa3")
+                       "theorem1_kappa3", joint_ranges=fqss.problem.joint_ranges)
     return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, max_boxes,
                                 method=" over (q, theta)")

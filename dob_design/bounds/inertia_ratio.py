@@ -35,10 +35,11 @@ import itertools
 import casadi as ca
 import numpy as np
 
+from ..model.joints import joint_ranges as _joint_ranges
 from .arrays import _batched, _mapped, _stack, _vec
 from .interval import MARGIN, CentredForm, _dn, _eig_lower, _up, _weyl_lower
 
-__all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues"]
+__all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues", "ModelMatrix"]
 
 _TINY = 1e-300
 
@@ -103,9 +104,10 @@ class RatioEnclosure:
       theta_nominal_j) M_j over the free parameters (M affine in theta), an n x nk matrix of q
       alone.
 
-    Variables: the joint angles M depends on (range [-pi, pi]) and, except for ``"basis"``, the
-    parameters with a box of nonzero width that M depends on; parameters of zero width are fixed
-    at their value.
+    Variables: the joint angles M depends on (over ``joint_ranges``, (n, 2) [lo, hi] per joint;
+    a full turn [-pi - 1e-9, pi + 1e-9] by default, see :mod:`dob_design.model.joints`) and,
+    except for ``"basis"``, the parameters with a box of nonzero width that M depends on;
+    parameters of zero width are fixed at their value.
 
     Attributes
     ----------
@@ -116,17 +118,19 @@ class RatioEnclosure:
         Their domain.
     """
 
-    def __init__(self, model, inverse: str = "M"):
+    def __init__(self, model, inverse: str = "M", joint_ranges=None):
         if inverse not in ("M", "M_bar", "basis"):
             raise ValueError(f"inverse must be 'M', 'M_bar' or 'basis', got {inverse!r}")
         self.model, self.n, self.inverse = model, model.n, inverse
+        self.joint_ranges = _joint_ranges(joint_ranges, model.n)
         M = _fixed_M(model)
         M_bar = ca.substitute(ca.densify(model.M_expr), model.theta, ca.DM(model.theta_nominal))
         free = _free_parameters(model)
         syms, lo, hi, labels = [], [], [], []
         for i in range(model.n):
             if ca.depends_on(M, model.q[i]):
-                syms.append(model.q[i]); lo.append(-np.pi); hi.append(np.pi)
+                syms.append(model.q[i]); lo.append(self.joint_ranges[i, 0])
+                hi.append(self.joint_ranges[i, 1])
                 labels.append(("q", i))
         if inverse != "basis":
             for j in free:
@@ -258,9 +262,9 @@ class AffineInRatio:
     ``rows``, ``cols``, ``values``, ``interval``, ``point``, ``samples``.
     """
 
-    def __init__(self, model, build, name: str, inverse: str = "M"):
+    def __init__(self, model, build, name: str, inverse: str = "M", joint_ranges=None):
         self.model = model
-        self.ratio = RatioEnclosure(model, inverse)
+        self.ratio = RatioEnclosure(model, inverse, joint_ranges)
         n = model.n
         Rs = ca.SX.sym("R", n, n)
         expr = ca.densify(build(Rs))
@@ -274,6 +278,9 @@ class AffineInRatio:
         self._E0 = np.abs(np.array(ca.evalf(ca.substitute(ca.vec(expr), ca.vec(Rs),
                                                           ca.DM.zeros(n * n))))).ravel()
         self.labels, self.lo, self.hi = self.ratio.labels, self.ratio.lo, self.ratio.hi
+
+    def describe(self) -> str:
+        return self.ratio.describe()
 
     def _apply(self, R: np.ndarray) -> np.ndarray:
         """E at matrices R (N, n, n) -> (N, rows, cols)."""
@@ -334,11 +341,11 @@ class RatioSingularValues:
     the k free parameters of M are variables.
     """
 
-    def __init__(self, model, Q: np.ndarray):
+    def __init__(self, model, Q: np.ndarray, joint_ranges=None):
         self.model, self.n = model, model.n
         self.Q = np.asarray(Q, dtype=float)
         self.absQ = np.abs(self.Q)
-        self.basis = RatioEnclosure(model, "basis")
+        self.basis = RatioEnclosure(model, "basis", joint_ranges)
         self.free = _free_parameters(model)
         self.k = len(self.free)
         self.labels = self.basis.labels + [("theta", j) for j in self.free]
@@ -435,3 +442,60 @@ class RatioSingularValues:
 
     samples = AffineInRatio.samples
 
+
+
+class ModelMatrix:
+    """A symmetric matrix expression S(q, theta) in the model's symbols (M itself for
+    Assumption 1), enclosed over boxes by its centred form (:class:`CentredForm`, outward
+    rounded).
+
+    Variables: the joint angles S depends on (over ``joint_ranges``, a full turn per joint by
+    default) and the parameters with a box of nonzero width that S depends on; parameters of zero
+    width are fixed at their value. Provides what
+    :func:`dob_design.bounds.constants.matrix_min_eig_bound` uses: ``labels``, ``lo``, ``hi``,
+    ``values``, ``interval``, ``point``, ``samples``, ``describe``.
+    """
+
+    def __init__(self, model, expr, name: str, joint_ranges=None):
+        self.model, self.name = model, name
+        ranges = _joint_ranges(joint_ranges, model.n)
+        box = model.theta_box
+        S = ca.densify(ca.SX(expr))
+        fixed = [j for j in range(model.n_theta) if box[j, 0] == box[j, 1]]
+        if fixed:
+            S = ca.substitute(S, ca.vertcat(*[model.theta[j] for j in fixed]),
+                              ca.DM(box[fixed, 0]))
+        syms, lo, hi, labels = [], [], [], []
+        for i in range(model.n):
+            if ca.depends_on(S, model.q[i]):
+                syms.append(model.q[i]); lo.append(ranges[i, 0]); hi.append(ranges[i, 1])
+                labels.append(("q", i))
+        for j in range(model.n_theta):
+            if box[j, 0] < box[j, 1] and ca.depends_on(S, model.theta[j]):
+                syms.append(model.theta[j]); lo.append(box[j, 0]); hi.append(box[j, 1])
+                labels.append(("theta", j))
+        self.labels = labels
+        x = ca.vertcat(*syms) if syms else ca.SX.sym("unused", 1)
+        self.lo, self.hi = np.array(lo, float), np.array(hi, float)
+        self.rows, self.cols = S.shape
+        f = ca.Function("model_matrix", [x], [ca.vec(S)])
+        self._values = _batched(f, {})
+        self._enc = CentredForm(f)
+
+    def describe(self) -> str:
+        return f"{self.name} enclosed by its centred form"
+
+    def values(self, X: np.ndarray) -> np.ndarray:
+        """S at points X (d, N) -> (N, rows, cols) (floating point)."""
+        return _stack(self._values(X)[0], self.rows, self.cols)
+
+    def interval(self, L, H):
+        """Lower and upper bounds of S over the boxes [L, H] (d, N), each (N, rows, cols)."""
+        lo, hi = self._enc.box(L, H)
+        return _stack(lo, self.rows, self.cols), _stack(hi, self.rows, self.cols)
+
+    def point(self, x: np.ndarray) -> dict:
+        """A point of the domain as {"q": [...], "theta": [...]}, unused variables nominal/0."""
+        return _domain_point(self.model, self.labels, x)
+
+    samples = AffineInRatio.samples

@@ -9,13 +9,8 @@ generated from the CasADi instruction lists and compiled at run time (numpy fall
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import itertools
-import math
 import os
-import shutil
-import subprocess
-import tempfile
 import time
 
 import casadi as ca
@@ -28,682 +23,14 @@ from ..signals import PERIOD_MARGIN
 from .branch_and_bound import maximize
 from .arrays import _batched, _mapped, _stack
 from .constants import MARGIN, Bound
-from .interval import _OP_NAMES, CentredForm, IntervalFunction
+from .affine import _TA, _U8, AffineFunction, _ru, box_form_inputs
+from .compiled import _dp, _ptr, build_library, split_runs
+from .interval import CentredForm, IntervalFunction
+from .kappa2_kernel import _C_BOUND, _C_HBOUND
+
+_ip = ctypes.POINTER(ctypes.c_int)
 
 __all__ = ["kappa2_bound"]
-
-# ----------------------------------------------------------------------------------------------
-# Affine arithmetic (first-order Taylor forms with a rigorous remainder) over SX instruction lists
-# ----------------------------------------------------------------------------------------------
-#
-# Over a box y = c + diag(r) eps, eps in [-1, 1]^d, every intermediate x of the straight-line code
-# is enclosed by a form  x in x0 + sum_j x_j eps_j + [-xe, xe]  (xe >= 0), valid for every point of
-# the box (the same eps for all intermediates, so correlations through the inputs are kept).
-# Products and nonlinear functions push their second-order terms into xe (Lagrange remainders),
-# so on small boxes the linear part is the exact first-order expansion and xe = O(r^2).
-#
-# Soundness model (as in interval.py): IEEE double with round-to-nearest, no FMA contraction.
-# Every operation adds a bound of its own rounding error to xe: a result of k correctly rounded
-# operations errs by at most k 2^-53 relative per term, covered by the 2^-52 / 2^-50 multiples of
-# the magnitudes below; nonnegative sums of a few dozen terms are rounded up by the factor
-# (1 + 2^-46) plus 1e-300 (absolute, subnormal range).  libm sin/cos are assumed accurate to a
-# relative 4e-15 plus 1e-300 (the margin interval.py uses).  Overflow or an undefined operation
-# (division by a form containing zero, sqrt of a negative range) makes xe infinite or NaN; the
-# bound of that box is then +inf (nothing certified there).
-
-_U2 = 2.0**-52
-_U8 = 2.0**-50
-_RU = 1.0 + 2.0**-46
-_TA = 1e-300
-_LREL = 4e-15
-_LABS = 1e-300
-
-#: CasADi op codes the affine evaluator translates.
-_AA_OPS = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN, ca.OP_ADD, ca.OP_SUB,
-           ca.OP_MUL, ca.OP_DIV, ca.OP_NEG, ca.OP_TWICE, ca.OP_SQ, ca.OP_INV, ca.OP_SIN,
-           ca.OP_COS, ca.OP_SQRT}
-
-
-def _ru(x):
-    return x * _RU + _TA
-
-
-def _aa_add(a, b):
-    c = a[0] + b[0]
-    lin = a[1] + b[1]
-    e = _ru(a[2] + b[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
-    return c, lin, e
-
-
-def _aa_sub(a, b):
-    c = a[0] - b[0]
-    lin = a[1] - b[1]
-    e = _ru(a[2] + b[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
-    return c, lin, e
-
-
-def _aa_neg(a):
-    return -a[0], -a[1], a[2]
-
-
-def _aa_twice(a):
-    return 2.0 * a[0], 2.0 * a[1], 2.0 * a[2]
-
-
-def _aa_mulc(a, k):
-    c = a[0] * k
-    lin = a[1] * k
-    e = _ru(abs(k) * a[2] + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
-    return c, lin, e
-
-
-def _aa_divc(a, k):
-    c = a[0] / k
-    lin = a[1] / k
-    e = _ru(a[2] / abs(k) + _U2 * (np.abs(c) + np.abs(lin).sum(axis=0)))
-    return c, lin, e
-
-
-def _aa_mul(a, b):
-    sa = np.abs(a[1]).sum(axis=0)
-    sb = np.abs(b[1]).sum(axis=0)
-    aa, ab = np.abs(a[0]), np.abs(b[0])
-    c = a[0] * b[0]
-    lin = a[0] * b[1] + b[0] * a[1]
-    e = _ru(aa * b[2] + ab * a[2] + (sa + a[2]) * (sb + b[2])
-            + _U2 * (np.abs(c) + aa * sb + ab * sa))
-    return c, lin, e
-
-
-def _aa_sq(a):
-    R = np.abs(a[1]).sum(axis=0) + a[2]
-    h = 0.5 * R * R
-    c = a[0] * a[0] + h
-    lin = (2.0 * a[0]) * a[1]
-    e = _ru(2.0 * np.abs(a[0]) * a[2] + h + _U2 * (np.abs(c) + h + np.abs(lin).sum(axis=0)))
-    return c, lin, e
-
-
-def _aa_inv(a):
-    x0 = a[0]
-    sa = np.abs(a[1]).sum(axis=0)
-    R = _ru(sa + a[2])
-    m = np.abs(x0) - R
-    m = m - np.abs(m) * _U8 - _TA  # rounded down: min |x| over the form
-    bad = ~(m > 0)
-    s = 1.0 / x0
-    k = -(s * s)
-    rem = _ru(R * R / (x0 * x0 * np.where(bad, 1.0, m)))
-    remh = 0.5 * rem
-    c = s + np.sign(x0) * remh
-    lin = k * a[1]
-    ak = np.abs(k)
-    e = _ru(ak * a[2] + remh + _U8 * (np.abs(s) + np.abs(c) + remh + ak * (sa + a[2])))
-    e = np.where(bad, np.inf, e)
-    return c, lin, e
-
-
-def _aa_sqrt(a):
-    x0 = a[0]
-    sa = np.abs(a[1]).sum(axis=0)
-    R = _ru(sa + a[2])
-    m = x0 - R
-    m = m - np.abs(m) * _U8 - _TA
-    bad = ~(m > 0)
-    s = np.sqrt(np.where(bad, 1.0, x0))
-    k = 0.5 / s
-    # sqrt(x) = sqrt(x0) + (x - x0) / (2 sqrt(x0)) - (x - x0)^2 / (8 xi^1.5), xi >= m
-    mm = np.where(bad, 1.0, m)
-    rem = _ru(R * R / (8.0 * mm * np.sqrt(mm)))
-    remh = 0.5 * rem
-    c = s - remh
-    lin = k * a[1]
-    e = _ru(k * a[2] + remh + _U8 * (s + np.abs(c) + remh + k * (sa + a[2])))
-    e = np.where(bad, np.inf, e)
-    return c, lin, e
-
-
-def _aa_trig(a, cosine):
-    x0 = a[0]
-    sa = np.abs(a[1]).sum(axis=0)
-    R = _ru(sa + a[2])
-    s0, c0 = np.sin(x0), np.cos(x0)
-    if cosine:  # cos x = cos x0 - sin x0 (x - x0) - cos(xi) (x - x0)^2 / 2
-        v0, d0 = c0, -s0
-    else:       # sin x = sin x0 + cos x0 (x - x0) - sin(xi) (x - x0)^2 / 2
-        v0, d0 = s0, c0
-    M2 = np.minimum(1.0, np.abs(v0) + R + 2 * _LREL)
-    rem = _ru(0.5 * R * R * M2)
-    lin = d0 * a[1]
-    ad = np.abs(d0)
-    e = _ru(ad * a[2] + rem + _LREL * np.abs(v0) + _LABS
-            + (_LREL * ad + _LABS) * (sa + a[2]) + _U2 * np.abs(lin).sum(axis=0))
-    wide = ~(sa * (1 + _U2) + e <= 2.0)  # the form is wider than [-1, 1]: use that instead
-    if wide.any():
-        v0 = np.where(wide, 0.0, v0)
-        lin = np.where(wide, 0.0, lin)
-        e = np.where(wide, 1.0, e)
-    return v0, lin, e
-
-
-def _instructions(f: ca.Function):
-    """Decode the instruction list; MUL/DIV by a known constant become mulc/divc, x*x sq."""
-    ops = []
-    consts: dict[int, float] = {}
-    for k in range(f.n_instructions()):
-        op = f.instruction_id(k)
-        if op not in _AA_OPS:
-            raise InputError("f", f"affine arithmetic: unsupported CasADi operation "
-                                  f"{_OP_NAMES.get(op, op)} in '{f.name()}'")
-        i = list(f.instruction_input(k))
-        o = list(f.instruction_output(k))
-        if op == ca.OP_OUTPUT:
-            ops.append(("out", o[0], o[1], i[0]))
-            continue
-        w = o[0]
-        if op == ca.OP_INPUT:
-            ops.append(("in", w, i[0], i[1]))
-            consts.pop(w, None)
-            continue
-        if op == ca.OP_CONST:
-            c = float(f.instruction_constant(k))
-            ops.append(("const", w, c))
-            consts[w] = c
-            continue
-        if op == ca.OP_ASSIGN:
-            ops.append(("copy", w, i[0]))
-            if i[0] in consts:
-                consts[w] = consts[i[0]]
-            else:
-                consts.pop(w, None)
-            continue
-        a = i[0]
-        b = i[1] if len(i) > 1 else None
-        ca_, cb = consts.get(a), consts.get(b) if b is not None else None
-        fin = lambda v: v is not None and math.isfinite(v) and v != 0.0  # noqa: E731
-        if op == ca.OP_MUL and a == b:
-            ops.append(("sq", w, a))
-        elif op == ca.OP_MUL and fin(cb):
-            ops.append(("mulc", w, a, cb))
-        elif op == ca.OP_MUL and fin(ca_):
-            ops.append(("mulc", w, b, ca_))
-        elif op == ca.OP_DIV and fin(cb):
-            ops.append(("divc", w, a, cb))
-        else:
-            name = {ca.OP_ADD: "add", ca.OP_SUB: "sub", ca.OP_MUL: "mul", ca.OP_DIV: "div",
-                    ca.OP_NEG: "neg", ca.OP_TWICE: "twice", ca.OP_SQ: "sq", ca.OP_INV: "inv",
-                    ca.OP_SIN: "sin", ca.OP_COS: "cos", ca.OP_SQRT: "sqrt"}[op]
-            ops.append((name, w, a) + ((b,) if b is not None and name in
-                                       ("add", "sub", "mul", "div") else ()))
-        consts.pop(w, None)
-    return ops
-
-
-_C_HELPERS = r"""
-#include <math.h>
-#include <string.h>
-#define NF (D + 2)
-static const double U2 = 0x1p-52, U8 = 0x1p-50, RU = 1.0 + 0x1p-46, TA = 1e-300;
-static const double LREL = 4e-15, LABS = 1e-300;
-static inline double ru(double x) { return x * RU + TA; }
-static inline double slin(const double *a) { double s = 0; for (int i = 0; i < D; i++) s += fabs(a[1 + i]); return s; }
-static inline void aa_add(double *z, const double *a, const double *b) {
-  double t[NF]; t[0] = a[0] + b[0]; double s = 0;
-  for (int i = 1; i <= D; i++) { t[i] = a[i] + b[i]; s += fabs(t[i]); }
-  t[D + 1] = ru(a[D + 1] + b[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
-static inline void aa_sub(double *z, const double *a, const double *b) {
-  double t[NF]; t[0] = a[0] - b[0]; double s = 0;
-  for (int i = 1; i <= D; i++) { t[i] = a[i] - b[i]; s += fabs(t[i]); }
-  t[D + 1] = ru(a[D + 1] + b[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
-static inline void aa_neg(double *z, const double *a) {
-  double t[NF]; for (int i = 0; i <= D; i++) t[i] = -a[i]; t[D + 1] = a[D + 1]; memcpy(z, t, sizeof t); }
-static inline void aa_twice(double *z, const double *a) {
-  double t[NF]; for (int i = 0; i < NF; i++) t[i] = 2.0 * a[i]; memcpy(z, t, sizeof t); }
-static inline void aa_mulc(double *z, const double *a, double k) {
-  double t[NF]; t[0] = a[0] * k; double s = 0;
-  for (int i = 1; i <= D; i++) { t[i] = a[i] * k; s += fabs(t[i]); }
-  t[D + 1] = ru(fabs(k) * a[D + 1] + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
-static inline void aa_divc(double *z, const double *a, double k) {
-  double t[NF]; t[0] = a[0] / k; double s = 0;
-  for (int i = 1; i <= D; i++) { t[i] = a[i] / k; s += fabs(t[i]); }
-  t[D + 1] = ru(a[D + 1] / fabs(k) + U2 * (fabs(t[0]) + s)); memcpy(z, t, sizeof t); }
-static inline void aa_mul(double *z, const double *a, const double *b) {
-  double t[NF]; double sa = slin(a), sb = slin(b), aa = fabs(a[0]), ab = fabs(b[0]);
-  t[0] = a[0] * b[0];
-  for (int i = 1; i <= D; i++) t[i] = a[0] * b[i] + b[0] * a[i];
-  t[D + 1] = ru(aa * b[D + 1] + ab * a[D + 1] + (sa + a[D + 1]) * (sb + b[D + 1])
-                + U2 * (fabs(t[0]) + aa * sb + ab * sa));
-  memcpy(z, t, sizeof t); }
-static inline void aa_sq(double *z, const double *a) {
-  double t[NF]; double R = slin(a) + a[D + 1]; double h = 0.5 * R * R, s = 0;
-  t[0] = a[0] * a[0] + h;
-  for (int i = 1; i <= D; i++) { t[i] = (2.0 * a[0]) * a[i]; s += fabs(t[i]); }
-  t[D + 1] = ru(2.0 * fabs(a[0]) * a[D + 1] + h + U2 * (fabs(t[0]) + h + s));
-  memcpy(z, t, sizeof t); }
-static inline void aa_inv(double *z, const double *a) {
-  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
-  double m = fabs(x0) - R; m = m - fabs(m) * U8 - TA;
-  int bad = !(m > 0);
-  double s = 1.0 / x0, k = -(s * s);
-  double rem = ru(R * R / (x0 * x0 * (bad ? 1.0 : m))), remh = 0.5 * rem;
-  t[0] = s + (x0 > 0 ? remh : -remh);
-  for (int i = 1; i <= D; i++) t[i] = k * a[i];
-  double ak = fabs(k);
-  t[D + 1] = ru(ak * a[D + 1] + remh + U8 * (fabs(s) + fabs(t[0]) + remh + ak * (sa + a[D + 1])));
-  if (bad) t[D + 1] = INFINITY;
-  memcpy(z, t, sizeof t); }
-static inline void aa_div(double *z, const double *a, const double *b) {
-  double t[NF]; aa_inv(t, b); aa_mul(z, a, t); }
-static inline void aa_sqrt(double *z, const double *a) {
-  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
-  double m = x0 - R; m = m - fabs(m) * U8 - TA;
-  int bad = !(m > 0);
-  double s = sqrt(bad ? 1.0 : x0), k = 0.5 / s, mm = bad ? 1.0 : m;
-  double rem = ru(R * R / (8.0 * mm * sqrt(mm))), remh = 0.5 * rem;
-  t[0] = s - remh;
-  for (int i = 1; i <= D; i++) t[i] = k * a[i];
-  t[D + 1] = ru(k * a[D + 1] + remh + U8 * (s + fabs(t[0]) + remh + k * (sa + a[D + 1])));
-  if (bad) t[D + 1] = INFINITY;
-  memcpy(z, t, sizeof t); }
-static inline void aa_trig(double *z, const double *a, int cosine) {
-  double t[NF]; double x0 = a[0], sa = slin(a), R = ru(sa + a[D + 1]);
-  double s0 = sin(x0), c0 = cos(x0);
-  double v0 = cosine ? c0 : s0, d0 = cosine ? -s0 : c0;
-  double M2 = fmin(1.0, fabs(v0) + R + 2 * LREL);
-  double rem = ru(0.5 * R * R * M2), s = 0, ad = fabs(d0);
-  t[0] = v0;
-  for (int i = 1; i <= D; i++) { t[i] = d0 * a[i]; s += fabs(t[i]); }
-  t[D + 1] = ru(ad * a[D + 1] + rem + LREL * fabs(v0) + LABS + (LREL * ad + LABS) * (sa + a[D + 1])
-                + U2 * s);
-  if (!(sa * (1 + U2) + t[D + 1] <= 2.0)) { for (int i = 0; i <= D; i++) t[i] = 0.0; t[D + 1] = 1.0; }
-  memcpy(z, t, sizeof t); }
-"""
-
-
-def _c_source(ops, name, d, sz_w, n_out):
-    """Straight-line C for one SX function: forms of the outputs over N boxes.
-
-    ``C``, ``R``: (d, N) centres and radii (column k is box k); ``out``: (N, n_out, d + 2).
-    """
-    lines = [f"#define D {d}", _C_HELPERS,
-             f"void {name}(long N, const double *C, const double *R, double *out) {{",
-             f"  double w[{max(1, sz_w)}][NF];",
-             "  for (long k = 0; k < N; k++) {",
-             f"    double *o = out + k * {n_out} * NF;"]
-    for op in ops:
-        kind, w = op[0], op[1]
-        if kind == "out":
-            lines.append(f"    memcpy(o + {op[2]} * NF, w[{op[3]}], sizeof w[0]);")
-        elif kind == "in":
-            j = op[3]
-            lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][0] = C[{j} * N + k]; "
-                         f"w[{w}][{1 + j}] = R[{j} * N + k];")
-        elif kind == "const":
-            c = op[2]
-            if math.isfinite(c):
-                lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][0] = {c!r};")
-            else:
-                lines.append(f"    memset(w[{w}], 0, sizeof w[0]); w[{w}][D + 1] = INFINITY;")
-        elif kind == "copy":
-            lines.append(f"    memcpy(w[{w}], w[{op[2]}], sizeof w[0]);")
-        elif kind in ("mulc", "divc"):
-            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}], {op[3]!r});")
-        elif kind in ("add", "sub", "mul", "div"):
-            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}], w[{op[3]}]);")
-        elif kind in ("sin", "cos"):
-            lines.append(f"    aa_trig(w[{w}], w[{op[2]}], {1 if kind == 'cos' else 0});")
-        else:
-            lines.append(f"    aa_{kind}(w[{w}], w[{op[2]}]);")
-    lines += ["  }", "}"]
-    return "\n".join(lines) + "\n"
-
-_C_BOUND = r"""
-#include <math.h>
-#include <string.h>
-#define MAXN 8
-#define MAXD 12
-static const double RU = 1.0 + 0x1p-46, TA = 1e-300, SL = 0x1p-42;
-static inline double ru(double x) { return x * RU + TA; }
-/* upper bound of the spectral norm of an n x n matrix (column-major): 2x2 closed form with a
-   rounding allowance, Frobenius norm otherwise */
-static double spec_up(const double *A, int n) {
-  double F2 = 0; for (int i = 0; i < n * n; i++) F2 += A[i] * A[i];
-  if (n == 2) {
-    double det = A[0] * A[3] - A[1] * A[2];
-    double disc = fmax(0.0, F2 * F2 - 4.0 * det * det) + 16 * 0x1p-53 * F2 * F2;
-    double s2 = fmin(F2, 0.5 * (F2 + sqrt(disc)));
-    return ru(sqrt(ru(s2)));
-  }
-  return ru(sqrt(ru(F2)));
-}
-/* combine the affine forms of an affine-in-theta quantity at parameter vertex v:
-   rows i of block 0 plus sum_q V[q, v] * rows i of block q + 1 (m0 rows per block) */
-static void at_vertex(const double *f, int m0, int p, int d, int nv, int v, const double *V,
-                      const double *absV, int i, double *c, double *l, double *e, double *lsum) {
-  int NF = d + 2;
-  const double *f0 = f + i * NF;
-  double cc = f0[0], mag = fabs(f0[0]), ee = f0[d + 1];
-  for (int j = 0; j < d; j++) { l[j] = f0[1 + j]; mag += fabs(f0[1 + j]); }
-  for (int q = 0; q < p; q++) {
-    const double *fq = f + (m0 + q * m0 + i) * NF;
-    double x = V[q * nv + v];
-    cc += fq[0] * x; mag += fabs(fq[0] * x); ee += fq[d + 1] * absV[q * nv + v];
-    for (int j = 0; j < d; j++) { l[j] += fq[1 + j] * x; mag += fabs(fq[1 + j] * x); }
-  }
-  double ls = 0; for (int j = 0; j < d; j++) ls += fabs(l[j]);
-  *c = cc; *lsum = ls;
-  *e = ru(ee + SL * (mag + fabs(cc) + ls));
-}
-/* Per box: max over parameter vertices v and over the corners of the eps box of
-   ||c_v + L_v eps|| + ||e_v|| + kap_v (wc + gw . eps) + K_v sqrt(w0) / 2 (see _Kappa2Problem),
-   K_v = min(KH, cMM * sup_box ||D_v||).  Vertices are visited from the most promising one
-   (largest value at eps = 0) and skipped when a triangle-inequality bound cannot beat the best. */
-#include <stdlib.h>
-#define NW 5
-static const double WF[NW] = {0.0, 1.0, 0.25, 0.0625, 0.015625};
-static double corner_max(int n, int d, const double *cv, const double *lv, const double *g,
-                         double kap) {
-  double u[MAXN], s[MAXD], lw = 0;
-  for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i * MAXD + j]; }
-  for (int j = 0; j < d; j++) { s[j] = -1.0; lw -= g[j]; }
-  double vmax = -INFINITY;
-  long nc = 1L << d;
-  for (long gi = 0; gi < nc; gi++) {
-    double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
-    double val = sqrt(ss) + kap * lw;
-    if (val > vmax) vmax = val;
-    if (gi + 1 == nc) break;
-    int j = __builtin_ctzl((unsigned long)(gi + 1));
-    s[j] = -s[j];
-    for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
-    lw += 2.0 * s[j] * g[j];
-  }
-  return vmax;
-}
-void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
-                     const double *dforms, const double *V, const double *absV,
-                     const double *KH, double cMM, const double *wc, const double *gw,
-                     const double *whi, double *ub, double *score) {
-  int NF = d + 2, m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
-  double *CV = malloc(sizeof(double) * nv * MAXN), *LV = malloc(sizeof(double) * nv * MAXN * MAXD);
-  double *EV = malloc(sizeof(double) * nv), *KA = malloc(sizeof(double) * nv);
-  double *CS = malloc(sizeof(double) * nv), *QB = malloc(sizeof(double) * nv);
-  double *KV = malloc(sizeof(double) * nv), *CN = malloc(sizeof(double) * nv);
-  double *LT = malloc(sizeof(double) * nv);
-  for (long k = 0; k < N; k++) {
-    const double *f = forms + k * (long)m * NF;
-    const double *fd = dforms + k * (long)md * NF;
-    const double *g = gw + k * d;
-    double *sc = score + k * d;
-    for (int j = 0; j < d; j++) sc[j] = 0.0;
-    if (!(whi[k] >= 0.0)) { ub[k] = -INFINITY; continue; }
-    double ubest = INFINITY; int nw = whi[k] > 0 ? NW : 1;
-    double lwabs = 0; for (int j = 0; j < d; j++) lwabs += fabs(g[j]);
-    int bad = 0;
-    /* per-vertex data, independent of the tangent point */
-    for (int v = 0; v < nv && !bad; v++) {
-      double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD, ev2 = 0, ltri = 0, cn = 0;
-      for (int i = 0; i < n; i++) {
-        double e, ls;
-        at_vertex(f, n, p, d, nv, v, V, absV, i, &cv[i], lv + i * MAXD, &e, &ls);
-        ev2 += e * e; cn += cv[i] * cv[i];
-      }
-      for (int j = 0; j < d; j++) {
-        double ss = 0; for (int i = 0; i < n; i++) ss += lv[i * MAXD + j] * lv[i * MAXD + j];
-        ltri += sqrt(ss);
-      }
-      double Dc[MAXN * MAXN], sp2 = 0, ltmp[MAXD];
-      for (int i = 0; i < nn; i++) {
-        double e, ls;
-        at_vertex(fd, nn, p, d, nv, v, V, absV, i, &Dc[i], ltmp, &e, &ls);
-        sp2 += (ls + e) * (ls + e);
-      }
-      double Kv = ru(cMM * ru(spec_up(Dc, n) + ru(sqrt(ru(sp2)))));
-      if (KH[k] < Kv) Kv = KH[k];
-      KV[v] = Kv; EV[v] = ru(sqrt(ru(ev2)));
-      CN[v] = ru(sqrt(cn)); LT[v] = ru(ltri) * (1 + 0x1p-40);
-      double chk = CN[v] + LT[v] + EV[v] + Kv;
-      if (!(chk == chk) || chk == INFINITY) bad = 1;
-    }
-    if (bad) { ub[k] = INFINITY; continue; }
-    for (int iw = 0; iw < nw; iw++) {
-    /* tangent points of sqrt: any w0 > 0 gives a valid bound, the smallest is kept */
-    double w0 = iw == 0 ? fmin(fmax(wc[k], whi[k] / 16.0), whi[k]) : whi[k] * WF[iw];
-    double sq = sqrt(w0);
-    int first = -1; double firstval = -INFINITY;
-    for (int v = 0; v < nv; v++) {
-      double Kv = KV[v];
-      double kap = w0 > 0 ? ru(Kv / (2.0 * sq)) : 0.0, cst = w0 > 0 ? ru(Kv * sq * 0.5) : 0.0;
-      double wslack = kap * SL * (fabs(wc[k]) + lwabs);
-      KA[v] = kap; CS[v] = EV[v] + kap * wc[k] + wslack + cst;
-      QB[v] = ru(CN[v] + LT[v]) + kap * lwabs + CS[v];
-      double cval = CN[v] + CS[v];
-      if (cval > firstval) { firstval = cval; first = v; }
-    }
-    if (first < 0) { ubest = INFINITY; break; }
-    double best = -INFINITY; int bestv = -1;
-    for (int t = -1; t < nv; t++) {
-      int v = t < 0 ? first : t;
-      if (t == first) continue;
-      if (QB[v] <= best) continue;
-      double val = ru(corner_max(n, d, CV + v * MAXN, LV + v * MAXN * MAXD, g, KA[v])) + CS[v];
-      if (val > best) { best = val; bestv = v; }
-    }
-    if (!(best == best)) { ubest = INFINITY; break; }
-    best = ru(best * (1.0 + 0x1p-40));
-    if (!(best < ubest)) continue;
-    ubest = best;
-    if (bestv >= 0) {
-      /* split heuristic: first-order change of the objective along j and curvature of the
-         norm (the caller adds the affine-arithmetic remainder growth per dimension) */
-      const double *bc = CV + bestv * MAXN, *bl = LV + bestv * MAXN * MAXD;
-      double cn = 0;
-      for (int i = 0; i < n; i++) cn += bc[i] * bc[i];
-      cn = sqrt(cn) + 1e-300;
-      for (int j = 0; j < d; j++) {
-        double ss = 0, dg = 0;
-        for (int i = 0; i < n; i++) { ss += bl[i * MAXD + j] * bl[i * MAXD + j]; dg += bc[i] * bl[i * MAXD + j]; }
-        sc[j] = fabs(dg / cn + KA[bestv] * g[j]) + ss / cn;
-      }
-    }
-    }
-    ub[k] = ubest;
-  }
-  free(CV); free(LV); free(EV); free(KA); free(CS); free(QB); free(KV); free(CN); free(LT);
-}
-"""
-
-_CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
-           "-fno-unsafe-math-optimizations"]
-_LIBS: dict = {}
-
-
-def _compiler():
-    if os.environ.get("DOB_DESIGN_NO_CC"):
-        return None
-    return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
-
-
-def _build_library(source: str, tag: str):
-    """Compile ``source`` into a shared library (cached by content hash) and load it.
-
-    None when no C compiler is available, compilation fails, or DOB_DESIGN_NO_CC is set; the
-    callers then use the numpy implementation of the same arithmetic.
-    """
-    cc = _compiler()
-    if cc is None:
-        return None
-    key = hashlib.sha256("\0".join([source, cc, *_CFLAGS]).encode()).hexdigest()[:20]
-    if key in _LIBS:
-        return _LIBS[key]
-    base = os.environ.get("DOB_DESIGN_CACHE") or os.path.join(
-        tempfile.gettempdir(), f"dob_design_cc_{os.getuid() if hasattr(os, 'getuid') else 0}")
-    lib = None
-    try:
-        os.makedirs(base, exist_ok=True)
-        so = os.path.join(base, f"{tag}_{key}.so")
-        if not os.path.exists(so):
-            with tempfile.TemporaryDirectory(dir=base) as tmp:
-                src = os.path.join(tmp, f"{tag}.c")
-                with open(src, "w") as fh:
-                    fh.write(source)
-                out = os.path.join(tmp, f"{tag}.so")
-                subprocess.run([cc, *_CFLAGS, src, "-o", out, "-lm"], check=True,
-                               capture_output=True, timeout=300)
-                os.replace(out, so)
-        lib = ctypes.CDLL(so)
-    except (OSError, subprocess.SubprocessError):
-        lib = None
-    _LIBS[key] = lib
-    return lib
-
-
-_dp = ctypes.POINTER(ctypes.c_double)
-
-
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(_dp)
-
-
-def _box_form_inputs(L, H):
-    """Centres and radii with [L, H] inside [C - R, C + R] in exact arithmetic."""
-    C = 0.5 * L + 0.5 * H
-    C = np.minimum(np.maximum(C, L), H)
-    R = np.maximum(C - L, H - C)
-    R = R + R * _U8 + _TA
-    return C, R
-
-
-class _AffineFunction:
-    """Affine-arithmetic enclosure of an SX function of one dense input over boxes.
-
-    ``forms(L, H)`` returns ``(c, lin, e)`` shaped (m, N), (m, d, N), (m, N): every output k at
-    every point ``C + R eps`` of box j lies in ``c[k, j] + lin[k, :, j] @ eps +- e[k, j]``, with
-    ``C, R = _box_form_inputs(L, H)``.  Generated C when a compiler is available (``compiled``),
-    otherwise the numpy implementation of the same operations.
-    """
-
-    def __init__(self, f: ca.Function, use_c: bool = True, threads: int = 2):
-        if f.n_in() != 1 or f.n_out() != 1 or not f.sparsity_in(0).is_dense():
-            raise InputError("f", "affine evaluation needs one dense input and one output")
-        self.name = f.name()
-        self.ops = _instructions(f)
-        self.d, self.m, self.sz_w = f.nnz_in(0), f.nnz_out(0), f.sz_w()
-        self.threads = max(1, int(threads))
-        self._fn = None
-        if use_c:
-            cname = "aa_" + "".join(ch if ch.isalnum() else "_" for ch in self.name)
-            lib = _build_library(_c_source(self.ops, cname, self.d, self.sz_w, self.m), cname)
-            if lib is not None:
-                fn = getattr(lib, cname)
-                fn.restype = None
-                fn.argtypes = [ctypes.c_long, _dp, _dp, _dp]
-                self._fn = fn
-
-    @property
-    def compiled(self) -> bool:
-        return self._fn is not None
-
-    def raw(self, C, R) -> np.ndarray:
-        """Forms as one array (N, m, d + 2): [c, lin..., e] (compiled path only)."""
-        C = np.ascontiguousarray(C, dtype=float)
-        R = np.ascontiguousarray(R, dtype=float)
-        N = C.shape[1]
-        out = np.empty((N, self.m, self.d + 2))
-        if N == 0:
-            return out
-        chunks = np.array_split(np.arange(N), min(self.threads, max(1, N // 256)))
-        if len(chunks) == 1:
-            self._fn(N, _ptr(C), _ptr(R), _ptr(out))
-            return out
-
-        def run(idx):
-            Cs = np.ascontiguousarray(C[:, idx])
-            Rs = np.ascontiguousarray(R[:, idx])
-            o = np.empty((idx.size, self.m, self.d + 2))
-            self._fn(idx.size, _ptr(Cs), _ptr(Rs), _ptr(o))
-            return o
-
-        return np.concatenate(list(_pool().map(run, chunks)), axis=0)
-
-    def forms(self, C, R, numpy: bool = False):
-        if self._fn is not None and not numpy:
-            out = self.raw(C, R)
-            return (out[:, :, 0].T.copy(), out[:, :, 1:-1].transpose(1, 2, 0).copy(),
-                    out[:, :, -1].T.copy())
-        return self.forms_numpy(C, R)
-
-    def forms_numpy(self, C, R):
-        C = np.asarray(C, dtype=float)
-        R = np.asarray(R, dtype=float)
-        d, N = self.d, C.shape[1]
-        w: dict = {}
-        zero_l = np.zeros((d, N))
-        zero = np.zeros(N)
-        outs = [None] * self.m
-        with np.errstate(all="ignore"):
-            for op in self.ops:
-                kind, s = op[0], op[1]
-                if kind == "out":
-                    outs[op[2]] = w[op[3]]
-                elif kind == "in":
-                    lin = np.zeros((d, N))
-                    lin[op[3]] = R[op[3]]
-                    w[s] = (C[op[3]].copy(), lin, zero)
-                elif kind == "const":
-                    c = op[2]
-                    if math.isfinite(c):
-                        w[s] = (np.full(N, c), zero_l, zero)
-                    else:
-                        w[s] = (zero, zero_l, np.full(N, np.inf))
-                elif kind == "copy":
-                    w[s] = w[op[2]]
-                elif kind == "add":
-                    w[s] = _aa_add(w[op[2]], w[op[3]])
-                elif kind == "sub":
-                    w[s] = _aa_sub(w[op[2]], w[op[3]])
-                elif kind == "mul":
-                    w[s] = _aa_mul(w[op[2]], w[op[3]])
-                elif kind == "div":
-                    w[s] = _aa_mul(w[op[2]], _aa_inv(w[op[3]]))
-                elif kind == "mulc":
-                    w[s] = _aa_mulc(w[op[2]], op[3])
-                elif kind == "divc":
-                    w[s] = _aa_divc(w[op[2]], op[3])
-                elif kind == "neg":
-                    w[s] = _aa_neg(w[op[2]])
-                elif kind == "twice":
-                    w[s] = _aa_twice(w[op[2]])
-                elif kind == "sq":
-                    w[s] = _aa_sq(w[op[2]])
-                elif kind == "inv":
-                    w[s] = _aa_inv(w[op[2]])
-                elif kind == "sqrt":
-                    w[s] = _aa_sqrt(w[op[2]])
-                elif kind == "sin":
-                    w[s] = _aa_trig(w[op[2]], False)
-                elif kind == "cos":
-                    w[s] = _aa_trig(w[op[2]], True)
-                else:  # pragma: no cover - _instructions only emits the kinds above
-                    raise InputError("f", f"internal: unknown affine op {kind}")
-        c = np.stack([o[0] for o in outs])
-        lin = np.stack([o[1] for o in outs])
-        e = np.stack([o[2] for o in outs])
-        bad = ~np.isfinite(c) | ~np.isfinite(lin).all(axis=1) | ~(e < np.inf)
-        e = np.where(bad, np.inf, e)
-        return np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), e
-
-
-_POOL = None
-
-
-def _pool():
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-        _POOL = ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1)))
-    return _POOL
-
 
 def _spectral_upper(A: np.ndarray) -> np.ndarray:
     """Upper bound of ||A||_2 for a stack (..., n, n): closed form for 2x2 (with a rounding
@@ -740,7 +67,7 @@ class _Kappa2Problem:
     y = C + R eps:
 
     * affine arithmetic gives g_v(y) in c_v + L_v eps +- e_v (first-order Taylor form with a
-      rigorous remainder, :class:`_AffineFunction` over the instruction list of g_aug = (g0, G1));
+      rigorous remainder, :class:`AffineFunction` over the instruction list of g_aug = (g0, G1));
     * rho = sqrt(w) <= sqrt(w0)/2 + w / (2 sqrt(w0)) for any w0 > 0 (tangent of the concave
       sqrt), and w(C + R eps) <= w(C) + grad w(C) . R eps (w is concave), so
       ``||g_v|| + K rho <= ||c_v + L_v eps|| + ||e_v|| + kap (w(C) + gw . eps) + K sqrt(w0)/2``,
@@ -764,7 +91,8 @@ class _Kappa2Problem:
     """
 
     def __init__(self, qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period: float,
-                 c_MM: float, use_c: bool = True, use_h_aa: bool = False):
+                 c_MM: float, use_c: bool = True, use_h_aa: bool = False,
+                 use_local_h: bool = True):
         model, n = qss.problem.model, qss.problem.model.n
         self.n, self.p, self.l, self.P, self.period = n, model.n_theta, l, lyap.P_e, period
         self.theta_lo, self.theta_hi = model.theta_box[:, 0], model.theta_box[:, 1]
@@ -791,6 +119,7 @@ class _Kappa2Problem:
         self.weight = float(getattr(qss, "fast_weight", 1.0))
         self.radius_scale = 1.0 / np.sqrt(self.weight)
         self.c_MM = float(c_MM) * self.radius_scale
+        self.c_T = float(c_MM)  # ||T^-1|| = ||M^-1 M_bar|| (unscaled)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
         self.g_exact = _batched(gaug, {})
@@ -812,13 +141,13 @@ class _Kappa2Problem:
         self.method = "affine"
         self.h_aa = None
         try:
-            self.g_aa = _AffineFunction(gaug, use_c=use_c)
-            self.d_aa = _AffineFunction(self._daug, use_c=use_c)
+            self.g_aa = AffineFunction(gaug, use_c=use_c)
+            self.d_aa = AffineFunction(self._daug, use_c=use_c)
             if use_h_aa:
                 hdep = [j for j in range(self.p) if ca.depends_on(qss.H, qss.theta[j])]
                 self.h_dep = np.array(hdep, dtype=int)
                 zh = ca.vertcat(y, *[qss.theta[j] for j in hdep]) if hdep else y
-                self.h_aa = _AffineFunction(ca.Function("H_box", [zh], [ca.densify(qss.H)]),
+                self.h_aa = AffineFunction(ca.Function("H_box", [zh], [ca.densify(qss.H)]),
                                             use_c=use_c)
         except InputError:
             self.method = "centred"
@@ -827,7 +156,7 @@ class _Kappa2Problem:
             self.D_enc = CentredForm(self._daug)
         self._bound_fn = None
         if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
-            lib = _build_library(_C_BOUND, "k2_bound")
+            lib = build_library(_C_BOUND, "k2_bound")
             if lib is not None and n <= 8 and 1 + 2 * n <= 12:
                 fn = lib.k2_vertex_bound
                 fn.restype = None
@@ -836,6 +165,171 @@ class _Kappa2Problem:
                 self._bound_fn = fn
         self.numpy_only = False
         self.split_curvature = None
+        self._hb = None
+        self._h_cache = {}
+        self.grid_cells = None     # starting grid of the branch and bound (set by kappa2_bound)
+        self.h_levels_up = int(os.environ.get("DOB_K2_HUP", "1"))
+        if use_c and self._bound_fn is not None and use_local_h:
+            self._hb = self._setup_h_bound(qss, y, D)
+
+    def _setup_h_bound(self, qss, y, D, cap=None):
+        """The local bound of sup ||H|| (:meth:`_h_bound`), or None where it does not apply.
+
+        H = D B with B = -M^-1 M_bar = -T^-1, T = M_bar^-1 M = I + sum_j th_j T_j(y) (M affine
+        in theta, th the offsets from nominal) and D = D0(y) + sum_q th_q D_q(y).  Over a (t, e)
+        box, with Dhat, That the centres of the affine forms (affine in th) and dD, dT uniform
+        bounds of the rest: on each sub-box S of the M-parameters (centre T0 = That(th_S)),
+        G = That' T0 + T0' That - T0' T0 <= That' That ((That - T0)'(That - T0) >= 0) is affine in
+        th, so [[k I, Dhat], [Dhat', k G]] >= 0 at the vertices of S x (other parameters) holds on
+        the whole sub-box: ||Dhat z|| <= k ||That z|| there for every z.
+        With ||T^-1|| = ||M^-1 M_bar|| <= c_MM everywhere, ||H|| <= k (1 + dT c_MM) + dD c_MM.
+        The vertex inequalities are checked in floating point with a Rump-type Cholesky test
+        whose shift covers the rounding of forming them (kernel k2_hbound)."""
+        model, n, p = qss.problem.model, self.n, self.p
+        try:
+            q = qss.problem.reference.derivatives[0] - qss.e[:n]
+            Mx = ca.densify(model.M(q, qss.theta))
+            if ca.depends_on(ca.jacobian(ca.vec(Mx), qss.theta), qss.theta):
+                return None
+            width = model.theta_box[:, 1] > model.theta_box[:, 0]
+            mpar = [j for j in range(p) if width[j] and ca.depends_on(Mx, qss.theta[j])]
+            dpar = [j for j in range(p) if width[j] and ca.depends_on(D, qss.theta[j])]
+            # parameters of zero width: D and T are evaluated at their (nominal) value
+            Mb = ca.substitute(Mx, qss.theta, ca.DM(model.theta_nominal))
+            Mbi = ca.inv(Mb) if n <= 3 else ca.solve(Mb, ca.SX.eye(n))
+            Tj = [ca.densify(ca.mtimes(Mbi, ca.reshape(ca.jacobian(ca.vec(Mx), qss.theta[j]), n, n)))
+                  for j in mpar]
+            if not mpar:
+                return None
+            taug = ca.Function("T_aug", [y], [ca.densify(ca.vertcat(*[ca.vec(T) for T in Tj]))])
+            t_aa = AffineFunction(taug, use_c=True)
+            if not t_aa.compiled:
+                return None
+            # structural check H = D (-T^-1) at random points (else the bound does not apply)
+            rng = np.random.default_rng(12345)
+            Hf = ca.Function("Hc", [qss.t, qss.e, qss.theta], [ca.densify(qss.H)])
+            Df = ca.Function("Dc", [qss.t, qss.e, qss.theta], [ca.densify(D)])
+            Tf = ca.Function("Tc", [qss.t, qss.e, qss.theta], [ca.solve(Mb, Mx)])
+            for _ in range(5):
+                t = rng.uniform(0, self.period)
+                e = rng.uniform(self.lo[1:], self.hi[1:])
+                th = rng.uniform(self.theta_lo, self.theta_hi)
+                Hv = np.array(Hf(t, e, th))
+                Hs = -np.array(Df(t, e, th)) @ np.linalg.inv(np.array(Tf(t, e, th)))
+                if not np.allclose(Hv, Hs, rtol=1e-9, atol=1e-9 * (1 + np.abs(Hv).max())):
+                    return None
+        except (InputError, RuntimeError):
+            return None
+        lib = build_library(_C_HBOUND, "k2_hbound")
+        if lib is None:
+            return None
+        fn = lib.k2_hbound
+        fn.restype = None
+        fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp, _dp, _ip]
+                       + [ctypes.c_int] * 2 + [_dp] * 3 + [ctypes.c_double, _dp])
+        # sub-box grid of the M-parameters; vertices of the other parameters D depends on
+        others = [j for j in dpar if j not in mpar]
+        if cap is None:
+            cap = int(os.environ.get("DOB_K2_HCAP", "432"))
+        nv_o = 2 ** len(others)
+        m = 1
+        while m < 4 and (m + 1) ** len(mpar) * 2 ** len(mpar) * nv_o <= cap:
+            m += 1
+        vlo = self.theta_lo - model.theta_nominal
+        vhi = self.theta_hi - model.theta_nominal
+        edges = [np.linspace(vlo[j], vhi[j], m + 1) for j in mpar]
+        edges = [np.concatenate([[vlo[j]], ed[1:-1], [vhi[j]]]) for j, ed in zip(mpar, edges)]
+        SC, SV = [], []
+        for cell in itertools.product(range(m), repeat=len(mpar)):
+            c = np.zeros(p)
+            for k, j in enumerate(mpar):
+                c[j] = 0.5 * (edges[k][cell[k]] + edges[k][cell[k] + 1])
+            SC.append(c)
+            verts = []
+            for corner in itertools.product((0, 1), repeat=len(mpar) + len(others)):
+                v = np.zeros(p)
+                for k, j in enumerate(mpar):
+                    v[j] = edges[k][cell[k] + corner[k]]
+                for k, j in enumerate(others):
+                    v[j] = (vlo[j], vhi[j])[corner[len(mpar) + k]]
+                verts.append(v)
+            SV.append(verts)
+        amax = np.maximum(np.abs(vlo), np.abs(vhi))
+        amax = amax + amax * 2.0**-50
+        return {"fn": fn, "t_aa": t_aa, "mpar": np.array(mpar, dtype=np.int32),
+                "SC": np.ascontiguousarray(SC, dtype=float),
+                "SV": np.ascontiguousarray(SV, dtype=float), "amax": amax, "m": m}
+
+    def _h_bound_cached(self, L, H, C, R, dforms):
+        """:meth:`_h_bound` of each box's dyadic ancestor cell ``h_levels_up`` levels up in every
+        dimension (cells of the starting grid ``self.grid_cells`` halved), cached by cell: the
+        ancestor contains the box, so its bound holds there.  Each cached value is a function of
+        its cell alone, so the result does not depend on the evaluation order.  Boxes that are not
+        dyadic cells of the grid (or point boxes) get their own bound."""
+        N = L.shape[1]
+        if self.grid_cells is None or N == 0 or self.h_levels_up < 0:
+            return self._h_bound(C, R, dforms)
+        cw = (self.hi - self.lo) / self.grid_cells
+        w = H - L
+        own = ~(w > 0).all(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lev = np.rint(np.log2(cw[:, None] / np.where(w > 0, w, 1.0))).astype(np.int64)
+        a = np.maximum(lev - self.h_levels_up, 0)
+        aw = cw[:, None] / np.exp2(a)
+        idx = np.floor((0.5 * L + 0.5 * H - self.lo[:, None]) / aw).astype(np.int64)
+        alo = self.lo[:, None] + idx * aw
+        ahi = self.lo[:, None] + (idx + 1) * aw
+        own |= ~((alo <= L) & (H <= ahi)).all(axis=0)
+        KH = np.empty(N)
+        if own.any():
+            KH[own] = self._h_bound(C[:, own], R[:, own], dforms[own])
+        sel = np.flatnonzero(~own)
+        if sel.size:
+            keys = np.concatenate([a[:, sel], idx[:, sel]]).T
+            uk, inv = np.unique(keys, axis=0, return_inverse=True)
+            inv = inv.ravel()
+            vals = np.empty(uk.shape[0])
+            miss = []
+            cache = self._h_cache
+            for i, kb in enumerate(map(bytes, uk)):
+                v = cache.get(kb)
+                if v is None:
+                    miss.append(i)
+                else:
+                    vals[i] = v
+            if miss:
+                miss = np.array(miss)
+                first = np.zeros(uk.shape[0], dtype=np.int64)
+                first[inv[::-1]] = sel[::-1]
+                src = first[miss]
+                Lm, Hm = alo[:, src], ahi[:, src]
+                Lm, Hm, _ = self.contract(Lm, Hm)
+                Cm, Rm = box_form_inputs(Lm, Hm)
+                vm = self._h_bound(Cm, Rm, self.d_aa.raw(Cm, Rm))
+                if len(cache) > 4_000_000:
+                    cache.clear()
+                for i, v in zip(miss, vm):
+                    cache[bytes(uk[i])] = float(v)
+                vals[miss] = vm
+            KH[sel] = vals[inv]
+        return KH
+
+    def _h_bound(self, C, R, dforms):
+        """K_H >= sup ||H|| over each (t, e) box and the parameter box (inf where not proved)."""
+        hb = self._hb
+        tforms = hb["t_aa"].raw(C, R)
+        N, d = C.shape[1], C.shape[0]
+        KH = np.empty(N)
+        nS, nvS = hb["SV"].shape[:2]
+
+        def run(a, b):
+            hb["fn"](b - a, self.n, self.p, hb["mpar"].size, d, _ptr(dforms[a:b]),
+                     _ptr(tforms[a:b]), hb["mpar"].ctypes.data_as(_ip), nS, nvS,
+                     _ptr(hb["SC"]), _ptr(hb["SV"]), _ptr(hb["amax"]), self.c_T,
+                     _ptr(KH[a:b]))
+
+        split_runs(run, N)
+        return np.where(np.isfinite(KH), KH, np.inf)
 
     # -- the bound ------------------------------------------------------------------------------
 
@@ -945,7 +439,7 @@ class _Kappa2Problem:
         H = np.asarray(H, dtype=float)
         N = L.shape[1]
         L, H, ok = self.contract(L, H)
-        C, R = _box_form_inputs(L, H)
+        C, R = box_form_inputs(L, H)
         wc, gw, whi = self._geometry(L, H, C, R)
         feas = (whi >= 0) & ok
         ub = np.full(N, -np.inf)
@@ -957,7 +451,12 @@ class _Kappa2Problem:
             KH = (self._K(Cf, Rf, numpy=numpy) * self.radius_scale if self.h_aa is not None
                   else np.full(idx.size, np.inf))
             if self._bound_fn is not None and not numpy:
-                ubf, scf = self._vertex_bound_c(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
+                dforms = self.d_aa.raw(Cf, Rf)
+                if self._hb is not None:
+                    KH = np.minimum(KH, self._h_bound_cached(L[:, idx], H[:, idx], Cf, Rf, dforms)
+                                    * self.radius_scale)
+                ubf, scf = self._vertex_bound_c(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx],
+                                                dforms=dforms)
             else:
                 ubf, scf = self._vertex_bound_numpy(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
             ub[idx] = ubf
@@ -994,9 +493,10 @@ class _Kappa2Problem:
         self.split_curvature = a
         return a
 
-    def _vertex_bound_c(self, C, R, KH, wc, gw, whi):
+    def _vertex_bound_c(self, C, R, KH, wc, gw, whi, dforms=None):
         forms = self.g_aa.raw(C, R)
-        dforms = self.d_aa.raw(C, R)
+        if dforms is None:
+            dforms = self.d_aa.raw(C, R)
         N = C.shape[1]
         d = C.shape[0]
         V = np.ascontiguousarray(self.V)
@@ -1015,13 +515,7 @@ class _Kappa2Problem:
                            _ptr(V), _ptr(aV), _ptr(KH[a:b]), self.c_MM, _ptr(wc[a:b]),
                            _ptr(gwT[a:b]), _ptr(whi[a:b]), _ptr(ub[a:b]), _ptr(sc[a:b]))
 
-        parts = min(2, max(1, N // 256))
-        cuts = np.linspace(0, N, parts + 1).astype(int)
-        sls = [(int(cuts[i]), int(cuts[i + 1])) for i in range(parts)]
-        if parts == 1:
-            run(sls[0])
-        else:
-            list(_pool().map(run, sls))
+        split_runs(lambda a, b: run((a, b)), N)
         return ub, sc.T
 
     def _at_vertices(self, c, lin, e, m0):
@@ -1274,9 +768,11 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
         scale = prob.sensitivity(t[top], e[:, top], eta[:, top], theta[:, top])
     if _upper_hook is not None:
         upper = _upper_hook(upper)
+    grid = initial_splits(prob)
+    prob.grid_cells = np.array(grid, dtype=float)
     res = maximize(upper, prob.attained, prob.lo, prob.hi, rtol=rtol, max_boxes=max_boxes,
                    batch=batch, split=np.ones(prob.lo.size, bool),
-                   initial_splits=initial_splits(prob), scale=scale,
+                   initial_splits=grid, scale=scale,
                    attain_fraction=attain_fraction)
     if res.best > best_s:
         best_s, best_pt = res.best, res.best_point

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["Manipulator"]
+__all__ = ["Manipulator", "check_inertia_positive"]
 
 
 def _as_vector(name: str, value, length: int) -> np.ndarray:
@@ -155,13 +155,60 @@ class Manipulator:
             name or self.name, self.q, self.dq, self.theta, self.M_expr, self.C_expr, self.G_expr,
             self.theta_names, self.theta_nominal, box, self.theta_actual, self.description)
 
-    def _check_inertia(self, samples: int = 64) -> None:
-        # Assumption 1 needs M > 0 on the box; a cheap seeded check catches bad data early.
-        rng = np.random.default_rng(0)
-        for th in (self.theta_nominal, *self.box_vertices()[:32]):
-            for _ in range(max(1, samples // 32)):
-                qv = rng.uniform(-np.pi, np.pi, self.n)
-                w = np.linalg.eigvalsh(np.array(self.M(qv, th)))
-                if w[0] <= 0:
-                    raise InputError("theta_box", "the inertia matrix is not positive definite "
-                                     f"at theta={np.round(th, 6).tolist()}, q={np.round(qv, 3).tolist()}")
+    def _check_inertia(self) -> None:
+        check_inertia_positive(self)
+
+
+def _g(x: float) -> str:
+    return f"{x:.10g}"
+
+
+def check_inertia_positive(model: Manipulator, box=None, evaluations: int = 16384,
+                           max_vertices: int = 4096) -> None:
+    """M(q, theta) > 0 on the parameter box: the one positivity check of the input data (a
+    model's construction and the problem files both call it; Assumption 1 is certified later,
+    :func:`dob_design.bounds.lmi.assumption1_lmi`).
+
+    Exact in theta when M is affine in theta (lambda_min is then concave, smallest at a vertex):
+    the nominal parameters and every vertex of the box in the parameters M depends on (a seeded
+    subset of ``max_vertices`` beyond that), each at seeded joint angles over a full turn
+    (``evaluations`` in all; q = 0, the arm stretched out, among them); sampled in q.
+
+    Raises
+    ------
+    InputError
+        ``theta_nominal`` when the nominal M is not positive definite at an angle sampled,
+        ``theta_box`` when M is not at a box vertex (naming the vertex and the angles).
+    """
+    box = model.theta_box if box is None else np.asarray(box, dtype=float)
+    rng = np.random.default_rng(0)
+    free = np.array([j for j in range(model.n_theta) if box[j, 0] < box[j, 1]
+                     and ca.depends_on(model.M_expr, model.theta[j])], dtype=int)
+    if 2 ** free.size <= max_vertices:
+        signs = np.array(np.meshgrid(*[[0, 1]] * free.size, indexing="ij")).reshape(
+            free.size, -1) if free.size else np.zeros((0, 1), int)
+    else:
+        signs = rng.integers(0, 2, (free.size, max_vertices))
+    V = np.repeat(model.theta_nominal[:, None], signs.shape[1] + 1, axis=1)
+    V[free, 1:] = np.where(signs == 1, box[free, 1:2], box[free, 0:1])
+    nv = V.shape[1]
+    q_samples = max(8, evaluations // nv)
+    Q = rng.uniform(-np.pi, np.pi, (model.n, q_samples))
+    Q[:, 0] = 0.0  # the arm stretched out
+    n = model.n
+    M = np.array(model.M.map(nv * q_samples)(np.tile(Q, (1, nv)), np.repeat(V, q_samples, axis=1)))
+    M = M.reshape(n, -1, n).transpose(1, 0, 2)
+    if not np.all(np.isfinite(M)):
+        raise InputError("theta_box", "the inertia matrix is not finite over the box")
+    w = np.linalg.eigvalsh((M + M.transpose(0, 2, 1)) / 2)[:, 0]
+    k = int(np.argmin(w))
+    if w[k] <= 0:
+        q = "[" + ", ".join(f"{x:.4g}" for x in Q[:, k % q_samples]) + "]"
+        if k < q_samples:
+            raise InputError("theta_nominal", "the nominal inertia matrix M(q) is not positive "
+                             f"definite (q = {q} rad)")
+        where = ", ".join(f"{nm} = {_g(v)}" for nm, v in zip(model.theta_names,
+                                                            V[:, k // q_samples]))
+        raise InputError("theta_box", "the inertia matrix M(q, theta) is not positive "
+                         f"definite at the box vertex {where} (q = {q} rad): the box holds "
+                         "non-physical parameters; narrow it")

@@ -22,13 +22,13 @@ import tempfile
 from pathlib import Path
 
 from ..errors import DobDesignError, InputError
+from ..schema import check_certificate
 
 __all__ = ["render_report", "report_view", "fmt", "typst_escape", "TypstRaw", "HTML_NAME",
            "PDF_NAME", "FIGURE_CAPTIONS"]
 
 HTML_NAME = "tuning-report.html"
 PDF_NAME = "tuning-report.pdf"
-SCHEMA_PREFIX = "dob-design certificate"
 
 TEMPLATES = Path(__file__).with_name("templates")
 
@@ -204,10 +204,9 @@ def _sym_typst(name):
 
 
 # ------------------------------------------------------------------------------ view model
-def _entry(raw: dict | None, name: str) -> dict:
-    """A constant entry with every key present (None where the certificate has none)."""
-    raw = raw if isinstance(raw, dict) else {}
-    wc = raw.get("worst_case")
+def _entry(raw: dict, name: str) -> dict:
+    """A constant entry of the certificate (schema ``$defs/bound``) for the templates."""
+    wc = raw["worst_case"]
     point = []
     if isinstance(wc, dict):
         for key, value in wc.items():
@@ -223,9 +222,9 @@ def _entry(raw: dict | None, name: str) -> dict:
                                                        else ""))
     elif raw.get("note"):
         search.append(str(raw["note"]))
-    return {"name": name, "sampled": raw.get("sampled"), "certified": raw.get("certified"),
-            "method": raw.get("method"), "gap": raw.get("gap"), "reason": raw.get("reason"),
-            "time_s": raw.get("time_s"), "worst_case": point, "search": "; ".join(search)}
+    return {"name": name, "sampled": raw["sampled"], "certified": raw["certified"],
+            "method": raw["method"], "gap": raw["gap"], "reason": raw["reason"],
+            "time_s": raw["time_s"], "worst_case": point, "search": "; ".join(search)}
 
 
 def _matrix(a) -> dict:
@@ -264,35 +263,31 @@ def _runs_shown(runs: list, limit: int = 12) -> tuple[list, int]:
 
 
 def report_view(cert: dict) -> dict:
-    """The certificate normalised for the templates: every key present, tables as rows.
+    """The certificate as the templates see it: tables as rows.
+
+    ``cert`` must follow the certificate schema (``dob_design/schema/certificate-2.json``);
+    nothing it requires is filled in with a default, so a certificate of another version or
+    one with a key missing is refused, never rendered with guessed values.
 
     Raises
     ------
     InputError
-        ``cert`` is not a certificate dict of a known schema.
+        ``cert`` does not follow the schema (the message names the first offending key), or
+        it says certified without a mu*.
     """
-    if not isinstance(cert, dict):
-        raise InputError("certificate", f"expected a dict, got {type(cert).__name__}")
-    schema = cert.get("schema")
-    if schema is not None and not str(schema).startswith(SCHEMA_PREFIX):
-        raise InputError("certificate", f"unknown schema {schema!r}")
-    if not isinstance(cert.get("certified"), bool):
-        raise InputError("certificate", "needs 'certified': true or false")
-    if cert["certified"] and cert.get("mu_star") is None:
+    check_certificate(cert)
+    if cert["certified"] and cert["mu_star"] is None:
         # a report must never claim a guarantee without its number
         raise InputError("certificate", "'certified' is true but 'mu_star' is null")
 
-    problem = dict(cert.get("problem") or {})
-    for key in ("name", "model", "description", "n", "reference", "disturbance", "period",
-                "q0", "dq0"):
-        problem.setdefault(key, None)
-    controller = cert.get("controller") or "simplified"
+    problem = dict(cert["problem"])
+    controller = cert["controller"]
     theorem = 1 if controller == "full" else 2
 
-    names = cert.get("theta_names") or []
-    box = cert.get("theta_box") or []
-    nominal = cert.get("theta_nominal") or []
-    actual = cert.get("theta_actual") or []
+    names = cert["theta_names"]
+    box = cert["theta_box"]
+    nominal = cert["theta_nominal"]
+    actual = cert["theta_actual"]
     params = []
     for i, name in enumerate(names):
         bounds = box[i] if i < len(box) else None
@@ -301,111 +296,105 @@ def report_view(cert: dict) -> dict:
                        "nominal": nominal[i] if i < len(nominal) else None,
                        "actual": actual[i] if i < len(actual) else None})
 
-    constants = [_entry(cert.get(k), k) for k in CONSTANT_KEYS]
-    if isinstance(cert.get("norm_Minv_Mbar"), dict):  # enters kappa2 through d/dt eta*
-        constants.append(_entry(cert["norm_Minv_Mbar"], "norm_Minv_Mbar"))
-    alpha = cert.get("alpha")
-    if isinstance(alpha, dict):
-        for k in ("alpha1", "alpha2"):
-            if k in alpha:
-                constants.append(_entry(alpha.get(k), k))
-        alpha_view = {"alpha": alpha.get("alpha"), "alpha0": alpha.get("alpha0")}
+    constants = [_entry(cert[k], k) for k in CONSTANT_KEYS]
+    # ||M^-1 M_bar|| enters kappa2 through d/dt eta*
+    constants.append(_entry(cert["norm_Minv_Mbar"], "norm_Minv_Mbar"))
+    alpha = cert["alpha"]
+    if alpha is not None:
+        constants += [_entry(alpha[k], k) for k in ("alpha1", "alpha2")]
+        alpha_view = {"alpha": alpha["alpha"], "alpha0": alpha["alpha0"]}
     else:
         alpha_view = None
 
-    level = dict(cert.get("level_set") or {})
-    delta_eta = _entry(level.get("delta_eta"), "delta_eta")
-    level_view = {"l": level.get("l"), "delta_e": level.get("delta_e"), "delta_eta": delta_eta}
+    level = cert["level_set"]
+    delta_eta = _entry(level["delta_eta"], "delta_eta")
+    level_view = {"l": level["l"], "delta_e": level["delta_e"], "delta_eta": delta_eta}
 
     # Every constant whose certified value is missing, with its reason (the NOT CERTIFIED list).
     missing = []
-    for c in constants + ([delta_eta] if level.get("delta_eta") is not None else []):
+    for c in constants + [delta_eta]:
         if c["certified"] is None:
             missing.append({"name": c["name"],
                             "reason": c["reason"] or "no certified value and no reason recorded"})
 
-    validation = cert.get("validation")
-    if isinstance(validation, dict):
-        runs = list(validation.get("runs_detail") or [])
+    validation = cert["validation"]
+    if validation is not None:
+        runs = list(validation["runs_detail"])
         shown, hidden = _runs_shown(runs)
-        validation_view = {k: validation.get(k) for k in
+        validation_view = {k: validation[k] for k in
                            ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run",
                             "failed_runs", "t_final")}
         validation_view.update(runs_shown=shown, runs_hidden=hidden,
-                               has_envelope=bool((validation.get("envelope") or {}).get("t")))
+                               has_envelope=bool(validation["envelope"]["t"]))
     else:
         validation_view = None
 
-    audit = cert.get("paper_audit")
-    if isinstance(audit, dict):
+    audit = cert["paper_audit"]
+    if audit is not None:
         items = []
-        for item in audit.get("items") or []:
-            item = dict(item)
-            items.append({"name": item.get("name", ""), "published": item.get("published"),
+        for item in audit["items"]:
+            items.append({"name": item["name"], "published": item["published"],
                           "sampled": item.get("sampled"),
                           "certified": item.get("certified", item.get("tool")),
-                          "valid": item.get("valid"), "note": item.get("note")})
+                          "valid": item["valid"], "note": item["note"]})
         audit_view = {"items": items,
-                      "published": dict(audit.get("published") or {}),
-                      "eps_from_paper_numbers": audit.get("eps_from_paper_numbers"),
-                      "mu_star_from_paper_numbers": audit.get("mu_star_from_paper_numbers"),
+                      "published": dict(audit["published"]),
+                      "eps_from_paper_numbers": audit["eps_from_paper_numbers"],
+                      "mu_star_from_paper_numbers": audit["mu_star_from_paper_numbers"],
                       "mu_star_theorem2_from_paper_kappas":
-                          audit.get("mu_star_theorem2_from_paper_kappas"),
-                      "eps_guaranteed_at_paper_mu": audit.get("eps_guaranteed_at_paper_mu"),
-                      "notes": [str(n) for n in audit.get("notes") or []]}
+                          audit["mu_star_theorem2_from_paper_kappas"],
+                      "eps_guaranteed_at_paper_mu": audit["eps_guaranteed_at_paper_mu"],
+                      "notes": [str(n) for n in audit["notes"]]}
     else:
         audit_view = None
 
-    timings = cert.get("timings") or {}
+    timings = cert["timings"]
     timing_rows = [{"stage": k, "seconds": v} for k, v in timings.items() if k != "total"]
     total = timings.get("total")
     if total is None and timing_rows:
-        total = sum(r["seconds"] for r in timing_rows if isinstance(r["seconds"], (int, float)))
-    repro = dict(cert.get("reproducibility") or {})
-    for key in ("versions", "seed", "samples", "command", "wall_clock_cap_s"):
-        repro.setdefault(key, None)
+        total = sum(r["seconds"] for r in timing_rows)
+    repro = dict(cert["reproducibility"])
     repro["work_budgets"] = ", ".join(
         f"{name} {repro[f'{name}_boxes']} boxes at gap {repro[f'{name}_rtol']:g}"
-        for name in ("kappa1", "norm", "kappa3", "kappa2")
-        if repro.get(f"{name}_boxes") is not None and repro.get(f"{name}_rtol") is not None)
+        for name in ("kappa1", "norm", "kappa3", "kappa2"))
 
-    gamma = _matrix(cert.get("gamma"))
+    gamma = _matrix(cert["gamma"])
     return {
         "title": "DOB tuning report",
         "subtitle": problem["name"] or problem["model"] or "design problem",
         "certified": cert["certified"],
-        "verdict": cert.get("verdict"),
+        "verdict": cert["verdict"],
         "missing": missing,
-        "eps": cert.get("eps"),
-        "mu_star": cert.get("mu_star"),
-        "bandwidth_star": cert.get("bandwidth_star"),
+        "eps": cert["eps"],
+        "mu_star": cert["mu_star"],
+        "bandwidth_star": cert["bandwidth_star"],
         "gamma_scalar": gamma["kind"] == "scalar",
         "controller": controller,
         "theorem": theorem,
         "problem": problem,
         "is_paper_model": problem["model"] == "paper-2dof",
         "params": params,
-        "Kp": _matrix(cert.get("Kp")),
-        "Kd": _matrix(cert.get("Kd")),
+        "Kp": _matrix(cert["Kp"]),
+        "Kd": _matrix(cert["Kd"]),
         "gamma": gamma,
-        "P_e": _matrix(cert.get("P_e")),
-        "lambda": cert.get("lambda"),
-        "lambda_max_P_e": cert.get("lambda_max_P_e"),
-        "lambda_min_P_e": cert.get("lambda_min_P_e"),
-        "lyapunov_residual": cert.get("lyapunov_residual"),
+        "P_e": _matrix(cert["P_e"]),
+        "lambda": cert["lambda"],
+        "lambda_max_P_e": cert["lambda_max_P_e"],
+        "lambda_min_P_e": cert["lambda_min_P_e"],
+        "lyapunov_residual": cert["lyapunov_residual"],
         "level": level_view,
         "constants": constants,
         "alpha": alpha_view,
-        "eps_bar": cert.get("eps_bar"),
-        "eps_bar1": cert.get("eps_bar1"),
-        "eps_bar2": cert.get("eps_bar2"),
-        "mu_query": cert.get("mu_query") if isinstance(cert.get("mu_query"), dict) else None,
+        "eps_bar": cert["eps_bar"],
+        "eps_bar1": cert["eps_bar1"],
+        "eps_bar2": cert["eps_bar2"],
+        "mu_query": cert["mu_query"],
         "validation": validation_view,
         "audit": audit_view,
         "timings": timing_rows,
         "timings_total": total,
         "repro": repro,
-        "schema": cert.get("schema"),
+        "schema": cert["schema"],
     }
 
 
@@ -542,8 +531,9 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
     Parameters
     ----------
     cert : dict
-        A certificate (schema "dob-design certificate 1"); null numbers print as
-        "not certified" or an em dash, never as a guess.
+        A certificate (schema "dob-design certificate 2", checked against
+        ``dob_design/schema/certificate-2.json``); null numbers print as "not certified" or an
+        em dash, never as a guess.
     out_dir : path
         Directory for the two files; created if missing.
     figures : dict, optional
@@ -560,7 +550,8 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
     Raises
     ------
     InputError
-        ``out_dir`` is a file (field ``--report``), or ``cert``/``figures`` are malformed.
+        ``out_dir`` is a file (field ``--report``), ``cert`` does not follow the schema (one
+        line naming the first offending key) or ``figures`` are malformed.
     DobDesignError
         typst failed to compile the PDF.
     """
