@@ -1,7 +1,11 @@
-"""Wall time of each stage of `dob-design tune --eps 0.1` (cold, in a fresh process) and the
-sampling throughput of d/dt eta* (vectorised, compiled CasADi map).
+"""Wall time of each stage of `dob-design tune --eps 0.1` (cold, in a fresh process) for a given
+kappa2 work budget, the throughput and gap reached by each branch and bound, and the sampling
+throughput of d/dt eta* (vectorised, compiled CasADi map).
 
-Run: python benchmarks/tune_bench.py [time_budget_s]
+The budget is counted in boxes, never seconds: the certificate printed is the same on every
+machine, only the times differ.
+
+Run: python benchmarks/tune_bench.py [kappa2_boxes, default 4000000 (the default setting)]
 """
 
 import sys
@@ -11,22 +15,31 @@ import numpy as np
 
 
 def main():
-    budget = float(sys.argv[1]) if len(sys.argv) > 1 else 40.0
     t0 = time.perf_counter()
-    from dob_design.certificate import certify
+    from dob_design import Settings, certify
     from dob_design.problem import paper_problem
 
     t_import = time.perf_counter() - t0
-    cert = certify(paper_problem(eps=0.1), time_budget=budget)
+    boxes = int(float(sys.argv[1])) if len(sys.argv) > 1 else Settings().kappa2_boxes
+    settings = Settings(kappa2_boxes=boxes)
+    cert = certify(paper_problem(eps=0.1), settings=settings)
     wall = time.perf_counter() - t0
-    print(f"dob-design tune --eps 0.1 --time-budget {budget:g} (cold): {wall:.1f} s "
-          f"(import {t_import:.1f} s)")
+    print(f"dob-design tune --eps 0.1 --kappa2-boxes {boxes} (cold): {wall:.1f} s "
+          f"(import {t_import:.1f} s); status {cert.status}")
     for stage, sec in cert.timings.items():
-        print(f"  {stage:22s} {sec:7.2f} s")
-    for name, b in cert.constants.items():
+        print(f"  {stage:26s} {sec:7.2f} s")
+    print(f"  {'constant':15s} {'sampled':>11s} {'certified':>11s} {'gap':>9s} {'boxes':>9s} "
+          f"{'budget':>9s} {'time s':>7s} {'boxes/s':>9s}")
+    for name, b in {**cert.constants, "norm_Minv_Mbar": cert.inertia_ratio}.items():
         gap = "-" if b.gap is None else f"{100 * b.gap:.2f} %"
-        print(f"  {name}: sampled {b.sampled:.6g}, certified {b.certified}, gap {gap}")
-    print(f"  mu* = {cert.mu_star}")
+        certified = "none" if b.certified is None else f"{b.certified:.6g}"
+        n = b.details.get("boxes")
+        # the branch and bound's own rate when recorded (kappa2), else boxes over the time
+        rate = b.details.get("boxes_per_s") or (n / b.time_s if n and b.time_s > 0 else None)
+        rate = f"{rate:9.0f}" if rate else f"{'-':>9s}"
+        print(f"  {name:15s} {b.sampled:11.6g} {certified:>11s} {gap:>9s} {n or '-':>9} "
+              f"{b.details.get('max_boxes') or '-':>9} {b.time_s:7.2f} {rate}")
+    print(f"  mu* = {cert.mu_star}, Gamma/mu* = {cert.bandwidth}")
     f = cert_fn(cert)
     rng = np.random.default_rng(0)
     N = 200_000

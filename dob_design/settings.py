@@ -57,7 +57,7 @@ class Settings:
     kappa1_boxes: int = 1_000_000
     norm_boxes: int = 1_000_000
     kappa3_boxes: int = 1_000_000
-    kappa2_boxes: int = 4_000_000
+    kappa2_boxes: int = 1_000_000
     random_plants: int = 16
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000

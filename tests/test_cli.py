@@ -1,6 +1,10 @@
-"""The command line: outputs, JSON, and one-line errors with exit code 2 and nothing written."""
+"""The command line: outputs, JSON, and one-line errors with nothing written: exit code 2 for a
+bad input, a design that is not realisable or a certificate that does not follow its schema,
+exit code 3 when the wall-clock safety cap stops a run. Runs are sized by work budgets (boxes,
+samples), never by seconds, and assert what those budgets reach."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -63,11 +67,19 @@ def test_python_m_entry_point():
 @pytest.mark.slow
 def test_tune_writes_a_certificate(tmp_path, capsys):
     path = tmp_path / "cert.json"
-    code, out, _ = run(["tune", "--eps", "0.1", "--time-budget", "3", "--samples", "5000",
-                        "--mu", "1e-3", "--json", str(path)], capsys)
+    # small work budgets; eps = 0.2 so that 50000 kappa2 boxes certify a realisable bandwidth
+    code, out, _ = run(["tune", "--eps", "0.2", "--kappa2-boxes", "50000", "--samples", "2000",
+                        "--random-plants", "2", "--mu", "1e-3", "--json", str(path)], capsys)
     assert code == 0 and "Paper audit" in out
     cert = json.loads(path.read_text())
-    assert cert["certified"] is True and cert["mu_star"] > 0
+    assert cert["certified"] is True and cert["status"] == "certified"
+    # what this budget reaches (measured: mu* = 2.6596e-5, Gamma/mu* = 6.392e6 rad/s)
+    assert cert["mu_star"] >= 2.58e-5 and cert["bandwidth_star"] <= 6.6e6
+    assert cert["mu_star_found"] == cert["mu_star"]
+    assert cert["bandwidth_star"] == pytest.approx(170.0 / cert["mu_star"], rel=1e-12)
+    repro = cert["reproducibility"]
+    assert (repro["kappa2_boxes"], repro["samples"], repro["random_plants"]) == (50000, 2000, 2)
+    assert cert["kappa2"]["max_boxes"] == 50000 and cert["kappa2"]["converged"] is False
     for k in ("kappa1", "kappa2", "kappa3"):
         assert cert[k]["certified"] is not None
     assert cert["kappa1"]["certified"] >= cert["kappa1"]["sampled"]
@@ -76,9 +88,9 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert cert["eps_bar"] == min(cert["eps_bar1"], cert["eps_bar2"])
     v = cert["validation"]
     assert v["vertices"] == {"total": 64, "simulated": 64, "selection": "all"}
-    # 64 vertices, actual, nominal, 16 random plants and the 4 worst cases of the bounds
-    assert v["within_eps"] and v["runs"] == 66 + 16 + 4 and v["max_steady_state_error"] < 0.1
-    assert cert["mu_query"]["mu"] == 1e-3
+    # 64 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
+    assert v["within_eps"] and v["runs"] == 66 + 2 + 4 and v["max_steady_state_error"] < 0.2
+    assert cert["mu_query"]["mu"] == 1e-3 and v["mu"] == 1e-3
     audit = {i["name"]: i["valid"] for i in cert["paper_audit"]["items"]}
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False
     assert len(cert["level_set"]["delta_eta"]) > 0 and cert["theta_names"][0] == "a1"
@@ -88,14 +100,128 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
 @pytest.mark.slow
 def test_tune_full_form_by_theorem1(tmp_path, capsys):
     path = tmp_path / "cert.json"
-    code, out, _ = run(["tune", "--controller", "full", "--time-budget", "6", "--samples",
+    code, out, _ = run(["tune", "--controller", "full", "--kappa2-boxes", "20000", "--samples",
                         "5000", "--no-validate", "--json", str(path)], capsys)
     assert code == 0 and "Theorem 1" in out
     cert = json.loads(path.read_text())
     assert cert["controller"] == "full" and cert["theorem"] == "Theorem 1"
     assert cert["alpha"]["alpha"] > 0 and cert["paper_audit"] is None
     for k in ("kappa1", "kappa2"):
-        assert cert[k]["certified"] is None or cert[k]["certified"] >= cert[k]["sampled"]
-    assert cert["kappa3"]["certified"] is None or cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
-    if cert["certified"]:
-        assert cert["mu_star"] > 1e-4  # Theorem 1's weighted V certifies a far larger mu*
+        assert cert[k]["certified"] is not None and cert[k]["certified"] >= cert[k]["sampled"]
+    assert cert["kappa3"]["certified"] is not None
+    assert cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
+    # Theorem 1's weighted V certifies a far larger mu* than Theorem 2 (2.9e-5 with 200000
+    # kappa2 boxes): what this budget reaches (measured: mu* = 1.4884e-3, alpha = 0.01778)
+    assert cert["certified"] is True and cert["status"] == "certified", cert["verdict"]
+    assert cert["mu_star"] >= 1.44e-3
+    assert cert["alpha"]["alpha"] == pytest.approx(0.01778279410038923, rel=1e-9)
+
+
+# ------------------------------------------------------------------------------ refusals
+def _one_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in err, err
+    return lines[0]
+
+
+@pytest.mark.slow
+def test_a_design_beyond_the_realisable_bandwidth_is_refused(tmp_path, capsys):
+    cert, report = tmp_path / "cert.json", tmp_path / "report"
+    code, out, err = run(["tune", "--eps", "1e-9", "--kappa2-boxes", "20000", "--samples", "2000",
+                          "--no-validate", "--json", str(cert), "--report", str(report)], capsys)
+    line = _one_line(err)
+    assert code == 2 and "not realisable" in line.lower()
+    # the mu* found is named, with the bandwidth it would need
+    m = re.search(r"mu\* = ([0-9.]+e[-+]?[0-9]+).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s", line)
+    assert m, line
+    mu_star, bandwidth = float(m.group(1)), float(m.group(2))
+    assert 0 < mu_star < 1e-15 and bandwidth > 1e7
+    assert bandwidth == pytest.approx(170.0 / mu_star, rel=5e-3)  # printed to 3-4 digits
+    assert not cert.exists() and not report.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_the_wall_clock_cap_stops_the_run_with_exit_3(tmp_path, capsys):
+    # 4000000 kappa2 boxes take minutes on any machine: a 0.5 s cap always stops the run
+    cert, report = tmp_path / "cert.json", tmp_path / "report"
+    code, out, err = run(["tune", "--time-budget", "0.5", "--kappa2-boxes", "4000000",
+                          "--json", str(cert), "--report", str(report)], capsys)
+    line = _one_line(err)
+    assert code == 3 and "stopped at the wall-clock cap of 0.5 s" in line
+    assert not cert.exists() and not report.exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_tune_json_into_a_directory_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    import dob_design.certificate
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("certify was called")
+
+    monkeypatch.setattr(dob_design.certificate, "certify", no_work)
+    target = tmp_path / "existing"
+    target.mkdir()
+    code, out, err = run(["tune", "--json", str(target)], capsys)
+    line = _one_line(err)
+    assert code == 2 and line.startswith("dob-design: error: --json: ") and "is a directory" in line
+    assert list(tmp_path.iterdir()) == [target] and list(target.iterdir()) == []
+
+
+@pytest.mark.parametrize("option, value", [("--kappa2-boxes", "0"), ("--kappa2-boxes", "-5"),
+                                           ("--time-budget", "0"), ("--time-budget", "-1"),
+                                           ("--samples", "10")])
+def test_bad_budgets_are_one_line_naming_the_option(option, value, tmp_path, capsys):
+    path = tmp_path / "x.json"
+    code, _, err = run(["tune", option, value, "--json", str(path)], capsys)
+    line = _one_line(err)
+    assert code == 2 and option in line
+    assert not path.exists()
+
+
+# ------------------------------------------------------------------ reading certificates
+def _write(path, data):
+    path.write_text(json.dumps(data))
+    return path
+
+
+@pytest.mark.parametrize("path", [("kappa1",), ("status",), ("kappa2", "certified"),
+                                  ("problem", "name"), ("reproducibility", "seed")])
+def test_report_refuses_a_certificate_with_a_key_removed(path, fresh_certificate, tmp_path,
+                                                         capsys):
+    data = json.loads(json.dumps(fresh_certificate))
+    parent = data
+    for key in path[:-1]:
+        parent = parent[key]
+    del parent[path[-1]]
+    cert, out = _write(tmp_path / "cert.json", data), tmp_path / "out"
+    code, _, err = run(["report", str(cert), "--out", str(out)], capsys)
+    line = _one_line(err)
+    assert code == 2 and line.startswith("dob-design: error: CERTIFICATE: ")
+    assert f"{'.'.join(path)}: missing" in line and str(cert) in line
+    assert not out.exists()
+
+
+def test_report_refuses_the_old_schema(fresh_certificate, tmp_path, capsys):
+    data = json.loads(json.dumps(fresh_certificate))
+    data["schema"] = "dob-design certificate 1"
+    cert, out = _write(tmp_path / "cert.json", data), tmp_path / "out"
+    code, _, err = run(["report", str(cert), "--out", str(out)], capsys)
+    line = _one_line(err)
+    assert code == 2 and "CERTIFICATE" in line and "'dob-design certificate 1'" in line
+    assert not out.exists()
+    # and the stale hand-made fixture of schema 1 that tests used to render
+    old = {"schema": "dob-design certificate 1", "certified": True, "mu_star": 1e-5}
+    code, _, err = run(["report", str(_write(tmp_path / "old.json", old)), "--out", str(out)],
+                       capsys)
+    assert code == 2 and "certificate 1" in _one_line(err) and not out.exists()
+
+
+def test_report_refuses_what_is_not_a_certificate(tmp_path, capsys):
+    out = tmp_path / "out"
+    for text in ("[1, 2]", '{"schema": "something else"}', "{not json"):
+        path = tmp_path / "x.json"
+        path.write_text(text)
+        code, _, err = run(["report", str(path), "--out", str(out)], capsys)
+        assert code == 2 and "CERTIFICATE" in _one_line(err)
+    assert not out.exists()

@@ -5,12 +5,10 @@ mistake in a file must be answered by one line naming its key path and exit code
 property test checks on random and mutated files.
 """
 
-import contextlib
 import copy
 import json
 import math
 import re
-import signal
 import tomllib
 
 import numpy as np
@@ -22,8 +20,11 @@ from dob_design.cli import main
 from dob_design.problem import paper_problem
 from dob_design.problem_file import (EXAMPLES, default_toml, describe, example_toml,
                                      is_paper_example, load_problem, problem_from_dict)
+from dob_design.settings import Settings
 
-CERTIFY_FAST = dict(seed=0, samples=3000, time_budget=0.5, validate_design=False)
+# small work budgets (boxes and samples, never seconds): the same certificates on any machine
+CERTIFY_FAST = dict(settings=Settings(seed=0, samples=3000, matrix_samples=3000,
+                                      kappa2_boxes=20_000), validate_design=False)
 
 
 def run(args, capsys):
@@ -520,44 +521,33 @@ def test_a_smaller_box_gives_a_different_consistent_certificate(paper_certificat
 
 @pytest.mark.slow
 def test_an_uncertifiable_problem_is_one_line_naming_eps(tmp_path, capsys):
-    path = write(tmp_path, _wide_paper_box(paper_doc()))
+    doc = _wide_paper_box(paper_doc())
+    # small work budgets: kappa3 <= 0 is attained whatever the other constants reach
+    doc["settings"].update(matrix_samples=3000, kappa1_boxes=5000, norm_boxes=5000)
+    path = write(tmp_path, doc)
     code, _, _ = run(["check", path], capsys)
     assert code == 0  # a valid problem: M > 0 on the box, only Theorem 2 cannot hold
     out = tmp_path / "cert.json"
-    code, _, err = run(["tune", "--problem", path, "--time-budget", "0.5", "--samples", "3000",
+    code, _, err = run(["tune", "--problem", path, "--kappa2-boxes", "20000", "--samples", "3000",
                         "--no-validate", "--json", out], capsys)
     assert code == 2 and one_line_error(err) == "eps" and "kappa3 <= 0" in err
     assert not out.exists()
 
 
-class _TimeLimit(Exception):
-    pass
-
-
-@contextlib.contextmanager
-def time_limit(seconds: float):
-    """Raise _TimeLimit if the block runs longer than ``seconds`` (POSIX timer): a search that
-    ignores its time budget fails the test instead of hanging the suite."""
-    def expire(signum, frame):
-        raise _TimeLimit(f"did not return within {seconds:g} s")
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-
-
 @pytest.mark.slow
 def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
-    # The packaged example: a horizontal 3-link arm, payload link uncertain (8 box vertices).
-    arm = write(tmp_path, planar_doc(), "arm.toml")
+    # The packaged example: a horizontal 3-link arm, payload link uncertain (8 box vertices),
+    # with small work budgets from the file's [settings] (every Settings field is accepted
+    # there). With them kappa2 is loose (measured 910 against the attained 46), and so the
+    # design needs Gamma/mu* = 4.0e7 rad/s at eps = 0.5: the file raises max_bandwidth to 1e8
+    # (at eps = 0.05 no affordable budget gets below the default 1e7).
+    doc = planar_doc()
+    doc["settings"].update(samples=5000, matrix_samples=5000, kappa1_boxes=20_000,
+                           norm_boxes=20_000, kappa2_boxes=20_000, max_bandwidth=1e8)
+    arm = write(tmp_path, doc, "arm.toml")
     cert_path = tmp_path / "cert.json"
-    # kappa2 is finite (441) after 5 s here: 20 s leaves a margin of 4
-    args = ["tune", "--problem", arm, "--eps", "0.05", "--time-budget", "20", "--samples",
-            "20000", "--random-plants", "2", "--json", cert_path]
+    args = ["tune", "--problem", arm, "--eps", "0.5", "--random-plants", "2", "--json",
+            cert_path]
     try:
         from dob_design.report import render_report  # noqa: F401
         report = tmp_path / "out"
@@ -567,13 +557,15 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
         args += ["--report", report]
     except ImportError:
         report = None
-    with time_limit(400.0):
-        code, out, err = run(args, capsys)
+    code, out, err = run(args, capsys)
     assert code == 0, err
     cert = json.loads(cert_path.read_text())
     assert cert["problem"]["name"] == "planar-3link" and cert["problem"]["n"] == 3
     assert cert["gamma"] == np.diag([170.0, 120.0, 80.0]).tolist()  # certified as given
-    assert cert["eps"] == 0.05 and len(cert["theta_names"]) == 9 and cert["paper_audit"] is None
+    assert cert["eps"] == 0.5 and len(cert["theta_names"]) == 9 and cert["paper_audit"] is None
+    repro = cert["reproducibility"]
+    assert (repro["kappa2_boxes"], repro["max_bandwidth"], repro["random_plants"]) == \
+        (20_000, 1e8, 2)
     for key, kind in (("kappa1", "max"), ("kappa2", "max"), ("kappa3", "min"),
                       ("norm_Minv_Mbar", "max")):
         b = cert[key]
@@ -581,11 +573,13 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
         assert (b["certified"] >= b["sampled"]) if kind == "max" else \
             (b["certified"] <= b["sampled"])
     assert cert["kappa3"]["sampled"] > 0
-    assert cert["certified"] is True and cert["mu_star"] > 0, cert["verdict"]
+    assert cert["certified"] is True and cert["status"] == "certified", cert["verdict"]
+    # what these budgets reach (measured: mu* = 4.255e-6, Gamma/mu* = 3.996e7 rad/s)
+    assert cert["mu_star"] >= 4.1e-6 and cert["bandwidth_star"] <= 4.2e7
     assert "diag(Gamma)/mu* [1/s]" in out
     v = cert["validation"]
     assert v["mu"] == cert["mu_star"] and v["failed_runs"] == 0
-    assert v["within_eps"] and v["max_steady_state_error"] <= 0.05
+    assert v["within_eps"] and v["max_steady_state_error"] <= 0.5
     # 8 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
     assert v["vertices"]["total"] == 8 and v["runs"] == 8 + 2 + 2 + 4
     if report is not None:

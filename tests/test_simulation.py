@@ -8,7 +8,7 @@ from dob_design import simulate_paper
 from dob_design.closed_loop import ClosedLoop
 from dob_design.controller import FullDOB, SimplifiedDOB
 from dob_design.errors import InputError
-from dob_design.signals import constant_disturbance, paper_disturbance, paper_reference
+from dob_design.signals import paper_disturbance, paper_reference
 from dob_design.simulation import simulate
 
 TIGHT = dict(rtol=1e-10, atol=1e-12)
@@ -44,9 +44,12 @@ def test_casadi_cvodes_matches_scipy_radau(controller):
 
     name = controller.replace("-", "_")
     mu = 1e-2  # Gamma / mu = 1.7e4 keeps the scipy reference affordable
-    ours = simulate_paper(controller, mu=mu, t_final=4.0, dt=0.1, **TIGHT)
+    # scipy's Radau needs 30 times longer for the full DOB once t passes about 2.7 s (15 s
+    # against 0.5 s up to 2.5 s), so that run is shorter; the transient is inside either way
+    t_final = 2.5 if controller == "dob-full" else 4.0
+    ours = simulate_paper(controller, mu=mu, t_final=t_final, dt=0.1, **TIGHT)
     extra = {"outer": "pd"} if name == "ohnishi" else {}  # Fig. 1's loop: tau = J v - d_joint
-    theirs = ref.simulate(name, t_final=4.0, mu=mu, gamma=170.0, t_eval=ours.t,
+    theirs = ref.simulate(name, t_final=t_final, mu=mu, gamma=170.0, t_eval=ours.t,
                           rtol=1e-10, atol=1e-12, **extra)
     theirs = {k: np.asarray(v).T if np.ndim(v) == 2 else v for k, v in theirs.items()}
     np.testing.assert_allclose(ours.q, theirs["q"], atol=2e-7)

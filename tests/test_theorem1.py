@@ -93,8 +93,11 @@ def test_weighted_kappa2_encloses_random_points(rng):
     ly = error_lyapunov(p.Kp, p.Kd)
     cmm = inertia_ratio_norm_bound(p.model, np.random.default_rng(1), samples=2000)
     b = kappa2_bound(w, ly, l, 40.0, cmm, np.random.default_rng(2), samples=20000,
-                     time_budget=8)
+                     max_boxes=50_000)
     assert b.certified is not None and b.certified >= b.sampled
+    # what 50000 boxes reach (measured: 195.56 against the attained 51.48; 20000 boxes reach
+    # 362.6, 100000 reach 148.2)
+    assert b.certified <= 200.0
     f = w.function("eta_star_dot")
     lo, hi = p.model.theta_box.T
     Lc = np.linalg.cholesky(np.linalg.inv(ly.P_e))

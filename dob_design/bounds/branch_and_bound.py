@@ -262,8 +262,12 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
         ub = np.concatenate([ub[rest], ubc])
         dim = np.concatenate([dim[rest], dimc])
         total += 2 * m
+        U = current_upper(ub)
         if progress is not None:
-            progress(time.perf_counter() - start, current_upper(ub), best, ub.size)
+            progress(time.perf_counter() - start, U, best, ub.size)
+        if _gap(U, best) <= rtol:  # the target is met now: no need to empty the working set
+            converged = True
+            break
     U = current_upper(ub)
     return BranchAndBoundResult(upper=U, best=best, best_point=best_pt, gap=_gap(U, best),
                                 boxes=total, iterations=iterations, converged=converged,

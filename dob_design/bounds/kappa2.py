@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ctypes
 import itertools
-import os
 import time
 
 import casadi as ca
@@ -168,7 +167,8 @@ class _Kappa2Problem:
         self._hb = None
         self._h_cache = {}
         self.grid_cells = None     # starting grid of the branch and bound (set by kappa2_bound)
-        self.h_levels_up = int(os.environ.get("DOB_K2_HUP", "1"))
+        self.h_levels_up = 1       # K_H of the ancestor one level up in every dimension
+        self.h_vertex_cap = 432    # most vertex inequalities per box for K_H (sub-box grid)
         if use_c and self._bound_fn is not None and use_local_h:
             self._hb = self._setup_h_bound(qss, y, D)
 
@@ -230,7 +230,7 @@ class _Kappa2Problem:
         # sub-box grid of the M-parameters; vertices of the other parameters D depends on
         others = [j for j in dpar if j not in mpar]
         if cap is None:
-            cap = int(os.environ.get("DOB_K2_HCAP", "432"))
+            cap = self.h_vertex_cap
         nv_o = 2 ** len(others)
         m = 1
         while m < 4 and (m + 1) ** len(mpar) * 2 ** len(mpar) * nv_o <= cap:
@@ -466,6 +466,24 @@ class _Kappa2Problem:
         if scores and self.split_curvature is not None:
             sc = 0.5 * sc + 0.75 * self.split_curvature[:, None] * R**2
         return (ub, sc) if scores else ub
+
+    def calibrate_local_h(self, centres: np.ndarray, frac: float = 1e-3, gain: float = 0.985):
+        """Keep the local bound of ||H|| (:meth:`_h_bound`) only where it pays for its cost:
+        the median ratio of the box bound with and without it, on boxes of relative half-width
+        ``frac`` about seeded feasible centres, must be below ``gain``.  Either choice is sound;
+        the decision depends on the problem and the seed only."""
+        if self._hb is None:
+            return None
+        R = frac * (self.hi - self.lo)[:, None] * np.ones_like(centres)
+        L, H = np.maximum(centres - R, self.lo[:, None]), np.minimum(centres + R, self.hi[:, None])
+        with_h = self.upper(L, H)
+        hb, self._hb = self._hb, None
+        without = self.upper(L, H)
+        ok = np.isfinite(with_h) & np.isfinite(without) & (without > 0)
+        ratio = float(np.median(with_h[ok] / without[ok])) if ok.any() else 1.0
+        self._hb = hb if ratio < gain else None
+        self.local_h_ratio = ratio
+        return ratio
 
     def calibrate_splits(self, centres: np.ndarray, frac: float = 0.01):
         """Per-dimension growth of the bound with the box radius (second-order part), measured
@@ -758,6 +776,7 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     n = prob.n
     if prob.method == "affine":
         # split steering calibrated at random feasible points (the samples are seeded)
+        prob.calibrate_local_h(np.concatenate([t[None, :256], e[:, :256]]))
         prob.calibrate_splits(np.concatenate([t[None, :256], e[:, :256]]))
 
         def upper(L, H):
@@ -784,7 +803,8 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
                "samples": samples, "ipopt_starts": starts, "sampling_s": t_sample,
                "polish_s": t_polish, "branch_and_bound_s": res.time_s,
                "boxes_per_s": res.boxes / max(res.time_s, 1e-9), "bound": prob.method,
-               "compiled": prob.compiled}
+               "compiled": prob.compiled, "local_H_bound": prob._hb is not None,
+               "local_H_ratio": getattr(prob, "local_h_ratio", None)}
     # Consistency checks: the box bound must dominate every value actually attained.  (i) At
     # the best points found (their (t, e) as point boxes) and (ii) the branch-and-bound result
     # against the sampled maximum.  A failure means a bug, never a bound: report no certificate.

@@ -251,13 +251,13 @@ def _runs_shown(runs: list, limit: int = 12) -> tuple[list, int]:
         return runs, 0
 
     def key(r):
-        v = r.get("steady_state_error")
+        v = r["steady_state_error"]
         return -math.inf if v is None else v
 
     worst = set(id(r) for r in sorted(runs, key=key, reverse=True)[:limit])
     named = set(id(r) for r in runs
-                if r.get("failed") or r.get("steady_state_error") is None
-                or not str(r.get("label", "")).startswith(("vertex", "random")))
+                if r.get("failed") or r["steady_state_error"] is None
+                or not r["label"].startswith(("vertex", "random")))
     shown = [r for r in runs if id(r) in worst or id(r) in named]
     return shown, len(runs) - len(shown)
 

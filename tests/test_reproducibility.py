@@ -1,0 +1,101 @@
+"""The certificate depends on the problem and its work budgets only, never on the machine's load
+or the number of threads.
+
+`dob-design tune` runs twice on the paper's example with a small work budget, once on an idle
+machine and once beside a CPU-burning process on every core; the two certificates must be
+identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
+``boxes_per_s``). The same holds in-process when the thread count of the compiled bounds
+(``DOB_DESIGN_THREADS``) changes.
+"""
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+import pytest
+
+#: Small work budgets: a few seconds. eps = 1 so that 20000 kappa2 boxes certify a realisable
+#: bandwidth (at eps = 0.1 this budget gives "not realisable", exit 2, and no certificate).
+TUNE = ["tune", "--eps", "1.0", "--kappa2-boxes", "20000", "--samples", "2000",
+        "--no-validate", "--json", "cert.json"]
+
+
+def without_timing(data):
+    """The certificate without what measures time: ``timings``, ``created``, every ``*_s`` field
+    but the configured ``wall_clock_cap_s``, and ``boxes_per_s``."""
+    if isinstance(data, dict):
+        return {k: without_timing(v) for k, v in data.items()
+                if k not in ("timings", "created", "boxes_per_s")
+                and not (k.endswith("_s") and k != "wall_clock_cap_s")}
+    if isinstance(data, list):
+        return [without_timing(v) for v in data]
+    return data
+
+
+def _differences(a, b, path=""):
+    """Key paths where two JSON values differ (for a readable failure)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = [f"{path}.{k}" for k in sorted(set(a) ^ set(b))]
+        for k in sorted(set(a) & set(b)):
+            out += _differences(a[k], b[k], f"{path}.{k}")
+        return out
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in _differences(x, y, f"{path}[{i}]")]
+    return [] if a == b else [path or "(top level)"]
+
+
+def _tune(cwd):
+    """`python -m dob_design tune ...` in ``cwd``; the certificate it wrote."""
+    r = subprocess.run([sys.executable, "-m", "dob_design", *TUNE], cwd=cwd,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    return json.loads((cwd / "cert.json").read_text())
+
+
+def test_without_timing_keeps_the_settings():
+    data = {"timings": {"total": 1.0}, "created": "now", "kappa2": {"time_s": 2.0,
+            "sampling_s": 0.1, "boxes_per_s": 5.0, "boxes": 7},
+            "reproducibility": {"wall_clock_cap_s": 600.0, "seed": 0}}
+    assert without_timing(data) == {"kappa2": {"boxes": 7},
+                                    "reproducibility": {"wall_clock_cap_s": 600.0, "seed": 0}}
+
+
+@pytest.mark.slow
+def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
+    idle_dir, busy_dir = tmp_path / "idle", tmp_path / "busy"
+    idle_dir.mkdir()
+    busy_dir.mkdir()
+    idle = _tune(idle_dir)
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+               for _ in range(os.cpu_count() or 2)]
+    try:
+        time.sleep(0.2)  # let them start
+        busy = _tune(busy_dir)
+        assert all(p.poll() is None for p in burners), "a burner stopped early"
+    finally:
+        for p in burners:
+            p.kill()
+        for p in burners:
+            p.wait()
+    assert idle["status"] == "certified" and idle["mu_star"] > 0, idle["verdict"]
+    assert idle["kappa2"]["boxes"] >= 20000 and idle["kappa2"]["max_boxes"] == 20000
+    assert idle["reproducibility"]["command"] == "dob-design " + " ".join(TUNE)
+    a, b = without_timing(idle), without_timing(busy)
+    assert a == b, _differences(a, b)[:20]
+    # the fields left out are there, and they did measure something
+    assert idle["timings"]["total"] > 0 and busy["timings"]["total"] > 0
+
+
+@pytest.mark.slow
+def test_certify_does_not_depend_on_the_thread_count(fresh_certificate, monkeypatch):
+    from dob_design.bounds import compiled
+    from make_example_certificate import example_certificate
+
+    other = 1 if compiled.threads() > 1 else 3  # the shared certificate used threads()
+    monkeypatch.setenv("DOB_DESIGN_THREADS", str(other))
+    assert compiled.threads() == other
+    again = example_certificate()
+    a, b = without_timing(fresh_certificate), without_timing(again)
+    assert a == b, _differences(a, b)[:20]
