@@ -317,7 +317,8 @@ def tune(
                 raise InputError(options[key], exc.problem) from None
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
-                  console=Console(stderr=True), transient=True) as bar:
+                  console=Console(stderr=True), transient=True,
+                  disable=not sys.stderr.isatty()) as bar:
         task = bar.add_task("starting", total=None)
         cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                        progress=lambda name: bar.update(task, description=name),

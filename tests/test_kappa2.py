@@ -118,15 +118,65 @@ def test_box_bound_c_and_numpy_dominate_points(prob):
     if prob.compiled:
         ub_c = prob.upper(L, H)
         assert np.all(ub_c >= vals)
-        assert np.allclose(ub_c, ub_np, rtol=1e-9)
+        # the C path adds the local bound of ||H|| (tighter, never looser)
+        assert np.all(ub_c <= ub_np * (1 + 1e-9))
+        hb, prob._hb = prob._hb, None
+        try:  # without it the C and numpy paths compute the same bound
+            assert np.allclose(prob.upper(L, H), ub_np, rtol=1e-9)
+        finally:
+            prob._hb = hb
+
+
+def test_local_h_bound_dominates_points(prob):
+    """K_H >= ||H(t, e, theta)|| at random points of random boxes and of the parameter box."""
+    if prob._hb is None:
+        pytest.skip("no compiled local bound of ||H||")
+    rng = np.random.default_rng(13)
+    N = 3000
+    t, e, _, _ = _fresh_points(prob, rng, N)
+    y = np.concatenate([t[None], e])
+    r = np.abs(rng.normal(size=y.shape)) * 10.0 ** rng.uniform(-4, -1.5, N)
+    L, H = y - r, y + r
+    C, R = K2.box_form_inputs(L, H)
+    KH = prob._h_bound(C, R, prob.d_aa.raw(C, R))
+    assert np.all(np.isfinite(KH))
+    hmax = np.zeros(N)
+    for _ in range(4):
+        Y = L + (H - L) * rng.random(L.shape)
+        th = prob.theta_lo[:, None] + (prob.theta_hi - prob.theta_lo)[:, None] * rng.random(
+            (prob.p, N))
+        corner = rng.random(th.shape) < 0.5
+        vert = rng.random(N) < 0.5
+        th[:, vert] = np.where(corner, prob.theta_lo[:, None], prob.theta_hi[:, None])[:, vert]
+        (Hm,) = prob.H_exact(np.concatenate([Y, th]))
+        Hn = np.linalg.norm(K2._mapped(Hm, prob.n, prob.n), ord=2, axis=(1, 2))
+        assert np.all(Hn <= KH)
+        hmax = np.maximum(hmax, Hn)
+    # and tight: c_MM ||D|| overestimates ||H|| about twofold at the maximiser
+    assert np.median(KH / hmax) < 1.5
+
+
+def test_deterministic_across_thread_counts(setup, monkeypatch):
+    """Same certified value with 1 and 2 threads (the threads only partition per-box work)."""
+    _, qss, lyap = setup
+    out = []
+    for threads in ("1", "2"):
+        monkeypatch.setenv("DOB_DESIGN_THREADS", threads)
+        k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(4),
+                            samples=5000, starts=2, max_boxes=60_000)
+        out.append((k.certified, k.sampled, k.details["boxes"]))
+    assert out[0] == out[1]
 
 
 def test_certified_dominates_fresh_points(setup):
     _, qss, lyap = setup
     k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(0),
-                        samples=20000, time_budget=12.0)
+                        samples=20000, max_boxes=300_000)
     assert k.certified is not None, k.reason
     assert k.certified >= k.sampled
+    # what this budget must reach on the paper's example (measured 1.281; 1.43 without the
+    # local bound of ||H||)
+    assert k.certified <= 1.30 * k.sampled
     prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
     rng = np.random.default_rng(11)
     t, e, eta, th = _fresh_points(prob, rng, 20000)
@@ -145,7 +195,7 @@ def test_reduced_problem_numpy_fallback(setup):
     _, qss, lyap = setup
     l = 0.3
     k = K2.kappa2_bound(qss, lyap, l, 40.0, _cmm(), np.random.default_rng(1), samples=5000,
-                        starts=2, time_budget=6.0, use_c=False)
+                        starts=2, max_boxes=20_000, use_c=False)
     assert k.certified is not None and np.isfinite(k.certified), k.reason
     assert k.certified >= k.sampled
     assert k.details["compiled"] is False
@@ -161,6 +211,6 @@ def test_broken_bound_is_caught(setup):
         return broken
 
     k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(2),
-                        samples=5000, starts=2, time_budget=3.0, _upper_hook=halve)
+                        samples=5000, starts=2, max_boxes=20_000, _upper_hook=halve)
     assert k.certified is None
     assert "consistency check failed" in k.reason

@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING"]
+from .base import Design, Theorem
+
+__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING", "Theorem2"]
 
 
 @dataclass(frozen=True)
@@ -84,3 +86,36 @@ def theorem2_eps_for_mu(mu, kappa1, kappa2, kappa3, lam, lambda_max, lambda_min,
                              "proved invariant")
     eps = _up(math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min)))
     return TheoremResult(e1, math.nan, eps_bar, mu, eps)
+
+
+class Theorem2(Theorem):
+    """Theorem 2 of the paper: the simplified DOB, V = e' P_e e + ||eta~||^2 / 2 on Omega_l."""
+
+    name = "theorem2"
+    title = "Theorem 2"
+    form = "simplified"
+    needs = ("delta_eta", "kappa1", "kappa2", "kappa3")
+    extra = 1.0
+
+    def _args(self, ev):
+        ly = ev.lyapunov
+        return (ev.get("kappa1").certified, ev.get("kappa2").certified,
+                ev.get("kappa3").certified, ly.lam, ly.lambda_max, ly.lambda_min, ev.l)
+
+    def design(self, ev, eps: float) -> Design:
+        missing = self.missing(ev)
+        if missing:
+            return Design(self.name, self.title, None, reason="; ".join(missing))
+        r = theorem2_design(*self._args(ev), eps, extra=self.extra)
+        limit = None
+        if r.mu_star is not None:
+            limit = "invariance" if r.eps_bar1 <= r.eps_bar2 else "eps"
+        return Design(self.name, self.title, r.mu_star, limit=limit, reason=r.reason,
+                      details={"eps_bar": r.eps_bar, "eps_bar1": r.eps_bar1,
+                               "eps_bar2": r.eps_bar2})
+
+    def guarantee(self, ev, mu: float):
+        if self.missing(ev):
+            return None, "the constants are not all certified"
+        q = theorem2_eps_for_mu(mu, *self._args(ev), extra=self.extra)
+        return (q.eps_guaranteed if math.isfinite(q.eps_guaranteed) else None), q.reason
