@@ -1,10 +1,13 @@
-"""Benchmark of the kappa2 bound on the paper's example.
+"""Benchmark of the kappa2 bound on the paper's example, on work budgets.
 
-Prints, per time budget (10, 30, 60 s by default): branch-and-bound boxes/s, wall time and
-certified/sampled; then evaluations/s of the exact d/dt eta* (vectorised CasADi map) and of
-the box bound alone (affine arithmetic, C and numpy).
+Prints, per box budget (250k, 500k, 1M by default): boxes evaluated, wall time of the branch
+and bound, boxes/s, sampled and certified kappa2 and the gap reached (the search stops early at
+the gap target ``--rtol``, default 0.03); then the cost of the box bound alone per box (affine
+forms, local bound of ||H||, vertex kernel; C and numpy).
 
-    /work/venv/bin/python benchmarks/kappa2_bench.py [budget ...] [--numpy]
+    .venv/bin/python benchmarks/kappa2_bench.py [boxes ...] [--rtol=0.03] [--numpy]
+
+Set DOB_DESIGN_THREADS=1 to measure one thread (the certified values do not change).
 """
 
 import sys
@@ -23,43 +26,51 @@ L_PAPER = 2.735927708164806  # the tool's level set for this example
 
 def main(argv):
     use_c = "--numpy" not in argv
-    budgets = [float(a) for a in argv if not a.startswith("--")] or [10.0, 30.0, 60.0]
+    rtol = next((float(a.split("=", 1)[1]) for a in argv if a.startswith("--rtol=")), 0.03)
+    budgets = [int(float(a)) for a in argv if not a.startswith("--")] or [250_000, 500_000,
+                                                                          1_000_000]
     p = paper_problem()
     qss = derive(p)
     lyap = error_lyapunov(p.Kp, p.Kd)
     c = inertia_ratio_norm_bound(p.model, np.random.default_rng(0))
     print(f"||M^-1 M_bar||: sampled {c.sampled:.6g} certified {c.certified:.6g}")
-    print(f"{'budget s':>9} {'wall s':>7} {'boxes':>9} {'boxes/s':>9} {'sampled':>9} "
-          f"{'certified':>10} {'ratio':>7}")
-    for tb in budgets:
-        t0 = time.perf_counter()
-        k = kappa2_bound(qss, lyap, L_PAPER, 40.0, c, np.random.default_rng(0), time_budget=tb,
-                         use_c=use_c)
-        wall = time.perf_counter() - t0
-        ratio = k.certified / k.sampled if k.certified is not None else float("nan")
-        print(f"{tb:9.0f} {wall:7.1f} {k.details['boxes']:9d} {k.details['boxes_per_s']:9.0f} "
+    print(f"{'budget':>9} {'boxes':>9} {'B&B s':>7} {'boxes/s':>9} {'sampled':>9} "
+          f"{'certified':>10} {'gap':>8} {'conv':>5}")
+    for nb in budgets:
+        k = kappa2_bound(qss, lyap, L_PAPER, 40.0, c, np.random.default_rng(0), max_boxes=nb,
+                         rtol=rtol, use_c=use_c)
+        d = k.details
+        gap = k.certified / k.sampled - 1 if k.certified is not None else float("nan")
+        print(f"{nb:9d} {d['boxes']:9d} {d['branch_and_bound_s']:7.1f} {d['boxes_per_s']:9.0f} "
               f"{k.sampled:9.4f} {k.certified if k.certified is not None else float('nan'):10.4f}"
-              f" {ratio:7.4f}", flush=True)
+              f" {gap:8.4f} {str(d['converged']):>5}", flush=True)
     prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, c.certified, use_c=use_c)
     rng = np.random.default_rng(1)
-    N = 100000
+    N = 16384
     t, e, eta, th = prob.samples(rng, N)
-    prob.point_values(t, e, eta, th)
-    t0 = time.perf_counter()
-    for _ in range(3):
-        prob.point_values(t, e, eta, th)
-    dt = (time.perf_counter() - t0) / 3
-    print(f"exact d/dt eta* (CasADi map, N={N}): {N / dt:,.0f} evaluations/s")
-    y = np.concatenate([t[None], e])[:, :16384]
+    y = np.concatenate([t[None], e])
     r = np.full_like(y, 0.01)
+    C, R = K2.box_form_inputs(y - r, y + r)
+
+    def per_box(f, reps=3):
+        f()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            f()
+        return (time.perf_counter() - t0) / reps / N * 1e6
+
+    if prob.compiled:
+        print(f"affine forms of g (C): {per_box(lambda: prob.g_aa.raw(C, R)):.2f} us/box")
+        print(f"affine forms of D (C): {per_box(lambda: prob.d_aa.raw(C, R)):.2f} us/box")
+        if prob._hb is not None:
+            df = prob.d_aa.raw(C, R)
+            print(f"local bound of ||H|| (C, one box): "
+                  f"{per_box(lambda: prob._h_bound(C, R, df)):.2f} us/box")
     for name, numpy in (("C", False), ("numpy", True)):
         if name == "C" and not prob.compiled:
             continue
-        prob.upper(y - r, y + r, numpy=numpy)
-        t0 = time.perf_counter()
-        prob.upper(y - r, y + r, numpy=numpy, scores=True)
-        dt = time.perf_counter() - t0
-        print(f"box bound alone ({name}): {y.shape[1] / dt:,.0f} boxes/s")
+        us = per_box(lambda: prob.upper(y - r, y + r, numpy=numpy, scores=True), reps=1)
+        print(f"box bound alone ({name}): {1e6 / us:,.0f} boxes/s")
 
 
 if __name__ == "__main__":

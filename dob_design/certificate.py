@@ -17,18 +17,18 @@ from importlib import metadata
 import numpy as np
 
 from .audit import paper_audit
-from .bounds.lmi import assumption1_lmi
-from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
-                     kappa2_bound, kappa3_bound)
-from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
+from .bounds import Bound
 from .budget import wall_clock_cap
 from .errors import InputError
-from .lyapunov import ErrorLyapunov, error_lyapunov, level_set_l
-from .problem import Problem, level_set_in_joint_ranges
-from .quasi_steady_state import derive, derive_full
+from .evidence import Evidence, consistent as _consistent
+from .lyapunov import ErrorLyapunov
+from .problem import Problem
 from .settings import Settings
-from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
-from .theorems import TheoremResult, theorem2_design, theorem2_eps_for_mu
+from .theorems import TheoremResult
+from .theorems.base import Design
+from .theorems.sharp import Sharp
+from .theorems.theorem1 import Theorem1
+from .theorems.theorem2 import Theorem2
 from .validation import validate
 
 __all__ = ["Certificate", "certify", "SCHEMA"]
@@ -50,29 +50,6 @@ def _utc_now() -> str:
     from datetime import datetime, timezone
 
     return datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
-
-
-def _consistent(bound: Bound) -> Bound:
-    """Withdraw a certified value that lies on the wrong side of an attained one."""
-    if bound.certified is None:
-        return bound
-    if not math.isfinite(bound.certified):
-        bound.reason = (f"the enclosure is unbounded ({bound.certified}) after "
-                        f"{bound.details.get('boxes', '?')} boxes: the work budget did not "
-                        "suffice")
-        bound.certified = None
-        return bound
-    if not math.isfinite(bound.sampled):
-        bound.reason = "no value was attained at a feasible point, so nothing checks the bound"
-        bound.certified = None
-        return bound
-    wrong = (bound.certified < bound.sampled if bound.kind == "max"
-             else bound.certified > bound.sampled)
-    if wrong:
-        bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
-                        f"attained value {bound.sampled:.6g}")
-        bound.certified = None
-    return bound
 
 
 @dataclass
@@ -102,10 +79,13 @@ class Certificate:
     audit: dict | None = None
     status: str = "not certified"
     bandwidth: float | None = None
+    designs: dict = field(default_factory=dict)
+    design: Design | None = None
 
     @property
     def mu_star(self) -> float | None:
-        return None if self.theorem is None else self.theorem.mu_star
+        """mu* of the design (the theorem that certifies the largest mu)."""
+        return None if self.design is None else self.design.mu_star
 
     @property
     def constants(self) -> dict:
@@ -128,6 +108,12 @@ class Certificate:
                         "eta0": p.observer_eta0().tolist()},
             "controller": self.form,
             "theorem": "Theorem 2" if self.form == "simplified" else "Theorem 1",
+            "design": {"theorem": None if self.design is None else self.design.theorem,
+                       "title": None if self.design is None else self.design.title,
+                       "mu_star": self.mu_star if self.certified else None,
+                       "bandwidth_star": self.bandwidth if self.certified else None,
+                       "limit": None if self.design is None else self.design.limit},
+            "theorems": {k: d.to_json() for k, d in self.designs.items()},
             "eps": p.eps,
             "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
             "theta_names": list(m.theta_names), "theta_nominal": m.theta_nominal.tolist(),
@@ -162,7 +148,7 @@ class Certificate:
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
-            gamma_chi=None, alpha: float | None = None) -> Certificate:
+            gamma_chi=None, alpha: float | None = None, theorem: str | None = None) -> Certificate:
     """Certify the simplified DOB of ``problem`` by Theorem 2, or the full DOB by Theorem 1.
 
     Parameters
@@ -181,6 +167,9 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         ``gamma_zeta`` and ``gamma_chi``, both the problem's Gamma by default).
     alpha : float, optional
         Weight of the Theorem 1 Lyapunov function (chosen on a grid when omitted).
+    theorem : str, optional
+        Design by this theorem only ("theorem2", "theorem1"); by default every theorem that
+        applies to the form is asked and the one certifying the largest mu is the design.
 
     Raises
     ------
@@ -199,132 +188,90 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         raise InputError("mu", f"must be a positive number, got {mu!r}")
     with wall_clock_cap(s.wall_clock_cap_s):
         return _certify(problem, s, mu, validate_design, audit, progress, command, form,
-                        gamma_zeta, gamma_chi, alpha)
+                        gamma_zeta, gamma_chi, alpha, theorem)
+
+
+#: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
+THEOREMS = {"simplified": (Sharp(), Theorem2()), "full": (Theorem1(),)}
 
 
 def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,
-             gamma_zeta, gamma_chi, alpha) -> Certificate:
-    rng = np.random.default_rng(s.seed)
-    timings: dict = {}
-    step = progress or (lambda name: None)
-
-    def timed(name, fn, *args, **kw):
-        step(name)
-        t0 = time.perf_counter()
-        out = fn(*args, **kw)
-        timings[name] = time.perf_counter() - t0
-        return out
-
-    ly = timed("lyapunov", error_lyapunov, problem.Kp, problem.Kd)
-    qr = problem.reference(0.0)
-    e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
-    delta_e = float(np.linalg.norm(e0))
-    period = problem.closed_loop(problem.controller("ctc")).period
-    a1 = timed("assumption 1", assumption1_lmi, problem.model,
-               joint_ranges=problem.joint_ranges, seed=s.seed)
-    qss = timed("quasi-steady state", derive, problem)
-    ms = s.matrix_samples
-    k1 = _consistent(timed("kappa1", kappa1_bound, qss, ly, rng, samples=ms,
-                           rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes))
-    cmm = _consistent(timed("norm M^-1 M_bar", inertia_ratio_norm_bound, problem.model, rng,
-                            samples=ms, rtol=s.norm_rtol, max_boxes=s.norm_boxes,
-                            joint_ranges=problem.joint_ranges))
-    alpha_info = None
-    if form == "simplified":
-        d_eta = _consistent(timed("delta_eta", delta_eta_bound, qss, e0,
-                                  eta0=problem.observer_eta0()))
-        l = level_set_l(ly, delta_e, d_eta.certified if d_eta.certified is not None
-                        else d_eta.sampled)
-        k3 = _consistent(timed("kappa3", kappa3_bound, qss, rng, samples=ms,
-                               rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes))
-        extra = 1.0
-    else:
-        fq = timed("quasi-steady state (full)", derive_full, problem, gamma_zeta, gamma_chi)
-        p1, p2 = initial_psi_bounds(fq, e0, np.zeros(problem.model.n))
-        d_psi1 = _consistent(vertex_norm_bound("delta_psi1", problem.model, p1, "psi1(0)"))
-        d_eta = _consistent(vertex_norm_bound("delta_eta", problem.model, p2, "psi2(0)"))
-        grid_rows = None
-        if alpha is None:
-            alpha, grid_rows = timed("alpha", choose_alpha, fq, ly, k1.sampled, delta_e,
-                                     d_psi1.sampled, d_eta.sampled, period, rng)
-            if alpha is None:
-                alpha = 1.0
-        elif not (np.isfinite(alpha) and alpha > 0):
-            raise InputError("alpha", f"must be a positive number, got {alpha!r}")
-        c1 = d_psi1.certified if d_psi1.certified is not None else d_psi1.sampled
-        c2 = d_eta.certified if d_eta.certified is not None else d_eta.sampled
-        l = ly.lambda_max * delta_e**2 + 0.5 * c1**2 + 0.5 * alpha * c2**2
-        k3 = _consistent(timed("kappa3", theorem1_kappa3_bound, fq, alpha, rng,
-                               samples=ms, max_boxes=s.kappa3_boxes))
-        a2 = _consistent(kappa3_bound(qss, rng, samples=ms, gamma=fq.gamma_zeta,
-                                      rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes))
-        extra = max(1.0, alpha)
-        c18 = condition18(cmm.certified or cmm.sampled, a2.certified or a2.sampled,
-                          fq.gamma_zeta, fq.gamma_chi)
-        alpha_info = {"alpha": alpha, "alpha1": cmm.to_json(), "alpha2": a2.to_json(),
-                      "alpha0": alpha * float(np.linalg.norm(fq.gamma_zeta - fq.gamma_chi, 2)),
-                      "condition18": c18, "delta_psi1": d_psi1.to_json(),
-                      "gamma_zeta": fq.gamma_zeta.tolist(), "gamma_chi": fq.gamma_chi.tolist(),
-                      "grid": grid_rows,
-                      "note": "kappa3 is certified directly, so (18) is not needed for the "
-                              "proof; alpha maximises the mu* of the sampled constants"}
-    if form == "simplified":
-        k2 = _consistent(timed("kappa2", kappa2_bound, qss, ly, l, period, cmm, rng,
-                               samples=s.samples, rtol=s.kappa2_rtol,
-                               max_boxes=s.kappa2_boxes))
-    else:
-        k2 = _consistent(timed("kappa2", theorem1_kappa2_bound, fq, alpha, ly, l, period, cmm,
-                               rng, s.samples, s.kappa2_boxes, rtol=s.kappa2_rtol))
-    consts = {"delta_eta": d_eta, "kappa1": k1, "kappa2": k2, "kappa3": k3}
-    missing = [f"{k} ({b.reason})" for k, b in consts.items() if b.certified is None]
-    if not a1["certified"]:
-        missing.append(f"Assumption 1 ({a1['reason']})")
-    # the constants and Assumption 1 hold over the joint ranges: the level set must stay inside
-    a1["level_set_in_joint_ranges"] = level_set_in_joint_ranges(problem, ly.P_e, l)
-    if not a1["level_set_in_joint_ranges"]["ok"]:
-        missing.append(f"joint ranges ({a1['level_set_in_joint_ranges']['reason']})")
-    theorem = None
-    if not missing:
-        theorem = theorem2_design(k1.certified, k2.certified, k3.certified, ly.lam,
-                                  ly.lambda_max, ly.lambda_min, l, problem.eps, extra=extra)
-    certified = theorem is not None and theorem.mu_star is not None
-    name = "Theorem 2" if form == "simplified" else "Theorem 1"
-    bandwidth = (None if not certified
-                 else float(np.linalg.eigvalsh(problem.gamma)[-1]) / theorem.mu_star)
+             gamma_zeta, gamma_chi, alpha, theorem=None) -> Certificate:
+    ev = Evidence(problem, s, form, progress=progress, gamma_zeta=gamma_zeta,
+                  gamma_chi=gamma_chi, alpha=alpha)
+    theorems = THEOREMS[form]
+    if theorem is not None:
+        theorems = tuple(t for t in theorems if t.name == theorem)
+        if not theorems:
+            known = ", ".join(t.name for t in THEOREMS[form])
+            raise InputError("theorem", f"{theorem!r} does not apply to the {form} DOB; "
+                             f"use {known}")
+    # every constant any applicable theorem needs, computed once, in a fixed order
+    for name in ("kappa1", "norm_Minv_Mbar", "delta_eta", "kappa3", "kappa2"):
+        if any(name in t.needs for t in theorems) or name == "norm_Minv_Mbar":
+            ev.get(name)
+    ev.assumption1
+    conditions = ev.conditions()
+    designs = {}
+    for t in theorems:
+        if conditions:
+            designs[t.name] = Design(t.name, t.title, None, reason="; ".join(conditions))
+        else:
+            designs[t.name] = t.design(ev, problem.eps)
+    # the design: the theorem that certifies the largest mu
+    chosen = max(designs.values(), key=lambda d: -1.0 if d.mu_star is None else d.mu_star)
+    gamma_max = float(np.linalg.eigvalsh(problem.gamma)[-1])
+    for d in designs.values():
+        d.details["bandwidth_star"] = None if d.mu_star is None else gamma_max / d.mu_star
+    certified = chosen.mu_star is not None
+    bandwidth = chosen.details["bandwidth_star"]
     status = "certified" if certified else "not certified"
+    name = chosen.title
     if certified and not bandwidth <= s.max_bandwidth:
         status = "not realisable"
         certified = False
-        verdict = (f"Not realisable: {name} certifies mu* = {theorem.mu_star:.4g}, an observer "
+        verdict = (f"Not realisable: {name} certifies mu* = {chosen.mu_star:.4g}, an observer "
                    f"bandwidth Gamma/mu* = {bandwidth:.3g} rad/s above the realisable "
                    f"{s.max_bandwidth:.3g} rad/s (setting max_bandwidth).")
     elif certified:
-        verdict = (f"Certified by {name}: every 0 < mu < mu* = {theorem.mu_star:.4g} keeps "
+        verdict = (f"Certified by {name}: every 0 < mu < mu* = {chosen.mu_star:.4g} keeps "
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
-    elif missing:
-        verdict = "Not certified: " + "; ".join(missing) + "."
     else:
-        verdict = f"Not certified: {theorem.reason}."
-    settings = {**s.to_json(), "period": period, "command": command}
-    cert = Certificate(problem, ly, delta_e, d_eta, l, k1, k2, k3, cmm, theorem, certified,
-                       verdict, settings, timings, assumption1=a1, form=form,
-                       alpha=alpha_info, extra=extra, status=status, bandwidth=bandwidth)
+        verdict = f"Not certified: {chosen.reason}."
+    paper = designs.get("theorem2") or designs.get("theorem1")
+    th = None
+    if paper is not None and paper.details.get("eps_bar") is not None:
+        th = TheoremResult(paper.details["eps_bar1"], paper.details["eps_bar2"],
+                           paper.details["eps_bar"], paper.mu_star, problem.eps, paper.reason)
+    settings = {**s.to_json(), "period": ev.period, "command": command}
+    cert = Certificate(problem, ev.lyapunov, ev.delta_e, ev.get("delta_eta"), ev.l,
+                       ev.get("kappa1"), ev.get("kappa2"), ev.get("kappa3"),
+                       ev.get("norm_Minv_Mbar"), th, certified, verdict, settings, ev.timings,
+                       assumption1=ev.assumption1, form=form, alpha=ev.alpha_info(),
+                       extra=max(1.0, ev.alpha) if form == "full" else 1.0, status=status,
+                       bandwidth=bandwidth,
+                       designs=designs, design=chosen)
     if mu is not None:
-        if all(b.certified is not None for b in (k1, k2, k3)):
-            q = theorem2_eps_for_mu(mu, k1.certified, k2.certified, k3.certified, ly.lam,
-                                    ly.lambda_max, ly.lambda_min, l, extra=extra)
-            cert.mu_query = {"mu": mu, "eps_guaranteed": q.eps_guaranteed
-                             if math.isfinite(q.eps_guaranteed) else None,
-                             "eps_bar": q.eps_bar, "reason": q.reason}
-        else:
-            cert.mu_query = {"mu": mu, "eps_guaranteed": None,
-                             "reason": "the constants are not all certified"}
+        by, why = {}, {}
+        for t in theorems:
+            by[t.name], why[t.name] = (None, designs[t.name].reason) if conditions else \
+                t.guarantee(ev, mu)
+        finite = [v for v in by.values() if v is not None]
+        best = min(finite) if finite else None
+        cert.mu_query = {"mu": mu, "eps_guaranteed": by, "reasons": why, "eps": best,
+                         "certified_for_eps": best is not None and best <= problem.eps,
+                         "reason": None if finite else "; ".join(
+                             f"{k}: {v}" for k, v in why.items() if v)}
+    timed = ev.timed
+    k1, k2, k3, cmm = (ev.get(k) for k in ("kappa1", "kappa2", "kappa3", "norm_Minv_Mbar"))
+    alpha_info = cert.alpha
+    timings = ev.timings
     if audit is None:
         audit = problem.name == "paper-2dof" and form == "simplified"
     if audit:
         cert.audit = timed("paper audit", paper_audit, cert)
     if validate_design and status != "not realisable":
-        mu_val = mu if mu is not None else (theorem.mu_star if certified else None)
+        mu_val = mu if mu is not None else (chosen.mu_star if certified else None)
         if mu_val is not None:
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],

@@ -193,6 +193,12 @@ class FormName(str, Enum):
     full = "full"
 
 
+class TheoremName(str, Enum):
+    sharp = "sharp"
+    theorem2 = "theorem2"
+    theorem1 = "theorem1"
+
+
 def _fmt(x) -> str:
     if x is None:
         return "not certified"
@@ -219,6 +225,20 @@ def _constants_table(data: dict) -> Table:
     d_eta = data["level_set"]["delta_eta"]
     table.add_row("delta_eta", _fmt(d_eta["sampled"]), _fmt(d_eta["certified"]), "-",
                   d_eta["method"])
+    return table
+
+
+def _theorems_table(data: dict) -> Table:
+    """Every theorem that applies, side by side: its mu*, Gamma/mu* and what limits it."""
+    table = Table(title="Theorems (the design is the one certifying the largest mu)")
+    for col in ("theorem", "mu*", "Gamma/mu* [rad/s]", "limited by"):
+        table.add_column(col, justify="left" if col in ("theorem", "limited by") else "right",
+                         overflow="fold", max_width=50 if col == "limited by" else None)
+    chosen = data["design"]["theorem"]
+    for name, d in data["theorems"].items():
+        mark = " (design)" if name == chosen and d["mu_star"] is not None else ""
+        table.add_row(d["title"] + mark, _fmt(d["mu_star"]), _fmt(d["bandwidth_star"]),
+                      d["limit"] if d["mu_star"] is not None else f"none: {d['reason']}")
     return table
 
 
@@ -259,6 +279,9 @@ def tune(
         None, help="observer gain Gamma (scalar: Gamma I) [default: the problem's, 170 for the "
         "paper]", show_default=False),
     controller: FormName = typer.Option("simplified", help="DOB form to certify"),
+    theorem: Optional[TheoremName] = typer.Option(
+        None, help="design by this theorem only [default: every theorem that applies; the "
+        "one certifying the largest mu is the design]", show_default=False),
     samples: Optional[int] = typer.Option(
         None, help="random samples per constant [default: the file's settings, else 100000]",
         show_default=False),
@@ -322,7 +345,8 @@ def tune(
         task = bar.add_task("starting", total=None)
         cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                        progress=lambda name: bar.update(task, description=name),
-                       command=command, form=controller.value)
+                       command=command, form=controller.value,
+                       theorem=None if theorem is None else theorem.value)
     if cert.status == "not realisable":
         raise NotRealisable(cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the "
                             "uncertainty")
@@ -343,9 +367,13 @@ def tune(
     summary.add_row(*_gain_over_mu(problem.gamma, data["mu_star"]))
     if data["mu_query"] is not None:
         q = data["mu_query"]
-        summary.add_row(f"eps guaranteed at mu = {q['mu']:g}",
-                        _fmt(q["eps_guaranteed"]) if q["eps_guaranteed"] is not None
-                        else f"none ({q['reason']})")
+        for name, eps_t in q["eps_guaranteed"].items():
+            title = data["theorems"][name]["title"]
+            summary.add_row(f"eps guaranteed at mu = {q['mu']:g} ({title})",
+                            _fmt(eps_t) if eps_t is not None
+                            else f"none ({q['reasons'][name]})")
+        summary.add_row(f"mu = {q['mu']:g} certified for eps = {data['eps']:g}",
+                        "yes" if q["certified_for_eps"] else "NO")
     val = data["validation"]
     if val is not None:
         summary.add_row("validation", f"{val['runs']} runs at mu = {val['mu']:.4g}, worst "
@@ -353,6 +381,7 @@ def tune(
                         f"({'within' if val['within_eps'] else 'NOT within'} eps)")
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
+    console.print(_theorems_table(data))
     audit = data["paper_audit"]
     if audit is not None:
         at = Table(title="Paper audit (Ha & Back, Section 4)")

@@ -34,6 +34,9 @@ class Settings:
     kappa1_boxes, norm_boxes, kappa3_boxes, kappa2_boxes : int
         Work budget of each branch and bound: the most boxes it evaluates before it stops
         short of its gap (the certificate then records the gap reached).
+    K_rtol, K_boxes, K_samples : float, int, int
+        Gap, work budget and samples of each K(rho) of the sharp theorem (one branch and bound
+        per rho of its grid).
     random_plants : int
         Seeded random plants simulated by the validation besides the box vertices.
     max_bandwidth : float
@@ -58,6 +61,9 @@ class Settings:
     norm_boxes: int = 1_000_000
     kappa3_boxes: int = 1_000_000
     kappa2_boxes: int = 1_000_000
+    K_rtol: float = 0.03
+    K_boxes: int = 300_000
+    K_samples: int = 20_000
     random_plants: int = 16
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
@@ -66,12 +72,13 @@ class Settings:
     def __post_init__(self):
         ints = {"seed": 0, "samples": 100, "matrix_samples": 100, "kappa1_boxes": 1,
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
+                "K_boxes": 1, "K_samples": 100,
                 "validation_max_steps": 100}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise InputError(name, f"must be an integer >= {least}, got {v!r}")
-        for name in ("kappa1_rtol", "norm_rtol", "kappa3_rtol", "kappa2_rtol"):
+        for name in ("kappa1_rtol", "norm_rtol", "kappa3_rtol", "kappa2_rtol", "K_rtol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < 1):
                 raise InputError(name, f"must be a number in (0, 1), got {v!r}")

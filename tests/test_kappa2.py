@@ -174,7 +174,7 @@ def test_certified_dominates_fresh_points(setup):
                         samples=20000, max_boxes=300_000)
     assert k.certified is not None, k.reason
     assert k.certified >= k.sampled
-    # what this budget must reach on the paper's example (measured 1.281; 1.43 without the
+    # what this budget must reach on the paper's example (measured 1.281; 1.33 without the
     # local bound of ||H||)
     assert k.certified <= 1.30 * k.sampled
     prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)

@@ -24,8 +24,12 @@ delta_e^2 + (w/2) delta_eta^2 (docs/method.md):
 
    eps_sharp(mu) = gamma1 b rho_inf(mu),  valid for 0 < mu <= mu_inv(w).
 
-This module is the arithmetic on certified numbers; every result is rounded outward by
-:data:`~dob_design.theorems.theorem2.ROUNDING`.
+K(rho) is certified over a level set that contains S(rho): with V = e' P_e e + ||eta~||^2 / 2,
+V <= lambda_max(P_e) (gamma1^2 + gamma2^2) b^2 rho^2 + rho^2 / 2 on S(rho), so the kappa2 branch
+and bound over that smaller Omega (and over Omega_l) bounds K(rho)
+(:meth:`dob_design.evidence.Evidence.K`).
+
+Every result is rounded outward by :data:`~dob_design.theorems.theorem2.ROUNDING`.
 """
 
 from __future__ import annotations
@@ -33,9 +37,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .base import Design, Theorem
 from .theorem2 import ROUNDING
 
-__all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp"]
+__all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp",
+           "Sharp", "RHO_GRID"]
 
 
 def _down(x: float) -> float:
@@ -129,3 +135,70 @@ def mu_star_sharp(eps: float, c: SharpConstants, iterations: int = 200) -> tuple
         else:
             hi = mid
     return math.exp(lo), "eps"
+
+
+#: rho grid of K(rho): from near the reference itself up to 1 (above it, kappa2_w is used)
+RHO_GRID = (1e-4, 1e-3, 1e-2, 1e-1)
+
+
+class Sharp(Theorem):
+    """The sharp certificate (weight w = 1): invariance of Omega_l, then shrinking sets."""
+
+    name = "sharp"
+    title = "sharp"
+    form = "simplified"
+    needs = ("delta_eta", "kappa1", "kappa2", "kappa3", "norm_Minv_Mbar")
+    w = 1.0
+
+    def constants(self, ev) -> SharpConstants:
+        ly, g = ev.lyapunov, ev.gains
+        K = tuple((rho, ev.K(rho).certified) for rho in RHO_GRID)
+        return SharpConstants(kappa1=ev.get("kappa1").certified,
+                              kappa3=ev.get("kappa3").certified,
+                              kappa2_w=ev.get("kappa2").certified,
+                              b=ev.get("norm_Minv_Mbar").certified, gamma1=g.gamma1,
+                              gamma2=g.gamma2, w=self.w, lam=ly.lam, lambda_max=ly.lambda_max,
+                              l_w=ev.l, K=K)
+
+    def missing(self, ev) -> list[str]:
+        out = super().missing(ev)
+        if not out:
+            out += [f"K({rho:g}) ({ev.K(rho).reason})" for rho in RHO_GRID
+                    if ev.K(rho).certified is None]
+        return out
+
+    def design(self, ev, eps: float) -> Design:
+        missing = self.missing(ev)
+        if missing:
+            return Design(self.name, self.title, None, reason="; ".join(missing))
+        c = self.constants(ev)
+        mu, limit = mu_star_sharp(eps, c)
+        mu_inv = c.mu_inv
+        curve = []
+        if mu_inv is not None:
+            for k in range(-8, 1):
+                m = mu_inv * 10.0**k if k < 0 else mu_inv
+                curve.append({"mu": m, "eps": eps_sharp(m, c)})
+        details = {"w": c.w, "mu_invariance": mu_inv, "invariance_test": "norm bounds and "
+                   "Young's inequality (mu_inv)", "gamma1": c.gamma1, "gamma2": c.gamma2,
+                   "b": c.b, "kappa2_w": c.kappa2_w, "l_w": c.l_w,
+                   "K": [{"rho": rho, "sampled": ev.K(rho).sampled,
+                          "certified": ev.K(rho).certified, "l_rho": ev.K_level(rho)}
+                         for rho in RHO_GRID],
+                   "eps_curve": curve,
+                   "eps_at_mu_star": None if mu is None else eps_sharp(mu, c),
+                   "settling_time": None}
+        return Design(self.name, self.title, mu, limit=limit if mu is not None else None,
+                      reason=None if mu is not None else f"no mu certifies eps ({limit})",
+                      details=details)
+
+    def guarantee(self, ev, mu: float):
+        missing = self.missing(ev)
+        if missing:
+            return None, "; ".join(missing)
+        c = self.constants(ev)
+        e = eps_sharp(mu, c)
+        if e is None:
+            return None, (f"mu = {mu:g} is above mu_inv = {c.mu_inv:.4g}: Omega_l is not proved "
+                          "invariant")
+        return e, None

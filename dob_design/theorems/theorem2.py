@@ -95,7 +95,10 @@ class Theorem2(Theorem):
     title = "Theorem 2"
     form = "simplified"
     needs = ("delta_eta", "kappa1", "kappa2", "kappa3")
-    extra = 1.0
+
+    def extra(self, ev) -> float:
+        """The weight of the e-part in the decay term (1 for Theorem 2)."""
+        return 1.0
 
     def _args(self, ev):
         ly = ev.lyapunov
@@ -106,7 +109,7 @@ class Theorem2(Theorem):
         missing = self.missing(ev)
         if missing:
             return Design(self.name, self.title, None, reason="; ".join(missing))
-        r = theorem2_design(*self._args(ev), eps, extra=self.extra)
+        r = theorem2_design(*self._args(ev), eps, extra=self.extra(ev))
         limit = None
         if r.mu_star is not None:
             limit = "invariance" if r.eps_bar1 <= r.eps_bar2 else "eps"
@@ -117,5 +120,5 @@ class Theorem2(Theorem):
     def guarantee(self, ev, mu: float):
         if self.missing(ev):
             return None, "the constants are not all certified"
-        q = theorem2_eps_for_mu(mu, *self._args(ev), extra=self.extra)
+        q = theorem2_eps_for_mu(mu, *self._args(ev), extra=self.extra(ev))
         return (q.eps_guaranteed if math.isfinite(q.eps_guaranteed) else None), q.reason

@@ -1,0 +1,272 @@
+"""The evidence of a certificate: every constant a theorem needs, computed once, on first use.
+
+:class:`Evidence` is what the theorems of :mod:`dob_design.theorems` read.  Each constant is a
+:class:`~dob_design.bounds.Bound` (sampled and certified); a constant that several theorems
+need is computed once.  Every constant draws its random numbers from a stream of its own
+(seeded by the settings' seed and the constant's name), so the certificate does not depend on
+which theorem asked first.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import zlib
+
+import numpy as np
+
+from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
+                     kappa2_bound, kappa3_bound)
+from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
+from .bounds.lmi import assumption1_lmi
+from .errors import InputError
+from .lyapunov import error_lyapunov, level_set_l, peak_gains
+from .problem import Problem, level_set_in_joint_ranges
+from .quasi_steady_state import derive, derive_full
+from .settings import Settings
+from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
+
+__all__ = ["Evidence", "consistent"]
+
+
+def consistent(bound: Bound) -> Bound:
+    """Withdraw a certified value that is not finite or lies on the wrong side of an attained
+    one (a bug or an exhausted budget, never a bound)."""
+    if bound.certified is None:
+        return bound
+    if not math.isfinite(bound.certified):
+        bound.reason = (f"the enclosure is unbounded ({bound.certified}) after "
+                        f"{bound.details.get('boxes', '?')} boxes: the work budget did not "
+                        "suffice")
+        bound.certified = None
+        return bound
+    if not math.isfinite(bound.sampled):
+        bound.reason = "no value was attained at a feasible point, so nothing checks the bound"
+        bound.certified = None
+        return bound
+    wrong = (bound.certified < bound.sampled if bound.kind == "max"
+             else bound.certified > bound.sampled)
+    if wrong:
+        bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
+                        f"attained value {bound.sampled:.6g}")
+        bound.certified = None
+    return bound
+
+
+class Evidence:
+    """The constants of one problem, controller form and settings, computed on first use.
+
+    ``get(name)`` returns the :class:`Bound` of ``kappa1``, ``norm_Minv_Mbar``, ``kappa2``,
+    ``kappa3`` or ``delta_eta`` (for the full form: those of Theorem 1, plus ``delta_psi1`` and
+    ``alpha2``).  ``lyapunov``, ``delta_e``, ``l``, ``period``, ``assumption1`` and
+    ``conditions()`` (what every theorem needs besides its constants) are attributes.
+    """
+
+    def __init__(self, problem: Problem, settings: Settings, form: str = "simplified",
+                 progress=None, gamma_zeta=None, gamma_chi=None, alpha: float | None = None):
+        self.problem, self.settings, self.form = problem, settings, form
+        self.timings: dict = {}
+        self._step = progress or (lambda name: None)
+        self._bounds: dict = {}
+        self._cache: dict = {}
+        self._gz, self._gc, self._alpha_in = gamma_zeta, gamma_chi, alpha
+        if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
+            raise InputError("alpha", f"must be a positive number, got {alpha!r}")
+        self.lyapunov = self.timed("lyapunov", error_lyapunov, problem.Kp, problem.Kd)
+        qr = problem.reference(0.0)
+        self.e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
+        self.delta_e = float(np.linalg.norm(self.e0))
+        self.period = problem.closed_loop(problem.controller("ctc")).period
+
+    # -- bookkeeping -------------------------------------------------------------------------
+
+    def timed(self, name, fn, *args, **kw):
+        self._step(name)
+        t0 = time.perf_counter()
+        out = fn(*args, **kw)
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+    def rng(self, name: str) -> np.random.Generator:
+        """The random stream of one constant: the seed and the constant's name."""
+        return np.random.default_rng([self.settings.seed, zlib.crc32(name.encode())])
+
+    def _once(self, key, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    # -- shared pieces ----------------------------------------------------------------------
+
+    @property
+    def qss(self):
+        return self._once("qss", lambda: self.timed("quasi-steady state", derive, self.problem))
+
+    @property
+    def fqss(self):
+        return self._once("fqss", lambda: self.timed("quasi-steady state (full)", derive_full,
+                                                     self.problem, self._gz, self._gc))
+
+    @property
+    def assumption1(self) -> dict:
+        s = self.settings
+        return self._once("a1", lambda: self.timed(
+            "assumption 1", assumption1_lmi, self.problem.model,
+            joint_ranges=self.problem.joint_ranges, seed=s.seed))
+
+    @property
+    def gains(self):
+        """Certified peak-to-peak gains gamma1, gamma2 of the error loop."""
+        return self._once("gains", lambda: self.timed("peak gains", peak_gains, self.lyapunov))
+
+    def conditions(self) -> list[str]:
+        """Why no theorem may be applied (Assumption 1, the joint ranges), or []."""
+        out = []
+        a1 = self.assumption1
+        if not a1["certified"]:
+            out.append(f"Assumption 1 ({a1['reason']})")
+        jr = self._once("joints", lambda: level_set_in_joint_ranges(
+            self.problem, self.lyapunov.P_e, self.l))
+        a1["level_set_in_joint_ranges"] = jr
+        if not jr["ok"]:
+            out.append(f"joint ranges ({jr['reason']})")
+        return out
+
+    # -- the constants ----------------------------------------------------------------------
+
+    def get(self, name: str) -> Bound:
+        if name not in self._bounds:
+            make = {"kappa1": self._kappa1, "norm_Minv_Mbar": self._norm,
+                    "delta_eta": self._delta_eta, "kappa3": self._kappa3,
+                    "kappa2": self._kappa2, "delta_psi1": self._delta_psi1,
+                    "alpha2": self._alpha2}.get(name)
+            if make is None:
+                raise KeyError(name)
+            self._bounds[name] = consistent(make())
+        return self._bounds[name]
+
+    def _kappa1(self):
+        s = self.settings
+        return self.timed("kappa1", kappa1_bound, self.qss, self.lyapunov, self.rng("kappa1"),
+                          samples=s.matrix_samples, rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes)
+
+    def _norm(self):
+        s = self.settings
+        return self.timed("norm M^-1 M_bar", inertia_ratio_norm_bound, self.problem.model,
+                          self.rng("norm_Minv_Mbar"), samples=s.matrix_samples, rtol=s.norm_rtol,
+                          max_boxes=s.norm_boxes, joint_ranges=self.problem.joint_ranges)
+
+    def _delta_eta(self):
+        if self.form == "full":
+            return vertex_norm_bound("delta_eta", self.problem.model, self._psi0()[1],
+                                     "psi2(0)")
+        return self.timed("delta_eta", delta_eta_bound, self.qss, self.e0,
+                          eta0=self.problem.observer_eta0())
+
+    def _psi0(self):
+        return self._once("psi0", lambda: initial_psi_bounds(self.fqss, self.e0,
+                                                             np.zeros(self.problem.model.n)))
+
+    def _delta_psi1(self):
+        return vertex_norm_bound("delta_psi1", self.problem.model, self._psi0()[0], "psi1(0)")
+
+    def _kappa3(self):
+        s = self.settings
+        if self.form == "full":
+            return self.timed("kappa3", theorem1_kappa3_bound, self.fqss, self.alpha,
+                              self.rng("kappa3"), samples=s.matrix_samples,
+                              max_boxes=s.kappa3_boxes)
+        return self.timed("kappa3", kappa3_bound, self.qss, self.rng("kappa3"),
+                          samples=s.matrix_samples, rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes)
+
+    def _alpha2(self):
+        s = self.settings
+        return kappa3_bound(self.qss, self.rng("alpha2"), samples=s.matrix_samples,
+                            gamma=self.fqss.gamma_zeta, rtol=s.kappa3_rtol,
+                            max_boxes=s.kappa3_boxes)
+
+    def _kappa2(self):
+        s = self.settings
+        cmm = self.get("norm_Minv_Mbar")
+        if self.form == "full":
+            return self.timed("kappa2", theorem1_kappa2_bound, self.fqss, self.alpha,
+                              self.lyapunov, self.l, self.period, cmm, self.rng("kappa2"),
+                              s.samples, s.kappa2_boxes, rtol=s.kappa2_rtol)
+        return self.timed("kappa2", kappa2_bound, self.qss, self.lyapunov, self.l, self.period,
+                          cmm, self.rng("kappa2"), samples=s.samples, rtol=s.kappa2_rtol,
+                          max_boxes=s.kappa2_boxes)
+
+    # -- the sharp theorem's shrinking sets ---------------------------------------------------
+
+    def K_level(self, rho: float) -> float:
+        """A level l_rho with S(rho) inside {V <= l_rho} (V the Theorem 2 function, weight 1):
+        on S(rho), e' P_e e <= lambda_max (||e1||^2 + ||e2||^2) <= lambda_max (gamma1^2 +
+        gamma2^2) b^2 rho^2 and ||eta~||^2 / 2 <= rho^2 / 2; S(rho) also lies in Omega_l."""
+        g, b = self.gains, self.get("norm_Minv_Mbar").certified
+        lr = (self.lyapunov.lambda_max * (g.gamma1**2 + g.gamma2**2) * b**2 + 0.5) * rho**2
+        return min(self.l, lr * (1 + 1e-12))
+
+    def K(self, rho: float) -> Bound:
+        """K(rho) >= max ||d/dt eta*|| over S(rho), the kappa2 branch and bound over
+        {V <= l_rho} (:meth:`K_level`)."""
+        key = f"K({rho:g})"
+        if key not in self._bounds:
+            s = self.settings
+            cmm = self.get("norm_Minv_Mbar")
+            if cmm.certified is None:
+                self._bounds[key] = Bound(key, "max", math.nan, None, "none", {},
+                                          reason="||M^-1 M_bar|| is not certified")
+            else:
+                b = self.timed("K(rho)", kappa2_bound, self.qss, self.lyapunov,
+                               self.K_level(rho), self.period, cmm, self.rng(key),
+                               samples=min(s.samples, s.K_samples), rtol=s.K_rtol,
+                               max_boxes=s.K_boxes)
+                b.name = key
+                self._bounds[key] = consistent(b)
+        return self._bounds[key]
+
+    # -- the level set ----------------------------------------------------------------------
+
+    @staticmethod
+    def _value(b: Bound) -> float:
+        return b.certified if b.certified is not None else b.sampled
+
+    @property
+    def alpha(self) -> float:
+        """The Theorem 1 weight: given, or chosen on a grid from sampled constants."""
+        def choose():
+            if self._alpha_in is not None:
+                return float(self._alpha_in), None
+            a, rows = self.timed("alpha", choose_alpha, self.fqss, self.lyapunov,
+                                 self.get("kappa1").sampled, self.delta_e,
+                                 self.get("delta_psi1").sampled, self.get("delta_eta").sampled,
+                                 self.period, self.rng("alpha"))
+            return (1.0 if a is None else a), rows
+        return self._once("alpha", choose)[0]
+
+    @property
+    def l(self) -> float:
+        """The level l of Omega_l (from the certified initial-set bounds where they exist)."""
+        def make():
+            d_eta = self._value(self.get("delta_eta"))
+            if self.form == "full":
+                c1 = self._value(self.get("delta_psi1"))
+                return (self.lyapunov.lambda_max * self.delta_e**2 + 0.5 * c1**2
+                        + 0.5 * self.alpha * d_eta**2) * (1 + 1e-12)
+            return level_set_l(self.lyapunov, self.delta_e, d_eta)
+        return self._once("l", make)
+
+    def alpha_info(self) -> dict | None:
+        """The Theorem 1 weight and its reference quantities (None for the simplified form)."""
+        if self.form != "full":
+            return None
+        fq = self.fqss
+        cmm, a2 = self.get("norm_Minv_Mbar"), self.get("alpha2")
+        c18 = condition18(self._value(cmm), self._value(a2), fq.gamma_zeta, fq.gamma_chi)
+        return {"alpha": self.alpha, "alpha1": cmm.to_json(), "alpha2": a2.to_json(),
+                "alpha0": self.alpha * float(np.linalg.norm(fq.gamma_zeta - fq.gamma_chi, 2)),
+                "condition18": c18, "delta_psi1": self.get("delta_psi1").to_json(),
+                "gamma_zeta": fq.gamma_zeta.tolist(), "gamma_chi": fq.gamma_chi.tolist(),
+                "grid": self._once("alpha", lambda: (self.alpha, None))[1],
+                "note": "kappa3 is certified directly, so (18) is not needed for the "
+                        "proof; alpha maximises the mu* of the sampled constants"}
