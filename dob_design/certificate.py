@@ -8,9 +8,7 @@ is certified; then it is validated by simulation and audited against the paper's
 
 from __future__ import annotations
 
-import math
 import platform
-import time
 from dataclasses import dataclass, field
 from importlib import metadata
 
@@ -20,7 +18,7 @@ from .audit import paper_audit
 from .bounds import Bound
 from .budget import wall_clock_cap
 from .errors import InputError
-from .evidence import Evidence, consistent as _consistent
+from .evidence import Evidence
 from .lyapunov import ErrorLyapunov
 from .problem import Problem
 from .settings import Settings

@@ -5,7 +5,7 @@ import pytest
 
 from dob_design.bounds import (delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                                kappa3_bound)
-from dob_design.certificate import _consistent
+from dob_design.evidence import consistent as _consistent
 from dob_design.lyapunov import error_lyapunov
 from dob_design.problem import paper_problem
 from dob_design.quasi_steady_state import derive
