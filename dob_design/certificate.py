@@ -143,6 +143,21 @@ class Certificate:
         }
 
 
+def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict]:
+    """Each theorem's certified ultimate bound at mu against the worst simulated steady error
+    (max of ||q_r - q|| over the second half of every run)."""
+    out = []
+    sim = validation["max_steady_state_error"]
+    if sim is None or conditions:
+        return out
+    for t in theorems:
+        eps_t, _ = t.guarantee(ev, mu)
+        if eps_t is not None:
+            out.append({"theorem": t.name, "certified": eps_t, "simulated": sim,
+                        "ratio": eps_t / sim if sim > 0 else None, "holds": sim <= eps_t})
+    return out
+
+
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
@@ -269,15 +284,33 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
     if audit:
         cert.audit = timed("paper audit", paper_audit, cert)
     if validate_design and status != "not realisable":
-        mu_val = mu if mu is not None else (chosen.mu_star if certified else None)
-        if mu_val is not None:
+        worst = [(f"worst case of {b.name}", b.worst_case["theta"])
+                 for b in (k1, k2, k3, cmm) if "theta" in (b.worst_case or {})]
+
+        def run(mu_val):
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],
                                        gamma_chi=alpha_info["gamma_chi"]))
-            worst = [(f"worst case of {b.name}", b.worst_case["theta"])
-                     for b in (k1, k2, k3, cmm) if "theta" in (b.worst_case or {})]
-            cert.validation = timed("validation", validate, problem, mu_val, seed=s.seed,
-                                    random_plants=s.random_plants, controller=ctrl,
-                                    extra_plants=worst, max_steps=s.validation_max_steps)
+            out = timed("validation", validate, problem, mu_val, seed=s.seed,
+                        random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
+                        max_steps=s.validation_max_steps)
+            out["against_certificates"] = _falsify(out, mu_val, theorems, ev, conditions)
+            return out
+
+        if certified:
+            cert.validation = run(chosen.mu_star)
+        if mu is not None:
+            if cert.validation is None:
+                cert.validation = run(mu)
+            else:
+                cert.mu_query["validation"] = run(mu)
+        broken = [f"{v['theorem']} at mu = {val['mu']:.4g}: simulated {v['simulated']:.4g} > "
+                  f"certified {v['certified']:.4g}"
+                  for val in (cert.validation, (cert.mu_query or {}).get("validation"))
+                  if val is not None for v in val["against_certificates"] if not v["holds"]]
+        if broken:
+            cert.status, cert.certified = "failed validation", False
+            cert.verdict = ("FAILED VALIDATION: a simulated run exceeds a certified bound ("
+                            + "; ".join(broken) + "): the certificate is wrong.")
     timings["total"] = sum(timings.values())
     return cert

@@ -374,11 +374,18 @@ def tune(
                             else f"none ({q['reasons'][name]})")
         summary.add_row(f"mu = {q['mu']:g} certified for eps = {data['eps']:g}",
                         "yes" if q["certified_for_eps"] else "NO")
-    val = data["validation"]
-    if val is not None:
-        summary.add_row("validation", f"{val['runs']} runs at mu = {val['mu']:.4g}, worst "
-                        f"steady-state error {_fmt(val['max_steady_state_error'])} "
-                        f"({'within' if val['within_eps'] else 'NOT within'} eps)")
+    for val in (data["validation"], (data["mu_query"] or {}).get("validation")):
+        if val is None:
+            continue
+        summary.add_row(f"validation at mu = {val['mu']:.4g}",
+                        f"{val['runs']} runs, worst steady-state error "
+                        f"{_fmt(val['max_steady_state_error'])} ({val['verdict']})")
+        for v in val.get("against_certificates", []):
+            title = data["theorems"][v["theorem"]]["title"]
+            summary.add_row(f"  certified by {title}",
+                            f"{_fmt(v['certified'])}: "
+                            + (f"{v['ratio']:.3g} x the simulated error" if v["holds"]
+                               else "BELOW THE SIMULATED ERROR: failed certificate"))
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
     console.print(_theorems_table(data))

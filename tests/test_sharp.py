@@ -55,3 +55,55 @@ def test_design_is_limited_by_invariance_for_a_loose_eps_and_by_eps_for_a_tight_
     # with the constant K above the smallest grid point the design is linear: eps = g1 b mu K / k3
     assert mu == pytest.approx(1e-6 / (0.54517 * 2.165 * 3.36 / 86.74), rel=1e-6)
     assert math.isfinite(mu)
+
+
+# -- end to end on the paper's example, small work budgets --------------------------------------
+
+import numpy as np  # noqa: E402
+
+import dob_design as dd  # noqa: E402
+from dob_design.bounds import Bound  # noqa: E402
+from dob_design.evidence import Evidence  # noqa: E402
+
+SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=60_000, K_boxes=40_000,
+                    K_samples=3000, random_plants=2)
+
+
+@pytest.fixture(scope="module")
+def small_certificate():
+    return dd.certify(dd.paper_problem(eps=0.1), settings=SMALL, mu=1e-3)
+
+
+def test_sharp_design_beats_theorem2_and_holds_in_simulation(small_certificate):
+    data = small_certificate.to_json()
+    sharp, t2 = data["theorems"]["sharp"], data["theorems"]["theorem2"]
+    assert data["design"]["theorem"] == "sharp" and data["status"] == "certified"
+    assert sharp["mu_star"] > 100 * t2["mu_star"]
+    assert sharp["limit"] == "invariance" and sharp["mu_star"] == sharp["mu_invariance"]
+    # K is certified above what is attained, and nondecreasing along the grid
+    Ks = [k["certified"] for k in sharp["K"]]
+    assert all(k["certified"] >= k["sampled"] for k in sharp["K"])
+    assert all(a <= b * (1 + 1e-9) for a, b in zip(Ks, Ks[1:]))
+    assert Ks[-1] <= data["kappa2"]["certified"]
+    # every certified bound lies above the simulated errors, at mu* and at mu = 1e-3
+    for val in (data["validation"], data["mu_query"]["validation"]):
+        checks = {v["theorem"]: v for v in val["against_certificates"]}
+        assert checks and all(v["holds"] and v["ratio"] > 1 for v in checks.values())
+    at_1e3 = {v["theorem"]: v for v in data["mu_query"]["validation"]["against_certificates"]}
+    assert at_1e3["sharp"]["ratio"] < 30  # within a small factor of reality
+    assert data["mu_query"]["eps_guaranteed"]["sharp"] < 1e-3 * data["mu_query"]["eps_guaranteed"]["theorem2"]
+
+
+def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
+    """K(rho) far below the truth gives a bound the simulation exceeds: failed validation."""
+    def wrong_K(self, rho):
+        return Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {})
+
+    monkeypatch.setattr(Evidence, "K", wrong_K)
+    cert = dd.certify(dd.paper_problem(eps=0.1), settings=SMALL.replace(random_plants=0),
+                      theorem="sharp")
+    assert cert.status == "failed validation" and not cert.certified
+    assert "FAILED VALIDATION" in cert.verdict
+    checks = cert.validation["against_certificates"]
+    assert any(not v["holds"] for v in checks)
+    assert np.isfinite(cert.validation["max_steady_state_error"])
