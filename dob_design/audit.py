@@ -22,16 +22,16 @@ def _judge_max(published, sampled, certified):
     if published < sampled:
         return False, f"below the attained value {sampled:.4g}: not an upper bound"
     if certified is not None and published >= certified:
-        return True, f"at least the certified bound {certified:.4g}: valid"
-    return None, "between the attained value and the certified bound: undetermined"
+        return True, f"at least the certified bound {certified:.4g}"
+    return None, "between the attained value and the certified bound"
 
 
 def _judge_min(published, sampled, certified):
     if published > sampled:
         return False, f"above the attained value {sampled:.4g}: not a lower bound"
     if certified is not None and published <= certified:
-        return True, f"at most the certified bound {certified:.4g}: valid"
-    return None, "between the certified bound and the attained value: undetermined"
+        return True, f"at most the certified bound {certified:.4g}"
+    return None, "between the certified bound and the attained value"
 
 
 def paper_audit(cert) -> dict:
@@ -53,9 +53,11 @@ def paper_audit(cert) -> dict:
         v, note = False, (f"exceeds min(eps_bar1, eps_bar2) = {optimistic.eps_bar:.4g} even with "
                           "the attained kappa2")
     elif sound is not None and pub["eps_bar"] <= sound.eps_bar:
-        v, note = True, f"at most the certified eps_bar {sound.eps_bar:.4g}: valid"
+        v, note = True, f"at most the certified eps_bar {sound.eps_bar:.4g}"
     else:
-        v, note = None, "undetermined"
+        v, note = None, (f"between the certified eps_bar {sound.eps_bar:.4g} and the attained "
+                         f"{optimistic.eps_bar:.4g}" if sound is not None and sound.eps_bar
+                         is not None else "no certified eps_bar to compare with")
     items.append({"name": "eps_bar", "published": pub["eps_bar"], "sampled": optimistic.eps_bar,
                   "certified": None if sound is None else sound.eps_bar, "valid": v,
                   "note": note})
@@ -68,9 +70,11 @@ def paper_audit(cert) -> dict:
         v, note = False, (f"above {mu_opt:.4g}, the mu* that even the attained constants give: "
                           "Theorem 2 cannot certify it")
     elif mu_cert is not None and mu_pub <= mu_cert:
-        v, note = True, f"below the certified mu* {mu_cert:.4g}: valid"
+        v, note = True, f"below the certified mu* {mu_cert:.4g}"
     else:
-        v, note = None, "undetermined"
+        v, note = None, (f"between the certified mu* {mu_cert:.4g} and the attained "
+                         f"{mu_opt:.4g}" if mu_cert is not None and mu_opt is not None
+                         else "no certified mu* to compare with")
     items.append({"name": "mu_star", "published": mu_pub, "sampled": mu_opt,
                   "certified": mu_cert, "valid": v, "note": note})
     from_paper = theorem2_design(pub["kappa1"], pub["kappa2"], pub["kappa3"], ly.lam,

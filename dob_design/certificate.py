@@ -231,6 +231,15 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             designs[t.name] = Design(t.name, t.title, None, reason="; ".join(conditions))
         else:
             designs[t.name] = t.design(ev, problem.eps)
+    # each theorem's certified eps over a common log grid of mu (the report's central chart)
+    if not conditions:
+        tops = [d.details.get("mu_invariance") or d.mu_star for d in designs.values()]
+        tops = [m for m in tops if m]
+        if tops:
+            grid = np.geomspace(max(tops) * 1e-6, max(tops), 25)
+            for t in theorems:
+                designs[t.name].details["eps_curve"] = [
+                    {"mu": float(m), "eps": t.guarantee(ev, float(m))[0]} for m in grid]
     # the design: the theorem that certifies the largest mu
     chosen = max(designs.values(), key=lambda d: -1.0 if d.mu_star is None else d.mu_star)
     gamma_max = float(np.linalg.eigvalsh(problem.gamma)[-1])

@@ -472,34 +472,58 @@ def _same_problem(problem, data: dict) -> None:
 
 
 def _report_figures(problem, data) -> dict:
-    """Figures for the report: the paper's Figs. 4-8 and the Gamma-mu chart for the paper's
-    example; for any other problem the DOB at the certified mu against computed torque alone."""
+    """Figures for the report: the central eps-mu chart with the worst simulated error over the
+    box at a grid of mu (every problem); the paper's Figs. 4-8 and the Gamma-mu chart for the
+    paper's example; for any other problem the DOB at the certified mu against computed torque
+    alone."""
+    from .figures import eps_mu_figure
     from .problem_file import is_paper_example
 
+    figs = {}
+    central = eps_mu_figure(problem, data)
+    if central is not None:
+        figs["eps_mu"] = central
     if problem.name == "paper-2dof" and is_paper_example(problem):
         from .figures import gamma_mu_figure, paper_figures
 
-        figs, _ = paper_figures(problem)
-        if data["mu_star"] is not None:
+        paper, _ = paper_figures(problem)
+        figs.update(paper)
+        if any(t.get("mu_star") is not None for t in data["theorems"].values()):
             figs["gamma_mu"] = gamma_mu_figure(problem, data)
         return figs
-    return _problem_figures(problem, data)
+    figs.update(_problem_figures(problem, data))
+    return figs
 
 
 def _problem_figures(problem, data) -> dict:
-    """The simplified DOB at mu* (or the queried mu) and computed torque alone, on the actual
-    plant with the problem's disturbance; nothing when there is no mu to show."""
+    """The DOB of the certificate's form at mu* (else the mu* its theorem found, else the queried
+    mu) and computed torque alone, on the actual plant with the problem's disturbance; nothing
+    when there is no mu to show."""
     from . import simulate_paper
     from .figures import simulation_figure
 
-    mu = data["mu_star"] if data["mu_star"] is not None else (data.get("mu_query") or {}).get("mu")
+    found = (data["theorems"].get(data["design"]["theorem"] or "") or {}).get("mu_star")
+    mu = next((m for m in (data["mu_star"], found, (data.get("mu_query") or {}).get("mu"))
+               if m is not None), None)
     if mu is None:
         return {}
     dist = problem.disturbance.name
-    dob = simulate_paper("dob", plant="actual", disturbance=dist, mu=mu, problem=problem)
+    if data["controller"] == "full" and data.get("alpha"):
+        from .simulation import simulate
+
+        alpha = data["alpha"]
+        ctrl = problem.controller("dob-full", mu=mu,
+                                  gamma_zeta=np.asarray(alpha["gamma_zeta"], dtype=float),
+                                  gamma_chi=np.asarray(alpha["gamma_chi"], dtype=float))
+        dob = simulate(problem.closed_loop(ctrl), plant="actual", q0=problem.q0,
+                       dq0=problem.dq0)
+        name = "Full DOB"
+    else:
+        dob = simulate_paper("dob", plant="actual", disturbance=dist, mu=mu, problem=problem)
+        name = "Simplified DOB"
     ctc = simulate_paper("ctc", plant="actual", disturbance=dist, problem=problem)
-    return {"dob_actual": simulation_figure(dob, f"Simplified DOB at mu = {mu:.4g}, actual "
-                                                 f"plant, {dist} disturbance"),
+    return {"dob_actual": simulation_figure(dob, f"{name} at mu = {mu:.4g} s, actual plant, "
+                                                 f"{dist} disturbance"),
             "ctc_actual": simulation_figure(ctc, f"Computed torque alone, actual plant, {dist} "
                                                  "disturbance")}
 

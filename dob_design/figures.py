@@ -1,13 +1,23 @@
-"""Figures of the paper's Section 4 (Figs. 4-8) from fresh simulations.
+"""Figures from fresh simulations: the paper's Section 4 (Figs. 4-8), the Gamma-mu chart and
+the simulated points of the report's central eps-mu chart.
 
-pyplot is imported lazily with the Agg backend; nothing here calls ``plt.show()``.
+pyplot is imported lazily with the Agg backend; nothing here calls ``plt.show()``. The eps-mu
+chart itself is drawn by :func:`dob_design.report.charts.eps_mu_chart` (the one place it is
+drawn); :func:`eps_mu_simulation` supplies its simulated points.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from .problem import Problem, paper_problem
 
-__all__ = ["simulation_figure", "paper_figures", "PAPER_FIGURE_RUNS"]
+__all__ = ["simulation_figure", "paper_figures", "PAPER_FIGURE_RUNS", "eps_mu_grid",
+           "eps_mu_simulation", "eps_mu_figure", "gamma_mu_figure", "bandwidth_sweep"]
+
+#: Simulated points of the eps-mu chart, box vertices simulated at each (seeded subset beyond).
+EPS_MU_POINTS = 7
+EPS_MU_VERTICES = 16
 
 #: The runs behind Figs. 4-8: key -> (controller, plant, disturbance).
 PAPER_FIGURE_RUNS = {
@@ -37,10 +47,16 @@ def simulation_figure(result, title=None):
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
     result.plot(ax=ax1, what="q")
     ax1.set_xlabel("")
+    # the legend above the axes, in one row: inside it covers the curves
+    handles, labels = ax1.get_legend_handles_labels()
+    if ax1.get_legend() is not None:
+        ax1.get_legend().remove()
+    ax1.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.0),
+               ncol=max(1, len(labels)), fontsize="small", frameon=False)
     result.plot(ax=ax2, what="error")
     ax2.set_yscale("log")
     if title:
-        ax1.set_title(title)
+        fig.suptitle(title)
     return fig
 
 
@@ -68,7 +84,7 @@ def paper_figures(problem: Problem | None = None, mu: float = 1e-3, c: float = 5
         "fig5": simulation_figure(results["ctc_actual"],
                                   "Fig. 5: computed torque, actual plant, sinusoidal disturbance"),
         "fig6": simulation_figure(results["dob_actual"],
-                                  f"Fig. 6: proposed DOB (mu = {mu:g}), actual plant"),
+                                  f"Fig. 6: proposed DOB (mu = {mu:g} s), actual plant"),
     }
     fig7, axes = plt.subplots(2, 1, figsize=(7, 5), sharex=True, constrained_layout=True)
     for ax, dist in zip(axes, ("constant", "sinusoid")):
@@ -117,10 +133,14 @@ def bandwidth_sweep(problem: Problem, bandwidths, t_final: float = 40.0, plant="
 def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
     """The certified region of the (Gamma, mu) plane against the simulated steady-state error.
 
-    kappa1 and kappa2 do not depend on a scalar Gamma and kappa3 is proportional to it, so
-    mu*(Gamma) = mu*(Gamma_0) Gamma / Gamma_0: the certified region lies below that line.
+    kappa1, kappa2 and K(rho) do not depend on a scalar Gamma and kappa3 is proportional to it,
+    so every theorem's mu*(Gamma) = mu*(Gamma_0) Gamma / Gamma_0: its certified region lies below
+    that line. Bandwidths Gamma/mu above the realisable ``max_bandwidth`` are shaded.
     """
-    import numpy as np
+    from matplotlib import patheffects
+
+    from .report.charts import THEOREM_COLORS, theorem_color
+    from .report.render import fmt
 
     plt = _pyplot()
     gamma0 = float(problem.gamma[0, 0])
@@ -130,20 +150,122 @@ def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
     mus = np.logspace(-9, 0, 120)
     G, MU = np.meshgrid(gammas, mus)
     err = np.exp(np.interp(np.log(G / MU), np.log(bandwidths), np.log(errs)))
-    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
-    mesh = ax.pcolormesh(G, MU, np.log10(err), shading="auto", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=r"simulated steady-state error, $\log_{10}$ rad")
-    ax.contour(G, MU, err, levels=[problem.eps], colors="white", linestyles="--")
-    mu_star = cert["mu_star"]
-    ax.plot(gammas, mu_star * gammas / gamma0, "r-", lw=2,
-            label=r"certified $\mu^*(\Gamma)$ (Theorem 2)")
-    ax.plot([], [], "w--", label=f"simulated error = eps = {problem.eps:g}")
-    ax.plot([gamma0], [1e-3], "k*", ms=10, label=r"paper: $\Gamma$ = 170, $\mu$ = 0.001")
+    fig, ax = plt.subplots(figsize=(7, 4.4), constrained_layout=True)
+    # grey scale: the theorems' coloured lines stay legible on it
+    mesh = ax.pcolormesh(G, MU, np.log10(err), shading="auto", cmap="Greys")
+    fig.colorbar(mesh, ax=ax, label=r"simulated steady-state error, $\log_{10}$ [rad]")
+    outline = [patheffects.withStroke(linewidth=3.2, foreground="white")]
+    if err.min() < problem.eps < err.max():
+        cs = ax.contour(G, MU, err, levels=[problem.eps], colors="#a23b2c", linestyles="--",
+                        linewidths=1.6)
+        cs.set_path_effects(outline)
+        ax.plot([], [], "--", color="#a23b2c", lw=1.6, path_effects=outline,
+                label=f"simulated error = $\\varepsilon$ = {problem.eps:g} rad")
+    else:  # no contour to draw: say so instead of listing a line that is not there
+        where = "below" if err.max() <= problem.eps else "above"
+        ax.text(0.02, 0.97, f"simulated error {where} $\\varepsilon$ = {problem.eps:g} rad "
+                "everywhere on this chart", transform=ax.transAxes, va="top", fontsize=8,
+                bbox=dict(boxstyle="round,pad=0.3", facecolor="white", edgecolor="#8a96a3",
+                          alpha=0.92))
+    design = (cert.get("design") or {}).get("theorem")
+    drawn = False
+    for k, (name, t) in enumerate((cert.get("theorems") or {}).items()):
+        mu_t = t.get("mu_star")
+        if mu_t is None:
+            continue
+        line = mu_t * gammas / gamma0
+        if not (line.max() >= mus[0] and line.min() <= mus[-1]):
+            continue  # outside the chart: not listed either
+        ax.plot(gammas, line, "-", color=theorem_color(name, k), lw=2.4 if name == design else 1.8,
+                path_effects=[patheffects.withStroke(linewidth=4, foreground="white")],
+                label=rf"certified $\mu^*(\Gamma)$, {t.get('title') or name}"
+                      + (" (design)" if name == design else ""))
+        drawn = True
+    if not drawn and cert.get("mu_star") is not None:
+        ax.plot(gammas, cert["mu_star"] * gammas / gamma0, "-", color=THEOREM_COLORS["sharp"],
+                lw=2, label=r"certified $\mu^*(\Gamma)$")
+    bw = (cert.get("reproducibility") or {}).get("max_bandwidth")
+    if bw:
+        ax.fill_between(gammas, mus[0], np.clip(gammas / bw, mus[0], mus[-1]),
+                        facecolor="#e3d9c6", alpha=0.75, linewidth=0, hatch="////",
+                        edgecolor="#a08f6e",
+                        label=rf"not realisable: $\Gamma/\mu$ > {fmt(bw)} rad/s")
+    ax.plot([gamma0], [1e-3], "*", color="#a23b2c", ms=12, markeredgecolor="white",
+            label=r"paper: $\Gamma$ = 170, $\mu$ = 0.001 s")
     ax.set_xscale("log")
     ax.set_yscale("log")
-    ax.set_xlabel(r"$\Gamma$ (scalar gain, $\Gamma I$)")
-    ax.set_ylabel(r"$\mu$")
-    ax.set_title(r"Certified region (below the red line) and simulated error; the loop depends "
+    ax.set_xlim(gammas[0], gammas[-1])
+    ax.set_ylim(mus[0], mus[-1])
+    ax.set_xlabel(r"$\Gamma$ [$-$] (scalar gain, $\Gamma I$)")
+    ax.set_ylabel(r"$\mu$ [s]")
+    ax.set_title(r"Certified regions (below the lines) and simulated error; the loop depends "
                  r"on $\Gamma/\mu$ only", fontsize="medium")
-    ax.legend(loc="lower right", fontsize="small")
+    ax.legend(loc="lower right", fontsize="small", framealpha=0.92)
     return fig
+
+
+def eps_mu_grid(cert: dict, points: int = EPS_MU_POINTS) -> np.ndarray:
+    """The mu at which the eps-mu chart is simulated: ``points`` log-spaced values over the
+    range of the certified curves, from the realisable limit lambda_max(Gamma) / max_bandwidth
+    on (below it no design is realisable, and the simulated error meets the integrator's
+    tolerance floor), or over the top three decades when nothing in the range is realisable.
+    Empty when the certificate has no curve."""
+    from .report.charts import realisable_mu
+
+    mus = [p["mu"] for t in (cert.get("theorems") or {}).values()
+           for p in (t.get("eps_curve") or []) if p.get("mu")]
+    if not mus:
+        return np.array([])
+    lo, hi = min(mus), max(mus)
+    mu_r = realisable_mu(cert)
+    lo = max(lo, mu_r) if mu_r is not None and mu_r < hi else max(lo, hi * 1e-3)
+    return np.geomspace(lo, hi, points) if hi > lo else np.array([hi])
+
+
+def eps_mu_simulation(problem: Problem, cert: dict, mus=None, points: int = EPS_MU_POINTS,
+                      max_vertices: int = EPS_MU_VERTICES, progress=None) -> list[dict]:
+    """The worst simulated steady-state error over the box at each mu of ``mus`` (default
+    :func:`eps_mu_grid`): :func:`dob_design.validation.validate` with the box vertices (all up
+    to ``max_vertices``, else the seeded subset of the validation, seed of the certificate), the
+    actual and the nominal plant, no random plants; the controller form of the certificate.
+
+    Returns a list of dicts: ``mu``, ``max_steady_state_error``, ``worst_run``, ``runs``,
+    ``failed_runs``, ``time_s``.
+    """
+    from .validation import validate
+
+    repro = cert.get("reproducibility") or {}
+    mus = eps_mu_grid(cert, points) if mus is None else np.asarray(mus, dtype=float)
+    alpha = cert.get("alpha") or {}
+    out = []
+    for k, mu in enumerate(mus):
+        mu = float(mu)
+        if cert.get("controller") == "full" and alpha.get("gamma_zeta") is not None:
+            ctrl = problem.controller("dob-full", mu=mu,
+                                      gamma_zeta=np.asarray(alpha["gamma_zeta"], dtype=float),
+                                      gamma_chi=np.asarray(alpha["gamma_chi"], dtype=float))
+        else:
+            ctrl = problem.controller("dob", mu=mu)
+        v = validate(problem, mu, seed=repro.get("seed", 0), random_plants=0,
+                     max_vertices=max_vertices, controller=ctrl, envelope_points=2,
+                     max_steps=repro.get("validation_max_steps", 200_000))
+        out.append({"mu": mu, "max_steady_state_error": v["max_steady_state_error"],
+                    "worst_run": v["worst_run"], "runs": v["runs"],
+                    "failed_runs": v["failed_runs"], "time_s": v["time_s"]})
+        if progress is not None:
+            progress(k + 1, len(mus))
+    return out
+
+
+def eps_mu_figure(problem: Problem | None, cert: dict, simulated=None, ax=None, **options):
+    """The report's central chart: every theorem's certified eps against mu with the worst
+    simulated steady-state error over the box (:func:`eps_mu_simulation`, ``options`` go there;
+    pass ``simulated`` to reuse points, or ``problem=None`` to draw without simulating).
+
+    Returns the Figure of :func:`dob_design.report.charts.eps_mu_chart` (None when the
+    certificate has no curve and nothing was simulated)."""
+    from .report.charts import eps_mu_chart
+
+    if simulated is None and problem is not None:
+        simulated = eps_mu_simulation(problem, cert, **options)
+    return eps_mu_chart(cert, simulated, ax=ax)

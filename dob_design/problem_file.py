@@ -553,8 +553,7 @@ def _settings(table: _Table | None) -> dict:
     out = {}
     for key, value in t.data.items():
         field = "wall_clock_cap_s" if key == "time_budget" else key
-        default = getattr(Settings(), field)
-        if isinstance(default, int) and not isinstance(default, bool):
+        if field in Settings.integer_fields():
             out[field] = _integer(value, t.key(key), 0)
         else:
             out[field] = _number(value, t.key(key), positive=True)

@@ -34,9 +34,9 @@ class Settings:
     kappa1_boxes, norm_boxes, kappa3_boxes, kappa2_boxes : int
         Work budget of each branch and bound: the most boxes it evaluates before it stops
         short of its gap (the certificate then records the gap reached).
-    K_rtol, K_boxes, K_samples : float, int, int
+    K_rtol, K_boxes, K_samples : float, int or None, int
         Gap, work budget and samples of each K(rho) of the sharp theorem (one branch and bound
-        per rho of its grid).
+        per rho of its grid); K_boxes None: a tenth of kappa2_boxes (at least 1000).
     random_plants : int
         Seeded random plants simulated by the validation besides the box vertices.
     max_bandwidth : float
@@ -61,9 +61,9 @@ class Settings:
     norm_boxes: int = 1_000_000
     kappa3_boxes: int = 1_000_000
     kappa2_boxes: int = 1_000_000
-    K_rtol: float = 0.03
-    K_boxes: int = 300_000
-    K_samples: int = 20_000
+    K_rtol: float = 0.05
+    K_boxes: int | None = None
+    K_samples: int = 5_000
     random_plants: int = 16
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
@@ -72,12 +72,15 @@ class Settings:
     def __post_init__(self):
         ints = {"seed": 0, "samples": 100, "matrix_samples": 100, "kappa1_boxes": 1,
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
-                "K_boxes": 1, "K_samples": 100,
+                "K_samples": 100,
                 "validation_max_steps": 100}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise InputError(name, f"must be an integer >= {least}, got {v!r}")
+        if self.K_boxes is not None and (isinstance(self.K_boxes, bool) or not isinstance(
+                self.K_boxes, int) or self.K_boxes < 1):
+            raise InputError("K_boxes", f"must be an integer >= 1 or None, got {self.K_boxes!r}")
         for name in ("kappa1_rtol", "norm_rtol", "kappa3_rtol", "kappa2_rtol", "K_rtol"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < 1):
@@ -98,9 +101,19 @@ class Settings:
             raise InputError(sorted(unknown)[0], "is not a setting")
         return dataclasses.replace(self, **changes)
 
+    @property
+    def K_work(self) -> int:
+        """The work budget of each K(rho)."""
+        return self.K_boxes if self.K_boxes is not None else max(1000, self.kappa2_boxes // 10)
+
     def to_json(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def integer_fields(cls) -> frozenset:
+        """Names of the settings that hold counts (integers)."""
+        return frozenset(f.name for f in dataclasses.fields(cls) if str(f.type).startswith("int"))

@@ -73,8 +73,12 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert code == 0 and "Paper audit" in out
     cert = json.loads(path.read_text())
     assert cert["certified"] is True and cert["status"] == "certified"
-    # what this budget reaches (measured: mu* = 2.6596e-5, Gamma/mu* = 6.392e6 rad/s)
-    assert cert["mu_star"] >= 2.58e-5 and cert["bandwidth_star"] <= 6.6e6
+    # the design is the sharp theorem's, far above Theorem 2's (what this budget reaches,
+    # measured: Theorem 2 mu* = 2.6596e-5, Gamma/mu* = 6.392e6 rad/s)
+    t2 = cert["theorems"]["theorem2"]
+    assert t2["mu_star"] >= 2.58e-5 and t2["bandwidth_star"] <= 6.6e6
+    assert cert["design"]["theorem"] == "sharp" and cert["design"]["mu_star"] == cert["mu_star"]
+    assert cert["mu_star"] == cert["theorems"]["sharp"]["mu_star"] > 100 * t2["mu_star"]
     assert cert["mu_star_found"] == cert["mu_star"]
     assert cert["bandwidth_star"] == pytest.approx(170.0 / cert["mu_star"], rel=1e-12)
     repro = cert["reproducibility"]
@@ -90,7 +94,12 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert v["vertices"] == {"total": 64, "simulated": 64, "selection": "all"}
     # 64 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
     assert v["within_eps"] and v["runs"] == 66 + 2 + 4 and v["max_steady_state_error"] < 0.2
-    assert cert["mu_query"]["mu"] == 1e-3 and v["mu"] == 1e-3
+    assert v["mu"] == cert["mu_star"] and all(c["holds"] for c in v["against_certificates"])
+    q = cert["mu_query"]
+    assert q["mu"] == 1e-3 and q["validation"]["mu"] == 1e-3 and q["certified_for_eps"]
+    assert q["eps_guaranteed"]["sharp"] < 1e-3 * q["eps_guaranteed"]["theorem2"]
+    assert q["eps_guaranteed"]["sharp"] < 1e-3
+    assert "certified by sharp" in out and "Theorems" in out
     audit = {i["name"]: i["valid"] for i in cert["paper_audit"]["items"]}
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False
     assert len(cert["level_set"]["delta_eta"]) > 0 and cert["theta_names"][0] == "a1"
@@ -135,7 +144,7 @@ def test_a_design_beyond_the_realisable_bandwidth_is_refused(tmp_path, capsys):
     m = re.search(r"mu\* = ([0-9.]+e[-+]?[0-9]+).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s", line)
     assert m, line
     mu_star, bandwidth = float(m.group(1)), float(m.group(2))
-    assert 0 < mu_star < 1e-15 and bandwidth > 1e7
+    assert 0 < mu_star < 1e-6 and bandwidth > 1e7
     assert bandwidth == pytest.approx(170.0 / mu_star, rel=5e-3)  # printed to 3-4 digits
     assert not cert.exists() and not report.exists()
     assert list(tmp_path.iterdir()) == []

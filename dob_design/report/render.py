@@ -42,10 +42,32 @@ FIGURE_CAPTIONS = {
             "constant (top) and sinusoidal (bottom) disturbance, nominal plant.",
     "fig8": "Fig. 8 (paper): tracking error of both controllers with disturbance and "
             "uncertainty.",
-    "gamma_mu": "The Gamma-mu design chart. For a scalar Gamma = gamma I the simplified loop (23) "
-                "depends on gamma/mu only, so a certified mu* is a certified bandwidth "
-                "gamma/mu* in 1/s.",
+    "gamma_mu": "The \u0393\u2013\u03bc design chart. For a scalar \u0393 = \u03b3I the simplified loop "
+                "(23) depends on \u03b3/\u03bc only, so a certified \u03bc* is a certified "
+                "bandwidth \u03b3/\u03bc* in rad/s; each theorem certifies the region below its "
+                "line. Grey scale: simulated steady-state error on the actual plant.",
+    "eps_mu": "Certified \u03b5 against \u03bc: the ultimate bound of \u2016q_r \u2212 q\u2016 that "
+              "each theorem guarantees for every plant in the box (no curve where it guarantees "
+              "nothing), the worst simulated steady-state error over the box at a grid of \u03bc "
+              "(box vertices, a seeded subset beyond 16, and the actual and nominal plants; "
+              "errors near 1e-7 rad reach the integrator's tolerance), \u03b5 (dashed), the "
+              "design \u03bc* and the realisable limit \u03bc = \u03bb_max(\u0393) / "
+              "max_bandwidth: left of it (shaded) the observer bandwidth is not realisable.",
 }
+#: Caption of the eps-mu chart when it is drawn from the certificate alone (no simulation).
+EPS_MU_CERT_ONLY = ("Certified \u03b5 against \u03bc: the ultimate bound of \u2016q_r \u2212 q\u2016 "
+                    "that each theorem guarantees for every plant in the box, \u03b5 (dashed), the "
+                    "design \u03bc* and the realisable limit \u03bc = \u03bb_max(\u0393) / "
+                    "max_bandwidth (left of it, shaded: not realisable). No simulated points: the "
+                    "report was made without the problem's simulations.")
+
+#: How the status reads at the top of page 1.
+STATUS_HEAD = {"certified": "Certified", "not certified": "NOT CERTIFIED",
+               "not realisable": "NOT REALISABLE", "failed validation": "FAILED VALIDATION"}
+
+#: What limits a theorem's mu* (Design.limit), in words.
+LIMIT_TEXT = {"invariance": "invariance of the level set (\u03bc* = \u03bc_inv)",
+              "eps": "the tolerance \u03b5"}
 PAPER_FIGURES = ("fig4", "fig5", "fig6", "fig7", "fig8")
 
 #: Constant entries of a certificate (key -> display name); alpha1/alpha2 live under "alpha".
@@ -262,6 +284,67 @@ def _runs_shown(runs: list, limit: int = 12) -> tuple[list, int]:
     return shown, len(runs) - len(shown)
 
 
+def _theorem_rows(cert: dict, max_bandwidth) -> list[dict]:
+    """Every theorem side by side: mu*, Gamma/mu*, what limits mu* or why there is none."""
+    design = cert["design"]["theorem"]
+    query = cert["mu_query"] or {}
+    rows = []
+    for name, t in cert["theorems"].items():
+        bw = t["bandwidth_star"]
+        if t["mu_star"] is None:
+            limit = t["reason"] or "no mu* and no reason recorded"
+        else:
+            limit = LIMIT_TEXT.get(t["limit"], t["limit"] or "\u2014")
+        realisable = None if bw is None or max_bandwidth is None else bw <= max_bandwidth
+        rows.append({"name": name, "title": t["title"], "mu_star": t["mu_star"],
+                     "bandwidth_star": bw, "limit": limit, "no_design": t["mu_star"] is None,
+                     "realisable": realisable, "is_design": name == design,
+                     "eps_query": (query.get("eps_guaranteed") or {}).get(name),
+                     "reason_query": (query.get("reasons") or {}).get(name)})
+    return rows
+
+
+def _comparisons(cert: dict, validation: dict | None) -> list[dict]:
+    """The validation's worst simulated error against each certified bound at its mu."""
+    if validation is None:
+        return []
+    out = []
+    for row in validation.get("against_certificates") or []:
+        title = (cert["theorems"].get(row["theorem"]) or {}).get("title", row["theorem"])
+        out.append({"title": title, "certified": row["certified"], "simulated": row["simulated"],
+                    "ratio": row["ratio"], "holds": row["holds"]})
+    return out
+
+
+def _validation_view(cert: dict, validation: dict | None) -> dict | None:
+    if validation is None:
+        return None
+    runs = list(validation["runs_detail"])
+    shown, hidden = _runs_shown(runs)
+    view = {k: validation.get(k) for k in
+            ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run", "failed_runs",
+             "t_final", "verdict")}
+    view.update(runs_shown=shown, runs_hidden=hidden,
+                has_envelope=bool(validation["envelope"]["t"]),
+                vertices=validation.get("vertices"),
+                comparisons=_comparisons(cert, validation))
+    return view
+
+
+def _sharp_view(cert: dict) -> dict | None:
+    t = cert["theorems"].get("sharp")
+    if t is None or "gamma1" not in t:
+        return None
+    return {"title": t["title"], "w": t.get("w"), "gamma1": t.get("gamma1"),
+            "gamma2": t.get("gamma2"), "b": t.get("b"), "kappa2_w": t.get("kappa2_w"),
+            "l_w": t.get("l_w"), "mu_invariance": t.get("mu_invariance"),
+            "invariance_test": t.get("invariance_test"), "eps_at_mu_star": t.get("eps_at_mu_star"),
+            "mu_star": t["mu_star"],
+            "K": [{"rho": k.get("rho"), "sampled": k.get("sampled"),
+                   "certified": k.get("certified"), "l_rho": k.get("l_rho")}
+                  for k in (t.get("K") or [])]}
+
+
 def report_view(cert: dict) -> dict:
     """The certificate as the templates see it: tables as rows.
 
@@ -317,17 +400,19 @@ def report_view(cert: dict) -> dict:
             missing.append({"name": c["name"],
                             "reason": c["reason"] or "no certified value and no reason recorded"})
 
-    validation = cert["validation"]
-    if validation is not None:
-        runs = list(validation["runs_detail"])
-        shown, hidden = _runs_shown(runs)
-        validation_view = {k: validation[k] for k in
-                           ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run",
-                            "failed_runs", "t_final")}
-        validation_view.update(runs_shown=shown, runs_hidden=hidden,
-                               has_envelope=bool(validation["envelope"]["t"]))
-    else:
-        validation_view = None
+    validation_view = _validation_view(cert, cert["validation"])
+    query = cert["mu_query"]
+    query_validation = _validation_view(cert, (query or {}).get("validation"))
+    status = cert["status"]
+    max_bandwidth = cert["reproducibility"].get("max_bandwidth")
+    theorem_rows = _theorem_rows(cert, max_bandwidth)
+    design = dict(cert["design"])
+    by_name = {r["name"]: r for r in theorem_rows}
+    # the mu* the design's theorem found (also when not certified: shown, never as a guarantee)
+    design["found"] = (by_name.get(design["theorem"]) or {}).get("mu_star")
+    paper = next((r for r in theorem_rows if r["name"] in ("theorem2", "theorem1")), None)
+    broken = [dict(c, mu=v["mu"]) for v in (validation_view, query_validation) if v
+              for c in v["comparisons"] if c["holds"] is False]
 
     audit = cert["paper_audit"]
     if audit is not None:
@@ -363,6 +448,16 @@ def report_view(cert: dict) -> dict:
         "title": "DOB tuning report",
         "subtitle": problem["name"] or problem["model"] or "design problem",
         "certified": cert["certified"],
+        "status": status,
+        "status_head": STATUS_HEAD.get(status, str(status).upper()),
+        "design": design,
+        "theorems": theorem_rows,
+        "paper_theorem": paper,
+        "sharp": _sharp_view(cert),
+        "max_bandwidth": max_bandwidth,
+        "broken": broken,
+        "query_validation": query_validation,
+        "query_has_reasons": any(r["reason_query"] for r in theorem_rows),
         "verdict": cert["verdict"],
         "missing": missing,
         "eps": cert["eps"],
@@ -435,25 +530,37 @@ def _figure_list(figures: dict, cert: dict) -> list[dict]:
     from . import charts
 
     items = []
+    # the central chart: the caller's (with simulated points), else drawn from the certificate
+    if "eps_mu" in figures:
+        items.append({"key": "eps_mu", "fig": figures["eps_mu"], "section": "eps_mu",
+                      "caption": FIGURE_CAPTIONS["eps_mu"]})
+    else:
+        fig = charts.eps_mu_chart(cert)
+        if fig is not None:
+            items.append({"key": "eps_mu", "fig": fig, "section": "eps_mu",
+                          "caption": EPS_MU_CERT_ONLY})
     for key in PAPER_FIGURES:
         if key in figures:
             items.append({"key": key, "fig": figures[key], "section": "paper",
                           "caption": FIGURE_CAPTIONS[key]})
     for key, fig in figures.items():
-        if key not in PAPER_FIGURES and key != "gamma_mu":
+        if key not in PAPER_FIGURES and key not in ("gamma_mu", "eps_mu"):
             items.append({"key": key, "fig": fig, "section": "other",
                           "caption": FIGURE_CAPTIONS.get(key, key)})
     env = charts.envelope_chart(cert)
     if env is not None:
         items.append({"key": "envelope", "fig": env, "section": "envelope",
                       "caption": "Envelope of the validation runs: the largest tracking error "
-                                 "||q_r(t) - q(t)|| over all runs at each time, against eps "
-                                 "(dashed)."})
+                                 "\u2016q_r(t) \u2212 q(t)\u2016 over all runs at each time, against "
+                                 "\u03b5 (dashed) and the certified bounds at this \u03bc "
+                                 "(dotted)."})
     runs = charts.runs_chart(cert)
     if runs is not None:
         items.append({"key": "runs", "fig": runs, "section": "runs",
-                      "caption": "Steady-state error of each validation run against eps "
-                                 "(dashed)."})
+                      "caption": "Steady-state error (max of \u2016q_r \u2212 q\u2016 over the "
+                                 "second half of the run) of each validation run, against "
+                                 "\u03b5 (dashed) and the certified bounds at this \u03bc "
+                                 "(dotted)."})
     if "gamma_mu" in figures:
         items.append({"key": "gamma_mu", "fig": figures["gamma_mu"], "section": "gamma_mu",
                       "caption": FIGURE_CAPTIONS["gamma_mu"]})
@@ -537,8 +644,10 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
     out_dir : path
         Directory for the two files; created if missing.
     figures : dict, optional
-        name -> matplotlib Figure: ``fig4`` ... ``fig8`` (the paper's Figs. 4-8), ``gamma_mu``
-        (the Gamma-mu chart) and any others (shown with their name as caption). They are
+        name -> matplotlib Figure: ``eps_mu`` (the central chart with simulated points,
+        :func:`dob_design.figures.eps_mu_figure`; drawn from the certificate alone when
+        missing), ``fig4`` ... ``fig8`` (the paper's Figs. 4-8), ``gamma_mu`` (the Gamma-mu
+        chart) and any others (shown with their name as caption). They are
         inlined in the HTML as base64 PNG and embedded in the PDF as SVG (as the PNG when the
         SVG would be heavy). The caller keeps ownership (they are not closed).
 

@@ -174,18 +174,12 @@ class Sharp(Theorem):
         c = self.constants(ev)
         mu, limit = mu_star_sharp(eps, c)
         mu_inv = c.mu_inv
-        curve = []
-        if mu_inv is not None:
-            for k in range(-8, 1):
-                m = mu_inv * 10.0**k if k < 0 else mu_inv
-                curve.append({"mu": m, "eps": eps_sharp(m, c)})
         details = {"w": c.w, "mu_invariance": mu_inv, "invariance_test": "norm bounds and "
                    "Young's inequality (mu_inv)", "gamma1": c.gamma1, "gamma2": c.gamma2,
                    "b": c.b, "kappa2_w": c.kappa2_w, "l_w": c.l_w,
                    "K": [{"rho": rho, "sampled": ev.K(rho).sampled,
                           "certified": ev.K(rho).certified, "l_rho": ev.K_level(rho)}
                          for rho in RHO_GRID],
-                   "eps_curve": curve,
                    "eps_at_mu_star": None if mu is None else eps_sharp(mu, c),
                    "settling_time": None}
         return Design(self.name, self.title, mu, limit=limit if mu is not None else None,
