@@ -24,7 +24,8 @@ from .lyapunov import error_lyapunov, level_set_l, peak_gains
 from .problem import Problem, level_set_in_joint_ranges
 from .quasi_steady_state import derive, derive_full
 from .settings import Settings
-from .theorem1 import choose_alpha, condition18, initial_psi_bounds, theorem1_kappa2_bound
+from .theorems.theorem1 import (choose_alpha, condition18, initial_psi_bounds,
+                                theorem1_kappa2_bound)
 
 __all__ = ["Evidence", "consistent"]
 

@@ -7,7 +7,7 @@ import pytest
 from dob_design.bounds.constants import theorem1_matrix
 from dob_design.problem import paper_problem
 from dob_design.quasi_steady_state import derive, derive_full
-from dob_design.theorem1 import condition18
+from dob_design.theorems.theorem1 import condition18
 
 GZ = np.array([[170.0, 10.0], [10.0, 150.0]])
 GC = np.array([[160.0, 0.0], [0.0, 140.0]])
