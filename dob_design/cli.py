@@ -208,7 +208,7 @@ def _fmt(x) -> str:
 
 
 def _constants_table(data: dict) -> Table:
-    title = ("Constants of Theorem 2 (simplified DOB)" if data.get("controller") != "full"
+    title = ("Constants (simplified DOB)" if data.get("controller") != "full"
              else f"Constants of Theorem 1 (full DOB, alpha = {data['alpha']['alpha']:.4g})")
     table = Table(title=title)
     for col in ("constant", "sampled", "certified", "gap", "method"):
@@ -362,7 +362,8 @@ def tune(
     lev = data["level_set"]
     for label, value in (("delta_e", lev["delta_e"]), ("l", lev["l"]),
                          ("lambda", data["lambda"]), ("eps", data["eps"]),
-                         ("eps_bar", data["eps_bar"]), ("mu*", data["mu_star"])):
+                         (f"eps_bar ({data['theorem']})", data["eps_bar"]),
+                         (f"mu* ({data['design']['title'] or 'design'})", data["mu_star"])):
         summary.add_row(label, _fmt(value))
     summary.add_row(*_gain_over_mu(problem.gamma, data["mu_star"]))
     if data["mu_query"] is not None:
