@@ -143,9 +143,15 @@ class Certificate:
         }
 
 
+#: Accuracy of the validation runs (cvodes, rtol 1e-8, atol 1e-10) as an error in ||q_r - q||
+#: [rad]: a simulated error within this of a certified bound cannot falsify it.
+SIMULATION_FLOOR = 2e-7
+
+
 def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict]:
     """Each theorem's certified ultimate bound at mu against the worst simulated steady error
-    (max of ||q_r - q|| over the second half of every run)."""
+    (max of ||q_r - q|| over the second half of every run).  A bound is broken when the
+    simulation exceeds it by more than the simulation's accuracy, SIMULATION_FLOOR."""
     out = []
     sim = validation["max_steady_state_error"]
     if sim is None or conditions:
@@ -154,7 +160,9 @@ def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict
         eps_t, _ = t.guarantee(ev, mu)
         if eps_t is not None:
             out.append({"theorem": t.name, "certified": eps_t, "simulated": sim,
-                        "ratio": eps_t / sim if sim > 0 else None, "holds": sim <= eps_t})
+                        "ratio": eps_t / sim if sim > 0 else None,
+                        "holds": sim <= eps_t + SIMULATION_FLOOR,
+                        "below_simulation_accuracy": eps_t < SIMULATION_FLOOR})
     return out
 
 

@@ -318,7 +318,7 @@ def tune(
         _check_writable("--json", json_path)
     if report is not None and report.exists() and not report.is_dir():
         raise InputError("--report", f"{report} exists and is not a directory")
-    if json_in_report:
+    if json_in_report and not report.exists():
         _check_writable("--report", report)
     if random_plants is not None and random_plants < 0:
         raise InputError("--random-plants", f"must be >= 0, got {random_plants}")

@@ -220,7 +220,7 @@ class Evidence:
             else:
                 b = self.timed("K(rho)", kappa2_bound, self.qss, self.lyapunov,
                                self.K_level(rho), self.period, cmm, self.rng(key),
-                               samples=min(s.samples, s.K_samples), rtol=s.K_rtol,
+                               samples=min(s.samples, s.K_samples), starts=2, rtol=s.K_rtol,
                                max_boxes=s.K_work)
                 b.name = key
                 self._bounds[key] = consistent(b)

@@ -234,3 +234,15 @@ def test_report_refuses_what_is_not_a_certificate(tmp_path, capsys):
         code, _, err = run(["report", str(path), "--out", str(out)], capsys)
         assert code == 2 and "CERTIFICATE" in _one_line(err)
     assert not out.exists()
+
+
+@pytest.mark.slow
+def test_json_inside_an_existing_report_directory_is_accepted(tmp_path, capsys):
+    """--json DIR/cert.json --report DIR with DIR present passes the checks (the run then
+    stops at the wall-clock cap: exit 3, nothing written)."""
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    code, _, err = run(["tune", "--time-budget", "0.5", "--json", str(out_dir / "cert.json"),
+                        "--report", str(out_dir)], capsys)
+    assert code == 3 and "wall-clock cap" in _one_line(err)
+    assert list(out_dir.iterdir()) == []

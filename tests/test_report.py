@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from dob_design.errors import DobDesignError, InputError
-from dob_design.report import envelope_chart, fmt, render_report, runs_chart
+from dob_design.report import envelope_chart, eps_mu_chart, fmt, render_report, runs_chart
 from dob_design.report import render as render_module
 
 DATA = Path(__file__).parent / "data" / "example_certificate.json"
@@ -53,16 +53,37 @@ def _not_certified(cert):
     cert["verdict"] = ("Not certified: kappa2 has no enclosure within the work budget, so no "
                        "mu* follows for eps = 0.2.")
     cert["status"] = "not certified"
-    cert["kappa2"].update(certified=None, gap=None,
-                          reason="work budget spent after 65536 boxes (upper bound not closed)")
+    reason = "work budget spent after 65536 boxes (upper bound not closed)"
+    cert["kappa2"].update(certified=None, gap=None, reason=reason)
     for key in ("eps_bar", "eps_bar1", "eps_bar2", "mu_star", "bandwidth_star", "mu_star_found",
                 "bandwidth_found"):
         cert[key] = None
+    cert["design"].update(mu_star=None, bandwidth_star=None, limit=None)
+    for t in cert["theorems"].values():
+        t.update(mu_star=None, bandwidth_star=None, limit=None, reason=f"kappa2 ({reason})")
+        for point in t["eps_curve"]:
+            point["eps"] = None
     cert["mu_query"] = None
     for item in cert["paper_audit"]["items"]:
         if item["name"] in ("kappa2", "eps_bar", "mu_star"):
             item.update(certified=None, valid=None, note="no certified value to compare with")
     return cert
+
+
+def _failed_validation(cert):
+    """The example as the engine writes it when a simulated run exceeds a certified bound."""
+    row = cert["validation"]["against_certificates"][0]
+    row.update(certified=row["simulated"] / 2, ratio=0.5, holds=False)
+    cert["certified"] = False
+    cert["status"] = "failed validation"
+    cert["verdict"] = (f"FAILED VALIDATION: a simulated run exceeds a certified bound "
+                       f"({row['theorem']} at mu = {cert['validation']['mu']:.4g}: simulated "
+                       f"{row['simulated']:.4g} > certified {row['certified']:.4g}): the "
+                       "certificate is wrong.")
+    for key in ("mu_star", "bandwidth_star"):
+        cert[key] = None
+    cert["design"].update(mu_star=None, bandwidth_star=None)
+    return cert, row
 
 
 def _pdf_pages(path):
@@ -140,8 +161,8 @@ def test_html_holds_key_numbers_and_is_self_contained(rendered, example, figures
     assert "http://" not in html and "https://" not in html
     parser = _Images()
     parser.feed(html)
-    # the given figures plus the two charts drawn from the certificate
-    assert len(parser.sources) == len(figures) + 2
+    # the given figures plus the three charts drawn from the certificate (eps-mu, envelope, runs)
+    assert len(parser.sources) == len(figures) + 3
     assert all(src.startswith("data:image/png;base64,") for src in parser.sources)
     assert not parser.tags & {"script", "link", "iframe", "object", "embed"}
     assert "@import" not in html and "url(" not in html
@@ -149,8 +170,9 @@ def test_html_holds_key_numbers_and_is_self_contained(rendered, example, figures
 
 def test_sections_in_order(rendered):
     html = rendered[1]["html"].read_text(encoding="utf-8")
-    marks = ["Certified", "The problem", "Parameter box", "The method", "Theorem 2 (simplified",
-             "The constants", "Paper audit", "Validation", "chart", "Reproducibility"]
+    marks = ["Certified", "The design", "The problem", "Parameter box", "The method",
+             "Theorem 2 (simplified", "The sharp certificate", "The constants", "Paper audit",
+             "Validation", "chart", "Reproducibility"]
     positions = [html.index(m) for m in marks]
     assert positions == sorted(positions)
     text = "\n".join(_pdf_pages(rendered[1]["pdf"]))
@@ -267,7 +289,10 @@ def test_engine_variants(cert, tmp_path):
     for item in cert["paper_audit"]["items"]:
         item["tool"] = item.pop("certified")
     cert["paper_audit"]["items"][0]["tool"] = 3.752
-    cert["mu_query"] = {"mu": 0.01, "eps_guaranteed": None, "reason": "mu above every mu*"}
+    names = list(cert["theorems"])
+    cert["mu_query"] = {"mu": 0.01, "eps_guaranteed": {k: None for k in names},
+                        "reasons": {k: "mu above every mu*" for k in names}, "eps": None,
+                        "certified_for_eps": False, "reason": "mu above every mu*"}
     cert["validation"]["runs_detail"][3].update(steady_state_error=None, max_error=None,
                                                 failed="cvodes: too much work")
     cert["validation"]["failed_runs"] = 1
@@ -295,6 +320,162 @@ def test_full_form_and_other_model(cert, tmp_path):
         assert "Theorem 1" in doc and "3-link planar chain" in doc
         assert "7.5" in doc and "1.25" in doc and "LMI infeasible" in doc
         assert "2-DOF arm" not in doc  # the paper's M, C, G are not shown
+
+
+# ---------------------------------------------------------------- theorems side by side
+def test_central_chart_is_in_both_documents(rendered, example):
+    """The eps-mu chart (drawn from the certificate when no simulated one is given) is on page
+    1 of the PDF and an inline PNG in the HTML, in the design section."""
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    caption = render_module.EPS_MU_CERT_ONLY
+    design = html[html.index('<section id="design">'):html.index('<section id="problem">')]
+    assert '<img src="data:image/png;base64,' in design and caption[:40] in design
+    first = _pdf_pages(rendered[1]["pdf"])[0]
+    assert "Certified \u03b5 against \u03bc" in first
+
+
+def test_central_chart_with_simulated_points(cert, tmp_path):
+    """A caller's eps_mu figure (with simulated points) replaces the certificate-only one."""
+    sim = [{"mu": m, "max_steady_state_error": m * 1e-3, "runs": 18, "failed_runs": 0}
+           for m in (1e-4, 1e-3)]
+    fig = eps_mu_chart(cert, sim)
+    paths = render_report(cert, tmp_path / "out", figures={"eps_mu": fig})
+    html = paths["html"].read_text(encoding="utf-8")
+    assert render_module.FIGURE_CAPTIONS["eps_mu"][:60] in html
+    assert "No simulated points" not in html
+    parser = _Images()
+    parser.feed(html)
+    assert len(parser.sources) == 3  # eps-mu, envelope, runs
+
+
+def test_theorem_table_numbers_in_both_documents(rendered, example):
+    """mu* and Gamma/mu* of every theorem, the sharp constants and K(rho), the validation's
+    ratios and the mu query per theorem, as formatted by fmt."""
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    first = _pdf_pages(rendered[1]["pdf"])[0]
+    numbers = []
+    for name, t in example["theorems"].items():
+        numbers += [fmt(t["mu_star"]), fmt(t["bandwidth_star"])]
+        assert t["title"] in first
+        assert fmt(t["mu_star"]) in first and fmt(t["bandwidth_star"]) in first
+    sharp = example["theorems"]["sharp"]
+    numbers += [fmt(sharp[k]) for k in ("gamma1", "gamma2", "b", "mu_invariance", "kappa2_w",
+                                        "l_w", "eps_at_mu_star")]
+    numbers += [fmt(k["certified"]) for k in sharp["K"]] + [fmt(k["sampled"]) for k in sharp["K"]]
+    for val in (example["validation"], example["mu_query"]["validation"]):
+        for row in val["against_certificates"]:
+            numbers += [fmt(row["certified"]), fmt(row["simulated"]), fmt(row["ratio"])]
+    numbers += [fmt(v) for v in example["mu_query"]["eps_guaranteed"].values()]
+    for number in numbers:
+        assert number in pdf, number
+        assert number in html, number
+    # the verdict on page 1 names the theorem of the design
+    design = example["design"]["title"]
+    assert f"Certified by {design}" in first and f"design by {design}" in first
+    assert "invariance of the level set" in first  # what limits the sharp mu*
+
+
+def test_failed_validation_says_so_on_page_one(cert, tmp_path):
+    cert, row = _failed_validation(cert)
+    paths = render_report(cert, tmp_path / "fv")
+    first = _pdf_pages(paths["pdf"])[0]
+    assert "FAILED VALIDATION" in first and "NOT CERTIFIED" not in first
+    assert fmt(row["certified"]) in first and fmt(row["simulated"]) in first
+    assert "Certified by" not in first
+    html = paths["html"].read_text(encoding="utf-8")
+    body = html[html.index("<body>"):]
+    assert body.index("FAILED VALIDATION") < body.index("The design")
+    head = body[:body.index("The design")]
+    assert 'class="verdict fail"' in head and "NO: failed certificate" in html
+    # as prominent as NOT CERTIFIED: the same block and heading style
+    nc = render_report(_not_certified(json.loads(DATA.read_text())), tmp_path / "nc")
+    nc_html = nc["html"].read_text(encoding="utf-8")
+    assert '<div class="head">NOT CERTIFIED</div>' in nc_html
+    assert '<div class="head">FAILED VALIDATION</div>' in html
+
+
+def test_not_realisable_status(cert, tmp_path):
+    cert["certified"] = False
+    cert["status"] = "not realisable"
+    cert["verdict"] = "Not realisable: the bandwidth is above the realisable one."
+    cert["mu_star"] = cert["bandwidth_star"] = None
+    cert["design"].update(mu_star=None, bandwidth_star=None)
+    paths = render_report(cert, tmp_path / "nr")
+    first = _pdf_pages(paths["pdf"])[0]
+    assert "NOT REALISABLE" in first
+    assert fmt(cert["reproducibility"]["max_bandwidth"]) in first
+
+
+def test_audit_notes_say_valid_once(example):
+    for item in example["paper_audit"]["items"]:
+        assert not item["note"].endswith((": valid", ": undetermined")), item["note"]
+
+
+def test_eps_mu_chart(example):
+    from dob_design.report.charts import realisable_mu
+
+    sim = [{"mu": 1e-4, "max_steady_state_error": 3e-7, "runs": 18, "failed_runs": 0},
+           {"mu": 1e-3, "max_steady_state_error": 3e-6, "runs": 18, "failed_runs": 0}]
+    fig = eps_mu_chart(example, sim)
+    ax = fig.axes[0]
+    assert ax.get_xscale() == ax.get_yscale() == "log"
+    assert "[s]" in ax.get_xlabel() and "[rad]" in ax.get_ylabel()
+    labels = [ln.get_label() for ln in ax.get_lines()]
+    for t in example["theorems"].values():
+        assert any(t["title"] in lab for lab in labels if lab.startswith("certified by"))
+    assert any(lab.startswith("simulated") for lab in labels)
+    xs = {round(float(ln.get_xdata()[0]), 15) for ln in ax.get_lines()
+          if len(set(ln.get_xdata())) == 1 and len(ln.get_xdata()) == 2}
+    mu_r = realisable_mu(example)
+    assert mu_r == pytest.approx(170 / example["reproducibility"]["max_bandwidth"])
+    assert round(mu_r, 15) in xs and round(example["design"]["mu_star"], 15) in xs
+    eps_lines = [ln for ln in ax.get_lines() if set(ln.get_ydata()) == {example["eps"]}]
+    assert len(eps_lines) == 1
+    assert eps_mu_chart({"theorems": {}}) is None
+
+
+def test_runs_chart_has_no_piled_up_labels(example):
+    fig = runs_chart(example)
+    ax = fig.axes[0]
+    assert len(ax.texts) == 0  # named plants are in the legend, not annotated
+    labels = [t.get_text() for legend in fig.legends for t in legend.get_texts()]
+    assert "actual plant" in labels and "nominal plant" in labels
+    ymin, ymax = ax.get_ylim()
+    values = [r["steady_state_error"] for r in example["validation"]["runs_detail"]]
+    assert ymin < min(values) and max(values) < ymax
+
+
+def test_gamma_mu_legend_lists_only_drawn_lines(example):
+    from dob_design import paper_problem
+    from dob_design.figures import gamma_mu_figure
+
+    problem = paper_problem(eps=example["eps"])
+    fig = gamma_mu_figure(problem, example, bandwidths=[1e2, 1e4, 1e6, 1e8])
+    ax = fig.axes[0]
+    drawn = {a.get_label() for a in ax.get_children() if hasattr(a, "get_label")}
+    for text in ax.get_legend().get_texts():
+        assert text.get_text() in drawn
+    assert "[s]" in ax.get_ylabel()
+    # the error never reaches eps on this grid: no contour line is listed, a note says so
+    assert not any("simulated error =" in t.get_text() for t in ax.get_legend().get_texts())
+    assert any("everywhere on this chart" in t.get_text() for t in ax.texts)
+
+
+def test_eps_mu_grid_and_simulation(example):
+    from dob_design import paper_problem
+    from dob_design.figures import eps_mu_grid, eps_mu_simulation
+    from dob_design.report.charts import realisable_mu
+
+    grid = eps_mu_grid(example)
+    curve_mus = [p["mu"] for t in example["theorems"].values() for p in t["eps_curve"]]
+    assert 6 <= len(grid) <= 8
+    assert grid[0] == pytest.approx(max(min(curve_mus), realisable_mu(example)))
+    assert grid[-1] == pytest.approx(max(curve_mus))
+    sim = eps_mu_simulation(paper_problem(eps=example["eps"]), example, mus=[grid[-1]],
+                            max_vertices=2)
+    assert sim[0]["runs"] == 4 and sim[0]["failed_runs"] == 0  # 2 vertices, actual, nominal
+    assert 0 < sim[0]["max_steady_state_error"] < example["eps"]
 
 
 # ------------------------------------------------------------------------ schema checks

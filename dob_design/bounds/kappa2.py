@@ -31,6 +31,50 @@ _ip = ctypes.POINTER(ctypes.c_int)
 
 __all__ = ["kappa2_bound"]
 
+def _vertex_tree(V: np.ndarray):
+    """Prefix tree of the parameter vertices V (p, nv) for the vertex kernel: node 0 is the
+    root (no parameter), a node of level q the distinct prefix V[0..q, v] (parents before
+    children).  Returns parent index, level q, the value V[q, v] and |V[q, v]| of every node
+    and the leaf node of every vertex (int32 / float arrays, contiguous)."""
+    p, nv = V.shape
+    par, lev, X = [0], [-1], [0.0]
+    ids = {b"": 0}
+    leaf = np.zeros(nv, dtype=np.int32)
+    for q in range(p):
+        for v in range(nv):
+            key = np.ascontiguousarray(V[:q + 1, v]).tobytes()
+            if key not in ids:
+                ids[key] = len(par)
+                par.append(ids[key[:-8]])
+                lev.append(q)
+                X.append(float(V[q, v]))
+    for v in range(nv):
+        leaf[v] = ids[np.ascontiguousarray(V[:, v]).tobytes()]
+    X = np.array(X)
+    return (np.array(par, dtype=np.int32), np.array(lev, dtype=np.int32), X,
+            np.ascontiguousarray(np.abs(X)), leaf)
+
+
+def _unique_rows(keys: np.ndarray):
+    """``np.unique(keys, axis=0, return_inverse=True)`` for an int64 array (M, k), the same
+    rows in the same (lexicographic) order: the rows are packed into one int64 each, column 0
+    most significant, when their ranges fit in 62 bits (the packing is then monotone in the
+    lexicographic order), otherwise np.unique on the rows."""
+    if keys.shape[0]:
+        lo = keys.min(axis=0)
+        span = keys.max(axis=0) - lo
+        bits = [int(x).bit_length() for x in span]
+        if sum(bits) <= 62:
+            packed = np.zeros(keys.shape[0], dtype=np.int64)
+            for j, b in enumerate(bits):
+                if b:
+                    packed = (packed << b) | (keys[:, j] - lo[j])
+            _, first, inv = np.unique(packed, return_index=True, return_inverse=True)
+            return keys[first], inv.ravel()
+    uk, inv = np.unique(keys, axis=0, return_inverse=True)
+    return uk, inv.ravel()
+
+
 def _spectral_upper(A: np.ndarray) -> np.ndarray:
     """Upper bound of ||A||_2 for a stack (..., n, n): closed form for 2x2 (with a rounding
     allowance), Frobenius norm otherwise."""
@@ -155,13 +199,16 @@ class _Kappa2Problem:
             self.D_enc = CentredForm(self._daug)
         self._bound_fn = None
         if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
-            lib = build_library(_C_BOUND, "k2_bound")
-            if lib is not None and n <= 8 and 1 + 2 * n <= 12:
+            lib = (build_library(f"#define KD {1 + 2 * n}\n" + _C_BOUND, "k2_bound")
+                   if n <= 8 and 1 + 2 * n <= 12 else None)
+            if lib is not None:
                 fn = lib.k2_vertex_bound
                 fn.restype = None
                 fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 5
-                               + [ctypes.c_double] + [_dp] * 5)
+                               + [ctypes.c_double] + [_dp] * 5
+                               + [ctypes.c_int, _ip, _ip, _dp, _dp, _ip])
                 self._bound_fn = fn
+                self._vtree = _vertex_tree(self.V)
         self.numpy_only = False
         self.split_curvature = None
         self._hb = None
@@ -226,7 +273,8 @@ class _Kappa2Problem:
         fn = lib.k2_hbound
         fn.restype = None
         fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp, _dp, _ip]
-                       + [ctypes.c_int] * 2 + [_dp] * 3 + [ctypes.c_double, _dp])
+                       + [ctypes.c_int] * 2 + [_dp] * 3 + [ctypes.c_double, _dp]
+                       + [ctypes.c_int, _dp, _ip])
         # sub-box grid of the M-parameters; vertices of the other parameters D depends on
         others = [j for j in dpar if j not in mpar]
         if cap is None:
@@ -256,9 +304,20 @@ class _Kappa2Problem:
             SV.append(verts)
         amax = np.maximum(np.abs(vlo), np.abs(vhi))
         amax = amax + amax * 2.0**-50
+        # distinct vertices (shared by neighbouring sub-boxes): D and T are formed once each
+        SVa = np.ascontiguousarray(SV, dtype=float)
+        uid, UV = {}, []
+        VI = np.empty(SVa.shape[0] * SVa.shape[1], dtype=np.int32)
+        for i, row in enumerate(SVa.reshape(-1, p)):
+            key = row.tobytes()
+            if key not in uid:
+                uid[key] = len(UV)
+                UV.append(row)
+            VI[i] = uid[key]
         return {"fn": fn, "t_aa": t_aa, "mpar": np.array(mpar, dtype=np.int32),
                 "SC": np.ascontiguousarray(SC, dtype=float),
-                "SV": np.ascontiguousarray(SV, dtype=float), "amax": amax, "m": m}
+                "SV": SVa, "amax": amax, "m": m,
+                "UV": np.ascontiguousarray(UV, dtype=float), "VI": VI}
 
     def _h_bound_cached(self, L, H, C, R, dforms):
         """:meth:`_h_bound` of each box's dyadic ancestor cell ``h_levels_up`` levels up in every
@@ -286,8 +345,7 @@ class _Kappa2Problem:
         sel = np.flatnonzero(~own)
         if sel.size:
             keys = np.concatenate([a[:, sel], idx[:, sel]]).T
-            uk, inv = np.unique(keys, axis=0, return_inverse=True)
-            inv = inv.ravel()
+            uk, inv = _unique_rows(keys)
             vals = np.empty(uk.shape[0])
             miss = []
             cache = self._h_cache
@@ -326,7 +384,8 @@ class _Kappa2Problem:
             hb["fn"](b - a, self.n, self.p, hb["mpar"].size, d, _ptr(dforms[a:b]),
                      _ptr(tforms[a:b]), hb["mpar"].ctypes.data_as(_ip), nS, nvS,
                      _ptr(hb["SC"]), _ptr(hb["SV"]), _ptr(hb["amax"]), self.c_T,
-                     _ptr(KH[a:b]))
+                     _ptr(KH[a:b]), hb["UV"].shape[0], _ptr(hb["UV"]),
+                     hb["VI"].ctypes.data_as(_ip))
 
         split_runs(run, N)
         return np.where(np.isfinite(KH), KH, np.inf)
@@ -527,11 +586,17 @@ class _Kappa2Problem:
         sc = np.empty((N, d))
         nv = V.shape[1]
 
+        par, lev, X, AX, leaf = self._vtree
+        if d != 1 + 2 * self.n:  # the kernel library is built for d = 1 + 2 n (KD)
+            raise ValueError("internal: vertex kernel built for boxes over (t, e)")
+
         def run(sl):
             a, b = sl
             self._bound_fn(b - a, self.n, self.p, d, nv, _ptr(forms[a:b]), _ptr(dforms[a:b]),
                            _ptr(V), _ptr(aV), _ptr(KH[a:b]), self.c_MM, _ptr(wc[a:b]),
-                           _ptr(gwT[a:b]), _ptr(whi[a:b]), _ptr(ub[a:b]), _ptr(sc[a:b]))
+                           _ptr(gwT[a:b]), _ptr(whi[a:b]), _ptr(ub[a:b]), _ptr(sc[a:b]),
+                           par.size, par.ctypes.data_as(_ip), lev.ctypes.data_as(_ip),
+                           _ptr(X), _ptr(AX), leaf.ctypes.data_as(_ip))
 
         split_runs(lambda a, b: run((a, b)), N)
         return ub, sc.T

@@ -63,19 +63,78 @@ static double corner_max(int n, int d, const double *cv, const double *lv, const
   }
   return vmax;
 }
+/* The same bound as a straightforward loop over the vertices (at_vertex, corner_max per vertex
+   and tangent point), computed with the same floating-point operations in the same order per
+   box, with the work shared where it provably gives the same numbers:
+   * the vertex combinations are accumulated over a prefix tree of the parameter vertices
+     (nodes: distinct prefixes V[0..q, v], parent first; the sums at_vertex forms run over q in
+     order, so a vertex's sum is its leaf's sum);
+   * the corner norms sqrt(ss) and the corner values lw of the tangent term do not depend on the
+     tangent point: they are computed once per vertex (on first use) and per box;
+   * a tangent point is abandoned as soon as one vertex shows that its bound cannot be below
+     the best one so far (the bound only grows with more vertices and is then discarded). */
+#define MAXC (1L << MAXD)
+static void tree_rows(const double *f, int m0, int p, int d, int nnode, const int *par,
+                      const int *lev, const double *X, const double *AX, int nv,
+                      const int *leaf, int i, double *node, double *c, double *l, int lstride,
+                      double *e, double *lsum) {
+  /* node layout: [cc, mag, ee, l_0 .. l_{d-1}] */
+#ifdef KD
+  d = KD;  /* the library is built for one d (the caller checks): fixed trip counts */
+#endif
+  int NF = d + 2, W = d + 3;
+  const double *f0 = f + i * NF;
+  double *r = node;
+  r[0] = f0[0]; r[1] = fabs(f0[0]); r[2] = f0[d + 1];
+  for (int j = 0; j < d; j++) { r[3 + j] = f0[1 + j]; r[1] += fabs(f0[1 + j]); }
+  for (int k = 1; k < nnode; k++) {
+    const double *P = node + par[k] * W;
+    double *z = node + k * W;
+    const double *fq = f + (m0 + lev[k] * m0 + i) * NF;
+    double x = X[k];
+    z[0] = P[0] + fq[0] * x;
+    for (int j = 0; j < d; j++) z[3 + j] = P[3 + j] + fq[1 + j] * x;
+    if (k > 1 && par[k] == par[k - 1] && AX[k] == AX[k - 1]) {
+      /* a sibling with the same |x|: fl(f x) = -fl(f (-x)), so mag and ee are its own */
+      z[1] = z[1 - W]; z[2] = z[2 - W];
+    } else {
+      double mag = P[1] + fabs(fq[0] * x), ee = P[2] + fq[d + 1] * AX[k];
+      for (int j = 0; j < d; j++) mag += fabs(fq[1 + j] * x);
+      z[1] = mag; z[2] = ee;
+    }
+  }
+  for (int v = 0; v < nv; v++) {
+    const double *z = node + leaf[v] * W;
+    double ls = 0;
+    for (int j = 0; j < d; j++) { l[v * lstride + j] = z[3 + j]; ls += fabs(z[3 + j]); }
+    c[v] = z[0]; lsum[v] = ls;
+    e[v] = ru(z[2] + SL * (z[1] + fabs(z[0]) + ls));
+  }
+}
 void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
                      const double *dforms, const double *V, const double *absV,
                      const double *KH, double cMM, const double *wc, const double *gw,
-                     const double *whi, double *ub, double *score) {
-  int NF = d + 2, m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
+                     const double *whi, double *ub, double *score,
+                     int nnode, const int *par, const int *lev, const double *X,
+                     const double *AX, const int *leaf) {
+  int m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
+  long nc = 1L << d;
+  (void)V; (void)absV;
   double *CV = malloc(sizeof(double) * nv * MAXN), *LV = malloc(sizeof(double) * nv * MAXN * MAXD);
   double *EV = malloc(sizeof(double) * nv), *KA = malloc(sizeof(double) * nv);
   double *CS = malloc(sizeof(double) * nv), *QB = malloc(sizeof(double) * nv);
   double *KV = malloc(sizeof(double) * nv), *CN = malloc(sizeof(double) * nv);
   double *LT = malloc(sizeof(double) * nv);
+  double *NODE = malloc(sizeof(double) * nnode * (d + 3));
+  double *RC = malloc(sizeof(double) * nv * MAXN * MAXN), *RE = malloc(sizeof(double) * nv * MAXN * MAXN);
+  double *RL = malloc(sizeof(double) * nv * MAXN * MAXN), *LTMP = malloc(sizeof(double) * nv * MAXD);
+  double *RLS = malloc(sizeof(double) * nv * MAXN * MAXN);
+  double *SQ = malloc(sizeof(double) * nv * MAXC), *LWC = malloc(sizeof(double) * MAXC);
+  char *HAVE = malloc(nv);
+  double *SQM = malloc(sizeof(double) * nv), LWM = INFINITY;
   for (long k = 0; k < N; k++) {
-    const double *f = forms + k * (long)m * NF;
-    const double *fd = dforms + k * (long)md * NF;
+    const double *f = forms + k * (long)m * (d + 2);
+    const double *fd = dforms + k * (long)md * (d + 2);
     const double *g = gw + k * d;
     double *sc = score + k * d;
     for (int j = 0; j < d; j++) sc[j] = 0.0;
@@ -83,32 +142,63 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
     double ubest = INFINITY; int nw = whi[k] > 0 ? NW : 1;
     double lwabs = 0; for (int j = 0; j < d; j++) lwabs += fabs(g[j]);
     int bad = 0;
-    /* per-vertex data, independent of the tangent point */
-    for (int v = 0; v < nv && !bad; v++) {
-      double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD, ev2 = 0, ltri = 0, cn = 0;
+    /* per-vertex data, independent of the tangent point: rows of g (RC, LV, RE) */
+    for (int i = 0; i < n; i++)
+      tree_rows(f, n, p, d, nnode, par, lev, X, AX, nv, leaf, i, NODE, RC + i * nv,
+                LV + i * MAXD, MAXN * MAXD, RE + i * nv, RLS + i * nv);
+    for (int v = 0; v < nv; v++) {
+      double *cv = CV + v * MAXN, ev2 = 0, cn = 0;
       for (int i = 0; i < n; i++) {
-        double e, ls;
-        at_vertex(f, n, p, d, nv, v, V, absV, i, &cv[i], lv + i * MAXD, &e, &ls);
+        double e = RE[i * nv + v];
+        cv[i] = RC[i * nv + v];
         ev2 += e * e; cn += cv[i] * cv[i];
       }
+      EV[v] = ev2; CN[v] = cn;
+    }
+    for (int v = 0; v < nv; v++) {
+      const double *lv = LV + v * MAXN * MAXD;
+      double ltri = 0;
       for (int j = 0; j < d; j++) {
         double ss = 0; for (int i = 0; i < n; i++) ss += lv[i * MAXD + j] * lv[i * MAXD + j];
         ltri += sqrt(ss);
       }
-      double Dc[MAXN * MAXN], sp2 = 0, ltmp[MAXD];
+      LT[v] = ltri;
+    }
+    /* rows of D */
+    for (int i = 0; i < nn; i++)
+      tree_rows(fd, nn, p, d, nnode, par, lev, X, AX, nv, leaf, i, NODE, RC + i * nv, LTMP, 0,
+                RE + i * nv, RL + i * nv);
+    for (int v = 0; v < nv; v++) {
+      double Dc[MAXN * MAXN], sp2 = 0;
       for (int i = 0; i < nn; i++) {
-        double e, ls;
-        at_vertex(fd, nn, p, d, nv, v, V, absV, i, &Dc[i], ltmp, &e, &ls);
+        double e = RE[i * nv + v], ls = RL[i * nv + v];
+        Dc[i] = RC[i * nv + v];
         sp2 += (ls + e) * (ls + e);
       }
       double Kv = ru(cMM * ru(spec_up(Dc, n) + ru(sqrt(ru(sp2)))));
       if (KH[k] < Kv) Kv = KH[k];
-      KV[v] = Kv; EV[v] = ru(sqrt(ru(ev2)));
-      CN[v] = ru(sqrt(cn)); LT[v] = ru(ltri) * (1 + 0x1p-40);
+      KV[v] = Kv; EV[v] = ru(sqrt(ru(EV[v])));
+      CN[v] = ru(sqrt(CN[v])); LT[v] = ru(LT[v]) * (1 + 0x1p-40);
       double chk = CN[v] + LT[v] + EV[v] + Kv;
-      if (!(chk == chk) || chk == INFINITY) bad = 1;
+      if (!(chk == chk) || chk == INFINITY) { bad = 1; break; }
     }
     if (bad) { ub[k] = INFINITY; continue; }
+    memset(HAVE, 0, nv);
+    {
+      /* corner values of the tangent term (the same for every vertex) */
+      double lw = 0, s[MAXD];
+      for (int j = 0; j < d; j++) { s[j] = -1.0; lw -= g[j]; }
+      for (long gi = 0; gi < nc; gi++) {
+        LWC[gi] = lw;
+        if (gi + 1 == nc) break;
+        int j = __builtin_ctzl((unsigned long)(gi + 1));
+        s[j] = -s[j];
+        lw += 2.0 * s[j] * g[j];
+      }
+      double mx = -INFINITY; int nan = 0;
+      for (long gi = 0; gi < nc; gi++) { if (LWC[gi] > mx) mx = LWC[gi]; nan |= !(LWC[gi] == LWC[gi]); }
+      LWM = nan ? INFINITY : mx;
+    }
     for (int iw = 0; iw < nw; iw++) {
     /* tangent points of sqrt: any w0 > 0 gives a valid bound, the smallest is kept */
     double w0 = iw == 0 ? fmin(fmax(wc[k], whi[k] / 16.0), whi[k]) : whi[k] * WF[iw];
@@ -124,14 +214,69 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
       if (cval > firstval) { firstval = cval; first = v; }
     }
     if (first < 0) { ubest = INFINITY; break; }
-    double best = -INFINITY; int bestv = -1;
+    double best = -INFINITY; int bestv = -1, lost = 0;
     for (int t = -1; t < nv; t++) {
       int v = t < 0 ? first : t;
       if (t == first) continue;
       if (QB[v] <= best) continue;
-      double val = ru(corner_max(n, d, CV + v * MAXN, LV + v * MAXN * MAXD, g, KA[v])) + CS[v];
-      if (val > best) { best = val; bestv = v; }
+      double *sqv = SQ + (long)v * MAXC;
+      if (!HAVE[v]) {
+        /* ss at the corners, in the Gray-code order of corner_max (HAVE 1); the corner norms
+           sqrt(ss) only when needed (HAVE 2) */
+        const double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD;
+        double u[MAXN], s[MAXD];
+        for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i * MAXD + j]; }
+        for (int j = 0; j < d; j++) s[j] = -1.0;
+        for (long gi = 0; gi < nc; gi++) {
+          double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
+          sqv[gi] = ss;
+          if (gi + 1 == nc) break;
+          int j = __builtin_ctzl((unsigned long)(gi + 1));
+          s[j] = -s[j];
+          for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
+        }
+        double mx = -INFINITY; int nan = 0;
+        for (long gi = 0; gi < nc; gi++) { if (sqv[gi] > mx) mx = sqv[gi]; nan |= !(sqv[gi] == sqv[gi]); }
+        /* sqrt is correctly rounded, hence monotone: sqrt(max ss) = max sqrt(ss) */
+        SQM[v] = nan ? INFINITY : sqrt(mx);
+        HAVE[v] = 1;
+      }
+      if (KA[v] >= 0.0) {
+        /* every corner value is fl(sqrt(ss) + fl(kap lw)) <= fl(SQM + fl(kap LWM)) (rounding
+           is monotone, kap >= 0), so this vertex cannot raise best when that bound cannot */
+        double vb = ru(SQM[v] + KA[v] * LWM) + CS[v];
+        if (vb <= best) continue;
+      }
+      if (HAVE[v] == 1) {
+        for (long gi = 0; gi < nc; gi++) sqv[gi] = sqrt(sqv[gi]);
+        HAVE[v] = 2;
+      }
+      double kap = KA[v], vmax;
+      {
+        /* max over the corners, NaN skipped, in four independent chains: the maximum of a set
+           does not depend on the order (only the sign of a zero maximum could, and ru()
+           below maps both zeros to the same value) */
+        double m0 = -INFINITY, m1 = -INFINITY, m2 = -INFINITY, m3 = -INFINITY;
+        long gi = 0;
+        for (; gi + 4 <= nc; gi += 4) {
+          double a0 = sqv[gi] + kap * LWC[gi], a1 = sqv[gi + 1] + kap * LWC[gi + 1];
+          double a2 = sqv[gi + 2] + kap * LWC[gi + 2], a3 = sqv[gi + 3] + kap * LWC[gi + 3];
+          m0 = a0 > m0 ? a0 : m0; m1 = a1 > m1 ? a1 : m1;
+          m2 = a2 > m2 ? a2 : m2; m3 = a3 > m3 ? a3 : m3;
+        }
+        for (; gi < nc; gi++) { double a = sqv[gi] + kap * LWC[gi]; m0 = a > m0 ? a : m0; }
+        m0 = m1 > m0 ? m1 : m0; m2 = m3 > m2 ? m3 : m2;
+        vmax = m2 > m0 ? m2 : m0;
+      }
+      double val = ru(vmax) + CS[v];
+      if (val > best) {
+        best = val; bestv = v;
+        /* the final bound of this tangent point is >= ru(best (1 + 2^-40)): if that is not
+           below the best bound so far, the tangent point is discarded anyway */
+        if (!(ru(best * (1.0 + 0x1p-40)) < ubest)) { lost = 1; break; }
+      }
     }
+    if (lost) continue;
     if (!(best == best)) { ubest = INFINITY; break; }
     best = ru(best * (1.0 + 0x1p-40));
     if (!(best < ubest)) continue;
@@ -153,6 +298,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
     ub[k] = ubest;
   }
   free(CV); free(LV); free(EV); free(KA); free(CS); free(QB); free(KV); free(CN); free(LT);
+  free(NODE); free(RC); free(RE); free(RL); free(LTMP); free(RLS); free(SQ); free(LWC); free(HAVE); free(SQM);
 }
 """
 
@@ -220,17 +366,62 @@ static int verify(const double *D, const double *G, double eG, double k, int n) 
   for (int i = 0; i < n; i++) X[i * n + i] -= alpha;
   return chol(X, L, n);
 }
+/* k_estimate and verify with D' D (and the magnitudes sum_r |D_ri D_rj|) precomputed, summed
+   in the same order as there: the same results */
+static double k_estimate_a(const double *D, const double *Ain, const double *G, int n) {
+  double A[MAXN * MAXN];
+  for (int i = 0; i < n * n; i++) A[i] = Ain[i];
+  if (n == 2) {
+    double dg = G[0] * G[3] - G[1] * G[2], da = A[0] * A[3] - A[1] * A[2];
+    if (!(dg > 0)) return INFINITY;
+    double b = A[0] * G[3] + A[3] * G[0] - 2 * A[1] * G[1];
+    double disc = fmax(0.0, b * b - 4 * dg * fmax(0.0, da));
+    return sqrt(fmax(0.0, (b + sqrt(disc)) / (2 * dg)));
+  }
+  double L[MAXN * MAXN];
+  if (!chol(G, L, n)) return INFINITY;
+  double F = 0;
+  for (int r = 0; r < n; r++) {
+    double w[MAXN];
+    for (int j = 0; j < n; j++) {
+      double s = D[r * n + j];
+      for (int k = 0; k < j; k++) s -= w[k] * L[j * n + k];
+      w[j] = s / L[j * n + j]; F += w[j] * w[j];
+    }
+  }
+  return sqrt(F);
+}
+static int verify_a(const double *A, const double *Mg, const double *G, double eG, double k, int n) {
+  double X[MAXN * MAXN], L[MAXN * MAXN], k2 = k * k, mag2 = 0, tr = 0;
+  for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
+    double s = A[i * n + j], m = Mg[i * n + j];
+    double g = G[i * n + j] - (i == j ? eG : 0.0);
+    X[i * n + j] = k2 * g - s;
+    double mm = k2 * (fabs(G[i * n + j]) + (i == j ? eG : 0.0)) + m;
+    mag2 += mm * mm; if (i == j) tr += mm;
+  }
+  double alpha = ru(0x1p-44 * (n + 1) * (tr + sqrt(mag2))) + 1e-280;
+  for (int i = 0; i < n; i++) X[i * n + i] -= alpha;
+  return chol(X, L, n);
+}
 /* one vertex: D (row-major n x n), T (row-major), G = T' T0 + T0' T - T0' T0 (symmetrised), with
    the error bounds eD (Frobenius, of D) and eG (2-norm, of G) of their computation */
+#include <stdlib.h>
+/* The vertices SV of the sub-boxes are shared between neighbouring sub-boxes: D, T and their
+   error terms at a vertex depend on the vertex alone and are computed once per distinct vertex
+   (UV, nU rows; VI maps (s, iv) to its row), with the same operations as per (s, iv). */
 void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const double *tforms,
                const int *mpar, int nS, int nvS, const double *SC, const double *SV,
-               const double *amax, double cT, double *KH) {
+               const double *amax, double cT, double *KH, int nU, const double *UV,
+               const int *VI) {
   int NF = d + 2, nn = n * n;
+  (void)SV;
+  double *UD = malloc(sizeof(double) * (nU * nn + 1)), *UT = malloc(sizeof(double) * (nU * nn + 1));
+  double *UA = malloc(sizeof(double) * (nU * nn + 1)), *UM = malloc(sizeof(double) * (nU * nn + 1));
+  double *UE = malloc(sizeof(double) * (nU + 1));
   for (long k = 0; k < N; k++) {
     const double *fd = dforms + k * (long)(nn * (p + 1)) * NF;
     const double *ft = tforms + k * (long)(nn * pm) * NF;
-    /* uniform bounds of the (t, e)-variation: |D - Dhat| <= sD, |T - That| <= sT entrywise,
-       plus the float error of the vertex combinations (magnitudes times 2^-48) */
     double dD2 = 0, dT2 = 0, cD2 = 0;
     for (int i = 0; i < nn; i++) {
       double s = 0, cm = fabs(fd[i * NF]);
@@ -252,31 +443,40 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
     }
     double dD = ru(sqrt(ru(dD2))), dT = ru(sqrt(ru(dT2)));
     if (!(dD < INFINITY) || !(dT < INFINITY)) { KH[k] = INFINITY; continue; }
+    for (int u = 0; u < nU; u++) {
+      const double *th = UV + (long)u * p;
+      double *D = UD + u * nn, *T = UT + u * nn, *A = UA + u * nn, *Mg = UM + u * nn, eT2 = 0;
+      for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
+        int e = j * n + i;
+        double v = fd[e * NF];
+        for (int q = 0; q < p; q++) v += th[q] * fd[((q + 1) * nn + e) * NF];
+        D[i * n + j] = v;
+        double t = (i == j) ? 1.0 : 0.0, tm = fabs(t);
+        for (int q = 0; q < pm; q++) { double c = th[mpar[q]] * ft[(q * nn + e) * NF]; t += c; tm += fabs(c); }
+        T[i * n + j] = t; eT2 += (E48 * tm) * (E48 * tm);
+      }
+      UE[u] = eT2;
+      for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
+        double s = 0, m = 0;
+        for (int r = 0; r < n; r++) { s += D[r * n + i] * D[r * n + j]; m += fabs(D[r * n + i] * D[r * n + j]); }
+        A[i * n + j] = s; Mg[i * n + j] = m;
+      }
+    }
     double kmax = 0; int bad = 0;
-    /* every vertex is verified with its own (inflated) estimate k_v; the LMI at a vertex then
-       holds for every k >= k_v (G_v >= D_v' D_v / k_v^2 >= 0), so for their maximum */
     for (int s = 0; s < nS && !bad; s++) {
       const double *th0 = SC + (long)s * p;
       double T0[MAXN * MAXN], T0a = 0;
       for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
-        int e = j * n + i; /* column-major storage of the forms */
+        int e = j * n + i;
         double v = (i == j) ? 1.0 : 0.0;
         for (int q = 0; q < pm; q++) v += th0[mpar[q]] * ft[(q * nn + e) * NF];
         T0[i * n + j] = v; T0a += v * v;
       }
       T0a = sqrt(T0a);
       for (int iv = 0; iv < nvS && !bad; iv++) {
-        const double *th = SV + ((long)s * nvS + iv) * p;
-        double D[MAXN * MAXN], T[MAXN * MAXN], G[MAXN * MAXN], eT2 = 0, gm2 = 0;
-        for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
-          int e = j * n + i;
-          double v = fd[e * NF];
-          for (int q = 0; q < p; q++) v += th[q] * fd[((q + 1) * nn + e) * NF];
-          D[i * n + j] = v;
-          double t = (i == j) ? 1.0 : 0.0, tm = fabs(t);
-          for (int q = 0; q < pm; q++) { double c = th[mpar[q]] * ft[(q * nn + e) * NF]; t += c; tm += fabs(c); }
-          T[i * n + j] = t; eT2 += (E48 * tm) * (E48 * tm);
-        }
+        int u = VI[s * nvS + iv];
+        const double *D = UD + u * nn, *T = UT + u * nn;
+        double G[MAXN * MAXN], eT2 = UE[u], gm2 = 0;
         for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
           double a = 0, b = 0, c = 0, m = 0;
           for (int r = 0; r < n; r++) {
@@ -287,24 +487,20 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
           }
           G[i * n + j] = a + b - c; gm2 += m * m;
         }
-        /* the exact G is symmetric; both computed entries are within the error bound of it */
         for (int i = 0; i < n; i++) for (int j = 0; j < i; j++)
           G[i * n + j] = G[j * n + i] = 0.5 * (G[i * n + j] + G[j * n + i]);
-        double kv = k_estimate(D, G, n);
+        double kv = k_estimate_a(D, UA + u * nn, G, n);
         kv = ru(kv * (1.0 + 0x1p-20)) + 1e-300;
-        /* ||G computed - G exact|| <= 2 ||T0|| ||T computed - T exact|| + rounding of the
-           products */
         double eG = ru(2.0 * ru(T0a * 1.0000001) * ru(sqrt(eT2)) + E48 * sqrt(gm2)) + 1e-300;
-        if (!(kv < INFINITY) || !verify(D, G, eG, kv, n)) { bad = 1; break; }
+        if (!(kv < INFINITY) || !verify_a(UA + u * nn, UM + u * nn, G, eG, kv, n)) { bad = 1; break; }
         if (kv > kmax) kmax = kv;
       }
     }
     double kfin = kmax;
     (void)cD2;
     if (bad) { KH[k] = INFINITY; continue; }
-    /* ||T^-1|| = ||M^-1 M_bar|| <= cT everywhere (certified globally): ||D T^-1 x|| <=
-       ||Dhat z|| + dD ||z|| with z = T^-1 x, ||Dhat z|| <= k ||That z|| <= k (||x|| + dT ||z||) */
     KH[k] = ru(ru(kfin * ru(1.0 + ru(dT * cT)) + ru(dD * cT)) * (1.0 + 0x1p-40));
   }
+  free(UD); free(UT); free(UA); free(UM); free(UE);
 }
 """

@@ -450,6 +450,7 @@ def report_view(cert: dict) -> dict:
         "certified": cert["certified"],
         "status": status,
         "status_head": STATUS_HEAD.get(status, str(status).upper()),
+        "failed": status == "failed validation",
         "design": design,
         "theorems": theorem_rows,
         "paper_theorem": paper,
