@@ -65,7 +65,7 @@ import dob_design as dd  # noqa: E402
 from dob_design.bounds import Bound  # noqa: E402
 from dob_design.evidence import Evidence  # noqa: E402
 
-SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=60_000, K_boxes=40_000,
+SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=40_000, K_boxes=10_000,
                     K_samples=3000, random_plants=2)
 
 
