@@ -199,9 +199,8 @@ class _Kappa2Problem:
             self.D_enc = CentredForm(self._daug)
         self._bound_fn = None
         if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
-            lib = (build_library(f"#define KD {1 + 2 * n}\n" + _C_BOUND, "k2_bound")
-                   if n <= 8 and 1 + 2 * n <= 12 else None)
-            if lib is not None:
+            lib = build_library(_C_BOUND, "k2_bound")
+            if lib is not None and n <= 8 and 1 + 2 * n <= 12:
                 fn = lib.k2_vertex_bound
                 fn.restype = None
                 fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 5
@@ -587,8 +586,6 @@ class _Kappa2Problem:
         nv = V.shape[1]
 
         par, lev, X, AX, leaf = self._vtree
-        if d != 1 + 2 * self.n:  # the kernel library is built for d = 1 + 2 n (KD)
-            raise ValueError("internal: vertex kernel built for boxes over (t, e)")
 
         def run(sl):
             a, b = sl

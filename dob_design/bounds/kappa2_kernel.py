@@ -79,9 +79,6 @@ static void tree_rows(const double *f, int m0, int p, int d, int nnode, const in
                       const int *leaf, int i, double *node, double *c, double *l, int lstride,
                       double *e, double *lsum) {
   /* node layout: [cc, mag, ee, l_0 .. l_{d-1}] */
-#ifdef KD
-  d = KD;  /* the library is built for one d (the caller checks): fixed trip counts */
-#endif
   int NF = d + 2, W = d + 3;
   const double *f0 = f + i * NF;
   double *r = node;
@@ -92,16 +89,9 @@ static void tree_rows(const double *f, int m0, int p, int d, int nnode, const in
     double *z = node + k * W;
     const double *fq = f + (m0 + lev[k] * m0 + i) * NF;
     double x = X[k];
-    z[0] = P[0] + fq[0] * x;
-    for (int j = 0; j < d; j++) z[3 + j] = P[3 + j] + fq[1 + j] * x;
-    if (k > 1 && par[k] == par[k - 1] && AX[k] == AX[k - 1]) {
-      /* a sibling with the same |x|: fl(f x) = -fl(f (-x)), so mag and ee are its own */
-      z[1] = z[1 - W]; z[2] = z[2 - W];
-    } else {
-      double mag = P[1] + fabs(fq[0] * x), ee = P[2] + fq[d + 1] * AX[k];
-      for (int j = 0; j < d; j++) mag += fabs(fq[1 + j] * x);
-      z[1] = mag; z[2] = ee;
-    }
+    double cc = P[0] + fq[0] * x, mag = P[1] + fabs(fq[0] * x), ee = P[2] + fq[d + 1] * AX[k];
+    for (int j = 0; j < d; j++) { z[3 + j] = P[3 + j] + fq[1 + j] * x; mag += fabs(fq[1 + j] * x); }
+    z[0] = cc; z[1] = mag; z[2] = ee;
   }
   for (int v = 0; v < nv; v++) {
     const double *z = node + leaf[v] * W;
