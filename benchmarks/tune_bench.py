@@ -5,7 +5,7 @@ throughput of d/dt eta* (vectorised, compiled CasADi map).
 The budget is counted in boxes, never seconds: the certificate printed is the same on every
 machine, only the times differ.
 
-Run: python benchmarks/tune_bench.py [kappa2_boxes, default 4000000 (the default setting)]
+Run: python benchmarks/tune_bench.py [kappa2_boxes, default 1000000 (the default setting)]
 """
 
 import sys
