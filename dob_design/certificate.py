@@ -225,7 +225,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
         theorems = tuple(t for t in theorems if t.name == theorem)
         if not theorems:
             known = ", ".join(t.name for t in THEOREMS[form])
-            raise InputError("theorem", f"{theorem!r} does not apply to the {form} DOB; "
+            raise InputError("--theorem", f"{theorem!r} does not apply to the {form} DOB; "
                              f"use {known}")
     # every constant any applicable theorem needs, computed once, in a fixed order
     for name in ("kappa1", "norm_Minv_Mbar", "delta_eta", "kappa3", "kappa2"):
