@@ -166,6 +166,29 @@ def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict
     return out
 
 
+def _boundary_starts(ev, mu: float, count: int) -> list[dict]:
+    """Seeded initial states on the boundary of Omega_l (V = e' P_e e + ||eta~||^2 / 2 = l),
+    each with a parameter-box vertex: the observer starts at eta(0) = eta*(0) + eta~(0)."""
+    problem, n = ev.problem, ev.problem.model.n
+    rng = ev.rng("boundary starts")
+    P, l = ev.lyapunov.P_e, ev.l
+    eta_star = ev.qss.function("eta_star_closed")
+    vertices = problem.model.box_vertices()
+    qr = problem.reference(0.0)
+    out = []
+    for k in range(count):
+        u = rng.normal(size=3 * n)
+        e, eta_t = u[:2 * n], u[2 * n:]
+        scale = np.sqrt(l / (e @ P @ e + 0.5 * eta_t @ eta_t)) * (1 - 1e-9)
+        e, eta_t = e * scale, eta_t * scale
+        theta = vertices[rng.integers(len(vertices))]
+        eta0 = np.array(eta_star(0.0, e, np.zeros(n), theta)).ravel() + eta_t
+        out.append({"label": f"boundary start {k}", "theta": theta,
+                    "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
+                    "controller": problem.controller("dob", mu=mu, eta0=eta0)})
+    return out
+
+
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
@@ -308,9 +331,11 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],
                                        gamma_chi=alpha_info["gamma_chi"]))
+            starts = (_boundary_starts(ev, mu_val, s.boundary_starts)
+                      if form == "simplified" else [])
             out = timed("validation", validate, problem, mu_val, seed=s.seed,
                         random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
-                        max_steps=s.validation_max_steps)
+                        max_steps=s.validation_max_steps, starts=starts)
             out["against_certificates"] = _falsify(out, mu_val, theorems, ev, conditions)
             return out
 

@@ -39,6 +39,8 @@ class Settings:
         per rho of its grid); K_boxes None: a tenth of kappa2_boxes (at least 1000).
     random_plants : int
         Seeded random plants simulated by the validation besides the box vertices.
+    boundary_starts : int
+        Validation runs from seeded states on the boundary of the level set (simplified DOB).
     max_bandwidth : float
         Largest observer bandwidth Gamma/mu* [rad/s] a design may need; above it the design is
         refused as not realisable.
@@ -65,6 +67,7 @@ class Settings:
     K_boxes: int | None = None
     K_samples: int = 5_000
     random_plants: int = 16
+    boundary_starts: int = 8
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
     wall_clock_cap_s: float | None = 600.0
@@ -72,7 +75,7 @@ class Settings:
     def __post_init__(self):
         ints = {"seed": 0, "samples": 100, "matrix_samples": 100, "kappa1_boxes": 1,
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
-                "K_samples": 100,
+                "K_samples": 100, "boundary_starts": 0,
                 "validation_max_steps": 100}
         for name, least in ints.items():
             v = getattr(self, name)

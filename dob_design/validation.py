@@ -27,10 +27,14 @@ VALIDATION_VERTICES = 64
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
              t_final: float | None = None, envelope_points: int = 400, progress=None,
              controller=None, max_vertices: int = VALIDATION_VERTICES, extra_plants=(),
-             max_steps: int | None = 200_000) -> dict:
+             max_steps: int | None = 200_000, starts=()) -> dict:
     """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
     box vertices, the actual plant, ``extra_plants`` ((label, theta) pairs) and random plants;
     return a JSON-ready summary with the error envelope over all runs.
+
+    ``starts`` adds runs from other initial states: dicts with ``label``, ``theta``, ``q0``,
+    ``dq0`` and the ``controller`` (which carries the observer's start), e.g. states on the
+    boundary of the level set.
 
     A run that fails or needs more than ``max_steps`` cvodes steps is recorded as failed, and
     the design is then reported as "could not be validated by simulation"."""
@@ -55,10 +59,13 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     loop = problem.closed_loop(controller if controller is not None
                                else problem.controller("dob", mu=mu))
     runs, envelope, t = [], None, None
-    for k, (label, theta) in enumerate(plants):
+    cases = [(label, theta, loop, problem.q0, problem.dq0) for label, theta in plants]
+    cases += [(st["label"], np.asarray(st["theta"], dtype=float),
+               problem.closed_loop(st["controller"]), st["q0"], st["dq0"]) for st in starts]
+    for k, (label, theta, case_loop, q0, dq0) in enumerate(cases):
         check_wall_clock()
         try:
-            r = simulate(loop, t_final=t_final, plant=theta, q0=problem.q0, dq0=problem.dq0,
+            r = simulate(case_loop, t_final=t_final, plant=theta, q0=q0, dq0=dq0,
                          rtol=1e-8, atol=1e-10, dt=0.01, max_steps=max_steps)
         except SolverError as exc:
             runs.append({"label": label, "theta": np.asarray(theta).tolist(),
@@ -70,7 +77,7 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
         envelope = r.error_norm if envelope is None else np.maximum(envelope, r.error_norm)
         t = r.t
         if progress is not None:
-            progress(k + 1, len(plants))
+            progress(k + 1, len(cases))
     ok = [r for r in runs if r["steady_state_error"] is not None]
     failed = len(runs) - len(ok)
     worst = max(ok, key=lambda r: r["steady_state_error"]) if ok else None
@@ -91,6 +98,7 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
                     "every run within eps" if worst["steady_state_error"] <= problem.eps
                     else f"FAILED: the run '{worst['label']}' ends above eps"),
         "max_steps": max_steps,
+        "starts": len(starts),
         "runs_detail": runs,
         "envelope": {"t": t[idx].tolist() if t is not None else [],
                      "max_error": envelope[idx].tolist() if envelope is not None else []},

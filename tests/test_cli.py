@@ -92,8 +92,12 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert cert["eps_bar"] == min(cert["eps_bar1"], cert["eps_bar2"])
     v = cert["validation"]
     assert v["vertices"] == {"total": 64, "simulated": 64, "selection": "all"}
-    # 64 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
-    assert v["within_eps"] and v["runs"] == 66 + 2 + 4 and v["max_steady_state_error"] < 0.2
+    # 64 vertices, actual, nominal, 2 random plants, the 4 worst cases of the bounds and 8
+    # starts on the boundary of the level set
+    assert v["within_eps"] and v["runs"] == 66 + 2 + 4 + 8 and v["starts"] == 8
+    assert v["max_steady_state_error"] < 0.2
+    boundary = [r for r in v["runs_detail"] if r["label"].startswith("boundary start")]
+    assert len(boundary) == 8 and all(r["steady_state_error"] is not None for r in boundary)
     assert v["mu"] == cert["mu_star"] and all(c["holds"] for c in v["against_certificates"])
     q = cert["mu_query"]
     assert q["mu"] == 1e-3 and q["validation"]["mu"] == 1e-3 and q["certified_for_eps"]

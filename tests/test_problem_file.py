@@ -582,7 +582,7 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     assert v["mu"] == cert["mu_star"] and v["failed_runs"] == 0
     assert v["within_eps"] and v["max_steady_state_error"] <= 0.5
     # 8 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
-    assert v["vertices"]["total"] == 8 and v["runs"] == 8 + 2 + 2 + 4
+    assert v["vertices"]["total"] == 8 and v["runs"] == 8 + 2 + 2 + 4 + 8  # 8 boundary starts
     if report is not None:
         html = (report / "tuning-report.html").read_text(encoding="utf-8")
         assert (report / "tuning-report.pdf").stat().st_size > 0
