@@ -313,51 +313,8 @@ static int chol(const double *A, double *L, int n) {
     }
   return 1;
 }
-/* smallest k (approximately) with k^2 G >= D' D: n = 2 closed form, else ||D L^-T||_F */
-static double k_estimate(const double *D, const double *G, int n) {
-  double A[MAXN * MAXN];
-  for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
-    double s = 0; for (int r = 0; r < n; r++) s += D[r * n + i] * D[r * n + j]; A[i * n + j] = s; }
-  if (n == 2) {
-    double dg = G[0] * G[3] - G[1] * G[2], da = A[0] * A[3] - A[1] * A[2];
-    if (!(dg > 0)) return INFINITY;
-    double b = A[0] * G[3] + A[3] * G[0] - 2 * A[1] * G[1];
-    double disc = fmax(0.0, b * b - 4 * dg * fmax(0.0, da));
-    return sqrt(fmax(0.0, (b + sqrt(disc)) / (2 * dg)));
-  }
-  double L[MAXN * MAXN];
-  if (!chol(G, L, n)) return INFINITY;
-  /* W = D L^-T: solve W L' = D row by row (forward substitution) */
-  double F = 0;
-  for (int r = 0; r < n; r++) {
-    double w[MAXN];
-    for (int j = 0; j < n; j++) {
-      double s = D[r * n + j];
-      for (int k = 0; k < j; k++) s -= w[k] * L[j * n + k];
-      w[j] = s / L[j * n + j]; F += w[j] * w[j];
-    }
-  }
-  return sqrt(F);
-}
-/* verified: 1 if k^2 Gs - D' D >= 0 for the exact values of the float inputs, where
-   Gs = G - eG I (Rump-type test: floating Cholesky of X - alpha I succeeds, alpha covering the
-   error of forming X and of the Cholesky itself) */
-static int verify(const double *D, const double *G, double eG, double k, int n) {
-  double X[MAXN * MAXN], L[MAXN * MAXN], k2 = k * k, mag2 = 0, tr = 0;
-  for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
-    double s = 0, m = 0;
-    for (int r = 0; r < n; r++) { s += D[r * n + i] * D[r * n + j]; m += fabs(D[r * n + i] * D[r * n + j]); }
-    double g = G[i * n + j] - (i == j ? eG : 0.0);
-    X[i * n + j] = k2 * g - s;
-    double mm = k2 * (fabs(G[i * n + j]) + (i == j ? eG : 0.0)) + m;
-    mag2 += mm * mm; if (i == j) tr += mm;
-  }
-  double alpha = ru(0x1p-44 * (n + 1) * (tr + sqrt(mag2))) + 1e-280;
-  for (int i = 0; i < n; i++) X[i * n + i] -= alpha;
-  return chol(X, L, n);
-}
-/* k_estimate and verify with D' D (and the magnitudes sum_r |D_ri D_rj|) precomputed, summed
-   in the same order as there: the same results */
+/* smallest k (approximately) with k^2 G >= D' D, given A = D' D: n = 2 closed form, else
+   ||D L^-T||_F */
 static double k_estimate_a(const double *D, const double *Ain, const double *G, int n) {
   double A[MAXN * MAXN];
   for (int i = 0; i < n * n; i++) A[i] = Ain[i];
@@ -381,6 +338,9 @@ static double k_estimate_a(const double *D, const double *Ain, const double *G, 
   }
   return sqrt(F);
 }
+/* verified: 1 if k^2 Gs - A >= 0 for the exact values of the float inputs (A = D' D, Mg its
+   magnitudes sum_r |D_ri D_rj|), where Gs = G - eG I (Rump-type test: floating Cholesky of
+   X - alpha I succeeds, alpha covering the error of forming X and of the Cholesky itself) */
 static int verify_a(const double *A, const double *Mg, const double *G, double eG, double k, int n) {
   double X[MAXN * MAXN], L[MAXN * MAXN], k2 = k * k, mag2 = 0, tr = 0;
   for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
