@@ -1,9 +1,12 @@
-"""Stage 7 of the pipeline: from the problem to a certified design by Theorem 2.
+"""Stage 7 of the pipeline: from the problem to a certified design.
 
-``certify(problem)`` derives the quasi-steady state, solves the Lyapunov equation, picks the
-level set from the initial condition, bounds kappa1, kappa2, kappa3 (sampled and certified), and
-applies Theorem 2 to get eps_bar and mu*. The design is called certified only when every constant
-is certified; then it is validated by simulation and audited against the paper's numbers.
+``certify(problem)`` gathers the evidence (:mod:`dob_design.evidence`: the Lyapunov quantities,
+the level set and every constant, sampled and certified, each computed once), asks every theorem
+that applies (:mod:`dob_design.theorems`: the sharp certificate and Theorem 2 for the simplified
+DOB, Theorem 1 for the full DOB) for its mu*, and takes as the design the theorem that certifies
+the largest mu.  A design needing more than the realisable bandwidth is "not realisable".  The
+design is then validated by simulation against every certified bound (a run above one is a
+failed certificate) and, for the paper's example, audited against the published numbers.
 """
 
 from __future__ import annotations
@@ -52,7 +55,12 @@ def _utc_now() -> str:
 
 @dataclass
 class Certificate:
-    """A Theorem 2 design for a problem, with its evidence. See :meth:`to_json`."""
+    """A design for a problem, with its evidence and every theorem's verdict (:meth:`to_json`).
+
+    ``status`` is "certified", "not certified", "not realisable" or "failed validation";
+    ``design`` the chosen theorem's :class:`~dob_design.theorems.base.Design`, ``designs`` all
+    of them by name.
+    """
 
     problem: Problem
     lyapunov: ErrorLyapunov
