@@ -258,11 +258,11 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             known = ", ".join(t.name for t in THEOREMS[form])
             raise InputError("--theorem", f"{theorem!r} does not apply to the {form} DOB; "
                              f"use {known}")
-    # every constant any applicable theorem needs, computed once, in a fixed order
+    # every constant any applicable theorem needs, computed once (each has its own random
+    # stream, so the order only sets the order of the timings)
     for name in ("kappa1", "norm_Minv_Mbar", "delta_eta", "kappa3", "kappa2"):
-        if any(name in t.needs for t in theorems) or name == "norm_Minv_Mbar":
+        if any(name in t.needs for t in theorems):
             ev.get(name)
-    ev.assumption1
     conditions = ev.conditions()
     designs = {}
     for t in theorems:
@@ -323,25 +323,22 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                          "certified_for_eps": best is not None and best <= problem.eps,
                          "reason": None if finite else "; ".join(
                              f"{k}: {v}" for k, v in why.items() if v)}
-    timed = ev.timed
-    k1, k2, k3, cmm = (ev.get(k) for k in ("kappa1", "kappa2", "kappa3", "norm_Minv_Mbar"))
-    alpha_info = cert.alpha
-    timings = ev.timings
     if audit is None:
         audit = problem.name == "paper-2dof" and form == "simplified"
     if audit:
-        cert.audit = timed("paper audit", paper_audit, cert)
+        cert.audit = ev.timed("paper audit", paper_audit, cert)
     if validate_design and status != "not realisable":
         worst = [(f"worst case of {b.name}", b.worst_case["theta"])
-                 for b in (k1, k2, k3, cmm) if "theta" in (b.worst_case or {})]
+                 for b in (cert.kappa1, cert.kappa2, cert.kappa3, cert.inertia_ratio)
+                 if "theta" in (b.worst_case or {})]
 
         def run(mu_val):
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
-                    problem.controller("dob-full", mu=mu_val, gamma_zeta=alpha_info["gamma_zeta"],
-                                       gamma_chi=alpha_info["gamma_chi"]))
+                    problem.controller("dob-full", mu=mu_val, gamma_zeta=cert.alpha["gamma_zeta"],
+                                       gamma_chi=cert.alpha["gamma_chi"]))
             starts = (_boundary_starts(ev, mu_val, s.boundary_starts)
                       if form == "simplified" else [])
-            out = timed("validation", validate, problem, mu_val, seed=s.seed,
+            out = ev.timed("validation", validate, problem, mu_val, seed=s.seed,
                         random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
                         max_steps=s.validation_max_steps, starts=starts)
             out["against_certificates"] = _falsify(out, mu_val, theorems, ev, conditions)
@@ -362,5 +359,5 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             cert.status, cert.certified = "failed validation", False
             cert.verdict = ("FAILED VALIDATION: a simulated run exceeds a certified bound ("
                             + "; ".join(broken) + "): the certificate is wrong.")
-    timings["total"] = sum(timings.values())
+    ev.timings["total"] = sum(ev.timings.values())
     return cert

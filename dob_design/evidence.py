@@ -261,13 +261,13 @@ class Evidence:
         """The Theorem 1 weight and its reference quantities (None for the simplified form)."""
         if self.form != "full":
             return None
-        fq = self.fqss
+        fq, alpha = self.fqss, self.alpha
         cmm, a2 = self.get("norm_Minv_Mbar"), self.get("alpha2")
         c18 = condition18(self._value(cmm), self._value(a2), fq.gamma_zeta, fq.gamma_chi)
-        return {"alpha": self.alpha, "alpha1": cmm.to_json(), "alpha2": a2.to_json(),
-                "alpha0": self.alpha * float(np.linalg.norm(fq.gamma_zeta - fq.gamma_chi, 2)),
+        return {"alpha": alpha, "alpha1": cmm.to_json(), "alpha2": a2.to_json(),
+                "alpha0": alpha * float(np.linalg.norm(fq.gamma_zeta - fq.gamma_chi, 2)),
                 "condition18": c18, "delta_psi1": self.get("delta_psi1").to_json(),
                 "gamma_zeta": fq.gamma_zeta.tolist(), "gamma_chi": fq.gamma_chi.tolist(),
-                "grid": self._once("alpha", lambda: (self.alpha, None))[1],
+                "grid": self._cache["alpha"][1],  # the grid rows of the choice
                 "note": "kappa3 is certified directly, so (18) is not needed for the "
                         "proof; alpha maximises the mu* of the sampled constants"}

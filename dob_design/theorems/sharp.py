@@ -29,7 +29,8 @@ V <= lambda_max(P_e) (gamma1^2 + gamma2^2) b^2 rho^2 + rho^2 / 2 on S(rho), so t
 and bound over that smaller Omega (and over Omega_l) bounds K(rho)
 (:meth:`dob_design.evidence.Evidence.K`).
 
-Every result is rounded outward by :data:`~dob_design.theorems.theorem2.ROUNDING`.
+Every result is rounded outward by the helpers of :mod:`~dob_design.theorems.theorem2`
+(relative :data:`~dob_design.theorems.theorem2.ROUNDING`).
 """
 
 from __future__ import annotations
@@ -38,18 +39,10 @@ import math
 from dataclasses import dataclass
 
 from .base import Design, Theorem
-from .theorem2 import ROUNDING
+from .theorem2 import _down, _up
 
 __all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp",
            "Sharp", "RHO_GRID"]
-
-
-def _down(x: float) -> float:
-    return x * (1 - ROUNDING) if x > 0 else x
-
-
-def _up(x: float) -> float:
-    return x * (1 + ROUNDING) if x > 0 else x
 
 
 def mu_invariance(kappa1: float, kappa3: float, kappa2_w: float, w: float, lam: float,
