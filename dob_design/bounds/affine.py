@@ -273,8 +273,8 @@ class AffineFunction:
     def forms(self, C, R, numpy: bool = False):
         if self._fn is not None and not numpy:
             out = self.raw(C, R)
-            return (out[:, :, 0].T.copy(), out[:, :, 1:-1].transpose(1, 2, 0).copy(),
-                    out[:, :, -1].T.copy())
+            return _unbounded_where_undefined(out[:, :, 0].T, out[:, :, 1:-1].transpose(1, 2, 0),
+                                              out[:, :, -1].T)
         return self.forms_numpy(C, R)
 
     def forms_numpy(self, C, R):
@@ -330,9 +330,14 @@ class AffineFunction:
                     w[s] = _aa_trig(w[op[2]], True)
                 else:  # pragma: no cover - _instructions only emits the kinds above
                     raise InputError("f", f"internal: unknown affine op {kind}")
-        c = np.stack([o[0] for o in outs])
-        lin = np.stack([o[1] for o in outs])
-        e = np.stack([o[2] for o in outs])
+        return _unbounded_where_undefined(np.stack([o[0] for o in outs]),
+                                          np.stack([o[1] for o in outs]),
+                                          np.stack([o[2] for o in outs]))
+
+
+def _unbounded_where_undefined(c, lin, e):
+    """Forms with a non-finite part (overflow, NaN of an undefined operation) become
+    ``0 +- inf``: the enclosure of that box certifies nothing (both evaluator paths)."""
+    with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(c) | ~np.isfinite(lin).all(axis=1) | ~(e < np.inf)
-        e = np.where(bad, np.inf, e)
-        return np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), e
+    return (np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), np.where(bad, np.inf, e))

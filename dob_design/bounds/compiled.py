@@ -1,9 +1,10 @@
 """Generated C for affine arithmetic, the compiler cache, and the thread pool.
 
 The C follows the soundness model of :mod:`dob_design.bounds.affine` operation by operation
-(compiled with ``-ffp-contract=off``, no fast-math).  Libraries are cached by the hash of their
-source, compiler and flags.  The pool only ever partitions independent per-box work: results do
-not depend on the number of threads (``DOB_DESIGN_THREADS``, default min(4, cores)).
+(compiled with ``-ffp-contract=off``, no fast-math).  Libraries are cached in a private per-user
+directory by the hash of their source, compiler and flags; a failed build is recorded in
+:data:`BUILD_LOG`.  The pool only ever partitions independent per-box work: results do not
+depend on the number of threads (``DOB_DESIGN_THREADS``, default min(4, cores)).
 """
 
 from __future__ import annotations
@@ -13,10 +14,11 @@ import hashlib
 import math
 import os
 import shutil
+import stat
 import subprocess
 import tempfile
 
-__all__ = ["build_library", "c_source", "pool", "threads", "split_runs"]
+__all__ = ["build_library", "cache_dir", "BUILD_LOG", "c_source", "pool", "threads", "split_runs"]
 
 _C_HELPERS = r"""
 #include <math.h>
@@ -139,6 +141,9 @@ def c_source(ops, name, d, sz_w, n_out):
 _CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
            "-fno-unsafe-math-optimizations"]
 _LIBS: dict = {}
+#: what happened to each generated library, by tag: "compiled", "cached" or why none was
+#: built ("no C compiler", "compile failed: ...", "cache ... not private: ...")
+BUILD_LOG: dict = {}
 
 
 def _compiler():
@@ -147,35 +152,86 @@ def _compiler():
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
-def build_library(source: str, tag: str):
-    """Compile ``source`` into a shared library (cached by content hash) and load it.
+def _compiler_version(cc: str) -> str:
+    """The compiler's own version banner (part of the cache key: a new compiler rebuilds)."""
+    try:
+        r = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
+        return r.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
 
-    None when no C compiler is available, compilation fails, or DOB_DESIGN_NO_CC is set; the
-    callers then use the numpy implementation of the same arithmetic.
+
+def cache_dir() -> str:
+    """The private per-user directory of compiled libraries.
+
+    ``DOB_DESIGN_CACHE``, else ``$XDG_CACHE_HOME/dob-design/cc``, else ``~/.cache/dob-design/cc``;
+    created with mode 0700.  It must be a real directory (no symlink) owned by this user and
+    closed to group and others, else :class:`OSError` says why: code that computes a certified
+    bound is never loaded from a place another user could write to.
+    """
+    base = os.environ.get("DOB_DESIGN_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "dob-design", "cc")
+    os.makedirs(base, mode=0o700, exist_ok=True)
+    _check_private(base, directory=True)
+    return base
+
+
+def _check_private(path: str, directory: bool) -> None:
+    st = os.lstat(path)
+    kind = "directory" if directory else "file"
+    if stat.S_ISLNK(st.st_mode):
+        raise OSError(f"cache {kind} {path} is a symbolic link")
+    if directory != stat.S_ISDIR(st.st_mode):
+        raise OSError(f"cache {kind} {path} is not a {kind}")
+    if hasattr(os, "getuid") and st.st_uid != os.getuid():
+        raise OSError(f"cache {kind} {path} is owned by uid {st.st_uid}, not by this user")
+    if st.st_mode & (0o077 if directory else 0o022):
+        raise OSError(f"cache {kind} {path} has mode {stat.S_IMODE(st.st_mode):o}: "
+                      "group or others may write to it")
+
+
+def build_library(source: str, tag: str):
+    """Compile ``source`` into a shared library (cached by content) and load it.
+
+    The cache key hashes the source, the compiler's path and version banner and the flags;
+    libraries live in :func:`cache_dir`, whose ownership and mode are checked before every load.
+    None when no C compiler is available, compilation fails, the cache is not private or
+    DOB_DESIGN_NO_CC is set; the callers then use the numpy implementation of the same
+    arithmetic, and :data:`BUILD_LOG` records why (certificates name the fallback).
     """
     cc = _compiler()
     if cc is None:
+        BUILD_LOG[tag] = "no C compiler (DOB_DESIGN_NO_CC or none on PATH)"
         return None
-    key = hashlib.sha256("\0".join([source, cc, *_CFLAGS]).encode()).hexdigest()[:20]
+    key = hashlib.sha256("\0".join([source, cc, _compiler_version(cc), *_CFLAGS])
+                         .encode()).hexdigest()[:32]
     if key in _LIBS:
         return _LIBS[key]
-    base = os.environ.get("DOB_DESIGN_CACHE") or os.path.join(
-        tempfile.gettempdir(), f"dob_design_cc_{os.getuid() if hasattr(os, 'getuid') else 0}")
     lib = None
     try:
-        os.makedirs(base, exist_ok=True)
+        base = cache_dir()
         so = os.path.join(base, f"{tag}_{key}.so")
+        status = "cached"
         if not os.path.exists(so):
             with tempfile.TemporaryDirectory(dir=base) as tmp:
                 src = os.path.join(tmp, f"{tag}.c")
                 with open(src, "w") as fh:
                     fh.write(source)
                 out = os.path.join(tmp, f"{tag}.so")
-                subprocess.run([cc, *_CFLAGS, src, "-o", out, "-lm"], check=True,
-                               capture_output=True, timeout=300)
+                r = subprocess.run([cc, *_CFLAGS, src, "-o", out, "-lm"], capture_output=True,
+                                   text=True, timeout=600)
+                if r.returncode != 0:
+                    first = (r.stderr.strip().splitlines() or ["(no message)"])[0]
+                    raise OSError(f"compile failed ({cc} exit {r.returncode}): {first}")
+                os.chmod(out, 0o700)
                 os.replace(out, so)
+            status = "compiled"
+        _check_private(so, directory=False)
         lib = ctypes.CDLL(so)
-    except (OSError, subprocess.SubprocessError):
+        BUILD_LOG[tag] = status
+    except (OSError, subprocess.SubprocessError) as err:
+        BUILD_LOG[tag] = f"numpy fallback: {err}"
         lib = None
     _LIBS[key] = lib
     return lib

@@ -23,7 +23,7 @@ from .branch_and_bound import BranchAndBoundResult, grid_boxes, maximize
 from .arrays import _batched, _mapped, _stack
 from .constants import MARGIN, Bound
 from .affine import _TA, _U8, AffineFunction, _ru, box_form_inputs
-from .compiled import _dp, _ptr, build_library, split_runs
+from .compiled import BUILD_LOG, _dp, _ptr, build_library, split_runs
 from .interval import CentredForm, IntervalFunction
 from .kappa2_kernel import _C_BOUND, _C_HBOUND
 
@@ -816,6 +816,15 @@ class _Kappa2Problem:
                 "eta_tilde": pt[1 + 2 * n:1 + 3 * n].tolist(), "theta": pt[1 + 3 * n:].tolist()}
 
 
+def evaluator_note(compiled: bool) -> str:
+    """Which evaluator bounded the boxes: the generated C, or the numpy implementation of the
+    same arithmetic and why (a failed compilation is reported, never hidden)."""
+    if compiled:
+        return "generated C"
+    failed = sorted({v for v in BUILD_LOG.values() if v not in ("compiled", "cached")})
+    return "numpy" + (f" fallback: {'; '.join(failed)}" if failed else "")
+
+
 def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c_MM: Bound,
                  rng, samples=100000, starts=8, rtol=0.03, max_boxes=4_000_000,
                  batch=8192, use_c=True, attain_fraction=0.25, _upper_hook=None,
@@ -899,7 +908,8 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
                "samples": samples, "ipopt_starts": starts, "sampling_s": t_sample,
                "polish_s": t_polish, "branch_and_bound_s": res.time_s,
                "boxes_per_s": res.boxes / max(res.time_s, 1e-9), "bound": prob.method,
-               "compiled": prob.compiled, "local_H_bound": prob._hb is not None,
+               "compiled": prob.compiled, "evaluator": evaluator_note(prob.compiled),
+               "local_H_bound": prob._hb is not None,
                "local_H_ratio": getattr(prob, "local_h_ratio", None),
                "sub_domains": part_info}
     # Consistency checks: the box bound must dominate every value actually attained.  (i) At
@@ -921,7 +931,7 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
         reason = (f"consistency check failed: the branch-and-bound upper bound {res.upper:.6g} "
                   f"is below the sampled value {best_s:.6g} (bug in the bound)")
     method = ("branch and bound over (t, e): affine arithmetic (first-order Taylor forms with "
-              "rigorous remainders, generated C" + (")" if prob.compiled else " / numpy)")
+              "rigorous remainders, " + details["evaluator"] + ")"
               + " of ||g|| + K rho on the parameter-box vertices, tangent bound of rho = "
               "sqrt(2 (l - e' P_e e)), boxes contracted to e' P_e e <= l "
               "(d/dt eta* = g + H eta~, g affine in theta, K >= ||H||)"

@@ -257,8 +257,13 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         for (; gi < nc; gi++) { double a = sqv[gi] + kap * LWC[gi]; m0 = a > m0 ? a : m0; }
         m0 = m1 > m0 ? m1 : m0; m2 = m3 > m2 ? m3 : m2;
         vmax = m2 > m0 ? m2 : m0;
+        /* a NaN corner (skipped by the comparisons above) leaves SQM or LWM infinite: then
+           this vertex bounds nothing */
+        if (!(SQM[v] < INFINITY) || !(LWM < INFINITY)) vmax = INFINITY;
       }
       double val = ru(vmax) + CS[v];
+      /* an undefined value discards this tangent point (the others are valid bounds) */
+      if (!(val == val)) { lost = 1; break; }
       if (val > best) {
         best = val; bestv = v;
         /* the final bound of this tangent point is >= ru(best (1 + 2^-40)): if that is not

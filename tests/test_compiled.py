@@ -1,0 +1,109 @@
+"""The compiled evaluators: private per-user cache, reported compile failures, and the same
+handling of undefined values (NaN) on the generated-C and numpy paths."""
+
+import os
+import stat
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from dob_design.bounds import compiled
+from dob_design.bounds.affine import AffineFunction, box_form_inputs
+from dob_design.bounds.kappa2 import evaluator_note
+
+SOURCE = "double dob_test_{tag}(double x) {{ return x + {k}; }}\n"
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    d = tmp_path / "cc"
+    monkeypatch.setenv("DOB_DESIGN_CACHE", str(d))
+    monkeypatch.delenv("DOB_DESIGN_NO_CC", raising=False)
+    return d
+
+
+def _source(tag, k=1):
+    return SOURCE.format(tag=tag, k=k)
+
+
+def test_cache_is_private_and_keyed_by_content(cache):
+    lib = compiled.build_library(_source("a"), "dob_test_a")
+    assert lib is not None and compiled.BUILD_LOG["dob_test_a"] == "compiled"
+    st = os.stat(cache)
+    assert stat.S_IMODE(st.st_mode) == 0o700 and st.st_uid == os.getuid()
+    names = sorted(os.listdir(cache))
+    assert len(names) == 1 and names[0].startswith("dob_test_a_") and names[0].endswith(".so")
+    # another source, and the same source under other flags, get other files
+    compiled.build_library(_source("a", 2), "dob_test_a")
+    assert len(os.listdir(cache)) == 2
+
+
+def test_flags_are_part_of_the_key(cache, monkeypatch):
+    compiled.build_library(_source("f"), "dob_test_f")
+    monkeypatch.setattr(compiled, "_CFLAGS", compiled._CFLAGS + ["-DDOB_TEST_FLAG"])
+    compiled.build_library(_source("f"), "dob_test_f")
+    assert len(os.listdir(cache)) == 2
+
+
+@pytest.mark.parametrize("mode", [0o777, 0o755, 0o770])
+def test_open_cache_directory_is_refused(cache, mode):
+    cache.mkdir(mode=0o700)
+    os.chmod(cache, mode)
+    lib = compiled.build_library(_source(f"m{mode:o}"), f"dob_test_m{mode:o}")
+    assert lib is None
+    assert "not private" in compiled.BUILD_LOG[f"dob_test_m{mode:o}"] or \
+        "mode" in compiled.BUILD_LOG[f"dob_test_m{mode:o}"]
+
+
+def test_symlinked_cache_directory_is_refused(tmp_path, monkeypatch):
+    real = tmp_path / "real"
+    real.mkdir(mode=0o700)
+    link = tmp_path / "link"
+    link.symlink_to(real)
+    monkeypatch.setenv("DOB_DESIGN_CACHE", str(link))
+    assert compiled.build_library(_source("s"), "dob_test_s") is None
+    assert "symbolic link" in compiled.BUILD_LOG["dob_test_s"]
+
+
+def test_planted_library_with_open_mode_is_not_loaded(cache):
+    compiled.build_library(_source("p"), "dob_test_p")
+    (so,) = [cache / n for n in os.listdir(cache)]
+    os.chmod(so, 0o777)
+    compiled._LIBS.clear()
+    assert compiled.build_library(_source("p"), "dob_test_p") is None
+    assert "mode" in compiled.BUILD_LOG["dob_test_p"]
+
+
+def test_compile_failure_is_reported(cache):
+    assert compiled.build_library("this is not C;\n", "dob_test_bad") is None
+    msg = compiled.BUILD_LOG["dob_test_bad"]
+    assert msg.startswith("numpy fallback: compile failed")
+    assert "compile failed" in evaluator_note(False)
+    assert evaluator_note(True) == "generated C"
+
+
+def test_no_compiler_is_reported(cache, monkeypatch):
+    monkeypatch.setenv("DOB_DESIGN_NO_CC", "1")
+    assert compiled.build_library(_source("n"), "dob_test_n") is None
+    assert "no C compiler" in compiled.BUILD_LOG["dob_test_n"]
+
+
+def test_undefined_values_are_unbounded_on_both_paths():
+    """sqrt and 1/x of a box that reaches below zero: no NaN leaves either evaluator path, the
+    form of such a box is 0 +- inf on both, and defined boxes agree."""
+    x = ca.SX.sym("x", 2)
+    f = ca.Function("nan_paths", [x], [ca.vertcat(ca.sqrt(x[0]) * x[1], 1 / x[0], x[0] * x[1])])
+    af = AffineFunction(f)
+    assert af.compiled  # CI has a C compiler: the generated-C path must be exercised
+    L = np.array([[-1.0, 0.5], [0.0, 0.0]])
+    H = np.array([[1.0, 1.0], [1.0, 1.0]])
+    C, R = box_form_inputs(L, H)
+    c_c, lin_c, e_c = af.forms(C, R)
+    c_n, lin_n, e_n = af.forms(C, R, numpy=True)
+    for a in (c_c, lin_c, e_c):
+        assert not np.isnan(a).any()
+    assert np.isinf(e_c[:2, 0]).all() and np.isinf(e_n[:2, 0]).all()
+    assert (c_c[:2, 0] == 0).all() and (lin_c[:2, :, 0] == 0).all()
+    np.testing.assert_allclose(c_c, c_n, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(e_c, e_n, rtol=1e-10, atol=1e-300)
