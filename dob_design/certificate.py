@@ -114,6 +114,11 @@ class Certificate:
     #: the JSON a certificate was read from (None for a fresh one)
     source: dict | None = None
     computation: dict | None = None
+    #: every branch and bound's partition by constant name (:mod:`dob_design.proof`; not in
+    #: to_json: written to the proof file by :meth:`write_proof`)
+    partitions: dict = field(default_factory=dict, repr=False)
+    #: the ``proof`` entry of the JSON (set by :meth:`write_proof`, or read from a file)
+    proof: dict | None = None
 
     def __setattr__(self, name, value):
         # the status is always a Status, however it is set ("certified" or Status.CERTIFIED)
@@ -197,7 +202,7 @@ class Certificate:
                    validation=data["validation"], audit=data["paper_audit"],
                    status=data["status"], bandwidth=data["bandwidth_found"], designs=designs,
                    design=designs.get(data["design"]["theorem"]), source=data,
-                   computation=data.get("computation"))
+                   computation=data.get("computation"), proof=data.get("proof"))
 
     def __repr__(self) -> str:
         from .display import certificate_repr
@@ -263,7 +268,19 @@ class Certificate:
             "paper_audit": self.audit, "timings": self.timings,
             "reproducibility": {"versions": _versions(), **self.settings},
             "computation": self.computation,
+            "proof": self.proof,
         }
+
+    def write_proof(self, json_path) -> dict:
+        """Write the partitions of every branch and bound next to the certificate
+        ``json_path`` (``c.proof.npz`` for ``c.json``, :mod:`dob_design.proof`) and record the
+        file in the JSON's ``proof`` entry; returns that entry."""
+        from .proof import write_proof
+
+        self.proof = write_proof(self.partitions, Path(json_path))
+        if self.source is not None:
+            self.source["proof"] = self.proof
+        return self.proof
 
 
 def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict]:
@@ -503,5 +520,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             cert.status, cert.certified = "failed validation", False
             cert.verdict = ("FAILED VALIDATION: a simulated run exceeds a certified bound ("
                             + "; ".join(broken) + "): the certificate is wrong.")
+    cert.partitions = {name: b.partition for name, b in ev._bounds.items()
+                       if b.partition is not None and b.certified is not None}
     ev.timings["total"] = sum(ev.timings.values())
     return cert

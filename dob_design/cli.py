@@ -496,8 +496,10 @@ def tune(
     if json_path is not None:
         if json_in_report:
             report.mkdir(exist_ok=True)
+        data["proof"] = cert.write_proof(json_path)  # the partitions, for dob-design verify
         write_json(json_path, data)
-        console.print(f"wrote {json_path}", markup=False, highlight=False)
+        console.print(f"wrote {json_path} and {data['proof']['file']}", markup=False,
+                      highlight=False)
     if report is not None:
         _write_report(problem, data, report)
 

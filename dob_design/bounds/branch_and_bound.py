@@ -48,6 +48,8 @@ class BranchAndBoundResult:
     converged: bool
     time_s: float
     max_boxes: int = 0
+    #: the partition (:func:`partition_record`), when ``maximize(record=True)``
+    partition: dict | None = None
 
     def note(self) -> str | None:
         """None when converged, else why the search stopped (for the certificate)."""
@@ -99,7 +101,8 @@ def grid_boxes(lo, hi, splits):
 def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024,
              split=None, initial_splits=None,
              progress=None, scale=None, level_factor=0.7,
-             attain_fraction=1.0, incumbent=None, boxes=None) -> BranchAndBoundResult:
+             attain_fraction=1.0, incumbent=None, boxes=None,
+             record=False) -> BranchAndBoundResult:
     """Certified maximum of an objective over the box ``[lo, hi]``.
 
     Parameters
@@ -139,6 +142,10 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
     boxes : (L, H), optional
         The starting boxes themselves (arrays (d, N) inside ``[lo, hi]``), e.g. one sub-domain
         of a :func:`grid_boxes` grid; they replace ``initial_splits``.
+    record : bool
+        Keep the partition (the split tree and every leaf's bound) in the result's
+        ``partition`` (:func:`partition_record`), for an independent checker
+        (:mod:`dob_design.verify`).  Bookkeeping only: the search is the same.
 
     The bound returned is always ``max(best attained, max ub over all boxes kept)``, boxes
     being discarded only when their upper bound is at most the best attained value.
@@ -172,6 +179,11 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
 
     ub, sc = _evaluate(upper, L, H)
     dim = split_dims(L, H, sc)
+    roots = L.shape[1]
+    # the split tree: node ids 0..roots-1 are the starting boxes; the k-th split (in order)
+    # makes the nodes roots + 2k (lower half) and roots + 2k + 1 (upper half)
+    nid = np.arange(roots, dtype=np.int64)
+    tree = {"parents": [], "dims": [], "ub": [ub.copy()]} if record else None
     vals, pts = _attained(attained, L, H)
     k = int(np.argmax(vals))
     best, best_pt = float(vals[k]), pts[:, k].copy()
@@ -198,12 +210,12 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
     level = best + level_gap
     while True:
         keep = ub > best
-        L, H, ub, dim = L[:, keep], H[:, keep], ub[keep], dim[keep]
+        L, H, ub, dim, nid = L[:, keep], H[:, keep], ub[keep], dim[keep], nid[keep]
         low = ub <= level
         if low.any():
-            pool.append((L[:, low], H[:, low], ub[low], dim[low]))
+            pool.append((L[:, low], H[:, low], ub[low], dim[low], nid[low]))
             pool_max[0] = max(pool_max[0], float(ub[low].max()))
-            L, H, ub, dim = L[:, ~low], H[:, ~low], ub[~low], dim[~low]
+            L, H, ub, dim, nid = L[:, ~low], H[:, ~low], ub[~low], dim[~low], nid[~low]
         if ub.size == 0:
             U = current_upper(ub)
             if _gap(U, best) <= rtol:
@@ -215,7 +227,7 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
             # lower the level: bring back the pool boxes above it
             level_gap = max(level_gap * level_factor, 0.5 * rtol * scale_b)
             level = best + level_gap
-            Ls, Hs, us, ds = [], [], [], []
+            Ls, Hs, us, ds, ns = [], [], [], [], []
             newpool = []
             for P in pool:
                 sel = P[2] > best
@@ -224,20 +236,19 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
                 up = sel & (P[2] > level)
                 if up.any():
                     Ls.append(P[0][:, up]); Hs.append(P[1][:, up])
-                    us.append(P[2][up]); ds.append(P[3][up])
+                    us.append(P[2][up]); ds.append(P[3][up]); ns.append(P[4][up])
                 rest = sel & ~up
                 if rest.any():
-                    newpool.append((P[0][:, rest], P[1][:, rest], P[2][rest], P[3][rest]))
+                    newpool.append((P[0][:, rest], P[1][:, rest], P[2][rest], P[3][rest],
+                                    P[4][rest]))
             pool = newpool
             pool_max[0] = max((float(P[2].max()) for P in pool), default=-np.inf)
             if Ls:
                 L, H = np.concatenate(Ls, axis=1), np.concatenate(Hs, axis=1)
-                ub, dim = np.concatenate(us), np.concatenate(ds)
+                ub, dim, nid = np.concatenate(us), np.concatenate(ds), np.concatenate(ns)
             if len(pool) > 64:  # consolidate
-                pool = [(np.concatenate([P[0] for P in pool], axis=1),
-                         np.concatenate([P[1] for P in pool], axis=1),
-                         np.concatenate([P[2] for P in pool]),
-                         np.concatenate([P[3] for P in pool]))]
+                pool = [tuple(np.concatenate([P[j] for P in pool], axis=1 if j < 2 else 0)
+                              for j in range(5))]
             continue
         if total >= max_boxes or not mask.any():
             break
@@ -258,6 +269,15 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
         ubc, scc = _evaluate(upper, Lc, Hc)
         # a child lies inside its parent: the parent's bound holds for it too
         ubc = np.minimum(ubc, np.concatenate([ub[idx], ub[idx]]))
+        first = total  # the nodes made so far: the next split's children follow them
+        kids = first + 2 * np.arange(m, dtype=np.int64)
+        nidc = np.concatenate([kids, kids + 1])
+        if record:
+            tree["parents"].append(nid[idx])
+            tree["dims"].append(ds.astype(np.int8))
+            u = np.empty(2 * m)
+            u[0::2], u[1::2] = ubc[:m], ubc[m:]
+            tree["ub"].append(u)
         dimc = split_dims(Lc, Hc, scc)
         if attain_fraction < 1.0:
             na = max(1, int(np.ceil(attain_fraction * ubc.size)))
@@ -272,6 +292,7 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
         H = np.concatenate([H[:, rest], Hc], axis=1)
         ub = np.concatenate([ub[rest], ubc])
         dim = np.concatenate([dim[rest], dimc])
+        nid = np.concatenate([nid[rest], nidc])
         total += 2 * m
         U = current_upper(ub)
         if progress is not None:
@@ -282,4 +303,28 @@ def maximize(upper, attained, lo, hi, rtol=0.01, max_boxes=1_000_000, batch=1024
     U = current_upper(ub)
     return BranchAndBoundResult(upper=U, best=best, best_point=best_pt, gap=_gap(U, best),
                                 boxes=total, iterations=iterations, converged=converged,
-                                time_s=time.perf_counter() - start, max_boxes=int(max_boxes))
+                                time_s=time.perf_counter() - start, max_boxes=int(max_boxes),
+                                partition=None if tree is None else
+                                partition_record(roots, tree))
+
+
+def partition_record(roots: int, tree: dict) -> dict:
+    """The partition of one branch and bound in compact form.
+
+    ``roots`` starting boxes (node ids 0..roots-1); ``parents[k]`` the node cut by the k-th
+    split, along dimension ``dims[k]`` at the midpoint ``(lo + hi) / 2``, into the nodes
+    ``roots + 2k`` (lower half) and ``roots + 2k + 1``; ``leaves`` the nodes never split
+    (ascending) and ``claims`` the upper bound of the objective each was given (float32
+    rounded up; -inf: proved outside the feasible set).  The leaves cover the starting boxes.
+    """
+    parents = (np.concatenate(tree["parents"]) if tree["parents"]
+               else np.zeros(0, np.int64)).astype(np.int32)
+    dims = np.concatenate(tree["dims"]) if tree["dims"] else np.zeros(0, np.int8)
+    ub = np.concatenate(tree["ub"])
+    split = np.zeros(ub.size, bool)
+    split[parents] = True
+    leaves = np.flatnonzero(~split).astype(np.int32)
+    c = ub[leaves].astype(np.float32)
+    c = np.where(c.astype(float) < ub[leaves], np.nextafter(c, np.float32(np.inf)), c)
+    return {"roots": int(roots), "parents": parents, "dims": dims, "leaves": leaves,
+            "claims": c.astype(np.float32)}

@@ -53,6 +53,9 @@ class Bound:
     reason: str | None = None
     time_s: float = 0.0
     details: dict = field(default_factory=dict)
+    #: the branch and bound's partition for an independent checker (not part of to_json:
+    #: the certificate writes it to a sidecar file, :mod:`dob_design.proof`)
+    partition: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def gap(self) -> float | None:
@@ -183,18 +186,25 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
                    np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
                    max_boxes=max_boxes, initial_splits=grid,
                    split=np.append(np.ones(int(free.sum()), bool), False),
-                   incumbent=(-vals[k], Xs[:, k]), scale=scale)
+                   incumbent=(-vals[k], Xs[:, k]), scale=scale, record=True)
     if -res.best < vals[k]:
         sampled, pt = -res.best, res.best_point
     else:
         sampled, pt = float(vals[k]), Xs[:, k]
     certified = min(-res.upper, sampled)
+    partition = {"objective": "min_eig", "lo": np.append(mf.lo[free], 0.0),
+                 "hi": np.append(mf.hi[free], float(nv)), "grid": list(grid),
+                 "labels": [list(lb) for lb in labels] + [["vertex", "index"]],
+                 "vertices": V, "vertex_dims": np.flatnonzero(is_theta) if vertex else
+                 np.zeros(0, int), "free": free, "domain": (mf.lo, mf.hi),
+                 "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]}
     return Bound(name, "min", sampled, certified,
                  f"interval branch and bound ({mf.describe()}) with Rohn's vertex theorem "
                  "for the symmetric interval matrix" + method,
                  mf.point(pt), time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
-                          "converged": res.converged, "note": res.note()})
+                          "converged": res.converged, "note": res.note()},
+                 partition=partition)
 
 
 def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
@@ -226,8 +236,9 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
         C = (L + H) / 2
         return -sigma(C), C
 
+    grid = _initial_splits(sv.labels, 4096, sv.lo, sv.hi)
     res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
-                   initial_splits=_initial_splits(sv.labels, 4096, sv.lo, sv.hi), incumbent=(-vals[k], Xs[:, k]))
+                   initial_splits=grid, incumbent=(-vals[k], Xs[:, k]), record=True)
     if -res.best < vals[k]:
         s_min, pt = -res.best, res.best_point
     else:
@@ -244,7 +255,11 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
                           "converged": res.converged,
                           "sigma_min": {"sampled": s_min, "certified": s_lo},
-                          "note": res.note()})
+                          "note": res.note()},
+                 partition={"objective": "inverse_norm", "lo": sv.lo, "hi": sv.hi,
+                            "grid": list(grid), "labels": [list(lb) for lb in sv.labels],
+                            "Q": np.asarray(Q, dtype=float), "theta_offsets": True,
+                            "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]})
 
 
 def _affine_in_theta(model, expr) -> bool:

@@ -943,8 +943,10 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
         return Bound("kappa2", "max", best_s, None, method, prob.worst_case(best_pt),
                      reason=reason, time_s=time.perf_counter() - start, details=details)
     certified = max(res.upper, best_s)
+    partition = {"objective": "kappa2", "l": float(l), "weight": prob.weight,
+                 "c_MM": float(c_MM.certified), "period": float(period), **res.partition}
     return Bound("kappa2", "max", best_s, certified, method, prob.worst_case(best_pt),
-                 time_s=time.perf_counter() - start, details=details)
+                 time_s=time.perf_counter() - start, details=details, partition=partition)
 
 
 def initial_splits(prob: _Kappa2Problem, cells_per_second=1.0, total=10240):
@@ -1035,10 +1037,10 @@ def _part_task(task) -> dict:
                    max_boxes=task["max_boxes"], batch=task["batch"],
                    split=np.ones(prob.lo.size, bool), boxes=(task["L"], task["H"]),
                    scale=task["scale"], attain_fraction=task["attain_fraction"],
-                   incumbent=task["incumbent"])
+                   incumbent=task["incumbent"], record=True)
     return {"upper": res.upper, "best": res.best, "best_point": res.best_point,
             "boxes": res.boxes, "iterations": res.iterations, "converged": res.converged,
-            "time_s": res.time_s}
+            "time_s": res.time_s, "partition": res.partition}
 
 
 def branch_and_bound_parts(common: dict, lo, hi, grid, parts: int, max_boxes: int,
@@ -1099,4 +1101,8 @@ def branch_and_bound_parts(common: dict, lo, hi, grid, parts: int, max_boxes: in
                          int(cols[i][-1] // max(1, H0.shape[1] // int(grid[0]))) + 1],
              "upper": r["upper"], "boxes": r["boxes"], "converged": r["converged"],
              "round": rnd} for i, (r, rnd) in enumerate(zip(results, rounds))]
+    res.partition = {"lo": np.asarray(lo, dtype=float), "hi": np.asarray(hi, dtype=float),
+                     "grid": [int(g) for g in grid],
+                     "parts": [{"cols": [int(c[0]), int(c[-1]) + 1], **r["partition"]}
+                               for c, r in zip(cols, results)]}
     return res, info
