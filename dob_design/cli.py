@@ -780,6 +780,63 @@ def _problem_figures(problem, data) -> dict:
                                                  "disturbance")}
 
 
+@app.command()
+def verify(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json (its "
+                                       "proof file next to it)"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from [default: the "
+        "paper's example for its certificates]"),
+    fraction: float = typer.Option(1.0, help="check this seeded share of every constant's "
+                                   "leaves (a partial check)"),
+    seed: int = typer.Option(0, help="seed of the share checked with --fraction"),
+    time_budget: Optional[float] = typer.Option(
+        None, help="wall-clock cap in seconds (exit code 3)", show_default=False),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="write the outcome as JSON"),
+    workers: Optional[int] = typer.Option(None, help=WORKERS_HELP, show_default=False),
+    scheduler: Optional[str] = typer.Option(None, help=SCHEDULER_HELP, show_default=False),
+):
+    """Re-check a certificate with evaluators independent of tune's: every leaf of every
+    branch and bound, and the chain of scalars to mu*.  Exit code 0: every constant
+    confirmed; 1: one is not (named on stderr); 2: bad input; 3: the wall-clock cap."""
+    from .verify import run
+
+    _check_writable("--json", json_path)
+    res = run(certificate, problem_path, workers=workers, scheduler=scheduler,
+              fraction=fraction, seed=seed, time_budget=time_budget)
+    partial = res.partial
+    table = Table(title=("PARTIAL CHECK: " if partial else "") + f"verify {certificate}"
+                  + (f" ({fraction:g} of the leaves, seed {seed})" if partial else ""))
+    for col in ("constant", "certified", "leaves checked", "bound confirmed", "extra boxes",
+                "time [s]", "verdict"):
+        table.add_column(col)
+    for c in res.constants:
+        table.add_row(c.name, _fmt(c.certified), f"{c.checked} of {c.leaves}",
+                      _fmt(c.bound), str(c.extra_boxes), f"{c.time_s:.1f}",
+                      "confirmed" if c.confirmed else f"NOT CONFIRMED: {c.reason}")
+    console.print(table)
+    chain = Table(title="chain of scalars (arb ball arithmetic)")
+    for col in ("link", "certificate", "recomputed", "verdict"):
+        chain.add_column(col)
+    for c in res.chain:
+        chain.add_row(c["name"], _fmt(c["certificate"]) if not isinstance(c["certificate"], list)
+                      else ", ".join(_fmt(x) for x in c["certificate"]), _fmt(c["recomputed"]),
+                      "confirmed" if c["confirmed"] else f"NOT CONFIRMED: {c['reason']}")
+    console.print(chain)
+    if json_path is not None:
+        write_json(json_path, res.to_json())
+    if not res.ok:
+        print(f"dob-design: verification failed: {', '.join(res.failed)} not confirmed",
+              file=sys.stderr)
+        console.print("VERIFICATION FAILED", style="bold red")
+        return 1
+    console.print("PARTIAL CHECK PASSED (not a full verification): every checked leaf and the "
+                  "chain confirmed" if partial else
+                  f"VERIFIED: every constant and the chain to mu* confirmed in {res.time_s:.1f} s",
+                  style="bold yellow" if partial else "bold green")
+    return 0
+
+
 def main(argv=None) -> int:
     """Entry point of the console script; returns the exit code."""
     try:

@@ -195,8 +195,8 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
     partition = {"objective": "min_eig", "lo": np.append(mf.lo[free], 0.0),
                  "hi": np.append(mf.hi[free], float(nv)), "grid": list(grid),
                  "labels": [list(lb) for lb in labels] + [["vertex", "index"]],
-                 "vertices": V, "vertex_dims": np.flatnonzero(is_theta) if vertex else
-                 np.zeros(0, int), "free": free, "domain": (mf.lo, mf.hi),
+                 "vertices": V, "vertex_dims": [i for k, i in mf.labels if k == "theta"] if vertex
+                 else [], "free": free, "domain": (mf.lo, mf.hi),
                  "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]}
     return Bound(name, "min", sampled, certified,
                  f"interval branch and bound ({mf.describe()}) with Rohn's vertex theorem "

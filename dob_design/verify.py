@@ -1,0 +1,378 @@
+"""``dob-design verify``: re-check a certificate with evaluators independent of tune's.
+
+The certificate (``tune --json c.json``) and its proof file (:mod:`dob_design.proof`) hold, for
+every constant found by branch and bound, the split tree of the search and the bound claimed
+on each leaf.  :func:`verify`
+
+1. re-derives the problem (the paper's example from the certificate's numbers, or the problem
+   file given) and checks it against what the certificate states (gains, box, ranges, P_e);
+2. per constant, rebuilds the starting grid of the root box, replays the splits (the leaves then
+   cover the root box by construction), checks that the stored leaves are exactly the nodes
+   never split, and bounds the objective on every leaf with its own evaluator: kappa2, kappa2_w
+   and K(rho) by the mean-value form of :mod:`dob_design.verify_kappa2`, kappa1,
+   ||M^-1 M_bar|| and kappa3 by ball arithmetic over the model's expression graph
+   (:mod:`dob_design.verify_matrix`); a leaf its enclosure cannot close is split further (a
+   work budget per leaf).  A constant is confirmed when every leaf's bound is at most the
+   certified value;
+3. recomputes the chain of scalars to mu* (level sets, invariance, K(rho) iteration, eps curve)
+   in arb ball arithmetic from the confirmed constants (:mod:`dob_design.verify_chain`) and
+   compares it with the certificate.
+
+``fraction < 1`` checks a seeded share of every constant's leaves: a partial check, never
+reported as a full verification.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .budget import check_wall_clock, wall_clock_cap
+from .errors import InputError
+
+__all__ = ["verify", "VerifyResult", "replay", "refine"]
+
+
+@dataclass
+class ConstantCheck:
+    """The outcome for one constant."""
+
+    name: str
+    certified: float | None
+    kind: str                        # "max" or "min"
+    leaves: int = 0
+    checked: int = 0
+    extra_boxes: int = 0
+    bound: float | None = None       # the bound the checked leaves confirm
+    confirmed: bool = False
+    reason: str | None = None
+    time_s: float = 0.0
+
+    def to_json(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class VerifyResult:
+    constants: list = field(default_factory=list)
+    chain: list = field(default_factory=list)
+    fraction: float = 1.0
+    seed: int = 0
+    time_s: float = 0.0
+
+    @property
+    def partial(self) -> bool:
+        return self.fraction < 1.0
+
+    @property
+    def failed(self) -> list[str]:
+        return ([c.name for c in self.constants if not c.confirmed]
+                + [c["name"] for c in self.chain if not c["confirmed"]])
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def to_json(self) -> dict:
+        return {"status": ("verification failed" if not self.ok else
+                           "partial check passed" if self.partial else "verified"),
+                "partial": self.partial, "fraction": self.fraction, "seed": self.seed,
+                "failed": self.failed, "constants": [c.to_json() for c in self.constants],
+                "chain": self.chain, "time_s": self.time_s}
+
+
+# -- the partition -----------------------------------------------------------------------------
+
+def _grid(lo, hi, grid):
+    """The starting grid: cells of [lo, hi], ``grid[i]`` per dimension, last fastest (rebuilt
+    here; only its covering of [lo, hi] matters, which holds by construction)."""
+    cells = []
+    for a, b, k in zip(lo, hi, grid):
+        if b > a:
+            e = np.linspace(a, b, int(k) + 1)
+            e[0], e[-1] = a, b
+        else:
+            e = np.array([a, b])
+        cells.append(e)
+    lo_g = np.meshgrid(*[c[:-1] for c in cells], indexing="ij")
+    hi_g = np.meshgrid(*[c[1:] for c in cells], indexing="ij")
+    return np.stack([g.ravel() for g in lo_g]), np.stack([g.ravel() for g in hi_g])
+
+
+def replay(L0, H0, part: dict):
+    """The leaf boxes of one stored sub-domain: the splits replayed on its starting boxes.
+
+    Returns (L, H) of the leaves (in the order of ``part["leaves"]``) or raises
+    :class:`InputError` when the tree is not a valid split tree (a node cut twice, a parent
+    not yet made, a dimension out of range) or the stored leaves are not exactly the nodes
+    never split (a leaf missing or extra: the leaves would not cover the sub-domain).
+    """
+    roots = int(part["roots"])
+    if roots != L0.shape[1]:
+        raise InputError("proof", f"{roots} starting boxes stored, {L0.shape[1]} in the grid")
+    parents = np.asarray(part["parents"], dtype=np.int64)
+    dims = np.asarray(part["dims"], dtype=np.int64)
+    S = parents.size
+    total = roots + 2 * S
+    d = L0.shape[0]
+    if dims.size != S or (S and (dims.min() < 0 or dims.max() >= d)):
+        raise InputError("proof", "a split dimension is out of range")
+    if S and (parents.min() < 0 or np.any(parents >= roots + 2 * np.arange(S))):
+        raise InputError("proof", "a split cuts a node that does not exist yet")
+    if np.unique(parents).size != S:
+        raise InputError("proof", "a node is split twice")
+    L = np.empty((d, total))
+    H = np.empty((d, total))
+    L[:, :roots], H[:, :roots] = L0, H0
+    k0 = 0
+    while k0 < S:
+        # a run of splits whose parents all exist before the run starts
+        cm = np.maximum.accumulate(parents[k0:])
+        stop = np.flatnonzero(cm >= roots + 2 * k0)
+        k1 = k0 + (int(stop[0]) if stop.size else S - k0)
+        k1 = max(k1, k0 + 1)
+        ks = np.arange(k0, k1)
+        p, dm = parents[ks], dims[ks]
+        lo, hi = L[:, p], H[:, p]
+        cols = np.arange(ks.size)
+        mid = 0.5 * (lo[dm, cols] + hi[dm, cols])
+        a, b = roots + 2 * ks, roots + 2 * ks + 1
+        L[:, a], H[:, a] = lo, hi
+        H[dm, a] = mid
+        L[:, b], H[:, b] = lo, hi
+        L[dm, b] = mid
+        k0 = k1
+    split = np.zeros(total, bool)
+    split[parents] = True
+    expect = np.flatnonzero(~split)
+    leaves = np.asarray(part["leaves"], dtype=np.int64)
+    if leaves.size != expect.size or not np.array_equal(np.sort(leaves), expect):
+        missing = np.setdiff1d(expect, leaves).size
+        extra = np.setdiff1d(leaves, expect).size
+        raise InputError("proof", f"the stored leaves do not cover the sub-domain ({missing} "
+                         f"missing, {extra} not leaves)")
+    return L[:, leaves], H[:, leaves]
+
+
+def refine(bound, L, H, target: float, width, max_extra: int, kind: str = "max"):
+    """Bound every box and split further the boxes whose bound exceeds ``target`` (``kind``
+    "max"; for "min" below it), along the dimension of largest width / ``width``, until
+    confirmed or ``max_extra`` more boxes are spent.  Returns (the bound reached over all the
+    boxes: max for "max", min for "min"; extra boxes evaluated; boxes left unconfirmed)."""
+    sign = 1.0 if kind == "max" else -1.0
+    width = np.asarray(width, float)
+    vals = sign * bound(L, H)
+    good = vals <= sign * target
+    worst_ok = float(vals[good].max()) if good.any() else -math.inf
+    L, H, vals = L[:, ~good], H[:, ~good], vals[~good]
+    extra = 0
+    while L.shape[1] and extra < max_extra:
+        check_wall_clock()
+        m = min(L.shape[1], max(1, (max_extra - extra) // 2), 4096)
+        Ls, Hs = L[:, :m], H[:, :m]
+        rel = (Hs - Ls) / width[:, None]
+        dm = np.argmax(rel, axis=0)
+        cols = np.arange(m)
+        mid = 0.5 * (Ls[dm, cols] + Hs[dm, cols])
+        L1, H1, L2, H2 = Ls.copy(), Hs.copy(), Ls.copy(), Hs.copy()
+        H1[dm, cols] = mid
+        L2[dm, cols] = mid
+        Lc, Hc = np.concatenate([L1, L2], axis=1), np.concatenate([H1, H2], axis=1)
+        vc = sign * bound(Lc, Hc)
+        extra += 2 * m
+        ok = vc <= sign * target
+        if ok.any():
+            worst_ok = max(worst_ok, float(vc[ok].max()))
+        L = np.concatenate([L[:, m:], Lc[:, ~ok]], axis=1)
+        H = np.concatenate([H[:, m:], Hc[:, ~ok]], axis=1)
+        vals = np.concatenate([vals[m:], vc[~ok]])
+    reached = max(worst_ok, float(vals.max())) if vals.size else worst_ok
+    return sign * reached, extra, int(L.shape[1])
+
+
+# -- the tasks ---------------------------------------------------------------------------------
+
+def _checker(task):
+    """The evaluator of one constant (rebuilt once per process and content)."""
+    from .engine import problem_from_bytes, worker_cache
+    import hashlib
+
+    meta = task["meta"]
+    key = ("verify", hashlib.sha256(task["problem"]).hexdigest(), task["name"],
+           json.dumps({k: v for k, v in meta.items() if k != "parts"}, sort_keys=True))
+
+    def build():
+        problem = problem_from_bytes(task["problem"])
+        if meta["objective"] == "kappa2":
+            from .verify_kappa2 import Kappa2Checker
+
+            return Kappa2Checker.for_partition(problem, task["P"], meta, task["seed"])
+        from .verify_matrix import MatrixChecker
+
+        return MatrixChecker(problem, task["name"], meta, task["P"])
+    return worker_cache(key, build)
+
+
+def _leaf_task(task) -> dict:
+    """Bound one chunk of one constant's leaves (plain data in and out)."""
+    t0 = time.perf_counter()
+    chk = _checker(task)
+    target = task["target"]
+    bound, extra, left = refine(chk.bound, task["L"], task["H"], target, task["width"],
+                                task["max_extra"], chk.kind)
+    return {"bound": bound, "extra": extra, "left": left, "n": int(task["L"].shape[1]),
+            "time_s": time.perf_counter() - t0, "identity": getattr(chk, "identity", None)}
+
+
+def _objective_target(name: str, meta: dict, certified: float):
+    """(kind, target on the leaf objective) of a constant: the objective is the constant
+    itself for kappa2 (max) and kappa3 (min); 1 / sigma_min for the inverse norms, whose
+    leaf objective is sigma_min (min), certified = (1 / sigma_lo)(1 + MARGIN)."""
+    from .bounds.constants import MARGIN
+
+    if meta["objective"] == "kappa2":
+        return "max", certified
+    if meta["objective"] == "min_eig":
+        return "min", certified
+    return "min", (1 + MARGIN) / certified
+
+
+def _bound_entry(data: dict, name: str):
+    """The certificate's entry of constant ``name`` (a Bound's JSON)."""
+    if name in ("kappa1", "kappa2", "kappa3", "norm_Minv_Mbar"):
+        return data[name]
+    sharp = data["theorems"].get("sharp") or {}
+    if name.startswith("kappa2_w"):
+        return sharp.get("kappa2_w_bound")
+    if name.startswith("K("):
+        rho = float(name[2:].split(",")[0].rstrip(")"))
+        for k in sharp.get("K", []):
+            if math.isclose(k["rho"], rho, rel_tol=1e-5):
+                return {"certified": k["certified"], "kind": "max"}
+    return None
+
+
+def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fraction: float = 1.0,
+           seed: int = 0, chunk: int = 20000, max_extra_per_leaf: int = 64,
+           progress=None) -> VerifyResult:
+    """Re-check the certificate ``cert_path`` (module docstring); see :class:`VerifyResult`.
+
+    Raises
+    ------
+    InputError
+        Unreadable certificate or proof file, schema mismatch, or a problem that does not match.
+    """
+    from .engine import Engine
+    from .proof import read_proof
+    from .schema import check_certificate
+    from .verify_chain import check_chain, load_problem
+
+    t_start = time.perf_counter()
+    if not (0 < fraction <= 1):
+        raise InputError("--fraction", f"must be in (0, 1], got {fraction!r}")
+    cert_path = Path(cert_path)
+    if not cert_path.is_file():
+        raise InputError("CERTIFICATE", f"{cert_path} is not a file")
+    try:
+        data = json.loads(cert_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError("CERTIFICATE", f"{cert_path} is not valid JSON ({exc})") from None
+    check_certificate(data, "CERTIFICATE", str(cert_path))
+    parts = read_proof(data, cert_path)
+    problem, P = load_problem(data, problem_path)
+    engine = Engine() if engine is None else engine
+    pbytes = engine.problem_bytes(problem)
+    out = VerifyResult(fraction=float(fraction), seed=int(seed))
+    rng = np.random.default_rng([int(seed), 20260])
+    expected = [n for n in ("kappa1", "norm_Minv_Mbar", "kappa3", "kappa2") if
+                (data.get(n) or {}).get("certified") is not None]
+    for n in expected:
+        if n not in parts:
+            out.constants.append(ConstantCheck(n, data[n]["certified"], data[n]["kind"],
+                                               reason="no partition in the proof file"))
+    for name, meta in parts.items():
+        t0 = time.perf_counter()
+        entry = _bound_entry(data, name)
+        if entry is None or entry.get("certified") is None:
+            out.constants.append(ConstantCheck(name, None, "max", reason="the certificate "
+                                               "states no certified value for it"))
+            continue
+        certified = float(entry["certified"])
+        kind, target = _objective_target(name, meta, certified)
+        chk = ConstantCheck(name, certified, entry["kind"])
+        out.constants.append(chk)
+        if progress:
+            progress(f"verify {name}")
+        try:
+            L0, H0 = _grid(np.asarray(meta["lo"]), np.asarray(meta["hi"]), meta["grid"])
+            cover = np.zeros(L0.shape[1], int)
+            tasks = []
+            width = (np.asarray(meta["hi"]) - np.asarray(meta["lo"])) / np.asarray(meta["grid"])
+            width = np.where(width > 0, width, 1.0)
+            for part in meta["parts"]:
+                a, b = part["cols"]
+                cover[a:b] += 1
+                L, H = replay(L0[:, a:b], H0[:, a:b], part)
+                chk.leaves += L.shape[1]
+                if fraction < 1:
+                    sel = rng.random(L.shape[1]) < fraction
+                    L, H = L[:, sel], H[:, sel]
+                for s in range(0, L.shape[1], chunk):
+                    tasks.append({"name": name, "meta": meta, "problem": pbytes, "P": P,
+                                  "seed": int(data["reproducibility"].get("seed", 0)),
+                                  "L": L[:, s:s + chunk], "H": H[:, s:s + chunk],
+                                  "target": target, "width": width,
+                                  "max_extra": max_extra_per_leaf * min(chunk, L.shape[1] - s)})
+            if not np.all(cover == 1):
+                raise InputError("proof", "the sub-domains do not cover the starting grid once")
+            from .verify_chain import check_domain
+
+            check_domain(name, meta, data, problem, P)
+            _checker(tasks[0]) if tasks else None  # refuse a partition it cannot read here
+        except InputError as exc:
+            chk.reason = exc.problem
+            chk.time_s = time.perf_counter() - t0
+            continue
+        res = engine.map(_leaf_task, tasks, group=f"verify {name}",
+                         labels=[f"verify {name} chunk {i}" for i in range(len(tasks))])
+        chk.checked = sum(r["n"] for r in res)
+        chk.extra_boxes = sum(r["extra"] for r in res)
+        left = sum(r["left"] for r in res)
+        bounds = [r["bound"] for r in res if r["n"]]
+        reached = (max(bounds) if kind == "max" else min(bounds)) if bounds else None
+        if reached is not None and meta["objective"] == "inverse_norm":
+            from .bounds.constants import MARGIN
+
+            reached = (1 + MARGIN) / reached if reached > 0 else math.inf
+        chk.bound = reached
+        ident = next((r["identity"] for r in res if r.get("identity")), None)
+        if left:
+            chk.reason = (f"{left} leaves not closed below the certified value "
+                          f"{certified:.6g} (bound reached {reached:.6g})")
+        elif ident is not None and not ident["holds"]:
+            chk.reason = (f"the structure H = D (-M^-1 M_bar) the bound uses fails at a point "
+                          f"(residual {ident['max_residual']:.3g})")
+        else:
+            chk.confirmed = True
+        chk.time_s = time.perf_counter() - t0
+    confirmed = {c.name: c.certified for c in out.constants if c.confirmed}
+    out.chain = check_chain(data, confirmed, problem, P)
+    out.time_s = time.perf_counter() - t_start
+    return out
+
+
+def run(cert_path, problem_path=None, workers=None, scheduler=None, fraction=1.0, seed=0,
+        time_budget=None, progress=None) -> VerifyResult:
+    """:func:`verify` on an engine of ``workers`` processes (or a scheduler), under the
+    wall-clock cap ``time_budget`` (:mod:`dob_design.budget`)."""
+    from .engine import Engine
+
+    with wall_clock_cap(time_budget):
+        with Engine.start(workers, scheduler) as engine:
+            return verify(cert_path, problem_path, engine=engine, fraction=fraction, seed=seed,
+                          progress=progress)

@@ -1,0 +1,291 @@
+"""The checker's problem, domains and chain of scalars (``dob-design verify``).
+
+:func:`load_problem` re-derives the problem of a certificate and compares it with what the
+certificate states; :func:`check_domain` checks that a stored root box holds the domain of its
+constant; :func:`check_chain` recomputes, in arb ball arithmetic, the scalars from the
+confirmed constants to mu* (the level sets, the invariance of Omega_w, the K(rho) iteration
+of the sharp theorem, its eps curve, Theorem 2's mu*) and compares them with the certificate:
+each certified mu must be at most the recomputed one and each certified eps at least it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import flint
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["load_problem", "check_domain", "check_chain"]
+
+A = flint.arb
+
+
+def _b(x) -> flint.arb:
+    return A(float(x))
+
+
+def load_problem(data: dict, problem_path=None):
+    """The certificate's problem and P_e, re-derived: the paper's example from its eps and
+    Gamma, or the problem file given; refused when it does not match the certificate."""
+    from .lyapunov import error_lyapunov
+    from .problem import paper_problem
+
+    if problem_path is not None:
+        from .problem_file import load_problem as load
+
+        problem = load(problem_path).with_(eps=data["eps"],
+                                           gamma=np.asarray(data["gamma"], dtype=float))
+    elif data["problem"]["name"] == "paper-2dof":
+        problem = paper_problem(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
+    else:
+        raise InputError("--problem", f"the certificate's problem {data['problem']['name']!r} "
+                         "is not built in: pass its problem file")
+    m = problem.model
+    same = {"Kp": np.array_equal(problem.Kp, np.asarray(data["Kp"])),
+            "Kd": np.array_equal(problem.Kd, np.asarray(data["Kd"])),
+            "theta_box": np.array_equal(m.theta_box, np.asarray(data["theta_box"])),
+            "theta_nominal": np.array_equal(m.theta_nominal, np.asarray(data["theta_nominal"])),
+            "joint_ranges": np.array_equal(problem.joint_ranges,
+                                           np.asarray(data["problem"]["joint_ranges"])),
+            "q0": np.array_equal(problem.q0, np.asarray(data["problem"]["q0"])),
+            "dq0": np.array_equal(problem.dq0, np.asarray(data["problem"]["dq0"]))}
+    bad = [k for k, v in same.items() if not v]
+    if bad:
+        raise InputError("--problem", f"the problem does not match the certificate ({bad[0]})")
+    P = error_lyapunov(problem.Kp, problem.Kd).P_e
+    if not np.allclose(P, np.asarray(data["P_e"]), rtol=1e-12, atol=0):
+        raise InputError("P_e", "the certificate's P_e is not the Lyapunov solution of Kp, Kd")
+    return problem, P
+
+
+def _pinv_diag(P) -> list:
+    """Balls of the diagonal of P^-1."""
+    M = flint.arb_mat([[A(float(x)) for x in row] for row in P])
+    Mi = M.inv()
+    return [Mi[i, i] for i in range(P.shape[0])]
+
+
+def check_domain(name: str, meta: dict, data: dict, problem, P) -> None:
+    """Refuse (InputError naming what) a root box that does not hold the constant's domain."""
+    lo, hi = np.asarray(meta["lo"], float), np.asarray(meta["hi"], float)
+    if meta["objective"] == "kappa2":
+        sharp = data["theorems"].get("sharp") or {}
+        if name == "kappa2":
+            want_l, want_w = data["level_set"]["l"], 1.0
+        elif name.startswith("kappa2_w"):
+            want_l, want_w = sharp.get("l_w"), sharp.get("w")
+        else:
+            rho = float(name[2:].split(",")[0].rstrip(")"))
+            k = next((k for k in sharp.get("K", []) if math.isclose(k["rho"], rho,
+                                                                     rel_tol=1e-5)), None)
+            want_l, want_w = (None if k is None else k.get("l_rho")), 1.0
+        if want_l is None or meta["l"] < want_l or meta["weight"] != want_w:
+            raise InputError("proof", f"{name}: the level set searched is not the one the "
+                             "theorem uses")
+        if meta["c_MM"] != data["norm_Minv_Mbar"]["certified"]:
+            raise InputError("proof", f"{name}: its ||M^-1 M_bar|| is not the certified one")
+        period = data["reproducibility"].get("period")
+        if period is None or not (lo[0] <= 0 and hi[0] >= period):
+            raise InputError("proof", f"{name}: the t range does not hold one period")
+        for i, dii in enumerate(_pinv_diag(P)):
+            r = (A(float(meta["l"])) * dii).sqrt()
+            if not (A(float(hi[1 + i])) >= r and A(float(-lo[1 + i])) >= r):
+                raise InputError("proof", f"{name}: the box of e does not hold the level set")
+        return
+    m = problem.model
+    jr = problem.joint_ranges
+    for k, (kind, i) in enumerate(meta["labels"]):
+        if kind == "q":
+            if not (lo[k] <= jr[i, 0] and hi[k] >= jr[i, 1]):
+                raise InputError("proof", f"{name}: q{i + 1} does not range over its joint range")
+        elif kind == "theta":
+            blo, bhi = m.theta_box[i]
+            if meta.get("theta_offsets"):
+                blo, bhi = blo - m.theta_nominal[i], bhi - m.theta_nominal[i]
+                ok = A(float(lo[k])) <= A(float(m.theta_box[i, 0])) - A(float(m.theta_nominal[i])) \
+                    and A(float(hi[k])) >= A(float(m.theta_box[i, 1])) - A(float(m.theta_nominal[i]))
+            else:
+                ok = lo[k] <= blo and hi[k] >= bhi
+            if not ok:
+                raise InputError("proof", f"{name}: theta{i + 1} does not range over its box")
+
+
+# -- the chain ---------------------------------------------------------------------------------
+
+def _item(name, cert, recomputed, ok, reason=None) -> dict:
+    return {"name": name, "certificate": cert, "recomputed": recomputed, "confirmed": bool(ok),
+            "reason": None if ok else reason}
+
+
+def _upper(x: flint.arb) -> float:
+    return float(x.upper())
+
+
+def _lower(x: flint.arb) -> float:
+    return float(x.lower())
+
+
+def _direct_invariance(k1, k3, k2, w, lmin, lmax, lw, mu, max_boxes=200000) -> bool:
+    """V_w' < 0 on the boundary of Omega_w at mu (bisection over c = ||eta~|| in balls)."""
+    k1, k3, k2, w, lmin, lmax, lw, mu = map(_b, (k1, k3, k2, w, lmin, lmax, lw, mu))
+    cmax = (2 * lw / w).sqrt()
+    stack = [(A(0), A(cmax.upper()))]
+    boxes = 0
+    while stack:
+        c_lo, c_hi = stack.pop()
+        boxes += 1
+        if boxes > max_boxes:
+            return False
+        C = c_lo.union(c_hi)
+        s_lo = lw - w * c_hi * c_hi / 2
+        s_hi = lw - w * c_lo * c_lo / 2
+        a_min = (s_lo / lmax).sqrt() if s_lo > 0 else A(0)
+        a_max = (s_hi / lmin).sqrt() if s_hi > 0 else A(0)
+        a_min = A(a_min.lower()) if a_min.lower() > 0 else A(0)
+        a_max = A(a_max.upper())
+        beta = k1 * C
+        half = beta / 2
+        if half.upper() <= a_min.lower():
+            top = -a_min * a_min + beta * a_min
+        elif half.lower() >= a_max.upper():
+            top = -a_max * a_max + beta * a_max
+        else:
+            top = beta * beta / 4
+        f = top - (w * k3 / mu) * C * C + w * k2 * C
+        if f < 0:
+            continue
+        if c_hi.upper() - c_lo.lower() < 1e-14 * (1 + cmax.upper()):
+            return False
+        mid = A(float(((c_lo + c_hi) / 2).mid()))
+        stack += [(c_lo, mid), (mid, c_hi)]
+    return True
+
+
+def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
+    """eps_sharp(mu) of the sharp theorem in balls: the K(rho) iteration from rho_1 =
+    mu kappa2_w / kappa3 (K at the smallest grid value strictly above rho)."""
+    mu, k2w, k3, g1, b = map(_b, (mu, k2w, k3, g1, b))
+    rho = mu * k2w / k3
+    for _ in range(400):
+        above = [(r, k) for r, k in K if r > rho.upper()]
+        kk = min(_b(above[0][1]), k2w) if above and _b(above[0][1]) < k2w else k2w
+        nxt = mu * kk / k3
+        if not nxt.upper() < rho.upper():
+            break
+        rho = A(nxt.upper())
+    return g1 * b * rho
+
+
+def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
+    """Every link from the confirmed constants to mu* and the eps curve (module docstring)."""
+    out = []
+
+    def val(name):
+        return confirmed.get(name)
+
+    eps = data["eps"]
+    lam, lmax, lmin = data["lambda"], data["lambda_max_P_e"], data["lambda_min_P_e"]
+    # eigenvalue bounds of P_e: lambda_max I - P_e >= 0 and P_e - lambda_min I >= 0
+    Pm = flint.arb_mat([[A(float(x)) for x in row] for row in P])
+    n2 = P.shape[0]
+    ok_eig = True
+    for lv, sgn in ((lmax, -1), (lmin, 1)):
+        S = sgn * (Pm - flint.arb_mat(n2, n2, [A(float(lv)) if i == j else A(0)
+                                                 for i in range(n2) for j in range(n2)]))
+        ok_eig &= _positive_semidefinite(S)
+    out.append(_item("lambda_min, lambda_max of P_e", [lmin, lmax], None, ok_eig,
+                     "lambda_min(P_e) or lambda_max(P_e) is not an eigenvalue bound"))
+    lev = data["level_set"]
+    d_eta = (data["level_set"]["delta_eta"] or {}).get("certified")
+    l_re = _b(lmax) * _b(lev["delta_e"]) ** 2 + _b(d_eta or 0) ** 2 / 2
+    out.append(_item("l (Omega_l)", lev["l"], _upper(l_re), d_eta is not None
+                     and lev["l"] >= _upper(l_re), "l does not hold the initial set"))
+    k1, k2, k3, b = val("kappa1"), val("kappa2"), val("kappa3"), val("norm_Minv_Mbar")
+    t2 = data["theorems"].get("theorem2")
+    if t2 is not None and t2.get("mu_star") is not None:
+        if None in (k1, k2, k3):
+            out.append(_item("mu* (theorem2)", t2["mu_star"], None, False,
+                             "rests on a constant not confirmed"))
+        else:
+            K1, K2, K3, LAM = map(_b, (k1, k2, k3, lam))
+            e1 = LAM * _b(lev["l"]) / (K2 * K2)
+            e2 = LAM * _b(lmin) * _b(eps) ** 2 / (K2 * K2)
+            eb = A(min(_lower(e1), _lower(e2)))
+            mu = K3 / (K1 * K1 / 2 + 1 / (4 * eb) + 1 / (4 * _b(lmax)))
+            out.append(_item("mu* (theorem2)", t2["mu_star"], _lower(mu),
+                             t2["mu_star"] <= _lower(mu), "mu* exceeds the recomputed bound"))
+    sharp = data["theorems"].get("sharp")
+    if sharp is not None and sharp.get("mu_star") is not None:
+        w, lw = sharp["w"], sharp["l_w"]
+        k2w_name = next((n for n in confirmed if n.startswith("kappa2_w")), None)
+        k2w = confirmed.get(k2w_name) if w != 1.0 else k2
+        Ks = []
+        missing = [n for n, v in (("kappa1", k1), ("kappa3", k3), ("norm_Minv_Mbar", b),
+                                  ("kappa2_w", k2w)) if v is None]
+        for k in sharp["K"]:
+            name = next((n for n in confirmed if n.startswith("K(") and math.isclose(
+                float(n[2:].split(",")[0].rstrip(")")), k["rho"], rel_tol=1e-5)), None)
+            if name is None:
+                missing.append(f"K({k['rho']:g})")
+            else:
+                Ks.append((k["rho"], confirmed[name]))
+            lr = _b(lmax) * (_b(sharp["gamma1"]) ** 2 + _b(sharp["gamma2"]) ** 2) * \
+                _b(b or 0) ** 2 * _b(k["rho"]) ** 2
+            lr = min(_upper(lr), lw) + _upper(_b(k["rho"]) ** 2 / 2)
+            if w >= 1:
+                lr = min(lr, lw)
+            if not k["l_rho"] >= lr:
+                out.append(_item(f"l_rho of K({k['rho']:g})", k["l_rho"], lr, False,
+                                 "the level set does not hold S(rho)"))
+        lw_re = _b(lmax) * _b(lev["delta_e"]) ** 2 + _b(w) * _b(d_eta or 0) ** 2 / 2
+        out.append(_item("l_w (Omega_w)", lw, _upper(lw_re), lw >= _upper(lw_re),
+                         "l_w does not hold the initial set"))
+        if missing:
+            out.append(_item("mu* (sharp)", sharp["mu_star"], None, False,
+                             f"rests on constants not confirmed: {', '.join(missing)}"))
+            return out
+        mu_inv = sharp["mu_invariance"]
+        young = _b(k3) / (_b(k1) ** 2 / (2 * _b(w)) + _b(w) * _b(k2w) ** 2 / (4 * _b(lam) * _b(lw))
+                          + 1 / (4 * _b(lmax)))
+        ok_inv = mu_inv <= _lower(young) or _direct_invariance(k1, k3, k2w, w, lmin, lmax, lw,
+                                                               mu_inv)
+        out.append(_item("mu_inv (invariance of Omega_w)", mu_inv, _lower(young), ok_inv,
+                         "Omega_w is not proved invariant at mu_inv"))
+        g1, mu_s = sharp["gamma1"], sharp["mu_star"]
+        e_at = _eps_sharp(mu_s, k2w, k3, Ks, g1, b)
+        out.append(_item("mu* (sharp)", mu_s, _upper(e_at),
+                         ok_inv and mu_s <= mu_inv and _upper(e_at) <= eps,
+                         f"eps_sharp(mu*) = {_upper(e_at):.6g} above eps = {eps:g} or mu* "
+                         "above mu_inv"))
+        bad = []
+        for pt in sharp.get("eps_curve") or []:
+            if pt["eps"] is None or pt["mu"] > mu_inv:
+                continue
+            e = _upper(_eps_sharp(pt["mu"], k2w, k3, Ks, g1, b))
+            if pt["eps"] < e * (1 - 1e-12):
+                bad.append(pt["mu"])
+        out.append(_item("eps curve (sharp)", len(sharp.get("eps_curve") or []), None,
+                         not bad, f"{len(bad)} points below the recomputed eps"))
+    if data.get("mu_star") is not None:
+        chosen = data["theorems"].get(data["design"]["theorem"]) or {}
+        out.append(_item("mu* (design)", data["mu_star"], chosen.get("mu_star"),
+                         data["mu_star"] == chosen.get("mu_star"),
+                         "the design's mu* is not its theorem's"))
+    return out
+
+
+def _positive_semidefinite(S) -> bool:
+    """S (arb_mat, symmetric) > 0, proved by a ball LDL' with certainly positive pivots."""
+    n = S.nrows()
+    M = [[S[i, j] for j in range(n)] for i in range(n)]
+    for k in range(n):
+        piv = M[k][k]
+        if not piv > 0:
+            return False
+        for i in range(k + 1, n):
+            f = M[i][k] / piv
+            for j in range(k + 1, n):
+                M[i][j] = M[i][j] - f * M[k][j]
+    return True
