@@ -17,6 +17,7 @@ and Gershgorin's bound otherwise.  Variables the leaves do not list are checked 
 from __future__ import annotations
 
 import casadi as ca
+import flint
 import numpy as np
 
 from .errors import InputError
@@ -30,7 +31,9 @@ def _lambda_min(S) -> "flint.arb":  # noqa: F821
     if n == 2:
         a, b, d = S[0][0], (S[0][1] + S[1][0]) / 2, S[1][1]
         h = (a - d) / 2
-        return (a + d) / 2 - (h * h + b * b).sqrt()
+        x = h * h + b * b
+        # an upper bound of sqrt(x): x may reach below 0 as a ball, never as a number
+        return (a + d) / 2 - flint.arb(x.upper()).sqrt()
     return min((S[i][i] - sum(abs(S[i][j]) for j in range(n) if j != i) for i in range(n)),
                key=lambda x: float(x.lower()))
 
@@ -96,7 +99,40 @@ class MatrixChecker:
         self.fn = BallFunction(ca.Function(f"check_{name}", [known], [ca.vec(ca.densify(out))]))
         self.n_free = len(syms)
 
+    def _tangent(self, lo, hi) -> float:
+        """sigma_min(N)^2 >= min over the vertices v of the leaf's parameter box of
+        lambda_min(N_c' N_v + N_v' N_c - N_c' N_c) (N affine in theta, N'N minus this tangent
+        is (N - N_c)'(N - N_c) >= 0, and lambda_min of the affine tangent is concave), with
+        N_c at the box centre; q stays a ball."""
+        import itertools
+
+        th = [k for k, (kind, _) in enumerate(self.meta["labels"]) if kind == "theta"]
+        r, c = self.rows, self.cols
+
+        def mat(xs):
+            (vals,) = self.fn([xs])
+            return [[vals[j * r + i] for j in range(c)] for i in range(r)]
+
+        base = [box_ball(a, b) for a, b in zip(lo, hi)]
+        cen = list(base)
+        for k in th:
+            cen[k] = ball(0.5 * lo[k] + 0.5 * hi[k])  # any point of the box will do
+        Nc = mat(cen)
+        low = np.inf
+        for corner in itertools.product((0, 1), repeat=len(th)):
+            xs = list(base)
+            for k, side in zip(th, corner):
+                xs[k] = ball((lo[k], hi[k])[side])
+            Nv = mat(xs)
+            S = [[sum((Nc[k][i] * Nv[k][j] + Nv[k][i] * Nc[k][j] - Nc[k][i] * Nc[k][j]
+                       for k in range(r)), ball(0.0)) for j in range(c)] for i in range(c)]
+            lam = float(_lambda_min(S).lower())
+            low = min(low, lam if np.isfinite(lam) else -np.inf)
+        return float(flint.arb(low).sqrt().lower()) if low > 0 else 0.0
+
     def _one(self, lo, hi) -> float:
+        if self.meta["objective"] == "inverse_norm" and self.meta.get("theta_offsets"):
+            return self._tangent(lo, hi)
         xs = [box_ball(a, b) for a, b in zip(lo[:self.n_free], hi[:self.n_free])]
         if self.vertex:
             k = int(np.floor(lo[-1]))
