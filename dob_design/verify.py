@@ -223,10 +223,33 @@ def _leaf_task(task) -> dict:
     t0 = time.perf_counter()
     chk = _checker(task)
     target = task["target"]
-    bound, extra, left = refine(chk.bound, task["L"], task["H"], target, task["width"],
+    fn = ((lambda L, H: chk.bound(L, H, target=target)) if chk.kind == "max" else chk.bound)
+    bound, extra, left = refine(fn, task["L"], task["H"], target, task["width"],
                                 task["max_extra"], chk.kind)
     return {"bound": bound, "extra": extra, "left": left, "n": int(task["L"].shape[1]),
             "time_s": time.perf_counter() - t0, "identity": getattr(chk, "identity", None)}
+
+
+def _check_claims(name: str, claims, kind: str, objective: str, certified: float) -> None:
+    """The proof must be consistent with the certificate: every leaf's claimed bound (the
+    search's upper bound of its objective; float32 rounded up) at most the certified value."""
+    from .bounds.constants import MARGIN
+
+    c = np.asarray(claims, dtype=np.float64)
+    c = c[np.isfinite(c) | (c > 0)]  # -inf: the leaf is claimed infeasible
+    if not c.size:
+        return
+    if objective == "kappa2":
+        limit, top = certified, float(c.max())
+    elif objective == "min_eig":       # claims of the negated minimum
+        limit, top = -certified, float(c.max())
+    else:                              # claims -sigma_lo (1 - MARGIN); certified (1/sigma)(1+MARGIN)
+        limit, top = -(1 + MARGIN) / certified * (1 - MARGIN), float(c.max())
+    room = 2.0**-22 * abs(limit) + 1e-300   # float32 rounding of the claims
+    if top > limit + room:
+        bad = int((c > limit + room).sum())
+        raise InputError("proof", f"{bad} leaves claim a bound beyond the certified value "
+                         f"(the largest {abs(top):.6g})")
 
 
 def _objective_target(name: str, meta: dict, certified: float):
@@ -259,8 +282,11 @@ def _bound_entry(data: dict, name: str):
 
 def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fraction: float = 1.0,
            seed: int = 0, chunk: int = 20000, max_extra_per_leaf: int = 64,
-           progress=None) -> VerifyResult:
+           progress=None, only=None) -> VerifyResult:
     """Re-check the certificate ``cert_path`` (module docstring); see :class:`VerifyResult`.
+
+    ``only`` (names) restricts the leaf checks to these constants (the others are reported
+    not confirmed): for tests and quick looks.
 
     Raises
     ------
@@ -292,11 +318,13 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
     expected = [n for n in ("kappa1", "norm_Minv_Mbar", "kappa3", "kappa2") if
                 (data.get(n) or {}).get("certified") is not None]
     for n in expected:
-        if n not in parts:
+        if n not in parts and (only is None or n in only):
             out.constants.append(ConstantCheck(n, data[n]["certified"], data[n]["kind"],
                                                reason="no partition in the proof file"))
     for name, meta in parts.items():
         t0 = time.perf_counter()
+        if only is not None and name not in only:
+            continue
         entry = _bound_entry(data, name)
         if entry is None or entry.get("certified") is None:
             out.constants.append(ConstantCheck(name, None, "max", reason="the certificate "
@@ -319,6 +347,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
                 cover[a:b] += 1
                 L, H = replay(L0[:, a:b], H0[:, a:b], part)
                 chk.leaves += L.shape[1]
+                _check_claims(name, part["claims"], kind, meta["objective"], certified)
                 if fraction < 1:
                     sel = rng.random(L.shape[1]) < fraction
                     L, H = L[:, sel], H[:, sel]

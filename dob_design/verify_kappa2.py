@@ -37,10 +37,15 @@ __all__ = ["Kappa2Checker"]
 
 
 def _mul(al, ah, bl, bh):
-    """Interval product, rounded outward."""
-    p = np.stack(np.broadcast_arrays(al * bl, al * bh, ah * bl, ah * bh))
+    """Interval product, rounded outward (0 * inf, undefined, gives the whole line)."""
     with np.errstate(invalid="ignore"):
-        lo, hi = np.nanmin(p, axis=0), np.nanmax(p, axis=0)
+        p1, p2, p3, p4 = al * bl, al * bh, ah * bl, ah * bh
+        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
+    bad = np.isnan(lo) | np.isnan(hi)
+    if np.any(bad):
+        lo = np.where(bad, -np.inf, lo)
+        hi = np.where(bad, np.inf, hi)
     return dn(lo), up(hi)
 
 
@@ -154,13 +159,50 @@ class Kappa2Checker:
                 qlo, qhi = dn(qlo + tl), up(qhi + th)
         return qlo, qhi
 
-    def bound(self, L, H) -> np.ndarray:
+    def bound(self, L, H, target: float | None = None, chunk: int = 2048) -> np.ndarray:
         """Upper bounds of the objective over the boxes [L, H] (d, N); -inf for a box proved
-        outside e' P e <= l (no eta~ there)."""
+        outside e' P e <= l (no eta~ there).  With a ``target`` the cheap decoupled bound
+        max_v ||g_v|| + K_v sqrt(W) is tried first and the mean-value form is computed only
+        for the boxes it leaves above the target (either bound is sound)."""
         L = np.asarray(L, float)
         H = np.asarray(H, float)
+        out = np.empty(L.shape[1])
+        for s in range(0, L.shape[1], chunk):
+            Ls, Hs = L[:, s:s + chunk], H[:, s:s + chunk]
+            if target is None:
+                out[s:s + chunk] = self._bound(Ls, Hs)
+                continue
+            cheap = self._bound(Ls, Hs, cheap=True)
+            redo = np.flatnonzero(cheap > target)
+            if redo.size:
+                cheap[redo] = np.minimum(cheap[redo], self._bound(Ls[:, redo], Hs[:, redo]))
+            out[s:s + chunk] = cheap
+        return out
+
+    def _vertex_sum(self, base_l, base_h, blocks_l, blocks_h, m0):
+        """Intervals of base + sum_j block_j v_j at every vertex v: arrays (nv, m0, ...)
+        (blocks_l[j * m0:(j + 1) * m0] the block of parameter j; v_j the outward-rounded
+        offset interval of the vertex)."""
+        nv = self.nv
+        acc_l = np.broadcast_to(base_l, (nv,) + base_l.shape).copy()
+        acc_h = np.broadcast_to(base_h, (nv,) + base_h.shape).copy()
+        for j in range(self.p):
+            bl, bh = blocks_l[j * m0:(j + 1) * m0], blocks_h[j * m0:(j + 1) * m0]
+            vals = np.unique(np.stack([self.vlo[j], self.vhi[j]]), axis=1)  # (2, sides)
+            if np.all(vals == 0):
+                continue
+            prods = [_mul(bl, bh, vals[0, c], vals[1, c]) for c in range(vals.shape[1])]
+            side = np.array([int(np.flatnonzero((vals[0] == self.vlo[j, v])
+                                                & (vals[1] == self.vhi[j, v]))[0])
+                             for v in range(nv)])
+            pl = np.stack([q[0] for q in prods])[side]
+            ph = np.stack([q[1] for q in prods])[side]
+            acc_l, acc_h = _add(acc_l, acc_h, pl, ph)
+        return acc_l, acc_h
+
+    def _bound(self, L, H, cheap: bool = False) -> np.ndarray:
         N = L.shape[1]
-        n, p, d = self.n, self.p, self.d
+        n, d = self.n, self.d
         C = 0.5 * (L + H)
         C = np.minimum(np.maximum(C, L), H)
         R = up(np.maximum(H - C, C - L))
@@ -175,14 +217,28 @@ class Kappa2Checker:
         L, H, C, R, Whi = L[:, idx], H[:, idx], C[:, idx], R[:, idx], Whi[idx]
         k = idx.size
         (gl, gh), = self.G([L], [H])            # (n + n p, k)
-        (cl, ch), = self.G([C], [C])
-        (jl, jh), = self.J([L], [H])            # ((n + n p) d, k), column-major (rows first)
         (dl, dh), = self.D([L], [H])            # (n^2 + n^2 p, k)
-        m0 = n
-        jl = jl.reshape(d, n + n * p, k)        # [col i][row] : d/dy_i of each output
-        jh = jh.reshape(d, n + n * p, k)
-        # W and its gradient over the box and at the centre
-        qcl, qch = self.quad(C, C)
+        gvl, gvh = self._vertex_sum(gl[:n], gh[:n], gl[n:], gh[n:], n)          # (nv, n, k)
+        Dvl, Dvh = self._vertex_sum(dl[:n * n], dh[:n * n], dl[n * n:], dh[n * n:], n * n)
+        g_hi = _sqrt_up(up((_mag(gvl, gvh) ** 2).sum(axis=1) * (1 + 2.0**-50)))  # (nv, k)
+        # K_v >= c_MM sup ||D_v||_2, ||D||_2 <= || |D| ||_2 <= min(||.||_F, sqrt(||.||_1 ||.||_inf))
+        A = _mag(Dvl, Dvh).reshape(self.nv, n, n, k)                              # [v, col, row]
+        fro = _sqrt_up(up((A ** 2).sum(axis=(1, 2)) * (1 + 2.0**-50)))
+        n1 = up(A.sum(axis=2).max(axis=1) * (1 + 2.0**-50))                      # max column sum
+        ninf = up(A.sum(axis=1).max(axis=1) * (1 + 2.0**-50))                    # max row sum
+        Kv = up(self.c_MM * np.minimum(fro, _sqrt_up(up(n1 * ninf))))            # (nv, k)
+        # the decoupled bound ||g|| + K sqrt(W_hi), always valid
+        cand = up(g_hi + up(Kv * _sqrt_up(Whi)[None]))
+        if cheap:
+            out[idx] = np.where(np.isnan(cand), np.inf, cand).max(axis=0)
+            return out
+        (cl, ch), = self.G([C], [C])
+        (jl, jh), = self.J([L], [H])            # ((n + n p) d, k), column-major
+        m = n + n * self.p
+        jl = jl.reshape(d, m, k).transpose(1, 0, 2)    # (output, d/dy_i, k)
+        jh = jh.reshape(d, m, k).transpose(1, 0, 2)
+        # W = 2 (l - e' P e) / w at the centre (from above) and its gradient over the box
+        qcl, _ = self.quad(C, C)
         Wc_hi = up(2.0 * up(lw - qcl) / self.weight)
         Pe_l = np.zeros((2 * n, k))
         Pe_h = np.zeros((2 * n, k))
@@ -190,69 +246,45 @@ class Kappa2Checker:
             for j in range(2 * n):
                 a, b = _mul(self.P[i, j], self.P[i, j], L[1 + j], H[1 + j])
                 Pe_l[i], Pe_h[i] = _add(Pe_l[i], Pe_h[i], a, b)
-        s = -4.0 / self.weight
+        sW = -4.0 / self.weight
         gWl = np.zeros((d, k))
         gWh = np.zeros((d, k))
-        gWl[1:], gWh[1:] = _mul(s, s, Pe_l, Pe_h)
-        best = np.full(k, -np.inf)
-        for v in range(self.nv):
-            vl, vh = self.vlo[:, v][:, None], self.vhi[:, v][:, None]
-            # g_v over the box and at the centre; its Jacobian over the box; D_v over the box
-            gvl, gvh = gl[:m0].copy(), gh[:m0].copy()
-            gcl, gch = cl[:m0].copy(), ch[:m0].copy()
-            Jl, Jh = jl[:, :m0].copy(), jh[:, :m0].copy()
-            Dvl, Dvh = dl[:n * n].copy(), dh[:n * n].copy()
-            for j in range(p):
-                if vl[j, 0] == 0 and vh[j, 0] == 0:
-                    continue
-                a = slice(m0 + j * n, m0 + (j + 1) * n)
-                gvl, gvh = _add(gvl, gvh, *_mul(gl[a], gh[a], vl[j], vh[j]))
-                gcl, gch = _add(gcl, gch, *_mul(cl[a], ch[a], vl[j], vh[j]))
-                Jl, Jh = _add(Jl, Jh, *_mul(jl[:, a], jh[:, a], vl[j], vh[j]))
-                b = slice(n * n + j * n * n, n * n + (j + 1) * n * n)
-                Dvl, Dvh = _add(Dvl, Dvh, *_mul(dl[b], dh[b], vl[j], vh[j]))
-            # ||g_v(c)|| from above; ||g_v|| over the box from below and above
-            gc_hi = _sqrt_up(up((_mag(gcl, gch) ** 2).sum(axis=0) * (1 + 2.0**-50)))
-            g_lo = _sqrt_dn(dn((_mig(gvl, gvh) ** 2).sum(axis=0) * (1 - 2.0**-50)))
-            g_hi = _sqrt_up(up((_mag(gvl, gvh) ** 2).sum(axis=0) * (1 + 2.0**-50)))
-            # d ||g_v|| / dy_i in (sum_k g_k J_ki) / ||g||, or |.| <= ||J_:i|| (Lipschitz)
-            numl = np.zeros((d, k))
-            numh = np.zeros((d, k))
-            for kk in range(m0):
-                a, b = _mul(gvl[kk], gvh[kk], Jl[:, kk], Jh[:, kk])
-                numl, numh = _add(numl, numh, a, b)
-            lip = _sqrt_up(up((_mag(Jl, Jh) ** 2).sum(axis=1) * (1 + 2.0**-50)))   # (d, k)
-            pos = g_lo > 0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                q1, q2 = numl / np.where(pos, g_lo, 1.0), numl / np.where(pos, g_hi, 1.0)
-                q3, q4 = numh / np.where(pos, g_lo, 1.0), numh / np.where(pos, g_hi, 1.0)
-            dfl = dn(np.minimum(np.minimum(q1, q2), np.minimum(q3, q4)))
-            dfh = up(np.maximum(np.maximum(q1, q2), np.maximum(q3, q4)))
-            dfl = np.where(pos, np.maximum(dfl, -lip), -lip)
-            dfh = np.where(pos, np.minimum(dfh, lip), lip)
-            # K_v >= c_MM sup ||D_v||_2 <= c_MM || |D_v| ||_2 (spectral norm of magnitudes)
-            A = _mag(Dvl, Dvh).reshape(n, n, k).transpose(2, 1, 0)    # column-major blocks
-            Kv = up(self.c_MM * up(np.linalg.norm(A, 2, axis=(1, 2)) * (1 + 1e-10)))
-            # the decoupled bound ||g|| + K sqrt(W_hi), always valid
-            cand = up(g_hi + up(Kv * _sqrt_up(Whi)))
-            for choice in range(3):
-                if choice == 0:
-                    w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
-                else:
-                    w0 = Whi / (1.0, 1.0, 4.0)[choice]
-                ok = w0 > 0
-                sq = np.sqrt(np.where(ok, w0, 1.0))
-                kap = up(Kv / dn(2.0 * dn(sq)))
-                # centre value and the slope term of ||g_v|| + kap W
-                centre = up(gc_hi + up(kap * Wc_hi))
-                tl, th = _mul(kap, kap, gWl, gWh)
-                sl, sh = _add(dfl, dfh, tl, th)
-                slope = up((_mag(sl, sh) * R).sum(axis=0) * (1 + 2.0**-48))
-                val = up(up(centre + slope) + up(Kv * up(0.5 * sq)))
-                cand = np.where(ok, np.minimum(cand, val), cand)
-            cand = np.where(np.isnan(cand), np.inf, cand)
-            best = np.maximum(best, cand)
-        out[idx] = best
+        gWl[1:], gWh[1:] = _mul(sW, sW, Pe_l, Pe_h)
+        # every quantity at every parameter vertex: leading axis nv
+        gcl, gch = self._vertex_sum(cl[:n], ch[:n], cl[n:], ch[n:], n)
+        Jl, Jh = self._vertex_sum(jl[:n], jh[:n], jl[n:], jh[n:], n)            # (nv, n, d, k)
+        gc_hi = _sqrt_up(up((_mag(gcl, gch) ** 2).sum(axis=1) * (1 + 2.0**-50)))   # (nv, k)
+        g_lo = _sqrt_dn(dn((_mig(gvl, gvh) ** 2).sum(axis=1) * (1 - 2.0**-50)))
+        # d ||g_v|| / dy_i in (sum_k g_k J_ki) / ||g||, and |.| <= ||J_:i|| (Lipschitz)
+        numl = np.zeros(Jl.shape[:1] + Jl.shape[2:])                              # (nv, d, k)
+        numh = np.zeros_like(numl)
+        for kk in range(n):
+            a, b = _mul(gvl[:, kk, None], gvh[:, kk, None], Jl[:, kk], Jh[:, kk])
+            numl, numh = _add(numl, numh, a, b)
+        lip = _sqrt_up(up((_mag(Jl, Jh) ** 2).sum(axis=1) * (1 + 2.0**-50)))     # (nv, d, k)
+        pos = (g_lo > 0)[:, None, :]
+        glo_s = np.where(pos, g_lo[:, None, :], 1.0)
+        ghi_s = np.where(pos, g_hi[:, None, :], 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.stack([numl / glo_s, numl / ghi_s, numh / glo_s, numh / ghi_s])
+        dfl = np.where(pos, np.maximum(dn(q.min(axis=0)), -lip), -lip)
+        dfh = np.where(pos, np.minimum(up(q.max(axis=0)), lip), lip)
+        for choice in range(3):
+            if choice == 0:
+                w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
+            else:
+                w0 = Whi / (1.0, 1.0, 4.0)[choice]
+            ok = w0 > 0
+            sq = np.sqrt(np.where(ok, w0, 1.0))
+            kap = up(Kv / dn(2.0 * dn(sq)))                                       # (nv, k)
+            centre = up(gc_hi + up(kap * Wc_hi[None]))
+            tl, th = _mul(kap[:, None], kap[:, None], gWl[None], gWh[None])
+            sl, sh = _add(dfl, dfh, tl, th)
+            slope = up((_mag(sl, sh) * R[None]).sum(axis=1) * (1 + 2.0**-48))
+            val = up(up(centre + slope) + up(Kv * up(0.5 * sq)[None]))
+            cand = np.where(ok[None], np.minimum(cand, val), cand)
+        cand = np.where(np.isnan(cand), np.inf, cand)
+        out[idx] = cand.max(axis=0)
         return out
 
     @classmethod
