@@ -164,13 +164,19 @@ def _direct_invariance(k1, k3, k2, w, lmin, lmax, lw, mu, max_boxes=200000) -> b
 
 
 def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
-    """eps_sharp(mu) of the sharp theorem in balls: the K(rho) iteration from rho_1 =
-    mu kappa2_w / kappa3 (K at the smallest grid value strictly above rho)."""
+    """An upper bound of eps_sharp(mu') for every 0 < mu' <= mu (balls): the K(rho) iteration
+    from rho_1 = mu kappa2_w / kappa3 on the monotone envelope K_env(rho) = min(kappa2_w,
+    min{K(r): grid r > rho}) (every grid value above rho bounds max ||d/dt eta*|| over S(rho),
+    whose sets grow with rho).  The iteration is nondecreasing in mu and in rho, so its value
+    at mu bounds it at every smaller mu."""
     mu, k2w, k3, g1, b = map(_b, (mu, k2w, k3, g1, b))
-    rho = mu * k2w / k3
+    rho = A((mu * k2w / k3).upper())
     for _ in range(400):
-        above = [(r, k) for r, k in K if r > rho.upper()]
-        kk = min(_b(above[0][1]), k2w) if above and _b(above[0][1]) < k2w else k2w
+        above = [_b(k) for r, k in K if r > rho.upper()]
+        kk = k2w
+        for k in above:
+            if k < kk:
+                kk = k
         nxt = mu * kk / k3
         if not nxt.upper() < rho.upper():
             break
@@ -197,6 +203,17 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         ok_eig &= _positive_semidefinite(S)
     out.append(_item("lambda_min, lambda_max of P_e", [lmin, lmax], None, ok_eig,
                      "lambda_min(P_e) or lambda_max(P_e) is not an eigenvalue bound"))
+    # the Lyapunov inequality P_e A_e + A_e' P_e <= -I and the decay rate lambda <= 1/(2 lmax)
+    n = problem.model.n
+    Ae = np.block([[np.zeros((n, n)), np.eye(n)], [-problem.Kp, -problem.Kd]])
+    Am = flint.arb_mat([[A(float(x)) for x in row] for row in Ae])
+    Q = -(Pm * Am + Am.transpose() * Pm) - flint.arb_mat(n2, n2, [A(1) if i == j else A(0)
+                                                                  for i in range(n2)
+                                                                  for j in range(n2)])
+    ok_lyap = _positive_semidefinite(Q) and _b(lam) <= 1 / (2 * _b(lmax))
+    out.append(_item("Lyapunov inequality, lambda", lam, _lower(1 / (2 * _b(lmax))), ok_lyap,
+                     "P_e A_e + A_e' P_e <= -I or lambda <= 1/(2 lambda_max) not proved"))
+    out.append(_delta_eta(data, problem))
     lev = data["level_set"]
     d_eta = (data["level_set"]["delta_eta"] or {}).get("certified")
     l_re = _b(lmax) * _b(lev["delta_e"]) ** 2 + _b(d_eta or 0) ** 2 / 2
@@ -216,6 +233,10 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
             mu = K3 / (K1 * K1 / 2 + 1 / (4 * eb) + 1 / (4 * _b(lmax)))
             out.append(_item("mu* (theorem2)", t2["mu_star"], _lower(mu),
                              t2["mu_star"] <= _lower(mu), "mu* exceeds the recomputed bound"))
+    if data["controller"] != "simplified":
+        out.append(_item("mu* (theorem1)", data.get("mu_star"), None, False,
+                         "verify re-checks the simplified DOB's theorems only"))
+        return out
     sharp = data["theorems"].get("sharp")
     if sharp is not None and sharp.get("mu_star") is not None:
         w, lw = sharp["w"], sharp["l_w"]
@@ -255,10 +276,10 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
                          "Omega_w is not proved invariant at mu_inv"))
         g1, mu_s = sharp["gamma1"], sharp["mu_star"]
         e_at = _eps_sharp(mu_s, k2w, k3, Ks, g1, b)
-        out.append(_item("mu* (sharp)", mu_s, _upper(e_at),
-                         ok_inv and mu_s <= mu_inv and _upper(e_at) <= eps,
-                         f"eps_sharp(mu*) = {_upper(e_at):.6g} above eps = {eps:g} or mu* "
-                         "above mu_inv"))
+        out.append(_item("mu* (sharp): eps_sharp(mu) <= eps for every mu <= mu*", mu_s,
+                         _upper(e_at), ok_inv and mu_s <= mu_inv and _upper(e_at) <= eps,
+                         f"eps_sharp <= {_upper(e_at):.6g} up to mu*, above eps = {eps:g}, or "
+                         "mu* above mu_inv"))
         bad = []
         for pt in sharp.get("eps_curve") or []:
             if pt["eps"] is None or pt["mu"] > mu_inv:
@@ -274,6 +295,33 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
                          data["mu_star"] == chosen.get("mu_star"),
                          "the design's mu* is not its theorem's"))
     return out
+
+
+def _delta_eta(data: dict, problem) -> dict:
+    """delta_eta >= max over the parameter-box vertices of ||eta(0) - eta*(0)|| in balls
+    (eta*(0) affine in theta, checked exactly, so its distance to eta(0) is convex in theta)."""
+    import casadi as ca
+
+    from .quasi_steady_state import derive
+    from .rigorous.ball_sx import BallFunction
+
+    cert = (data["level_set"]["delta_eta"] or {}).get("certified")
+    qss = derive(problem)
+    qr = problem.reference(0.0)
+    e0 = np.concatenate([qr[0] - problem.q0, qr[1] - problem.dq0])
+    es = ca.substitute(qss.eta_star_closed, ca.vertcat(qss.t, qss.e), ca.vertcat(0.0, e0))
+    if ca.depends_on(ca.jacobian(es, qss.theta), qss.theta):
+        return _item("delta_eta", cert, None, False, "eta*(0) is not affine in theta")
+    f = BallFunction(ca.Function("eta_star0", [qss.theta], [ca.densify(es)]))
+    eta0 = np.asarray(problem.observer_eta0(), dtype=float)
+    worst = A(0)
+    for v in problem.model.box_vertices():
+        (vals,) = f([[A(float(x)) for x in v]])
+        nrm = sum(((A(float(a)) - x) ** 2 for a, x in zip(eta0, vals)), A(0)).sqrt()
+        worst = A(max(float(worst.upper()), float(nrm.upper())))
+    ok = cert is not None and cert >= float(worst.upper())
+    return _item("delta_eta", cert, float(worst.upper()), ok,
+                 "delta_eta is below the distance at a parameter vertex")
 
 
 def _positive_semidefinite(S) -> bool:

@@ -132,10 +132,11 @@ class Kappa2Checker:
             e = rng.uniform(-0.1, 0.1, 2 * n)
             th = rng.uniform(box[:, 0], box[:, 1])
             (res,) = fn([[ball(t)], [ball(x) for x in e], [ball(x) for x in th]])
-            scale = 1.0
+            D0 = np.array(ca.Function("D", [qss.t, qss.e, qss.theta], [D])(t, e, th))
+            scale = 1.0 + float(np.abs(D0).max())
             mag = max(float(abs(r).upper()) for r in res) / scale
             worst = max(worst, mag)
-        return {"points": points, "max_residual": worst, "holds": worst <= 1e-8}
+        return {"points": points, "max_residual": worst, "holds": worst <= 1e-9}
 
     def quad(self, L, H):
         """An interval of e' P e over boxes (natural extension, rounded outward)."""

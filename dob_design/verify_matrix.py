@@ -79,6 +79,9 @@ class MatrixChecker:
         # every variable M depends on must be a leaf variable (or a vertex parameter)
         known = ca.vertcat(free_syms, vs) if self.vertex else free_syms
         Mx = model.M(model.q, model.theta)
+        # the vertex and tangent arguments need M affine in theta (checked exactly)
+        if ca.depends_on(ca.jacobian(ca.vec(ca.densify(Mx)), model.theta), model.theta):
+            raise InputError("proof", f"{name}: M is not affine in theta")
         for i in range(n):
             if ca.depends_on(Mx, model.q[i]) and ("q", i) not in labels:
                 raise InputError("proof", f"{name}: M depends on q{i + 1}, not a variable")

@@ -73,7 +73,7 @@ def test_raised_mu_star_is_refuted(cert_dir, tmp_path, capsys):
         data["mu_star"] = data["theorems"]["sharp"]["mu_star"]
     path = _copy(cert_dir, tmp_path, edit)
     res = verify(path, fraction=0.01)
-    assert "mu* (sharp)" in res.failed
+    assert any(f.startswith("mu* (sharp)") for f in res.failed)
 
 
 def test_a_removed_leaf_is_refuted(cert_dir, tmp_path):
