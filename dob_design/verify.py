@@ -204,7 +204,7 @@ def _checker(task):
 
     meta = task["meta"]
     key = ("verify", hashlib.sha256(task["problem"]).hexdigest(), task["name"],
-           json.dumps({k: v for k, v in meta.items() if k != "parts"}, sort_keys=True))
+           json.dumps(meta, sort_keys=True))
 
     def build():
         problem = problem_from_bytes(task["problem"])
@@ -340,6 +340,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
             L0, H0 = _grid(np.asarray(meta["lo"]), np.asarray(meta["hi"]), meta["grid"])
             cover = np.zeros(L0.shape[1], int)
             tasks = []
+            small = {k: v for k, v in meta.items() if k != "parts"}  # the arrays stay here
             width = (np.asarray(meta["hi"]) - np.asarray(meta["lo"])) / np.asarray(meta["grid"])
             width = np.where(width > 0, width, 1.0)
             for part in meta["parts"]:
@@ -352,7 +353,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
                     sel = rng.random(L.shape[1]) < fraction
                     L, H = L[:, sel], H[:, sel]
                 for s in range(0, L.shape[1], chunk):
-                    tasks.append({"name": name, "meta": meta, "problem": pbytes, "P": P,
+                    tasks.append({"name": name, "meta": small, "problem": pbytes, "P": P,
                                   "seed": int(data["reproducibility"].get("seed", 0)),
                                   "L": L[:, s:s + chunk], "H": H[:, s:s + chunk],
                                   "target": target, "width": width,

@@ -100,6 +100,19 @@ class MatrixChecker:
             raise InputError("proof", f"{name}: no checker for this constant")
         self.rows, self.cols = out.shape
         self.fn = BallFunction(ca.Function(f"check_{name}", [known], [ca.vec(ca.densify(out))]))
+        self.affine = None
+        if meta["objective"] == "inverse_norm" and meta.get("theta_offsets"):
+            # N = N0(q) + sum_j s_j N_j(q) exactly (M affine in theta): one ball evaluation
+            # of N0 and the N_j per leaf, combined at the vertices in balls
+            pos = [k for k, (kind, _) in enumerate(labels) if kind == "theta"]
+            qpos = [k for k, (kind, _) in enumerate(labels) if kind != "theta"]
+            s_th = [syms[k] for k in pos]
+            zero = ca.substitute(out, ca.vertcat(*s_th), ca.DM.zeros(len(s_th)))
+            parts = [ca.vec(ca.densify(zero))] + [
+                ca.vec(ca.densify(ca.jacobian(ca.vec(out), s))) for s in s_th]
+            qs = ca.vertcat(*[syms[k] for k in qpos]) if qpos else ca.SX(0, 1)
+            self.affine = (BallFunction(ca.Function(f"check_{name}_affine", [qs],
+                                                    [ca.vertcat(*parts)])), pos, qpos)
         self.n_free = len(syms)
 
     def _tangent(self, lo, hi) -> float:
@@ -109,24 +122,22 @@ class MatrixChecker:
         N_c at the box centre; q stays a ball."""
         import itertools
 
-        th = [k for k, (kind, _) in enumerate(self.meta["labels"]) if kind == "theta"]
+        fn, th, qpos = self.affine
         r, c = self.rows, self.cols
+        (vals,) = fn([[box_ball(lo[k], hi[k]) for k in qpos]])
+        rc = r * c
+        blocks = [vals[b * rc:(b + 1) * rc] for b in range(len(th) + 1)]
 
-        def mat(xs):
-            (vals,) = self.fn([xs])
-            return [[vals[j * r + i] for j in range(c)] for i in range(r)]
+        def mat(s):  # N at the parameter offsets s (balls), q over its ball
+            v = list(blocks[0])
+            for sj, blk in zip(s, blocks[1:]):
+                v = [a + sj * x for a, x in zip(v, blk)]
+            return [[v[j * r + i] for j in range(c)] for i in range(r)]
 
-        base = [box_ball(a, b) for a, b in zip(lo, hi)]
-        cen = list(base)
-        for k in th:
-            cen[k] = ball(0.5 * lo[k] + 0.5 * hi[k])  # any point of the box will do
-        Nc = mat(cen)
+        Nc = mat([ball(0.5 * lo[k] + 0.5 * hi[k]) for k in th])  # any point of the box will do
         low = np.inf
         for corner in itertools.product((0, 1), repeat=len(th)):
-            xs = list(base)
-            for k, side in zip(th, corner):
-                xs[k] = ball((lo[k], hi[k])[side])
-            Nv = mat(xs)
+            Nv = mat([ball((lo[k], hi[k])[side]) for k, side in zip(th, corner)])
             S = [[sum((Nc[k][i] * Nv[k][j] + Nv[k][i] * Nc[k][j] - Nc[k][i] * Nc[k][j]
                        for k in range(r)), ball(0.0)) for j in range(c)] for i in range(c)]
             lam = float(_lambda_min(S).lower())
