@@ -74,6 +74,7 @@ class Evidence:
         self._step = progress or (lambda name: None)
         self._bounds: dict = {}
         self._cache: dict = {}
+        self.joint_checks: dict = {}  # level-set name -> joint-range check
         self._gz, self._gc, self._alpha_in = gamma_zeta, gamma_chi, alpha
         if alpha is not None and not (np.isfinite(alpha) and alpha > 0):
             raise InputError("alpha", f"must be a positive number, got {alpha!r}")
@@ -130,12 +131,21 @@ class Evidence:
         a1 = self.assumption1
         if not a1["certified"]:
             out.append(f"Assumption 1 ({a1['reason']})")
-        jr = self._once("joints", lambda: level_set_in_joint_ranges(
-            self.problem, self.lyapunov.P_e, self.l))
+        jr = self.joint_ranges_check("Omega_l", self.l)
         a1["level_set_in_joint_ranges"] = jr
         if not jr["ok"]:
             out.append(f"joint ranges ({jr['reason']})")
         return out
+
+    def joint_ranges_check(self, name: str, level: float) -> dict:
+        """Whether the level set named ``name``, on which e' P_e e <= ``level``, keeps the loop
+        inside the joint ranges over which the matrix constants hold
+        (:func:`~dob_design.problem.level_set_in_joint_ranges`); every result is kept in
+        ``joint_checks`` for the certificate."""
+        jr = self._once(("joints", name, level), lambda: level_set_in_joint_ranges(
+            self.problem, self.lyapunov.P_e, level))
+        self.joint_checks[name] = {"level": level, **jr}
+        return jr
 
     # -- the constants ----------------------------------------------------------------------
 

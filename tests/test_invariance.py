@@ -64,3 +64,41 @@ def test_no_proof_without_damping_or_budget():
     assert not r["proved"] and r["boxes"] == 1 and r["upper"] >= 0
     assert prove_decrease(PAPER, 0.5)["proved"]
     assert not prove_decrease(PAPER, 50.0)["proved"]
+
+
+def test_boundary_ranges_are_rounded_outward_in_exact_arithmetic():
+    """Near c = c_max, l_w - w c^2 / 2 cancels: its float value can be positive where the exact
+    one is negative.  The ranges of ||e|| must still hold exactly (checked with fractions), and
+    the box bound must dominate f at exact rational points of the region."""
+    from fractions import Fraction as F
+
+    from dob_design.bounds.invariance import _a_range, boundary_bound
+
+    rng = np.random.default_rng(3)
+    cancelled = 0
+    for _ in range(4000):
+        d = random_data(rng)
+        d = InvarianceData(d.kappa1, d.kappa3, d.kappa2_w, rng.uniform(0.1, 4), d.lambda_min,
+                           d.lambda_max, d.l_w)   # w not a power of two: c^2 w / 2 rounds
+        c = math.sqrt(2 * d.l_w / d.w) * (1 + rng.uniform(-4e-16, 4e-16))
+        s_float = d.l_w - d.w * c * c / 2
+        s_exact = F(d.l_w) - F(d.w) * F(c) ** 2 / 2
+        if s_float > 0 >= s_exact:
+            cancelled += 1
+        a_lo, a_hi = _a_range(d, c, c)
+        assert F(a_lo) ** 2 * F(d.lambda_max) <= max(s_exact, F(0))
+        assert F(a_hi) ** 2 * F(d.lambda_min) >= s_exact
+        c_lo = c * rng.uniform(0, 1)
+        lo2, hi2 = _a_range(d, c_lo, c)
+        s_hi = F(d.l_w) - F(d.w) * F(c_lo) ** 2 / 2
+        assert F(hi2) ** 2 * F(d.lambda_min) >= s_hi
+        mu = 10.0 ** rng.uniform(-4, 0)
+        ub = F(boundary_bound(d, mu, c_lo, c))
+        for a in (F(lo2), F(hi2), (F(lo2) + F(hi2)) / 2, F(d.kappa1) * F(c) / 2):
+            if not F(lo2) <= a <= F(hi2):
+                continue
+            for cc in (F(c_lo), F(c)):
+                f = (-a * a + F(d.kappa1) * a * cc - F(d.w) * F(d.kappa3) / F(mu) * cc * cc
+                     + F(d.w) * F(d.kappa2_w) * cc)
+                assert ub >= f
+    assert cancelled > 0  # the cancellation case was exercised

@@ -138,3 +138,30 @@ def test_full_turn_is_only_skipped_for_a_periodic_M(paper):
         assert res["ok"] == periodic
         if not periodic:
             assert "outside the joint range" in res["reason"]
+
+
+def test_every_level_set_of_the_sharp_theorem_is_checked(paper):
+    """Joint ranges that hold Omega_l but not the larger Omega_w (w = 4): the sharp theorem
+    must refuse the design instead of using constants taken over ranges the loop can leave."""
+    from dob_design.evidence import Evidence
+    from dob_design.theorems.sharp import Sharp
+
+    s = Settings(samples=500, matrix_samples=500, kappa2_boxes=2000, kappa1_rtol=0.5,
+                 norm_rtol=0.5, weight=4.0)
+    ev = Evidence(paper, s)
+    l, l_w = ev.l, ev.l_w(4.0)
+    assert l_w > 1.5 * l
+    reach_l = level_set_in_joint_ranges(paper.with_(joint_ranges=[[-1, 1], [-1, 1]]),
+                                        ev.lyapunov.P_e, l)["joints"]
+    reach_w = level_set_in_joint_ranges(paper.with_(joint_ranges=[[-1, 1], [-1, 1]]),
+                                        ev.lyapunov.P_e, l_w)["joints"]
+    ranges = [[0.5 * (a["reach"][0] + b["reach"][0]), 0.5 * (a["reach"][1] + b["reach"][1])]
+              for a, b in zip(reach_l, reach_w)]
+    narrowed = paper.with_(joint_ranges=ranges)
+    ev = Evidence(narrowed, s)
+    assert ev.conditions() == [] or all("Assumption" in c for c in ev.conditions())
+    missing = Sharp().missing(ev)
+    assert any(m.startswith("joint ranges (Omega_w (w = 4)") for m in missing), missing
+    assert ev.joint_checks["Omega_l"]["ok"] and not ev.joint_checks["Omega_w (w = 4)"]["ok"]
+    d = Sharp().design(ev, narrowed.eps)
+    assert d.mu_star is None and "Omega_w" in d.reason

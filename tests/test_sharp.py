@@ -28,10 +28,11 @@ def test_mu_invariance_is_theorem2_first_condition_at_w_1():
 def test_fixed_point_uses_the_grid_value_strictly_above():
     mu = 1e-3
     rho, trace = rho_limit(mu, PAPER)
-    rho1 = mu * 80.0 / 86.74                # 9.2e-4: next grid value above is 1e-3 -> K = 3.36
-    assert trace[0] == pytest.approx(rho1, rel=1e-11)
-    assert rho == pytest.approx(mu * 3.36 / 86.74, rel=1e-11)
-    assert eps_sharp(mu, PAPER) == pytest.approx(0.54517 * 2.165 * mu * 3.36 / 86.74, rel=1e-11)
+    rho1 = mu * 80.0 / 86.74                # 9.2e-4: next grid value above is 1e-3 -> K = 3.36,
+    assert trace[0] == pytest.approx(rho1, rel=1e-11)  # lowered to K(1e-2) = 3.35 (monotone)
+    assert PAPER.K_monotone[0] == (1e-3, 3.35)
+    assert rho == pytest.approx(mu * 3.35 / 86.74, rel=1e-11)
+    assert eps_sharp(mu, PAPER) == pytest.approx(0.54517 * 2.165 * mu * 3.35 / 86.74, rel=1e-11)
     assert eps_sharp(mu, PAPER) == pytest.approx(4.6e-5, rel=0.01)
     # a rho exactly on a grid point is covered by the next one up, never by itself
     c = dataclasses.replace(PAPER, K=((rho1, 1.0), (1.0, 26.0)))
@@ -54,7 +55,7 @@ def test_design_is_limited_by_invariance_for_a_loose_eps_and_by_eps_for_a_tight_
     assert eps_sharp(mu, PAPER) <= 1e-6
     assert eps_sharp(mu * (1 + 1e-9), PAPER) > 1e-6 * (1 - 1e-6)
     # with the constant K above the smallest grid point the design is linear: eps = g1 b mu K / k3
-    assert mu == pytest.approx(1e-6 / (0.54517 * 2.165 * 3.36 / 86.74), rel=1e-6)
+    assert mu == pytest.approx(1e-6 / (0.54517 * 2.165 * 3.35 / 86.74), rel=1e-6)
     assert math.isfinite(mu)
 
 
@@ -203,3 +204,26 @@ def test_settling_time_holds_in_simulation(small_certificate):
         early.append(err[r.t <= 1.0].max())
         assert err[r.t >= T].max() <= 0.1
     assert max(early) > 0.1                                       # the check has teeth
+
+
+def test_bisection_is_sound_when_the_certified_K_is_not_monotone_in_rho():
+    """Branch-and-bound values of K need not grow with rho.  eps_sharp must still be
+    nondecreasing in mu (K~ = the lower monotone envelope of the grid), so that every mu below
+    the design mu* is certified for eps: checked on a dense seeded grid of mu."""
+    import numpy as np
+
+    rng = np.random.default_rng(7)
+    for trial in range(20):
+        rhos = np.sort(10.0 ** rng.uniform(-5, 0, 6))
+        Ks = rng.uniform(1.0, 30.0, 6)          # deliberately unordered
+        c = dataclasses.replace(PAPER, K=tuple(zip(rhos.tolist(), Ks.tolist())),
+                                kappa2_w=40.0)
+        ks = [k for _, k in c.K_monotone]
+        assert all(a <= b for a, b in zip(ks, ks[1:]))
+        assert all(k <= min(Ks[j:].min(), 40.0) for j, k in enumerate(ks))
+        mus = np.geomspace(1e-7, c.mu_inv, 400)
+        vals = [eps_sharp(m, c) for m in mus]
+        assert all(a <= b for a, b in zip(vals, vals[1:])), trial
+        eps = float(np.quantile(vals, rng.uniform(0.2, 0.8)))
+        mu, _ = mu_star_sharp(eps, c)
+        assert max(v for m, v in zip(mus, vals) if m <= mu) <= eps

@@ -16,8 +16,8 @@ Unlike the Young-inequality condition (:func:`dob_design.theorems.sharp.mu_invar
 keeps the cross term kappa1 a c exact and uses where on the boundary a and c can be.  It is a
 branch and bound over c in [0, sqrt(2 l_w / w)]: on a c-interval the maximum over a of
 -a^2 + kappa1 c_hi a is a concave quadratic maximised in closed form, and the remaining terms are
-bounded by monotonicity.  Every bound is rounded outward.  f grows with mu, so the largest proved
-mu is found by bisection (a proved mu proves every smaller one).
+bounded by monotonicity.  Every operation is rounded outward (no margin on a float).  f grows
+with mu, so the largest proved mu is found by bisection (a proved mu proves every smaller one).
 """
 
 from __future__ import annotations
@@ -25,10 +25,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-__all__ = ["InvarianceData", "boundary_bound", "prove_decrease", "mu_direct"]
+from ..rigorous.rounding import down, up
 
-#: relative outward rounding of every bound (far above the rounding error of these few flops)
-_ROUND = 1e-12
+__all__ = ["InvarianceData", "boundary_bound", "prove_decrease", "mu_direct"]
 
 
 @dataclass(frozen=True)
@@ -46,28 +45,36 @@ class InvarianceData:
 
     @property
     def c_max(self) -> float:
-        """The largest ||eta~|| on Omega_w, rounded up."""
-        return math.sqrt(2 * self.l_w / self.w) * (1 + _ROUND)
+        """The largest ||eta~|| on Omega_w, sqrt(2 l_w / w), rounded up."""
+        return up(math.sqrt(up(up(2 * self.l_w) / self.w)))
 
 
 def _a_range(d: InvarianceData, c_lo: float, c_hi: float) -> tuple[float, float]:
-    """Bounds of ||e|| on the boundary for ||eta~|| in [c_lo, c_hi] (rounded outward)."""
-    s_lo = max(0.0, d.l_w - d.w * c_hi**2 / 2)
-    s_hi = max(0.0, d.l_w - d.w * c_lo**2 / 2)
-    return (math.sqrt(s_lo / d.lambda_max) * (1 - _ROUND),
-            math.sqrt(s_hi / d.lambda_min) * (1 + _ROUND))
+    """Bounds of ||e|| on the boundary for ||eta~|| in [c_lo, c_hi]: e' P_e e = l_w - w c^2/2
+    lies in [s_lo, s_hi], every operation rounded outward."""
+    s_lo = max(0.0, down(d.l_w - up(0.5 * up(d.w * up(c_hi * c_hi)))))
+    s_hi = max(0.0, up(d.l_w - down(0.5 * down(d.w * down(c_lo * c_lo)))))
+    a_lo = max(0.0, down(math.sqrt(max(0.0, down(s_lo / d.lambda_max)))))
+    return a_lo, up(math.sqrt(up(s_hi / d.lambda_min)))
 
 
 def boundary_bound(d: InvarianceData, mu: float, c_lo: float, c_hi: float) -> float:
-    """An upper bound of f over the boundary points with ||eta~|| in [c_lo, c_hi]."""
+    """An upper bound of f over the boundary points with ||eta~|| in [c_lo, c_hi] (0 <= c_lo),
+    every operation rounded outward (:mod:`dob_design.rigorous.rounding`)."""
     a_lo, a_hi = _a_range(d, c_lo, c_hi)
-    # max over a in [a_lo, a_hi] of -a^2 + kappa1 c_hi a (kappa1 a c <= kappa1 a c_hi, a >= 0)
-    a = min(max(d.kappa1 * c_hi / 2, a_lo), a_hi)
-    quad = -a * a + d.kappa1 * c_hi * a
+    # max over a in [a_lo, a_hi] of -a^2 + m a, m = kappa1 c_hi (kappa1 a c <= m a, a >= 0): at
+    # most m^2 / 4 anywhere; at an end when the vertex m / 2 lies provably outside the range
+    m_up, m_dn = up(d.kappa1 * c_hi), down(d.kappa1 * c_hi)
+    if m_up / 2 < a_lo:
+        quad = up(up(m_up * a_lo) - down(a_lo * a_lo))
+    elif m_dn / 2 > a_hi:
+        quad = up(up(m_up * a_hi) - down(a_hi * a_hi))
+    else:
+        quad = up(up(m_up * m_up) / 4)
     # -(w kappa3 / mu) c^2 + w kappa2_w c <= -(w kappa3 / mu) c_lo^2 + w kappa2_w c_hi
-    rest = -(d.w * d.kappa3 / mu) * c_lo**2 + d.w * d.kappa2_w * c_hi
-    size = a * a + d.kappa1 * c_hi * a + (d.w * d.kappa3 / mu) * c_lo**2 + d.w * d.kappa2_w * c_hi
-    return quad + rest + _ROUND * size
+    drift = up(up(d.w * d.kappa2_w) * c_hi)
+    damping = down(down(down(d.w * d.kappa3) / mu) * down(c_lo * c_lo))
+    return up(quad + up(drift - damping))
 
 
 def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000) -> dict:

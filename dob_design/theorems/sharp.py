@@ -119,12 +119,26 @@ class SharpConstants:
     def mu_inv(self) -> float | None:
         return self.invariance["mu"]
 
+    @cached_property
+    def K_monotone(self) -> tuple:
+        """The grid of K made nondecreasing in rho: K~(r_j) = min(kappa2_w, min_{i >= j}
+        K(r_i)), sound because S(r_j) lies in S(r_i) for r_i >= r_j.  Certified values of a
+        branch and bound need not be monotone in rho; with K~ every step of :func:`rho_limit`
+        is nondecreasing in mu, hence so are rho_inf(mu) and eps_sharp(mu), and the bisection
+        of :func:`mu_star_sharp` is sound."""
+        out, low = [], self.kappa2_w
+        for r, k in sorted(self.K, reverse=True):
+            low = min(low, k)
+            out.append((r, low))
+        return tuple(reversed(out))
+
     def K_above(self, rho: float) -> float:
-        """A certified bound of max ||d/dt eta*|| over S(rho') for some rho' > rho: K at the
-        smallest grid value strictly above rho (kappa2_w above the grid)."""
-        for r, k in self.K:
+        """A certified bound of max ||d/dt eta*|| over S(rho') for some rho' > rho: K~ at the
+        smallest grid value strictly above rho (kappa2_w above the grid); nondecreasing in
+        rho."""
+        for r, k in self.K_monotone:
             if r > rho:
-                return min(k, self.kappa2_w)
+                return k
         return self.kappa2_w
 
 
@@ -212,8 +226,9 @@ def settling_time(mu: float, eps: float, c: SharpConstants, max_iter: int = 200)
 
 
 def mu_star_sharp(eps: float, c: SharpConstants, iterations: int = 200) -> tuple[float | None, str]:
-    """The design: the largest mu <= mu_inv with eps_sharp(mu) <= eps (bisection on log mu over
-    a nondecreasing eps_sharp), and what limits it: "invariance" or "eps"."""
+    """The design: the largest mu <= mu_inv with eps_sharp(mu) <= eps, and what limits it:
+    "invariance" or "eps".  Bisection on log mu is sound because eps_sharp is nondecreasing in
+    mu (:attr:`SharpConstants.K_monotone`), so every 0 < mu <= mu* has eps_sharp(mu) <= eps."""
     mu_inv = c.mu_inv
     if mu_inv is None:
         return None, "kappa3 <= 0"
@@ -296,11 +311,23 @@ class Sharp(Theorem):
         if out:
             return out
         w = self.weight(ev)[0]
+        out = self.joint_ranges(ev, w)
+        if out:
+            return out
         k2 = ev.kappa2_w(w)
         if k2.certified is None:
             return [f"{k2.name} ({k2.reason})"]
         return [f"K({rho:.4g}) ({ev.K(rho, w).reason})" for rho in self.grid(ev)
                 if ev.K(rho, w).certified is None]
+
+    def joint_ranges(self, ev, w: float) -> list[str]:
+        """The joint-range check of every level set this theorem relies on: Omega_w (the
+        invariant set) and the level set of each K(rho) (the matrix constants inside the
+        kappa2 bound hold over the joint ranges only)."""
+        sets = [(f"Omega_w (w = {w:g})", ev.l_w(w))]
+        sets += [(f"K({rho:.4g}) level set", ev.K_level(rho, w)) for rho in self.grid(ev)]
+        return [f"joint ranges ({name}: {jr['reason']})" for name, level in sets
+                for jr in [ev.joint_ranges_check(name, level)] if not jr["ok"]]
 
     def design(self, ev, eps: float) -> Design:
         missing = self.missing(ev)
@@ -320,7 +347,10 @@ class Sharp(Theorem):
                    "K": [{"rho": rho, "sampled": ev.K(rho, w).sampled,
                           "certified": ev.K(rho, w).certified, "l_rho": ev.K_level(rho, w)}
                          for rho in self.grid(ev)],
-                   "eps_at_mu_star": None if mu is None else eps_sharp(mu, c)}
+                   "eps_at_mu_star": None if mu is None else eps_sharp(mu, c),
+                   "joint_ranges": {k: {"ok": v["ok"], "level": v["level"],
+                                        "reason": v["reason"]}
+                                    for k, v in ev.joint_checks.items()}}
         # the certified settling time at mu* and below it (at mu* itself the bound often
         # reaches eps only in the limit: mu* is where the fixed point meets eps)
         rows = []
