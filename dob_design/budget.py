@@ -20,7 +20,10 @@ from .errors import WallClockCapExceeded
 
 __all__ = ["wall_clock_cap", "check_wall_clock", "remaining_seconds"]
 
-# (deadline on the perf_counter clock, cap in seconds) of the innermost active cap
+#: the clock of the cap (a module attribute so that tests can drive it deterministically)
+clock = time.perf_counter
+
+# (deadline on the clock, cap in seconds) of the innermost active cap
 _DEADLINE: contextvars.ContextVar = contextvars.ContextVar("dob_design_deadline", default=None)
 
 
@@ -30,7 +33,7 @@ def wall_clock_cap(seconds: float | None):
     if seconds is None:
         yield
         return
-    token = _DEADLINE.set((time.perf_counter() + float(seconds), float(seconds)))
+    token = _DEADLINE.set((clock() + float(seconds), float(seconds)))
     try:
         yield
     finally:
@@ -40,11 +43,11 @@ def wall_clock_cap(seconds: float | None):
 def check_wall_clock() -> None:
     """Raise :class:`WallClockCapExceeded` if the active cap has passed."""
     cap = _DEADLINE.get()
-    if cap is not None and time.perf_counter() > cap[0]:
+    if cap is not None and clock() > cap[0]:
         raise WallClockCapExceeded(cap[1])
 
 
 def remaining_seconds() -> float | None:
     """Seconds left under the active cap (None without one)."""
     cap = _DEADLINE.get()
-    return None if cap is None else max(0.0, cap[0] - time.perf_counter())
+    return None if cap is None else max(0.0, cap[0] - clock())

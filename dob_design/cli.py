@@ -1,7 +1,9 @@
 """The ``dob-design`` command line: parse, call the library, render with rich.
 
-Every :class:`~dob_design.errors.DobDesignError` and every usage error becomes one line on stderr
-and exit code 2; nothing is written when an input is rejected.
+Exit codes, the same for every command (:data:`dob_design.errors.EXIT_CODES`): 0 certified
+(falsify, verify: nothing refuted); 1 ran to the end but not certified, not realisable, failed
+validation, a violation found or verification failed, with the JSON still written; 2 bad input
+(one line on stderr, nothing written); 3 the wall-clock cap (nothing written); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .errors import DobDesignError, InputError, NotRealisable
+from .errors import (EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_CODES, EXIT_NOT_CERTIFIED, EXIT_OK,
+                     DobDesignError, InputError)
 from .settings import Settings
 
 #: The defaults the help texts quote (one place: dob_design/settings.py).
@@ -30,7 +33,8 @@ _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "Usag
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,  # help texts hold [rad], [s], [default: ...] literally
                   help="Design and certify disturbance-observer-based tracking controllers "
-                       "for uncertain robot manipulators (Ha & Back).")
+                       "for uncertain robot manipulators (Ha & Back).  Exit codes: "
+                       + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".")
 console = Console()
 
 
@@ -339,7 +343,10 @@ def tune(
     gamma: Optional[float] = typer.Option(
         None, help="observer gain Gamma (scalar: Gamma I) [default: the problem's, 170 for the "
         "paper]", show_default=False),
-    controller: FormName = typer.Option("simplified", help="DOB form to certify"),
+    form: FormName = typer.Option("simplified", "--form",
+                                  help="DOB form to certify: the simplified DOB (21)-(22) or "
+                                  "the full DOB (7), (10), (12) (simulate's --controller names "
+                                  "the controller to simulate)"),
     theorem: Optional[TheoremName] = typer.Option(
         None, help="design by this theorem only [default: every theorem that applies; the "
         "one certifying the largest mu is the design]", show_default=False),
@@ -418,15 +425,15 @@ def tune(
         with Engine.start(workers, scheduler) as engine:
             cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                            progress=lambda name: bar.update(task, description=name),
-                           command=command, form=controller.value,
+                           command=command, form=form.value,
                            theorem=None if theorem is None else theorem.value, engine=engine)
     if cert.status == "not realisable":
-        raise NotRealisable(cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the "
-                            "uncertainty")
-    cause = _uncertifiable(cert)
-    if cause is not None:
-        raise InputError("eps", f"no mu certifies eps = {problem.eps:g} for this problem: "
-                         f"{cause}; narrow the uncertainty or change Gamma")
+        outcome = cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the uncertainty"
+    elif _uncertifiable(cert) is not None:
+        outcome = (f"no mu certifies eps = {problem.eps:g} for this problem: "
+                   f"{_uncertifiable(cert)}; narrow the uncertainty or change Gamma")
+    else:
+        outcome = cert.verdict.rstrip(".")
     data = cert.to_json()
     console.print(_constants_table(data))
     summary = Table(title=f"Design ({problem.name})", show_header=False)
@@ -500,6 +507,10 @@ def tune(
         console.print(f"wrote {json_path}", markup=False, highlight=False)
     if report is not None:
         _write_report(problem, data, report)
+    if not data["certified"]:
+        print(f"dob-design: {data['status']}: {outcome}", file=sys.stderr)
+        return EXIT_NOT_CERTIFIED
+    return EXIT_OK
 
 
 @app.command()
@@ -613,7 +624,7 @@ def falsify(
         from .figures import falsification_histogram
 
         falsification_histogram(out).savefig(plot, dpi=120)
-    return 1 if out["violations"] else 0
+    return EXIT_NOT_CERTIFIED if out["violations"] else EXIT_OK
 
 
 def _fmt_list(v) -> str:
@@ -784,16 +795,16 @@ def main(argv=None) -> int:
         result = app(args=argv, prog_name="dob-design", standalone_mode=False)
     except typer.Exit as exc:
         return exc.exit_code
-    except typer.Abort:
-        print("dob-design: aborted", file=sys.stderr)
-        return 1
+    except (typer.Abort, KeyboardInterrupt):
+        print("dob-design: interrupted", file=sys.stderr)
+        return EXIT_ABORTED
     except DobDesignError as exc:
         print(f"dob-design: error: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", 2)
+        return getattr(exc, "exit_code", EXIT_BAD_INPUT)
     except _USAGE_ERROR as exc:
         print(f"dob-design: error: {' '.join(exc.format_message().split())}", file=sys.stderr)
-        return 2
-    return result if isinstance(result, int) else 0
+        return EXIT_BAD_INPUT
+    return result if isinstance(result, int) else EXIT_OK
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
-"""The command line: outputs, JSON, and one-line errors with nothing written: exit code 2 for a
-bad input, a design that is not realisable or a certificate that does not follow its schema,
-exit code 3 when the wall-clock safety cap stops a run. Runs are sized by work budgets (boxes,
-samples), never by seconds, and assert what those budgets reach."""
+"""The command line: outputs, JSON, and exit codes by outcome: 1 (JSON written) for a design
+that is not certified or not realisable, 2 with one line and nothing written for a bad input or
+a certificate that does not follow its schema, 3 when the wall-clock safety cap stops a run.
+Runs are sized by work budgets (boxes, samples), never by seconds, and assert what those budgets
+reach; the cap's tests drive its clock."""
 
 import json
 import re
@@ -42,7 +43,7 @@ def test_simulate_json(tmp_path, capsys):
     (["tune", "--eps", "-0.1"], "eps"),
     (["tune", "--gamma", "0"], "gamma"),
     (["tune", "--mu", "-1"], "mu"),
-    (["tune", "--controller", "half"], "--controller"),
+    (["tune", "--form", "half"], "--form"),
 ])
 def test_bad_input_is_one_line_exit_2(args, field, tmp_path, capsys):
     path = tmp_path / "x.json"
@@ -114,7 +115,7 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
 @pytest.mark.slow
 def test_tune_full_form_by_theorem1(tmp_path, capsys):
     path = tmp_path / "cert.json"
-    code, out, _ = run(["tune", "--controller", "full", "--kappa2-boxes", "20000", "--samples",
+    code, out, _ = run(["tune", "--form", "full", "--kappa2-boxes", "20000", "--samples",
                         "5000", "--no-validate", "--json", str(path)], capsys)
     assert code == 0 and "Theorem 1" in out
     cert = json.loads(path.read_text())
@@ -139,28 +140,40 @@ def _one_line(err: str) -> str:
 
 
 @pytest.mark.slow
-def test_a_design_beyond_the_realisable_bandwidth_is_refused(tmp_path, capsys):
+def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, capsys):
     cert, report = tmp_path / "cert.json", tmp_path / "report"
     code, out, err = run(["tune", "--eps", "1e-9", "--kappa2-boxes", "20000", "--samples", "2000",
                           "--no-validate", "--json", str(cert), "--report", str(report)], capsys)
     line = _one_line(err)
-    assert code == 2 and "not realisable" in line.lower()
+    assert code == 1 and line.startswith("dob-design: not realisable: ")
     # the mu* found is named, with the bandwidth it would need
     m = re.search(r"mu\* = ([0-9.]+e[-+]?[0-9]+).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s", line)
     assert m, line
     mu_star, bandwidth = float(m.group(1)), float(m.group(2))
     assert 0 < mu_star < 1e-6 and bandwidth > 1e7
     assert bandwidth == pytest.approx(170.0 / mu_star, rel=5e-3)  # printed to 3-4 digits
-    assert not cert.exists() and not report.exists()
-    assert list(tmp_path.iterdir()) == []
+    # the run happened: its certificate is written and says why it certifies nothing
+    data = json.loads(cert.read_text())
+    assert data["status"] == "not realisable" and data["certified"] is False
+    assert data["mu_star"] is None and (report / "tuning-report.html").exists()
 
 
-@pytest.mark.slow
-def test_the_wall_clock_cap_stops_the_run_with_exit_3(tmp_path, capsys):
-    # 4000000 kappa2 boxes take minutes on any machine: a 0.5 s cap always stops the run
+@pytest.fixture
+def fast_clock(monkeypatch):
+    """A clock that advances 1000 s per reading: the wall-clock cap is passed at its first
+    check, whatever the speed of the machine (the test does not depend on timing)."""
+    import itertools
+
+    import dob_design.budget
+
+    ticks = itertools.count()
+    monkeypatch.setattr(dob_design.budget, "clock", lambda: 1000.0 * next(ticks))
+
+
+def test_the_wall_clock_cap_stops_the_run_with_exit_3(tmp_path, capsys, fast_clock):
     cert, report = tmp_path / "cert.json", tmp_path / "report"
-    code, out, err = run(["tune", "--time-budget", "0.5", "--kappa2-boxes", "4000000",
-                          "--json", str(cert), "--report", str(report)], capsys)
+    code, out, err = run(["tune", "--time-budget", "0.5", "--json", str(cert), "--report",
+                          str(report)], capsys)
     line = _one_line(err)
     assert code == 3 and "stopped at the wall-clock cap of 0.5 s" in line
     assert not cert.exists() and not report.exists()
@@ -241,8 +254,7 @@ def test_report_refuses_what_is_not_a_certificate(tmp_path, capsys):
     assert not out.exists()
 
 
-@pytest.mark.slow
-def test_json_inside_an_existing_report_directory_is_accepted(tmp_path, capsys):
+def test_json_inside_an_existing_report_directory_is_accepted(tmp_path, capsys, fast_clock):
     """--json DIR/cert.json --report DIR with DIR present passes the checks (the run then
     stops at the wall-clock cap: exit 3, nothing written)."""
     out_dir = tmp_path / "out"
