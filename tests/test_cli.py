@@ -26,10 +26,14 @@ def test_simulate_json(tmp_path, capsys):
                         "sinusoid", "--json", str(path)], capsys)
     assert code == 0 and "steady_state_error" in out
     data = json.loads(path.read_text())
-    for key in ("controller", "plant", "disturbance", "mu", "gamma", "t_final", "max_error",
-                "steady_state_error", "max_estimation_error", "max_torque", "integrator"):
-        assert key in data
-    assert data["steady_state_error"] < 1e-4 and data["integrator"]["nsteps"] > 0
+    assert (data["controller"], data["plant"], data["disturbance"]) == ("dob", "actual",
+                                                                        "sinusoid")
+    assert data["mu"] == 1e-3 and data["gamma"] == [[170.0, 0.0], [0.0, 170.0]]
+    assert data["t_final"] > 0 and data["integrator"]["nsteps"] > 0
+    # the paper's Fig. 4: the DOB keeps the error small; the transient is larger than the steady
+    assert 0 < data["steady_state_error"] < 1e-4
+    assert data["max_error"] >= data["steady_state_error"]
+    assert 0 < data["max_estimation_error"] < 10 and 1 < data["max_torque"] < 1e3
 
 
 @pytest.mark.parametrize("args, field", [

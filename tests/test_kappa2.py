@@ -93,9 +93,9 @@ def test_affine_forms_enclose_and_c_matches_numpy(prob):
     Rb = np.abs(rng.normal(size=(5, N))) * 10.0 ** rng.uniform(-4, -1, N)
     C, R = K2.box_form_inputs(Cb - Rb, Cb + Rb)
     c, lin, e = prob.g_aa.forms(C, R, numpy=True)
-    if prob.g_aa.compiled:
-        c2, lin2, e2 = prob.g_aa.forms(C, R)
-        assert np.array_equal(c, c2) and np.array_equal(lin, lin2) and np.array_equal(e, e2)
+    assert prob.g_aa.compiled  # a C compiler is part of the set-up: the C path must be tested
+    c2, lin2, e2 = prob.g_aa.forms(C, R)
+    assert np.array_equal(c, c2) and np.array_equal(lin, lin2) and np.array_equal(e, e2)
     for _ in range(5):
         eps = rng.uniform(-1, 1, (5, N))
         eps[:, : N // 3] = np.sign(eps[:, : N // 3])
@@ -115,22 +115,21 @@ def test_box_bound_c_and_numpy_dominate_points(prob):
     H = np.clip(y + r * rng.random(y.shape), prob.lo[:, None], prob.hi[:, None])
     ub_np = prob.upper(L, H, numpy=True)
     assert np.all(ub_np >= vals)
-    if prob.compiled:
-        ub_c = prob.upper(L, H)
-        assert np.all(ub_c >= vals)
-        # the C path adds the local bound of ||H|| (tighter, never looser)
-        assert np.all(ub_c <= ub_np * (1 + 1e-9))
-        hb, prob._hb = prob._hb, None
-        try:  # without it the C and numpy paths compute the same bound
-            assert np.allclose(prob.upper(L, H), ub_np, rtol=1e-9)
-        finally:
-            prob._hb = hb
+    assert prob.compiled  # a C compiler is part of the set-up: the C path must be tested
+    ub_c = prob.upper(L, H)
+    assert np.all(ub_c >= vals)
+    # the C path adds the local bound of ||H|| (tighter, never looser)
+    assert np.all(ub_c <= ub_np * (1 + 1e-9))
+    hb, prob._hb = prob._hb, None
+    try:  # without it the C and numpy paths compute the same bound
+        assert np.allclose(prob.upper(L, H), ub_np, rtol=1e-9)
+    finally:
+        prob._hb = hb
 
 
 def test_local_h_bound_dominates_points(prob):
     """K_H >= ||H(t, e, theta)|| at random points of random boxes and of the parameter box."""
-    if prob._hb is None:
-        pytest.skip("no compiled local bound of ||H||")
+    assert prob._hb is not None  # the paper's model has the compiled local bound of ||H||
     rng = np.random.default_rng(13)
     N = 3000
     t, e, _, _ = _fresh_points(prob, rng, N)
@@ -214,3 +213,25 @@ def test_broken_bound_is_caught(setup):
                         samples=5000, starts=2, max_boxes=20_000, _upper_hook=halve)
     assert k.certified is None
     assert "consistency check failed" in k.reason
+
+
+def test_centred_form_fallback_is_sound(setup, monkeypatch):
+    """Where the affine evaluator cannot translate an expression (InputError), kappa2 falls
+    back to the centred form: still an upper bound of every value at fresh feasible points."""
+    _, qss, lyap = setup
+
+    def refuse(*args, **kwargs):
+        raise K2.InputError("f", "not translatable (test)")
+
+    monkeypatch.setattr(K2, "AffineFunction", refuse)
+    prob = K2._Kappa2Problem(qss, lyap, 0.3, 40.0, C_MM)
+    assert prob.method == "centred" and not prob.compiled
+    k = K2.kappa2_bound(qss, lyap, 0.3, 40.0, _cmm(), np.random.default_rng(5), samples=3000,
+                        starts=1, max_boxes=5000)
+    assert k.certified is not None and np.isfinite(k.certified), k.reason
+    assert "centred form" in k.method and k.certified >= k.sampled
+    rng = np.random.default_rng(17)
+    t, e, eta, th = _fresh_points(prob, rng, 5000)   # in Omega(L_PAPER): scale into Omega(0.3)
+    s = np.sqrt(0.3 / L_PAPER) * (1 - 1e-12)
+    vals = prob.point_values(t, e * s, eta * s, th)
+    assert np.all(vals <= k.certified)

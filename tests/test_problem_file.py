@@ -549,15 +549,11 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     cert_path = tmp_path / "cert.json"
     args = ["tune", "--problem", arm, "--eps", "0.5", "--random-plants", "2", "--json",
             cert_path]
-    try:
-        from dob_design.report import render_report  # noqa: F401
-        report = tmp_path / "out"
-        # the certificate into the report's directory, which tune creates
-        cert_path = report / "cert.json"
-        args[args.index("--json") + 1] = cert_path
-        args += ["--report", report]
-    except ImportError:
-        report = None
+    report = tmp_path / "out"
+    # the certificate into the report's directory, which tune creates
+    cert_path = report / "cert.json"
+    args[args.index("--json") + 1] = cert_path
+    args += ["--report", report]
     code, out, err = run(args, capsys)
     assert code == 0, err
     cert = json.loads(cert_path.read_text())
@@ -583,14 +579,13 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     assert v["within_eps"] and v["max_steady_state_error"] <= 0.5
     # 8 vertices, actual, nominal, 2 random plants and the 4 worst cases of the bounds
     assert v["vertices"]["total"] == 8 and v["runs"] == 8 + 2 + 2 + 4 + 8  # 8 boundary starts
-    if report is not None:
-        html = (report / "tuning-report.html").read_text(encoding="utf-8")
-        assert (report / "tuning-report.pdf").stat().st_size > 0
-        assert "planar 3-link" in html
-        code, _, err = run(["report", cert_path, "--out", tmp_path / "again", "--problem",
-                            write(tmp_path, paper_doc(), "paper.toml")], capsys)
-        assert code == 2 and one_line_error(err) == "--problem"
-        assert not (tmp_path / "again").exists()
-        code, _, err = run(["report", cert_path, "--out", tmp_path / "again", "--problem", arm],
-                           capsys)
-        assert code == 0 and (tmp_path / "again" / "tuning-report.pdf").exists(), err
+    html = (report / "tuning-report.html").read_text(encoding="utf-8")
+    assert (report / "tuning-report.pdf").stat().st_size > 0
+    assert "planar 3-link" in html
+    code, _, err = run(["report", cert_path, "--out", tmp_path / "again", "--problem",
+                        write(tmp_path, paper_doc(), "paper.toml")], capsys)
+    assert code == 2 and one_line_error(err) == "--problem"
+    assert not (tmp_path / "again").exists()
+    code, _, err = run(["report", cert_path, "--out", tmp_path / "again", "--problem", arm],
+                       capsys)
+    assert code == 0 and (tmp_path / "again" / "tuning-report.pdf").read_bytes()[:4] == b"%PDF", err

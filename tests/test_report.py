@@ -140,7 +140,11 @@ def test_fmt_keeps_four_significant_digits(rng):
 def test_render_returns_both_paths(rendered):
     out, paths = rendered
     assert paths == {"html": out / "tuning-report.html", "pdf": out / "tuning-report.pdf"}
-    assert paths["html"].stat().st_size > 0 and paths["pdf"].read_bytes().startswith(b"%PDF")
+    html = paths["html"].read_text(encoding="utf-8")
+    assert html.lstrip().lower().startswith("<!doctype html") and html.rstrip().endswith("</html>")
+    from pypdf import PdfReader
+
+    assert len(PdfReader(paths["pdf"]).pages) >= 2  # a whole report, not an empty file
     assert sorted(p.name for p in out.iterdir()) == ["tuning-report.html", "tuning-report.pdf"]
     assert not [p for p in out.parent.iterdir() if p.name.startswith(".tuning-report-")]
 

@@ -132,4 +132,10 @@ def test_report_renders_in_chromium(browser, report_html, width):
 
     ARTEFACTS.mkdir(parents=True, exist_ok=True)
     shot = ARTEFACTS / f"report-{width}px.png"
-    assert browser.save_screenshot(str(shot)) and shot.stat().st_size > 0
+    assert browser.save_screenshot(str(shot))
+    # the screenshot is a PNG of the window's width (decoded, not only present)
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(str(shot))
+    assert pixels.ndim == 3 and pixels.shape[1] == width and pixels.shape[0] >= 200
+    assert pixels[..., :3].std() > 0.01  # not a blank page

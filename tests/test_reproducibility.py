@@ -69,8 +69,10 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
     idle_dir.mkdir()
     busy_dir.mkdir()
     idle = _tune(idle_dir)
-    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
-               for _ in range(os.cpu_count() or 2)]
+    # one burner at the lowest priority: it loads the machine (every timing changes) without
+    # taking the cores from the suite's other worker processes
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"],
+                                preexec_fn=lambda: os.nice(19))]
     try:
         time.sleep(0.2)  # let them start
         busy = _tune(busy_dir)
@@ -85,8 +87,10 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
     assert idle["reproducibility"]["command"] == "dob-design " + " ".join(TUNE)
     a, b = without_timing(idle), without_timing(busy)
     assert a == b, _differences(a, b)[:20]
-    # the fields left out are there, and they did measure something
-    assert idle["timings"]["total"] > 0 and busy["timings"]["total"] > 0
+    # the fields left out are there and measured each run: the two runs' timings differ while
+    # everything they certify is equal
+    assert set(idle["timings"]) == set(busy["timings"]) and "total" in idle["timings"]
+    assert idle["timings"] != busy["timings"]
 
 
 @pytest.mark.slow

@@ -40,10 +40,9 @@ def test_fixed_point_uses_the_grid_value_strictly_above():
     assert c.K_above(rho1 * (1 + 1e-12)) == 26.0
 
 
-def test_eps_sharp_is_monotone_and_undefined_above_invariance():
-    mus = [10.0 ** k for k in range(-7, -1)] + [PAPER.mu_inv]
-    vals = [eps_sharp(m, PAPER) for m in mus]
-    assert all(a <= b for a, b in zip(vals, vals[1:]))
+def test_eps_sharp_is_undefined_above_invariance():
+    # (monotonicity in mu: test_bisection_is_sound_when_the_certified_K_is_not_monotone_in_rho)
+    assert eps_sharp(PAPER.mu_inv, PAPER) is not None
     assert eps_sharp(PAPER.mu_inv * 1.01, PAPER) is None
 
 
