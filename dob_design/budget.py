@@ -18,7 +18,7 @@ import time
 
 from .errors import WallClockCapExceeded
 
-__all__ = ["wall_clock_cap", "check_wall_clock", "remaining_seconds"]
+__all__ = ["wall_clock_cap", "check_wall_clock", "remaining_seconds", "active_cap"]
 
 #: the clock of the cap (a module attribute so that tests can drive it deterministically)
 clock = time.perf_counter
@@ -28,12 +28,14 @@ _DEADLINE: contextvars.ContextVar = contextvars.ContextVar("dob_design_deadline"
 
 
 @contextlib.contextmanager
-def wall_clock_cap(seconds: float | None):
-    """Run the enclosed block under a wall-clock cap of ``seconds`` (None: no cap)."""
+def wall_clock_cap(seconds: float | None, cap_s: float | None = None):
+    """Run the enclosed block under a wall-clock cap of ``seconds`` (None: no cap); ``cap_s``
+    is the cap the message names when it is part of a larger one (a task on a worker runs
+    under the time its run has left)."""
     if seconds is None:
         yield
         return
-    token = _DEADLINE.set((clock() + float(seconds), float(seconds)))
+    token = _DEADLINE.set((clock() + float(seconds), float(seconds if cap_s is None else cap_s)))
     try:
         yield
     finally:
@@ -51,3 +53,9 @@ def remaining_seconds() -> float | None:
     """Seconds left under the active cap (None without one)."""
     cap = _DEADLINE.get()
     return None if cap is None else max(0.0, cap[0] - clock())
+
+
+def active_cap() -> float | None:
+    """The cap in seconds of the innermost active cap (None without one)."""
+    cap = _DEADLINE.get()
+    return None if cap is None else cap[1]

@@ -70,10 +70,14 @@ def worker_cache(key, make):
     return _CACHE[key]
 
 
-def _timed_call(fn, arg):
-    """Run one task; its result with the task's wall time and where it ran."""
+def _timed_call(fn, arg, remaining_s=None, cap_s=None):
+    """Run one task (under the time its run has left, when the run has a wall-clock cap); its
+    result with the task's wall time and where it ran."""
+    from .budget import wall_clock_cap
+
     t0 = time.perf_counter()
-    out = fn(arg)
+    with wall_clock_cap(remaining_s, cap_s):
+        out = fn(arg)
     return out, {"time_s": time.perf_counter() - t0, "host": socket.gethostname(),
                  "pid": os.getpid()}
 
@@ -168,13 +172,29 @@ class Engine:
         else:
             from distributed import as_completed
 
-            futures = self.client.map(_timed_call, [fn] * len(items), items, pure=False)
+            from .budget import active_cap, check_wall_clock, remaining_seconds
+            from .errors import WallClockCapExceeded
+
+            # the tasks carry the run's wall-clock cap: each stops itself on its worker, and
+            # the client stops waiting when the cap has passed
+            left, cap = remaining_seconds(), active_cap()
+            n = len(items)
+            futures = self.client.map(_timed_call, [fn] * n, items, [left] * n, [cap] * n,
+                                      pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
-            for k, f in enumerate(as_completed(futures), 1):
-                i = index[f.key]
-                out[i], meta[i] = f.result()
-                if progress is not None:
-                    progress(k, len(items), out[i])
+            try:
+                done = as_completed(futures, timeout=None if left is None else left + 10.0)
+                for k, f in enumerate(done, 1):
+                    i = index[f.key]
+                    out[i], meta[i] = f.result()
+                    check_wall_clock()
+                    if progress is not None:
+                        progress(k, len(items), out[i])
+            except (TimeoutError, WallClockCapExceeded):
+                self.client.cancel(futures)
+                if cap is None:
+                    raise
+                raise WallClockCapExceeded(cap) from None
         for label, m in zip(labels, meta):
             self.tasks.append({"group": group, "label": label, **m})
         return out

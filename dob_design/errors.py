@@ -65,3 +65,6 @@ class WallClockCapExceeded(DobDesignError):
         super().__init__(f"stopped at the wall-clock cap of {cap_s:g} s before the work budget "
                          "was spent; no certificate (raise --time-budget, or lower the work "
                          "budgets, which changes the certificate)")
+
+    def __reduce__(self):  # raised on a Dask worker, re-raised in the client
+        return type(self), (self.cap_s,)

@@ -1,7 +1,13 @@
-"""The engine: the same certificate in this process and on a LocalCluster of two processes."""
+"""The engine: the same certificate in this process and on a Dask cluster of a real
+``dask scheduler`` and two ``dask worker`` processes; the wall-clock cap stops its tasks."""
 
 import dataclasses
+import json
 import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,9 +30,34 @@ TINY = dd.Settings(samples=500, matrix_samples=500, kappa1_rtol=0.05, norm_rtol=
 
 
 @pytest.fixture(scope="module")
-def cluster():
-    with Engine.start(workers=2) as engine:
-        yield engine
+def cluster(tmp_path_factory):
+    """A scheduler and two workers started with the ``distributed`` command-line tools (as on
+    a real cluster), reached through ``--scheduler``-style addressing."""
+    d = tmp_path_factory.mktemp("dask")
+    sched = d / "scheduler.json"
+    dask = str(Path(sys.executable).with_name("dask"))
+    env = {**os.environ, "DOB_DESIGN_THREADS": "1"}
+    quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=d)
+    procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
+                               "--no-dashboard", "--scheduler-file", str(sched)], **quiet)]
+    try:
+        for _ in range(600):                # the scheduler writes its address when it is up
+            if sched.exists() and sched.stat().st_size > 0:
+                break
+            assert procs[0].poll() is None, "dask scheduler exited"
+            time.sleep(0.1)
+        address = json.loads(sched.read_text())["address"]
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
+                                    "1", "--no-dashboard", "--local-directory", str(d)],
+                                   **quiet) for _ in range(2)]
+        with Engine.start(scheduler=address) as engine:
+            engine.client.wait_for_workers(2, timeout=120)
+            yield engine
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=60)
 
 
 def test_the_problem_travels_as_bytes_and_comes_back_the_same():
@@ -64,7 +95,14 @@ def test_bad_engine_options_are_input_errors():
         Engine.start(workers=2, scheduler="tcp://127.0.0.1:1")
 
 
-def test_certificate_is_identical_in_process_and_on_a_two_worker_cluster(cluster):
+
+def test_local_cluster_engine():
+    """--workers N: a LocalCluster of N processes (run before the module's cluster starts)."""
+    with Engine.start(workers=1) as engine:
+        assert engine.kind == "dask LocalCluster" and engine.workers == 1
+        assert engine.map(abs, [-1, 2], group="t") == [1, 2]
+
+def test_certificate_is_identical_in_process_and_on_a_real_two_worker_cluster(cluster):
     # the paper's example with tiny budgets, by Theorem 2 (the sharp theorem's branch and
     # bounds are the same code, checked below with a weighted level set; the validation is
     # compared below as a campaign)
@@ -74,7 +112,7 @@ def test_certificate_is_identical_in_process_and_on_a_two_worker_cluster(cluster
     b = dd.certify(p, **opts, engine=cluster).to_json()
     assert a["kappa2"]["certified"] is not None and a["theorems"]["theorem2"]["mu_star"]
     assert a["computation"]["engine"] == "in-process"
-    assert b["computation"]["engine"] == "dask LocalCluster" and b["computation"]["workers"] == 2
+    assert b["computation"]["engine"] == "dask scheduler" and b["computation"]["workers"] == 2
     # kappa2 in 2 sub-domains, run in the worker processes, not here
     assert b["computation"]["groups"]["kappa2 branch and bound"]["tasks"] == 2
     assert all(not t["worker"].endswith(f":{os.getpid()}") for t in b["computation"]["task_list"])
@@ -111,3 +149,27 @@ def test_campaign_is_identical_in_process_and_on_the_cluster(cluster):
     b = campaign(*args, runs=5, explore=1, seed=1, engine=cluster)
     assert a["runs_detail"] == b["runs_detail"] and len(a["runs_detail"]) == 6
     assert a["holds"] and b["holds"]
+
+
+def test_the_wall_clock_cap_stops_tasks_on_the_workers(cluster):
+    """A task that would run for a minute is stopped on its worker by the run's cap."""
+    from dob_design.budget import wall_clock_cap
+    from dob_design.errors import WallClockCapExceeded
+
+    def long_task(x):
+        import time as clock
+
+        from dob_design.budget import check_wall_clock
+        t0 = clock.perf_counter()
+        while clock.perf_counter() - t0 < 60.0:
+            check_wall_clock()
+            clock.sleep(0.01)
+        return "ran to the end"
+
+    t0 = time.perf_counter()
+    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
+        with wall_clock_cap(1.0):
+            cluster.map(long_task, [0, 1], group="test")
+    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+    assert cluster.map(len, ["ab"], group="after") == [2]  # the cluster still works
+
