@@ -241,8 +241,8 @@ class TheoremName(str, Enum):
 
 
 def _fmt(x) -> str:
-    """The report's number format (:func:`dob_design.report.render.fmt`); None: not certified."""
-    from .report.render import fmt
+    """The report's number format (:func:`dob_design.report.format.fmt`); None: not certified."""
+    from .report.format import fmt
 
     return "not certified" if x is None else fmt(x)
 

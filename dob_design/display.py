@@ -1,8 +1,8 @@
 """Short text and HTML summaries of the objects a user meets: Problem, Bound and Certificate.
 
 ``repr`` gives one line; ``_repr_html_`` a small table for notebooks.  Numbers print through the
-report's one number format and one gap format (:func:`dob_design.report.render.fmt`,
-:func:`~dob_design.report.render.fmt_gap`), so a notebook, the CLI and the report show the
+report's one number format and one gap format (:func:`dob_design.report.format.fmt`,
+:func:`~dob_design.report.format.fmt_gap`), so a notebook, the CLI and the report show the
 same digits.
 """
 
@@ -12,7 +12,7 @@ from html import escape
 
 import numpy as np
 
-from .report.render import fmt, fmt_gap
+from .report.format import fmt, fmt_gap
 
 __all__ = ["problem_repr", "problem_html", "bound_repr", "bound_html", "certificate_repr",
            "certificate_html", "gain_text", "CONSTANT_LABELS"]

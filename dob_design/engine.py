@@ -107,8 +107,10 @@ class Engine:
             return cls()
         try:
             from distributed import Client, LocalCluster
-        except ImportError:  # pragma: no cover - distributed is a dependency
-            raise InputError("--workers", "needs the 'distributed' package") from None
+        except ImportError:
+            raise InputError("--scheduler" if scheduler is not None else "--workers",
+                             "a Dask engine needs the dask extra: pip install "
+                             "'dob-design[dask]'") from None
         if scheduler is not None:
             if not isinstance(scheduler, str) or not scheduler.strip():
                 raise InputError("--scheduler", "expected an address such as tcp://host:8786")

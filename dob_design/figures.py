@@ -141,7 +141,7 @@ def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
     from matplotlib import patheffects
 
     from .report.charts import THEOREM_COLORS, theorem_color
-    from .report.render import fmt
+    from .report.format import fmt
 
     plt = _pyplot()
     gamma0 = float(problem.gamma[0, 0])

@@ -321,8 +321,12 @@ def _one_body_urdf(arm: UrdfArm, link: str, mass: float, com, inertia) -> str:
 def _dynamics(arm: UrdfArm, description: str, q: ca.SX, dq: ca.SX, gravity):
     """adam's M(q) (CRBA), N(q, dq) = C dq + G and G(q) (RNEA) of a URDF (a path or its
     text), fixed base at the identity."""
-    import adam
-    from adam.casadi import KinDynComputations
+    try:
+        import adam
+        from adam.casadi import KinDynComputations
+    except ImportError:
+        raise InputError(arm.source, "URDF arms need the urdf extra: pip install "
+                         "'dob-design[urdf]'") from None
 
     names = [j.name for j in arm.joints]
     g6 = np.concatenate([np.asarray(gravity, dtype=float), np.zeros(3)])

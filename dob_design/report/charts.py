@@ -37,7 +37,7 @@ def _axes(ax, figsize=FIGSIZE):
 
 
 def _fmt(x) -> str:
-    from .render import fmt
+    from .format import fmt
 
     return fmt(x)
 
