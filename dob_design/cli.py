@@ -371,6 +371,9 @@ def tune(
     validation_runs: Optional[int] = typer.Option(
         None, help="runs of the validation's falsification campaign [default: the file's, "
         f"else {_DEFAULTS.validation_runs}]", show_default=False),
+    audit: bool = typer.Option(
+        False, "--audit", help="give Theorem 2's own kappa2 (the audited reference) the full "
+        f"kappa2 budget [default: at most {_DEFAULTS.theorem2_kappa2_boxes} boxes]"),
     mu: Optional[float] = typer.Option(None, help="report the eps guaranteed for this mu"),
     validate_runs: bool = typer.Option(True, "--validate/--no-validate",
                                        help="simulate the design over the box"),
@@ -417,6 +420,8 @@ def tune(
                 settings = settings.replace(**{key: value})
             except InputError as exc:
                 raise InputError(options[key], exc.problem) from None
+    if audit:
+        settings = settings.replace(theorem2_kappa2_boxes=None)
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True,

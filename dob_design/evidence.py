@@ -208,7 +208,7 @@ class Evidence:
                               self.lyapunov, self.l, self.period, cmm, self.rng("kappa2"),
                               s.samples, s.kappa2_boxes, rtol=s.kappa2_rtol)
         return self._kappa2_over("kappa2", "kappa2", self.qss, self.l, samples=s.samples,
-                                 rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes)
+                                 rtol=s.kappa2_rtol, max_boxes=s.theorem2_kappa2_work)
 
     def _kappa2_over(self, step: str, key: str, qss, level: float, samples: int, rtol: float,
                      max_boxes: int, starts: int = 8) -> Bound:
@@ -237,8 +237,9 @@ class Evidence:
         return self._once(f"qss_w({w:g})", lambda: dataclasses.replace(self.qss, fast_weight=w))
 
     def kappa2_w(self, w: float) -> Bound:
-        """kappa2_w >= max ||d/dt eta*|| over one period, Omega_w and the box (w = 1: kappa2)."""
-        if w == 1.0:
+        """kappa2_w >= max ||d/dt eta*|| over one period, Omega_w and the box, always with the
+        full budget (w = 1: Omega_l, Theorem 2's kappa2 when that had the full budget too)."""
+        if w == 1.0 and self.settings.theorem2_kappa2_work == self.settings.kappa2_boxes:
             return self.get("kappa2")
         key = f"kappa2_w({w:g})"
         if key not in self._bounds:

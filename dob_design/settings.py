@@ -34,6 +34,11 @@ class Settings:
     kappa1_boxes, norm_boxes, kappa3_boxes, kappa2_boxes : int
         Work budget of each branch and bound: the most boxes it evaluates before it stops
         short of its gap (the certificate then records the gap reached).
+    theorem2_kappa2_boxes : int or None
+        Work budget of Theorem 2's own kappa2 over Omega_l (the paper's theorem, the audited
+        reference beside the design): at most this many boxes, so that the reference does not
+        cost what the design costs; None: ``kappa2_boxes`` (the full audit, ``tune --audit``).
+        The sharp theorem's constants always get the full budgets.
     K_rtol, K_boxes, K_samples : float, int or None, int
         Gap, work budget and samples of each K(rho) of the sharp theorem (one branch and bound
         per rho of its grid); K_boxes None: a tenth of kappa2_boxes (at least 1000).
@@ -75,6 +80,7 @@ class Settings:
     norm_boxes: int = 1_000_000
     kappa3_boxes: int = 1_000_000
     kappa2_boxes: int = 1_000_000
+    theorem2_kappa2_boxes: int | None = 100_000
     K_rtol: float = 0.05
     K_boxes: int | None = None
     K_samples: int = 5_000
@@ -99,9 +105,10 @@ class Settings:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
                 raise InputError(name, f"must be an integer >= {least}, got {v!r}")
-        if self.K_boxes is not None and (isinstance(self.K_boxes, bool) or not isinstance(
-                self.K_boxes, int) or self.K_boxes < 1):
-            raise InputError("K_boxes", f"must be an integer >= 1 or None, got {self.K_boxes!r}")
+        for name in ("K_boxes", "theorem2_kappa2_boxes"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise InputError(name, f"must be an integer >= 1 or None, got {v!r}")
         w = self.weight
         if w is not None and (isinstance(w, bool) or not isinstance(w, (int, float))
                               or not math.isfinite(w) or w <= 0):
@@ -125,6 +132,13 @@ class Settings:
         if unknown:
             raise InputError(sorted(unknown)[0], "is not a setting")
         return dataclasses.replace(self, **changes)
+
+    @property
+    def theorem2_kappa2_work(self) -> int:
+        """The work budget of Theorem 2's own kappa2."""
+        full = self.kappa2_boxes
+        return full if self.theorem2_kappa2_boxes is None else min(full,
+                                                                   self.theorem2_kappa2_boxes)
 
     @property
     def K_work(self) -> int:

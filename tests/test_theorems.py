@@ -67,3 +67,25 @@ def test_paper_P_e():
     np.testing.assert_allclose(ly.P_e[:2, :2], 1.25 * np.eye(2))
     np.testing.assert_allclose(ly.P_e[:2, 2:], 0.25 * np.eye(2))
     np.testing.assert_allclose(ly.P_e[2:, 2:], 0.375 * np.eye(2))
+
+
+def test_theorem2_reference_budget_never_reaches_the_sharp_constants():
+    """Theorem 2's own kappa2 (the reference) gets at most theorem2_kappa2_boxes; kappa2_w of
+    the sharp theorem keeps the full budget even at w = 1, where it is taken over the same
+    Omega_l (a separate, tighter bound), and --audit (None) makes them one."""
+    import dob_design as dd
+    from dob_design.evidence import Evidence
+
+    p = dd.paper_problem(eps=0.5)
+    small = dict(samples=500, matrix_samples=500, kappa1_rtol=0.05, norm_rtol=0.05,
+                 kappa2_boxes=8000, kappa2_parts=1, weight=1.0)
+    ev = Evidence(p, dd.Settings(**small, theorem2_kappa2_boxes=2000))
+    ref, full = ev.get("kappa2"), ev.kappa2_w(1.0)
+    assert ref.details["max_boxes"] == 2000 and full.details["max_boxes"] == 8000
+    assert full is not ref and full.certified <= ref.certified
+    audit = Evidence(p, dd.Settings(**small, theorem2_kappa2_boxes=None))
+    assert audit.kappa2_w(1.0) is audit.get("kappa2")
+    assert audit.get("kappa2").details["max_boxes"] == 8000
+    assert audit.get("kappa2").certified == full.certified
+    with pytest.raises(dd.InputError, match="theorem2_kappa2_boxes"):
+        dd.Settings(theorem2_kappa2_boxes=0)
