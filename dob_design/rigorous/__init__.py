@@ -3,9 +3,15 @@ functions.  Nothing here knows about robots; the bounds of :mod:`dob_design.boun
 theorems of :mod:`dob_design.theorems` build on it.
 
 Soundness model: IEEE double with round to nearest and no FMA contraction; every certified
-float leaves this layer rounded outward (:mod:`~dob_design.rigorous.rounding`).
+float leaves this layer rounded outward (:mod:`~dob_design.rigorous.rounding`), and every chain
+of operations is evaluated in ball arithmetic (:mod:`~dob_design.rigorous.balls`) or rounded
+step by step.
 """
 
+from .balls import (EigenBounds, ball, ball_matrix, eigenvalue_bounds, is_positive_definite,
+                    lower, precision, spectral_norm_upper, upper)
 from .rounding import down, down_array, up, up_array, up_sum
 
-__all__ = ["up", "down", "up_array", "down_array", "up_sum"]
+__all__ = ["up", "down", "up_array", "down_array", "up_sum", "ball", "ball_matrix", "upper",
+           "lower", "precision", "is_positive_definite", "EigenBounds", "eigenvalue_bounds",
+           "spectral_norm_upper"]
