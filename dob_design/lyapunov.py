@@ -1,4 +1,9 @@
-"""Lyapunov quantities of the nominal error dynamics and the level set Omega_l (Theorem 2)."""
+"""Lyapunov quantities of the nominal error dynamics and the level set Omega_l (Theorem 2).
+
+Every number here is proved in ball arithmetic (:mod:`dob_design.rigorous`): the Lyapunov
+inequality ``P_e A_e + A_e' P_e <= -I``, the eigenvalues of P_e, and the peak gains gamma1,
+gamma2 (matrix exponentials of ball matrices, quadrature error and tail bounded).
+"""
 
 from __future__ import annotations
 
@@ -9,23 +14,30 @@ import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
 from .errors import SolverError
+from .rigorous import (EigenBounds, ball, ball_matrix, eigenvalue_bounds, is_positive_definite,
+                       lower, precision, spectral_norm_upper, up, up_sum, upper)
+from .rigorous import midrad
+from .rigorous.rounding import up_array
 
 __all__ = ["ErrorLyapunov", "error_lyapunov", "level_set_l", "PeakGains", "peak_gains"]
 
 
 @dataclass(frozen=True)
 class ErrorLyapunov:
-    """``A_e = [[0, I], [-Kp, -Kd]]``, ``P_e A_e + A_e' P_e = -I`` and ``lambda = 1/(2 lambda_max)``.
+    """``A_e = [[0, I], [-Kp, -Kd]]``, ``P_e A_e + A_e' P_e <= -I`` and ``lambda = 1/(2 lambda_max)``.
 
     Attributes
     ----------
     A_e, P_e : ndarray, shape (2n, 2n)
+        P_e is the float matrix every bound uses; the facts below are proved for it exactly.
     lambda_max, lambda_min : float
-        Extreme eigenvalues of P_e.
+        Proved upper bound of lambda_max(P_e) and lower bound of lambda_min(P_e).
     lam : float
-        Decay rate lambda of Theorem 2.
+        Decay rate lambda of Theorem 2 (a lower bound of ``1/(2 lambda_max(P_e))``).
     residual : float
-        Bound of ``||P_e A_e + A_e' P_e + (1 + 1e-9) I||_2`` (at most 1e-9).
+        Proved bound of ``||P_e A_e + A_e' P_e + (1 + 1e-9) I||_2`` (below 1e-9).
+    eigen : EigenBounds
+        Two-sided enclosures of lambda_min(P_e) and lambda_max(P_e).
     """
 
     A_e: np.ndarray
@@ -34,50 +46,57 @@ class ErrorLyapunov:
     lambda_min: float
     lam: float
     residual: float
+    eigen: EigenBounds | None = None
 
 
-#: P_e solves P A + A' P = -(1 + LYAPUNOV_MARGIN) I, so that P A + A' P <= -I holds exactly
-#: once the residual of the floating-point solution is proved smaller than the margin.
+#: P_e solves P A + A' P = -(1 + LYAPUNOV_MARGIN) I, so that the float solution satisfies
+#: P A + A' P <= -I with room for the proof in ball arithmetic.
 LYAPUNOV_MARGIN = 1e-9
-
-#: Relative outward rounding of the extreme eigenvalues of P_e (numpy's eigvalsh errs by a
-#: small multiple of 2^-53 ||P_e||).
-EIG_MARGIN = 1e-12
 
 
 def error_lyapunov(Kp, Kd) -> ErrorLyapunov:
-    """Solve ``P_e A_e + A_e' P_e = -I`` for the nominal loop ``e' = A_e e`` (eq. (16)).
+    """Solve ``P_e A_e + A_e' P_e = -(1 + 1e-9) I`` for the nominal loop ``e' = A_e e``
+    (eq. (16)) and prove what the theorems use of it.
 
-    Stated margins make what the theorems use exact: P_e is solved for ``-(1 + 1e-9) I`` and
-    its residual R = P_e A_e + A_e' P_e + (1 + 1e-9) I is bounded (Frobenius norm plus a
-    bound of the rounding in forming it); with ||R|| <= 1e-9, ``P_e A_e + A_e' P_e <= -I``.
-    lambda_max is rounded up and lambda_min down by 1e-12 ||P_e||.  A residual above the
-    margin raises :class:`~dob_design.errors.SolverError`.
+    In ball arithmetic (exact for the float matrices P_e, A_e, :mod:`dob_design.rigorous`):
+    ``-(P_e A_e + A_e' P_e) - I`` is proved positive definite (so ``P_e A_e + A_e' P_e <= -I``),
+    the residual's spectral norm is bounded, and lambda_min(P_e), lambda_max(P_e) are enclosed
+    (:func:`~dob_design.rigorous.balls.eigenvalue_bounds`).  A failed proof raises
+    :class:`~dob_design.errors.SolverError`.
     """
     Kp, Kd = np.asarray(Kp, dtype=float), np.asarray(Kd, dtype=float)
     n = Kp.shape[0]
     A = np.block([[np.zeros((n, n)), np.eye(n)], [-Kp, -Kd]])
     rhs = (1.0 + LYAPUNOV_MARGIN) * np.eye(2 * n)
     P = solve_continuous_lyapunov(A.T, -rhs)
-    P = (P + P.T) / 2
-    w = np.linalg.eigvalsh(P)
-    R = P @ A + A.T @ P + rhs
-    # rounding in forming R: each entry is a sum of 4n products, error <= 8n u |P||A| entrywise
-    rounding = 8 * n * 2.0**-53 * (2 * np.abs(P) @ np.abs(A) + rhs).max() * 2 * n
-    residual = float(np.sqrt((R * R).sum()) * (1 + 1e-12) + rounding)
-    if not residual <= LYAPUNOV_MARGIN:
-        raise SolverError(f"Lyapunov equation: residual {residual:.3g} exceeds the margin "
-                          f"{LYAPUNOV_MARGIN:g}; Kp, Kd are too ill-conditioned")
-    pad = EIG_MARGIN * float(np.abs(w).max())
-    lam_max, lam_min = float(w[-1]) + pad, float(w[0]) - pad
-    return ErrorLyapunov(A, P, lam_max, lam_min, (1 / (2 * lam_max)) * (1 - 1e-15), residual)
+    P = (P + P.T) / 2  # exactly symmetric: fl(a + b) = fl(b + a)
+    if not np.isfinite(P).all():
+        raise SolverError("Lyapunov equation: no finite solution; is A_e Hurwitz (Kp, Kd > 0)?")
+    with precision():
+        Pb, Ab = ball_matrix(P), ball_matrix(A)
+        S = Pb * Ab + Ab.transpose() * Pb
+        I = ball_matrix(np.eye(2 * n))
+        proved = is_positive_definite(-S - I)
+        residual = spectral_norm_upper(S + ball_matrix(rhs))
+    if not proved:
+        raise SolverError(f"Lyapunov equation: P_e A_e + A_e' P_e <= -I not proved (residual "
+                          f"{residual:.3g}, margin {LYAPUNOV_MARGIN:g}); Kp, Kd are too "
+                          "ill-conditioned")
+    eig = eigenvalue_bounds(P)
+    if not eig.min_lo > 0:
+        raise SolverError("Lyapunov equation: P_e > 0 not proved")
+    with precision():
+        lam = lower(1 / (2 * ball(eig.max_hi)))
+    return ErrorLyapunov(A, P, eig.max_hi, eig.min_lo, lam, residual, eig)
 
 
 def level_set_l(lyap: ErrorLyapunov, delta_e: float, delta_eta: float, w: float = 1.0) -> float:
     """``l_w = lambda_max(P_e) delta_e^2 + (w/2) delta_eta^2``: S_e(delta_e) x S_eta(delta_eta)
-    in Omega_w = {e' P_e e + (w/2) ||eta~||^2 <= l_w} (rounded up by 1e-12 relative; w = 1 is
-    the paper's Omega_l)."""
-    return (lyap.lambda_max * delta_e**2 + 0.5 * w * delta_eta**2) * (1 + 1e-12)
+    in Omega_w = {e' P_e e + (w/2) ||eta~||^2 <= l_w} (an upper bound, ball arithmetic; w = 1
+    is the paper's Omega_l)."""
+    with precision():
+        return upper(ball(lyap.lambda_max) * ball(delta_e) ** 2
+                     + ball(w) * ball(delta_eta) ** 2 / 2)
 
 
 @dataclass(frozen=True)
@@ -92,66 +111,110 @@ class PeakGains:
 
     gamma1: float
     gamma2: float
-    quadrature: float  # the part of each bound spent on the quadrature error (max of both)
-    tail: float        # the bound of the integral beyond the horizon (max of both)
+    quadrature: float  # the Taylor-remainder terms of the cells (max of both gains)
+    tail: float        # the bound of the integral beyond the horizon (both gains)
     horizon: float
     steps: int
 
 
-#: Stated relative margin for the floating-point matrix exponentials behind the gains.
-EXPM_MARGIN = 1e-8
+def _powers(E, count: int):
+    """Ball matrices ``E^0, ..., E^(count-1)``."""
+    out = [ball_matrix(np.eye(E.nrows()))]
+    for _ in range(count - 1):
+        out.append(E * out[-1])
+    return out
 
 
-def peak_gains(lyap: ErrorLyapunov, step: float = 2e-4, tail_tol: float = 1e-10,
-               max_horizon: float = 1e4) -> PeakGains:
-    """Upper bounds of gamma1 and gamma2 for general Kp, Kd.
+def _stack(balls):
+    """A midpoint-radius stack of ball matrices."""
+    pairs = [midrad.from_ball_matrix(M) for M in balls]
+    return np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs])
 
-    On each cell [t_m - r, t_m + r] (r = step / 2) of a uniform grid,
-    ``||C exp(A (t_m + s)) B|| <= ||C X_m|| + r (||C A X_m|| + ||C A|| (e^{||A|| r} - 1) ||X_m||)``
-    for |s| <= r, with X_m = exp(A t_m) B (a Taylor bound of the derivative
-    ``C A exp(A s) X_m``), so the cell's integral is at most ``step`` times that.  Beyond the
-    horizon T, ``||exp(A tau)|| <= sqrt(lambda_max/lambda_min) exp(-tau / (2 lambda_max))``
-    (P_e A_e + A_e' P_e <= -I) bounds the tail by ``2 lambda_max sqrt(lambda_max/lambda_min)
-    ||C|| ||X_T||``; T grows until that is below ``tail_tol``.  The matrix exponentials are
-    floating-point (scipy's expm stepped along the grid): the results carry the stated margin
-    EXPM_MARGIN.
+
+def peak_gains(lyap: ErrorLyapunov, step: float | None = None, tail_tol: float = 1e-8,
+               max_horizon: float = 1e4, block: int = 512) -> PeakGains:
+    """Upper bounds of gamma1 and gamma2 for general Kp, Kd (the integrals of
+    :class:`PeakGains`), proved in ball and midpoint-radius arithmetic.
+
+    Cells ``[t_m - r, t_m + r]`` of width ``step`` (default ``3e-3 / max(1, ||A_e||)``) cover
+    [0, T].  With ``X = exp(A t_m) B`` and ``|s| <= r``, Taylor's theorem gives
+    ``C exp(A (t_m + s)) B = C X + s C A X + (s^2/2) C A^2 X + R3``,
+    ``||R3|| <= (|s|^3/6) ||C A^3|| e^{||A|| r} ||X||``; the norm of the affine part is
+    convex in s, so its integral is at most the trapezoid value ``r (||CX + r CAX|| +
+    ||CX - r CAX||)``, and the cell's integral is at most that plus
+    ``(r^3/3) ||C A^2 X|| + (r^4/12) ||C A^3|| e^{||A|| r} ||X||``.  The error of this bound is
+    second order in the step (a few 1e-7 relative at the default).
+
+    The X of all cells are ``E^j F^k X_0`` with ``X_0 = exp(A r) B``, ``E = exp(A step)``,
+    ``F = E^block``: matrix exponentials of ball matrices (Arb's ``arb_mat.exp``, rigorous),
+    powers in ball arithmetic, then one batched product in midpoint-radius arithmetic
+    (:mod:`dob_design.rigorous.midrad`, which also bounds the norms).  Beyond T,
+    ``||exp(A tau)|| <= sqrt(lambda_max/lambda_min) exp(-tau / (2 lambda_max))``
+    (``P_e A_e + A_e' P_e <= -I``, proved) bounds the tail by
+    ``2 lambda_max sqrt(lambda_max/lambda_min) ||X(T)||``; T grows by ``block`` cells at a time
+    until the tail is below ``tail_tol`` times the sum (or T reaches ``max_horizon``).
     """
-    from scipy.linalg import expm
-
     A = lyap.A_e
     m = A.shape[0]
     n = m // 2
     B = np.vstack([np.zeros((n, n)), np.eye(n)])
     Cs = [np.hstack([np.eye(n), np.zeros((n, n))]), np.hstack([np.zeros((n, n)), np.eye(n)])]
-    normA = float(np.linalg.norm(A, 2)) * (1 + 1e-12)
-    r = step / 2
-    grow = math.expm1(normA * r) * (1 + 1e-12)
-    decay_c = math.sqrt(lyap.lambda_max / lyap.lambda_min) * 2 * lyap.lambda_max
-    E = expm(A * step)
-    X = expm(A * r) @ B  # X at the first cell's midpoint
-    sums = np.zeros(2)
-    quad = np.zeros(2)
-    CA = [C @ A for C in Cs]
-    nCA = [float(np.linalg.norm(c, 2)) for c in CA]
+    with precision():
+        Ab = ball_matrix(A)
+        nA = spectral_norm_upper(Ab)
+        h = float(step) if step is not None else 3e-3 / max(1.0, nA)
+        r = h / 2  # exact: a power-of-two scaling
+        A3 = Ab * Ab * Ab
+        nCA3 = [spectral_norm_upper(ball_matrix(C) * A3) for C in Cs]
+        grow = ball(nA * 1.0) * ball(r)
+        grow = upper(grow.exp())
+        E = (Ab * ball(h)).exp()
+        X0 = (Ab * ball(r)).exp() * ball_matrix(B)
+        Epow = _stack(_powers(E, block))
+        F = E * ball_matrix(np.eye(m))
+        for _ in range(int(math.log2(block)) if block & (block - 1) == 0 else 0):
+            F = F * F
+        if block & (block - 1):
+            F = _powers(E, block + 1)[-1]
+        decay = 2 * ball(lyap.lambda_max) * (ball(lyap.lambda_max) / ball(lyap.lambda_min)).sqrt()
+        decay = upper(decay)
+    # per-cell coefficients: r, r^3/3, r^4/12 e^{||A|| r} ||C A^3|| (rounded up)
+    c3 = upper(ball(r) ** 3 / 3)
+    c4 = [upper(ball(r) ** 4 / 12 * ball(grow) * ball(v)) for v in nCA3]
+    A_ex = midrad.exact(A)
+    parts = [[], []]
+    taylor = [0.0, 0.0]
+    total = 0.0
+    Y = X0
     k = 0
-    block = 2000
+    tail = math.inf
     while True:
-        # a block of cells: midpoints t_m = (k + 1/2) step, ..., stepped by E
-        Xs = np.empty((block, m, n))
-        for j in range(block):
-            Xs[j] = X
-            X = E @ X
-        nX = np.linalg.norm(Xs, ord=2, axis=(1, 2))
-        for i, C in enumerate(Cs):
-            v = np.linalg.norm(C @ Xs, ord=2, axis=(1, 2))
-            dv = np.linalg.norm(CA[i] @ Xs, ord=2, axis=(1, 2)) + nCA[i] * grow * nX
-            sums[i] += step * v.sum()
-            quad[i] += step * r * dv.sum()
+        with precision():
+            Yb = midrad.from_ball_matrix(Y)
+            Y = F * Y
+        X = midrad.matmul(Epow, (Yb[0][None], Yb[1][None]))  # X of cells k*block + j
+        AX = midrad.matmul(A_ex, X)
+        A2X = midrad.matmul(A_ex, AX)
+        nX = midrad.frobenius_upper_batch(X)  # in second-order terms: Frobenius suffices
+        for i, rows in enumerate((slice(0, n), slice(n, m))):
+            P = (X[0][:, rows], X[1][:, rows])
+            Q = midrad.scale(r, (AX[0][:, rows], AX[1][:, rows]))
+            R = (A2X[0][:, rows], A2X[1][:, rows])
+            hi = midrad.spectral_norm_upper_batch(midrad.add(P, Q))
+            lo = midrad.spectral_norm_upper_batch(midrad.sub(P, Q))
+            nR = midrad.frobenius_upper_batch(R)
+            rest = up_array(up_array(c3 * nR) + up_array(c4[i] * nX))
+            cell = up_array(up_array(r * up_array(hi + lo)) + rest)
+            parts[i].append(cell)
+            taylor[i] = up_sum([taylor[i], up_sum(rest)])
+            if i == 0:
+                total += math.fsum(cell)
         k += block
-        T = k * step  # the grid covers [0, T]
-        Xend = expm(-A * r) @ X  # X(T) exactly on the horizon
-        tail = decay_c * float(np.linalg.norm(Xend, 2))
-        if tail <= tail_tol or T >= max_horizon:
+        T = k * h
+        with precision():  # X(T) = exp(-A r) X of the next cell's midpoint
+            XT = (Ab * ball(-r)).exp() * Y
+        tail = up(decay * spectral_norm_upper(XT))
+        if tail <= tail_tol * total or T >= max_horizon:
             break
-    g = (sums + quad + tail) * (1 + EXPM_MARGIN)
-    return PeakGains(float(g[0]), float(g[1]), float(quad.max()), tail, T, k)
+    g = [up_sum([up_sum(np.concatenate(p)), tail]) for p in parts]
+    return PeakGains(g[0], g[1], max(taylor), tail, T, k)
