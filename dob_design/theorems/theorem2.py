@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from ..rigorous import ball, lower, precision, upper
 from .base import Design, Theorem
 
 __all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING", "Theorem2"]
@@ -28,8 +29,8 @@ class TheoremResult:
     reason: str | None = None
 
 
-#: Relative outward rounding of every result (a handful of correctly rounded operations errs by
-#: far less): eps_bar and mu* are rounded down, a guaranteed eps up.
+#: Relative outward rounding of :func:`_up` / :func:`_down` (kept for callers that have not moved
+#: to ball arithmetic; Theorem 2's own chains below are evaluated in balls).
 ROUNDING = 1e-12
 
 
@@ -42,27 +43,43 @@ def _up(x):
 
 
 def _eps_bars(kappa2, lam, lambda_min, l, eps):
+    """Lower bounds of eps_bar1 = lambda l / kappa2^2 and eps_bar2 = lambda lambda_min eps^2 /
+    kappa2^2 (ball arithmetic, directed conversion)."""
     if kappa2 <= 0:
         return math.inf, math.inf
-    return _down(lam * l / kappa2**2), _down(lam * lambda_min * eps**2 / kappa2**2)
+    with precision():
+        k2 = ball(kappa2) ** 2
+        return lower(ball(lam) * ball(l) / k2), lower(ball(lam) * ball(lambda_min)
+                                                      * ball(eps) ** 2 / k2)
+
+
+def _eps_of(eps_bar, kappa2, lam, lambda_min) -> float:
+    """An upper bound of ``sqrt(eps_bar kappa2^2 / (lambda lambda_min))`` (the ultimate bound
+    that eps_bar guarantees; eps_bar a float or a ball)."""
+    with precision():
+        return upper((ball(eps_bar) * ball(kappa2) ** 2 / (ball(lam) * ball(lambda_min))).sqrt())
 
 
 def theorem2_design(kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l, eps,
                     extra=1.0) -> TheoremResult:
     """mu* of Theorem 2 (Theorem 1 with ``extra = max(1, alpha)``).
 
-    ``mu* = kappa3 / (kappa1^2/2 + 1/(4 eps_bar) + extra / (4 lambda_max(P_e)))``.
+    ``mu* = kappa3 / (kappa1^2/2 + 1/(4 eps_bar) + extra / (4 lambda_max(P_e)))``, evaluated
+    in ball arithmetic and rounded down; eps_bar1, eps_bar2 are rounded down and the
+    guaranteed eps up (:mod:`dob_design.rigorous`).
     """
     e1, e2 = _eps_bars(kappa2, lam, lambda_min, l, eps)
     eps_bar = min(e1, e2)
-    guaranteed = math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min)) if math.isfinite(eps_bar) \
-        else 0.0
+    guaranteed = _eps_of(eps_bar, kappa2, lam, lambda_min) if math.isfinite(eps_bar) else 0.0
     if kappa3 <= 0:
         return TheoremResult(e1, e2, eps_bar, None, guaranteed,
                              "kappa3 <= 0: no mu makes the fast dynamics dominate")
-    inv = 0.0 if math.isinf(eps_bar) else 1 / (4 * eps_bar)
-    mu_star = _down(kappa3 / (kappa1**2 / 2 + inv + extra / (4 * lambda_max)))
-    return TheoremResult(e1, e2, eps_bar, mu_star, min(eps, _up(guaranteed)))
+    with precision():
+        inv = ball(0) if math.isinf(eps_bar) else 1 / (4 * ball(eps_bar))
+        # 0 is a lower bound of mu* too (eps_bar = 0 leaves the ball not finite)
+        mu_star = max(lower(ball(kappa3) / (ball(kappa1) ** 2 / 2 + inv
+                                            + ball(extra) / (4 * ball(lambda_max)))), 0.0)
+    return TheoremResult(e1, e2, eps_bar, mu_star, min(eps, guaranteed))
 
 
 def theorem2_eps_for_mu(mu, kappa1, kappa2, kappa3, lam, lambda_max, lambda_min, l,
@@ -71,21 +88,25 @@ def theorem2_eps_for_mu(mu, kappa1, kappa2, kappa3, lam, lambda_max, lambda_min,
 
     ``mu`` admits any ``eps_bar >= 1 / (4 (kappa3/mu - kappa1^2/2 - extra/(4 lambda_max)))``;
     invariance of Omega_l needs ``eps_bar <= lambda l / kappa2^2`` too (no guarantee when the
-    smallest admissible eps_bar exceeds it).
+    smallest admissible eps_bar exceeds it).  Ball arithmetic: eps_bar and eps are upper
+    bounds, and a denominator whose ball is not positive gives no guarantee.
     """
     e1 = _eps_bars(kappa2, lam, lambda_min, l, 1.0)[0]
-    denom = _down(kappa3 / mu - kappa1**2 / 2 - extra / (4 * lambda_max))
-    if kappa3 <= 0 or denom <= 0:
+    with precision():
+        denom = (ball(kappa3) / ball(mu) - ball(kappa1) ** 2 / 2
+                 - ball(extra) / (4 * ball(lambda_max)))
+        positive = bool(denom > 0)
+        eps_bar_ball = 1 / (4 * denom) if positive else None
+    if kappa3 <= 0 or not positive:
         return TheoremResult(e1, math.nan, math.nan, None, math.inf,
                              f"mu = {mu:g} is too large for any eps: kappa3/mu does not dominate")
-    eps_bar = _up(1 / (4 * denom))  # the smallest eps_bar this mu admits
+    eps_bar = upper(eps_bar_ball)  # the smallest eps_bar this mu admits, rounded up
     if eps_bar > e1:
         return TheoremResult(e1, math.nan, eps_bar, None, math.inf,
                              f"mu = {mu:g} is too large: the eps_bar it admits, {eps_bar:.3g}, "
                              f"exceeds lambda l / kappa2^2 = {e1:.3g}, so Omega_l is not "
                              "proved invariant")
-    eps = _up(math.sqrt(eps_bar * kappa2**2 / (lam * lambda_min)))
-    return TheoremResult(e1, math.nan, eps_bar, mu, eps)
+    return TheoremResult(e1, math.nan, eps_bar, mu, _eps_of(eps_bar, kappa2, lam, lambda_min))
 
 
 class Theorem2(Theorem):
