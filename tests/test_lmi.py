@@ -1,6 +1,7 @@
 """Assumption 1 (m- I <= M(q, theta) <= m+ I) from the model's own expression of M.
 
-The vertex LMI is re-verified without the solver and solver failures are refused; the branch and
+The vertex LMI is re-verified without the solver (interval enclosures of the vertex matrices,
+LDL' in ball arithmetic) and solver failures are refused; the branch and
 bound (planar chains in relative angles) is checked against dense seeded numpy sampling of the
 model's compiled M (independent of the code under test).
 """
@@ -116,7 +117,21 @@ def test_wrong_candidate_fails_verification():
         return cp.OPTIMAL
 
     res = assumption1_lmi(model, solve=lying_solver)
-    assert not res["certified"] and "eigenvalue check" in res["reason"]
+    assert not res["certified"] and "ball-arithmetic proof" in res["reason"]
+
+
+def test_vertex_proof_is_exact_at_the_boundary():
+    """[[2, 1], [1, 2]] has eigenvalues 1 and 3 exactly: the proof holds for any m- < 1 and
+    m+ > 3 one ulp away, and fails at 1 and 3 themselves (singular, not definite) and beyond."""
+    from dob_design.bounds.lmi import verify_vertex_lmi
+    from dob_design.rigorous import ball_matrix
+
+    S = [ball_matrix([[2.0, 1.0], [1.0, 2.0]])]
+    below, above = np.nextafter(1.0, 0.0), np.nextafter(3.0, 4.0)
+    assert verify_vertex_lmi(S, below, above)
+    assert not verify_vertex_lmi(S, 1.0, above) and not verify_vertex_lmi(S, below, 3.0)
+    assert not verify_vertex_lmi(S, np.nextafter(1.0, 2.0), above)
+    assert not verify_vertex_lmi(S, below, np.inf)
 
 
 def test_planar_two_link_by_vertex_lmi(rng):

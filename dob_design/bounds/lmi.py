@@ -1,5 +1,5 @@
 """Assumption 1 certified from the model's own expression of M: vertex LMIs with cvxpy and
-Clarabel (verified afterwards with numpy eigenvalues) where M is multi-affine in box variables,
+Clarabel (re-verified in ball arithmetic) where M is multi-affine in box variables,
 interval branch and bound over the joint angles otherwise.
 
 Assumption 1 of the paper asks for constants 0 < m- <= m+ with m- I <= M(q, theta) <= m+ I for
@@ -13,8 +13,11 @@ every q in the joint ranges and theta in the parameter box.
   (checked symbolically: dM/dz_i does not depend on z_i), M over the box is a convex combination
   of its vertex values, so the two LMIs hold on the whole box iff they hold at the vertices. The
   SDP's answer is only a candidate: it is accepted when the solver reports an optimal status and
-  numpy's eigenvalues of every vertex matrix confirm it with a margin; anything else is "not
-  certified". (The paper's arm: z = (cos q2, a1, a2, a3), 16 vertices.)
+  the proof holds at every vertex: M(vertex) enclosed by the interval evaluator of
+  :mod:`~dob_design.bounds.interval` (exact value inside), then ``sym(M) - m- I`` and
+  ``m+ I - sym(M)`` proved positive definite by an LDL' factorisation in ball arithmetic
+  (:func:`dob_design.rigorous.balls.is_positive_definite`); anything else is "not certified".
+  (The paper's arm: z = (cos q2, a1, a2, a3), 16 vertices.)
 * Branch and bound. Otherwise (planar chains in relative angles have cos q2, cos q3,
   cos(q2 + q3), ...), m- = min lambda_min(M) and m+ = max lambda_max(M) are bounded by the
   interval branch and bound of :func:`~dob_design.bounds.constants.matrix_min_eig_bound` over
@@ -31,11 +34,13 @@ import itertools
 
 import casadi as ca
 import numpy as np
+from flint import arb_mat
 
 from ..model.joints import joint_ranges as _joint_ranges
-from .interval import MARGIN, _cos, _sin
+from ..rigorous import ball, ball_matrix, is_positive_definite, precision
+from .interval import IntervalFunction, _cos, _sin
 
-__all__ = ["assumption1_lmi", "multiaffine_inertia", "trig_form"]
+__all__ = ["assumption1_lmi", "multiaffine_inertia", "trig_form", "verify_vertex_lmi"]
 
 
 def trig_form(model):
@@ -136,7 +141,7 @@ def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, s
                     rtol=1e-3, max_boxes=400_000) -> dict:
     """Certified m- and m+ of Assumption 1 over the joint ranges and the parameter box.
 
-    By vertex LMIs (cvxpy + Clarabel, numpy-verified) when M is multi-affine in
+    By vertex LMIs (cvxpy + Clarabel, re-verified in ball arithmetic) when M is multi-affine in
     (cos q_j, sin q_j, theta), by interval branch and bound otherwise (module docstring).
 
     Parameters
@@ -145,8 +150,9 @@ def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, s
     solve : callable, optional
         ``solve(problem) -> status``; defaults to Clarabel through cvxpy (tests inject failures).
     margin : float
-        Relative back-off of the SDP's candidate before the eigenvalue check (the interior-point
-        solution sits on the boundary of the feasible set up to the solver's tolerance).
+        Relative back-off of the SDP's candidate before the proof (the interior-point solution
+        sits on the boundary of the feasible set up to the solver's tolerance); the proof itself
+        is exact, so the margin only decides how often a candidate passes it.
     joint_ranges : array_like, shape (n, 2), optional
         ``problem.joint_ranges``; a full turn per joint by default.
     seed, samples, rtol, max_boxes
@@ -171,6 +177,37 @@ def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, s
     return out
 
 
+def _vertex_balls(z, M, vertices):
+    """Ball matrices enclosing sym(M(v)) = (M + M')/2 at each vertex v (the interval evaluator
+    on degenerate boxes: the exact real value of M at v lies inside)."""
+    n = M.shape[0]
+    F = IntervalFunction(ca.Function("M_z", [z], [ca.densify(M)]))
+    V = np.array(vertices, dtype=float).T.reshape(z.numel(), len(vertices))
+    lo, hi = F([V], [V])[0]
+    out = []
+    with precision():
+        for k in range(len(vertices)):
+            # column-major nonzeros of the dense n x n output
+            E = [[ball(lo[i + n * j, k]).union(ball(hi[i + n * j, k])) for j in range(n)]
+                 for i in range(n)]
+            out.append(arb_mat([[(E[i][j] + E[j][i]) / 2 for j in range(n)] for i in range(n)]))
+    return out
+
+
+def verify_vertex_lmi(mats, m_minus: float, m_plus: float) -> bool:
+    """Proof that ``m_minus I <= S <= m_plus I`` for every symmetric matrix S in every ball
+    matrix of ``mats`` (ball LDL' of ``S - m_minus I`` and ``m_plus I - S``)."""
+    if not (np.isfinite(m_minus) and np.isfinite(m_plus)):
+        return False
+    with precision():
+        for S in mats:
+            I = ball_matrix(np.eye(S.nrows()))
+            if not (is_positive_definite(S - I * ball(m_minus))
+                    and is_positive_definite(I * ball(m_plus) - S)):
+                return False
+    return True
+
+
 def _assumption1_vertex_lmi(form, solve, margin) -> dict:
     import cvxpy as cp
 
@@ -183,6 +220,7 @@ def _assumption1_vertex_lmi(form, solve, margin) -> dict:
     m_lo, m_hi = cp.Variable(), cp.Variable()
     cons = []
     for A in mats:
+        A = (A + A.T) / 2
         cons += [A - m_lo * np.eye(n) >> 0, m_hi * np.eye(n) - A >> 0]
     prob = cp.Problem(cp.Maximize(m_lo - m_hi), cons)
     run = solve or (lambda pr: (pr.solve(solver=cp.CLARABEL), pr.status)[1])
@@ -191,23 +229,18 @@ def _assumption1_vertex_lmi(form, solve, margin) -> dict:
     except cp.error.SolverError as exc:
         status = f"solver error: {exc}"
     out = {"method": f"vertex LMI over {len(mats)} vertices of ({', '.join(names)}) "
-                     "(M multi-affine), SDP by Clarabel, verified by numpy eigenvalues",
+                     "(M multi-affine), SDP by Clarabel, verified by an LDL' proof in ball "
+                     "arithmetic on interval enclosures of the vertex matrices",
            "status": status, "m_minus": None, "m_plus": None, "certified": False, "reason": None}
     if status != cp.OPTIMAL or m_lo.value is None or m_hi.value is None:
         out["reason"] = f"SDP status {status!r}: not certified"
         return out
-    # Verify the candidate independently of the solver, with a margin against rounding.
+    # the SDP's optimum lies on the boundary: back off, then prove the candidate exactly
     cand_lo = float(m_lo.value) - margin * max(1.0, abs(float(m_lo.value)))
     cand_hi = float(m_hi.value) + margin * max(1.0, abs(float(m_hi.value)))
-
-    def slack(A, c):  # numpy's eigvalsh errs by a small multiple of 2^-53 ||A||
-        return MARGIN * (np.abs(A).sum() + abs(c))
-
-    ok = np.isfinite(cand_lo) and np.isfinite(cand_hi) and all(
-        np.linalg.eigvalsh(A - cand_lo * np.eye(n))[0] >= slack(A, cand_lo) and
-        np.linalg.eigvalsh(cand_hi * np.eye(n) - A)[0] >= slack(A, cand_hi) for A in mats)
+    ok = verify_vertex_lmi(_vertex_balls(z, M, vertices), cand_lo, cand_hi)
     if not ok or cand_lo <= 0:
-        out["reason"] = ("the SDP candidate failed the eigenvalue check" if not ok
+        out["reason"] = ("the SDP candidate failed the ball-arithmetic proof" if not ok
                          else "M is not uniformly positive definite on the box")
         return out
     out.update(m_minus=cand_lo, m_plus=cand_hi, certified=True)
