@@ -89,3 +89,27 @@ def test_inconsistent_enclosure_is_withdrawn():
     assert _consistent(broken).certified is None
     unbounded = Bound("kappa2", "max", sampled=80.0, certified=np.inf, method="x", worst_case={})
     assert _consistent(unbounded).certified is None
+
+
+def test_vertex_norm_encloses_the_exact_norm():
+    """expr = (theta1 / 3, theta2 / 10) at the vertices of [0.1, 0.7] x [0.3, 0.9]: neither the
+    quotients nor the norm are floats; the certified value is >= the exact rational norm (checked
+    in fractions) and within 1e-14 of it; the float evaluation is reported as sampled."""
+    from fractions import Fraction
+
+    import casadi as ca
+
+    from dob_design.bounds.constants import vertex_norm_bound
+    from dob_design.model import Manipulator
+
+    q, dq, th = ca.SX.sym("q", 2), ca.SX.sym("dq", 2), ca.SX.sym("th", 2)
+    model = Manipulator.from_expressions("m", q, dq, th, ca.SX.eye(2), ca.SX.zeros(2, 2),
+                                         ca.SX.zeros(2, 1), ["a", "b"], [0.4, 0.6],
+                                         [[0.1, 0.7], [0.3, 0.9]])
+    b = vertex_norm_bound("x", model, ca.vertcat(th[0] / 3, th[1] / 10), "x")
+    exact2 = (Fraction(0.7) / 3) ** 2 + (Fraction(0.9) / 10) ** 2
+    assert Fraction(b.certified) ** 2 >= exact2
+    assert b.certified <= float(exact2) ** 0.5 * (1 + 1e-14)
+    assert b.sampled <= b.certified and b.worst_case["theta"] == [0.7, 0.9]
+    # not affine in theta: not certified
+    assert vertex_norm_bound("x", model, ca.vertcat(th[0] ** 2, th[1]), "x").certified is None

@@ -30,7 +30,8 @@ from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .inertia_ratio import AffineInRatio, RatioSingularValues
-from .interval import MARGIN, _eig_lower
+from ..rigorous.rounding import up_array
+from .interval import MARGIN, IntervalFunction, _eig_lower
 
 __all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
@@ -305,19 +306,35 @@ def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
     """max over the parameter box of ||expr(theta)|| for an expression affine in theta.
 
     Its norm is convex in theta, so the maximum over the box is attained at a vertex:
-    enumerating the vertices is exact.
+    enumerating the vertices is exact.  The certified value encloses the exact norms: expr at
+    each vertex by the interval evaluator of :mod:`~dob_design.bounds.interval` on degenerate
+    boxes, the norm of the componentwise magnitudes rounded upward
+    (:mod:`dob_design.rigorous.rounding`); ``sampled`` is the float evaluation.
     """
     start = time.perf_counter()
     if not _affine_in_theta(model, expr):
         return Bound(name, "max", np.nan, None, "none", {},
                      reason=f"{what} is not affine in theta for this model")
-    f = ca.Function(name, [model.theta], [expr])
+    f = ca.Function(name, [model.theta], [ca.densify(expr)])
     V = model.box_vertices().T
     vals = np.linalg.norm(np.array(f.map(V.shape[1])(V)), axis=0)
     k = int(np.argmax(vals))
-    return Bound(name, "max", float(vals[k]), float(vals[k]) * (1 + MARGIN),
-                 f"vertex enumeration ({what} affine in theta, its norm convex)",
-                 {"theta": V[:, k].tolist()}, time_s=time.perf_counter() - start)
+    try:
+        lo, hi = IntervalFunction(f)([V], [V])[0]
+    except ValueError as exc:  # an operation without an interval extension
+        return Bound(name, "max", float(vals[k]), None, "none", {"theta": V[:, k].tolist()},
+                     reason=f"{what} cannot be enclosed: {exc}")
+    mag = np.maximum(np.abs(lo), np.abs(hi))
+    sq = np.zeros(mag.shape[1])
+    for row in mag:
+        sq = up_array(sq + up_array(row * row))
+    cert = float(up_array(np.sqrt(sq)).max())
+    return Bound(name, "max", float(vals[k]), cert if np.isfinite(cert) else None,
+                 f"vertex enumeration ({what} affine in theta, its norm convex; vertex values "
+                 "enclosed by interval arithmetic, norm rounded up)",
+                 {"theta": V[:, k].tolist()},
+                 reason=None if np.isfinite(cert) else f"{what}: no finite enclosure",
+                 time_s=time.perf_counter() - start)
 
 
 def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0,
