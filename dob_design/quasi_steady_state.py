@@ -8,7 +8,12 @@ Everything here is derived symbolically from the model and the controller implem
 * the quasi-steady state solves F = 0 (mu = 0), the equilibrium of the fast states;
 * the closed forms (24), (26) (eta*) and (15) (xi*, chi*), repaired as in docs/method.md (section 3), are kept for
   the bounds (shorter expressions) and tested against the derivation;
-* ``d/dt eta* = g(t, e, theta) + H(t, e, theta) eta_tilde`` exactly, with g affine in theta.
+* ``d/dt eta* = g(t, e, theta) + H(t, e, theta) eta_tilde`` exactly, with g affine in theta:
+  e' and d/dt eta* are proved affine in eta_tilde on the expression graph
+  (:func:`dob_design.rigorous.symbolic.prove_affine`), so g = (d/dt eta*)(eta_tilde = 0) and
+  H = d(d/dt eta*)/d eta_tilde, built from the same graph, give the identity everywhere; and
+  ``H = D B`` (D = d eta*/d e2, B = -M^-1 M_bar) by the chain rule once d tau / d xi = M_bar
+  holds structurally (``QuasiSteadyState.proofs``, ``h_factor_proved``).
 
 Slow variables: e = [e1; e2] = [q_r - q; dq_r - dq], t (through q_r and tau_d) and theta.
 """
@@ -21,7 +26,9 @@ import casadi as ca
 import numpy as np
 
 from .controller import FullDOB, LoopSymbols, SimplifiedDOB
+from .errors import SolverError
 from .problem import Problem
+from .rigorous.symbolic import prove_affine
 from .signals import T_SYM
 
 __all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full"]
@@ -81,6 +88,10 @@ class QuasiSteadyState:
     functions: dict = field(repr=False, default_factory=dict)
     #: weight w of the fast variable in the level set V = e' P_e e + w |eta~|^2 / 2
     fast_weight: float = 1.0
+    #: how the structure used by the bounds was proved (method strings of the certificate)
+    proofs: tuple = ()
+    #: H = D B (D = d eta*/d e2, B = -M^-1 M_bar) proved by the chain rule on the graph
+    h_factor_proved: bool = False
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,
@@ -134,10 +145,49 @@ def derive(problem: Problem) -> QuasiSteadyState:
     g = ca.substitute(eta_star_dot, eta_tilde, ca.SX.zeros(n))
     H = ca.jacobian(eta_star_dot, eta_tilde)
     B = -ca.solve(M, M_bar)
+    proofs = _affine_proofs(e_dot, eta_star_dot, eta_tilde)
+    h_factor = _h_factor(law.tau, xi, x, e_dot[:n], eta_tilde)
+    if h_factor:
+        proofs += (H_FACTOR_PROOF,)
     return QuasiSteadyState(problem=problem, t=T_SYM, e=e, eta=eta, eta_tilde=eta_tilde,
                             theta=model.theta, F=F, eta_star=eta_star,
                             eta_star_closed=eta_star_closed, e_dot=e_dot,
-                            eta_star_dot=eta_star_dot, g=g, H=H, B=B)
+                            eta_star_dot=eta_star_dot, g=g, H=H, B=B, proofs=proofs,
+                            h_factor_proved=h_factor)
+
+
+H_FACTOR_PROOF = ("H = (d eta*/d e2) (-M^-1 M_bar) by the chain rule (d tau/d eta~ = M_bar "
+                  "structurally)")
+
+
+def _h_factor(tau, w, x, e1_dot, fast) -> bool:
+    """Whether ``H = D B`` (D = d eta*/d e2, B = -M^-1 M_bar) follows from the graph.
+
+    ``H = (d eta*/d e) (d e'/d fast)`` (chain rule: eta* does not depend on the fast state)
+    with ``d e1'/d fast = 0`` and ``d e2'/d fast = -d ddq/d w`` where
+    ``ddq = M^-1 (tau + tau_d - N)`` and only tau depends on the controller state w; so
+    ``d e2'/d fast = -M^-1 d tau/d w = B`` as soon as ``d tau/d w`` is M_bar entry by entry
+    (checked structurally, ``casadi.is_equal``)."""
+    n = w.numel()
+    J = ca.jacobian(tau, w)
+    return (not ca.depends_on(ca.vertcat(ca.vec(x["M"]), x["tau_d"], x["N"]), w)
+            and not ca.depends_on(e1_dot, fast)
+            and all(ca.is_equal(J[i, j], x["M_bar"][i, j], 8)
+                    for i in range(n) for j in range(n)))
+
+
+def _affine_proofs(e_dot, star_dot, w, var: str = "eta~") -> tuple:
+    """Proofs that e' and d/dt (the quasi-steady state) are affine in ``w``: the identity
+    ``d/dt eta* = g + H eta~`` then holds everywhere (module docstring).  A failed proof raises
+    :class:`~dob_design.errors.SolverError`: the bounds would rest on an unproved identity."""
+    out = []
+    for expr, name in ((e_dot, "e'"), (star_dot, "d/dt eta*")):
+        proof = prove_affine(expr, w, name, var)
+        if not proof.proved:
+            raise SolverError(f"the identity d/dt eta* = g + H {var} is not proved: "
+                              f"{proof.method}")
+        out.append(proof.method)
+    return tuple(out)
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,6 +229,10 @@ class FullQuasiSteadyState:
     psi_star: ca.SX = field(repr=False)
     psi_star_dot: ca.SX = field(repr=False)
     functions: dict = field(repr=False, default_factory=dict)
+    #: tau of the loop in (t, e, psi, theta), and the loop's symbols (M, M_bar, N, tau_d, ...):
+    #: the graph on which H = D B is proved (:func:`_h_factor`)
+    tau_psi: ca.SX = field(repr=False, default=None)
+    loop: dict = field(repr=False, default_factory=dict)
 
     def function(self, name: str) -> ca.Function:
         """Compiled expression ``name`` of (t, e, psi, theta) (``F`` takes the fast states),
@@ -213,14 +267,21 @@ class FullQuasiSteadyState:
         s_dot = ca.substitute(self.psi_star_dot[rows], self.psi, sub)
         g = ca.substitute(s_dot, w, ca.SX.zeros(n))
         H = ca.jacobian(s_dot, w)
+        e_dot = ca.substitute(self.e_dot, self.psi, sub)
+        proofs = _affine_proofs(e_dot, s_dot, w, "psi2")
+        h_factor = _h_factor(ca.substitute(self.tau_psi, self.psi, sub), w, self.loop,
+                             e_dot[:n], w)
+        if h_factor:
+            proofs += (H_FACTOR_PROOF,)
         M = self.problem.model.M(self.problem.reference.derivatives[0] - self.e[:n],
                                  self.theta)
         M_bar = ca.substitute(M, self.theta, ca.DM(self.problem.model.theta_nominal))
         return QuasiSteadyState(
             problem=self.problem, t=self.t, e=self.e, eta=w, eta_tilde=w, theta=self.theta,
             F=ca.SX.zeros(n), eta_star=s_closed, eta_star_closed=s_closed,
-            e_dot=ca.substitute(self.e_dot, self.psi, sub), eta_star_dot=s_dot, g=g, H=H,
-            B=-ca.solve(M, M_bar), fast_weight=float(alpha))
+            e_dot=e_dot, eta_star_dot=s_dot, g=g, H=H,
+            B=-ca.solve(M, M_bar), fast_weight=float(alpha), proofs=proofs,
+            h_factor_proved=h_factor)
 
 
 def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiSteadyState:
@@ -257,6 +318,7 @@ def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiS
     Fpsi = ca.vertcat(Fpsi[:n], Fpsi[n:] + ca.mtimes(Gz, Fpsi[:n]))
     A_psi = ca.jacobian(Fpsi, psi)
     ddq_loop = ca.substitute(ca.substitute(ca.substitute(ddq, zc, state), fast, at), mu, 1.0)
+    tau_psi = ca.substitute(ca.substitute(ca.substitute(law.tau, zc, state), fast, at), mu, 1.0)
     e_dot = ca.vertcat(e[n:], x["ddqr"] - ddq_loop)
     A_e = np.block([[np.zeros((n, n)), np.eye(n)], [-problem.Kp, -problem.Kd]])
     e_dot_split = ca.mtimes(A_e, e) + ca.mtimes(ca.jacobian(e_dot, psi), psi)
@@ -266,4 +328,5 @@ def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiS
                                 psi=psi, theta=model.theta, fast=fast, F=F, xi_star=xi_star,
                                 chi_star=chi_star, xi_star_closed=xi_closed,
                                 chi_star_closed=chi_closed, A_psi=A_psi, e_dot=e_dot,
-                                psi_star=psi_star, psi_star_dot=psi_star_dot)
+                                psi_star=psi_star, psi_star_dot=psi_star_dot,
+                                tau_psi=tau_psi, loop=x)

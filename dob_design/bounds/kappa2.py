@@ -280,19 +280,9 @@ class _Kappa2Problem:
             t_aa = AffineFunction(taug, use_c=True)
             if not t_aa.compiled:
                 return None
-            # structural check H = D (-T^-1) at random points (else the bound does not apply)
-            rng = np.random.default_rng(12345)
-            Hf = ca.Function("Hc", [qss.t, qss.e, qss.theta], [ca.densify(qss.H)])
-            Df = ca.Function("Dc", [qss.t, qss.e, qss.theta], [ca.densify(D)])
-            Tf = ca.Function("Tc", [qss.t, qss.e, qss.theta], [ca.solve(Mb, Mx)])
-            for _ in range(5):
-                t = rng.uniform(0, self.period)
-                e = rng.uniform(self.lo[1:], self.hi[1:])
-                th = rng.uniform(self.theta_lo, self.theta_hi)
-                Hv = np.array(Hf(t, e, th))
-                Hs = -np.array(Df(t, e, th)) @ np.linalg.inv(np.array(Tf(t, e, th)))
-                if not np.allclose(Hv, Hs, rtol=1e-9, atol=1e-9 * (1 + np.abs(Hv).max())):
-                    return None
+            # H = D (-T^-1) proved on the expression graph (quasi_steady_state._h_factor)
+            if not getattr(qss, "h_factor_proved", False):
+                return None
         except (InputError, RuntimeError):
             return None
         lib = build_library(_C_HBOUND, "k2_hbound")
@@ -929,6 +919,7 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
               "interval branch and bound over (t, e) (centred form, boxes outside "
               "e' P_e e <= l discarded), closed-form maximum over the eta~ disk and the "
               "parameter-box vertices (d/dt eta* = g + H eta~, g affine in theta)")
+    method += "".join(f"; {p}" for p in getattr(qss, "proofs", ()))
     if reason is not None:
         return Bound("kappa2", "max", best_s, None, method, prob.worst_case(best_pt),
                      reason=reason, time_s=time.perf_counter() - start, details=details)
