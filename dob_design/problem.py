@@ -13,6 +13,7 @@ import numpy as np
 from .closed_loop import PAPER_DQ0, PAPER_Q0, ClosedLoop
 from .controller import make_controller, spd_matrix
 from .errors import InputError
+from .rigorous.rounding import up_sum as _sum_up
 from .model import Manipulator, paper_two_link
 from .model.joints import FULL_TURN_MARGIN, is_full_turn, is_periodic, joint_ranges as _joint_ranges
 from .signals import Signal, commensurate, disturbance as disturbance_by_name, paper_reference
@@ -119,12 +120,6 @@ class Problem:
     def closed_loop(self, controller, disturbance: Signal | None = None) -> ClosedLoop:
         return ClosedLoop.build(self.model, controller, self.reference,
                                 self.disturbance if disturbance is None else disturbance)
-
-
-def _sum_up(values) -> float:
-    """An upper bound of the exact sum of nonnegative floats (fsum is correctly rounded)."""
-    s = math.fsum(values)
-    return s + abs(s) * 2.0**-51 + 2.0**-1074
 
 
 def _reference_range(signal: Signal) -> np.ndarray | None:

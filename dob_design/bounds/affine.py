@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..rigorous.rounding import NONNEG_ABS
 from .compiled import _dp, _ptr, build_library, c_source, pool, split_runs
 from .interval import decode
 
@@ -40,8 +41,8 @@ __all__ = ["AffineFunction", "box_form_inputs", "instructions"]
 
 _U2 = 2.0**-52
 _U8 = 2.0**-50
-_RU = 1.0 + 2.0**-46
-_TA = 1e-300
+_RU = 1.0 + (30 + 2) * 2.0**-51   # up_nonneg(x, 30): exactly 1 + 2^-46, as the C kernels
+_TA = NONNEG_ABS
 _LREL = 4e-15
 _LABS = 1e-300
 
@@ -52,6 +53,8 @@ _AA_OPS = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN, ca.OP_ADD, ca.O
 
 
 def _ru(x):
+    """:func:`~dob_design.rigorous.rounding.up_nonneg` with k = 30 (factor 1 + 2^-46, the
+    generated C's ``ru``), inlined: the hot path of the affine evaluator."""
     return x * _RU + _TA
 
 

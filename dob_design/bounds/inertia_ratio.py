@@ -37,16 +37,10 @@ import numpy as np
 
 from ..model.joints import joint_ranges as _joint_ranges
 from .arrays import _batched, _mapped, _stack, _vec
+from ..rigorous.rounding import up_nonneg as _up_sum  # a float sum of k nonnegative products
 from .interval import MARGIN, CentredForm, _dn, _eig_lower, _up, _weyl_lower
 
 __all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues", "ModelMatrix"]
-
-_TINY = 1e-300
-
-
-def _up_sum(x: np.ndarray, k: int) -> np.ndarray:
-    """Round up a float sum of k nonnegative products (relative error <= k 2^-53)."""
-    return x * (1.0 + (k + 2) * 2.0**-51) + _TINY
 
 
 def _inverse_cholesky(A: np.ndarray) -> np.ndarray:

@@ -44,6 +44,10 @@ import casadi as ca
 import numpy as np
 
 from dob_design.errors import InputError
+from dob_design.rigorous.rounding import down_add_array as _dn0
+from dob_design.rigorous.rounding import down_array as _dn
+from dob_design.rigorous.rounding import up_add_array as _up0
+from dob_design.rigorous.rounding import up_array as _up
 
 __all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN",
            "Instruction", "decode"]
@@ -154,46 +158,8 @@ _abs = np.abs
 # ----------------------------------------------------------------------------------------------
 
 
-def _dn(x):
-    """Lower bound of the exact result of a correctly rounded op (``+ - * / sqrt``) whose
-    rounded value is the fresh array ``x`` (overwritten).
-
-    Round-to-nearest errs by at most half an ulp <= ``|x| 2**-53`` (normal range) or
-    ``2**-1075`` (underflow), so ``x - (|x| 2**-51 + 2**-1074)`` is a lower bound even after its
-    own rounding (about 2-4 ulps; much faster than :func:`numpy.nextafter`).  ``+inf`` (overflow)
-    becomes the largest float.
-    """
-    t = _abs(x)
-    t *= _E51
-    t += _TINY
-    np.subtract(x, t, out=t)
-    return _fmin(t, _MAXF, out=t)
-
-
-def _up(x):
-    """Upper-bound counterpart of :func:`_dn`; ``-inf`` becomes minus the largest float."""
-    t = _abs(x)
-    t *= _E51
-    t += _TINY
-    np.add(x, t, out=t)
-    return _fmax(t, -_MAXF, out=t)
-
-
-def _dn0(s):
-    """:func:`_dn` for a sum/difference: those are exact in the subnormal range and a rounded
-    sum is zero only if it is exactly zero, so no absolute margin is needed and exact zeros
-    stay zero (``sqrt(x**2 + y**2)`` remains defined at the origin)."""
-    t = _abs(s)
-    t *= _E51
-    np.subtract(s, t, out=t)
-    return _fmin(t, _MAXF, out=t)
-
-
-def _up0(s):
-    t = _abs(s)
-    t *= _E51
-    np.add(s, t, out=t)
-    return _fmax(t, -_MAXF, out=t)
+# _dn/_up (one correctly rounded op) and _dn0/_up0 (a sum: exact zeros stay zero) are the
+# directed-rounding family of dob_design.rigorous.rounding.
 
 
 def _dnr(v):
