@@ -13,7 +13,13 @@ from dob_design.rigorous import (ball, ball_matrix, eigenvalue_bounds, is_positi
 from dob_design.rigorous.balls import lower_array, upper_array
 from dob_design.rigorous.rounding import down, up
 
-mpmath.mp.dps = 50
+
+
+@pytest.fixture(autouse=True)
+def _digits():
+    """mpmath's precision is global: each test sets its own (50 digits)."""
+    with mpmath.workdps(50):
+        yield
 
 
 def _exact(x: arb) -> Fraction:

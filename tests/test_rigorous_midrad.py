@@ -11,7 +11,13 @@ from flint import arb
 
 from dob_design.rigorous import ball_matrix, midrad
 
-mpmath.mp.dps = 40
+
+
+@pytest.fixture(autouse=True)
+def _digits():
+    """mpmath's precision is global: each test sets its own (40 digits)."""
+    with mpmath.workdps(40):
+        yield
 
 
 def _rand(rng, shape, rad=1e-3):
