@@ -31,6 +31,7 @@ from .problem import Problem
 from .settings import Settings
 from .theorems import TheoremResult
 from .theorems.base import Design
+from .theorems.energy import Energy
 from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
@@ -380,7 +381,7 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
 
 
 #: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
-THEOREMS = {"simplified": (Sharp(), Theorem2()), "full": (Theorem1(),)}
+THEOREMS = {"simplified": (Sharp(), Energy(), Theorem2()), "full": (Theorem1(),)}
 
 
 def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,

@@ -321,3 +321,236 @@ class Evidence:
                 "grid": self._cache["alpha"][1],  # the grid rows of the choice
                 "note": "kappa3 is certified directly, so (18) is not needed for the "
                         "proof; alpha maximises the mu* of the sampled constants"}
+
+    # -- the inertia-metric theorem (docs/energy.md, dob_design/theorems/energy.py) ---------
+
+    @property
+    def structural(self) -> dict:
+        """Certified s_minus, s_plus with s_minus M_bar <= M <= s_plus M_bar."""
+        from .bounds.structural import structural_bounds
+
+        return self._once("structural", lambda: self.timed(
+            "s_minus, s_plus", structural_bounds, self.problem.model,
+            joint_ranges=self.problem.joint_ranges, seed=self.settings.seed))
+
+    def _metric_at_q0(self):
+        """(sampled, certified upper bound) of lambda_max(M_bar(q0))."""
+        from .bounds.metric import NominalMetric
+
+        def make():
+            q0 = self.problem.q0
+            mf = NominalMetric(self.problem.model, np.stack([q0, q0], axis=1))
+            x = mf.lo[:, None]
+            return (float(np.linalg.eigvalsh(mf.values(x))[0, -1]),
+                    float(mf.lambda_max_upper(x, x)[0]))
+        return self._once("metric q0", make)
+
+    def energy_c0(self, sampled: bool = False) -> float:
+        """A bound of ||eta~(0)||_{M_bar(q0)}: sqrt(lambda_max(M_bar(q0))) delta_eta."""
+        lam = self._metric_at_q0()[0 if sampled else 1]
+        d = self.get("delta_eta")
+        d = d.sampled if sampled else self._value(d)
+        return math.sqrt(lam) * d * (1 + 1e-12)
+
+    def energy_level(self, w: float, sampled: bool = False) -> float:
+        """l_w of Omega_E = {e' P_e e + (w/2) ||eta~||_{M_bar}^2 <= l_w}."""
+        return level_set_l(self.lyapunov, self.delta_e, self.energy_c0(sampled), w)
+
+    def energy_domain(self, w: float):
+        """The joint angles Omega_E can reach, within the joint ranges: ((n, 2) array, None),
+        or (None, why) when Omega_E reaches beyond the joint ranges."""
+        def make():
+            jr = level_set_in_joint_ranges(self.problem, self.lyapunov.P_e, self.energy_level(w))
+            if not jr["ok"]:
+                return None, jr["reason"]
+            dom = np.array(self.problem.joint_ranges, dtype=float)
+            for i, row in enumerate(jr["joints"]):
+                if row["reach"] is not None:
+                    dom[i] = max(dom[i, 0], row["reach"][0]), min(dom[i, 1], row["reach"][1])
+            return dom, None
+        return self._once(("energy domain", w), make)
+
+    def energy_rates(self, w: float) -> np.ndarray:
+        """|dq_i| <= max |dq_r_i| + max |e2_i| on Omega_E (rounded up)."""
+        from .problem import _inverse_diagonal_upper
+
+        n = self.problem.model.n
+        ref = np.zeros(n)
+        for c in self.problem.reference.components:
+            ref[c.joint] += abs(c.amplitude) * abs(c.omega)
+        diag = _inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))[n:]
+        e2 = np.sqrt(self.energy_level(w) * diag)
+        return (ref + e2) * (1 + 1e-12) + 1e-300
+
+    def energy_metric(self, w: float):
+        """(Bound lambda_min(M_bar), Bound lambda_max(M_bar)) over the domain of Omega_E."""
+        from .bounds.metric import metric_eigen_bounds
+
+        dom = self.energy_domain(w)[0]
+        return self._once(("energy metric", dom.tobytes()), lambda: tuple(
+            consistent(b) for b in self.timed(
+                "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
+                self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
+                max_boxes=self.settings.kappa3_boxes)))
+
+    def energy_beta(self, w: float) -> Bound:
+        from .bounds.metric import beta_bound
+
+        dom = self.energy_domain(w)[0]
+        lmin = self.energy_metric(w)[0].certified
+        return self._once(("energy beta", dom.tobytes(), w), lambda: consistent(self.timed(
+            "beta", beta_bound, self.problem.model, dom, self.energy_rates(w), lmin,
+            self.rng("beta"))))
+
+    def _kappa2_E_sampled(self, w: float, lmin: float, samples: int) -> float:
+        """max ||d/dt eta*||_{M_bar(q)} at seeded points of Omega_E (values attained)."""
+        from .bounds.kappa2 import level_set_samples
+
+        def make():
+            p, model = self.problem, self.problem.model
+            n = model.n
+            t, e, eta, th = level_set_samples(
+                self.rng(f"kappa2_E~({w:g})"), samples, float(self.period), self.lyapunov.P_e,
+                self.energy_level(w, sampled=True), w, model.theta_box[:, 0],
+                model.theta_box[:, 1])
+            qr = np.stack([p.reference(float(s))[0] for s in t], axis=1)
+            q = qr - e[:n]
+            Mb = np.array(model.M.map(samples)(q, np.repeat(model.theta_nominal[:, None],
+                                                             samples, axis=1)))
+            Mb = Mb.reshape(n, samples, n).transpose(1, 0, 2)
+            Lc = np.linalg.cholesky(Mb)
+            # eta~ with eta~' M_bar eta~ = ||eta||^2: a point of Omega_E
+            eta_m = np.linalg.solve(Lc.transpose(0, 2, 1), eta.T[:, :, None])[:, :, 0].T
+            f = np.array(self.qss.function("eta_star_dot").map(samples)(
+                t.reshape(1, -1), e, eta_m, th))
+            return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
+        return self._once(("kappa2_E~", w, samples), make)
+
+    def kappa2_E(self, w: float) -> Bound:
+        """kappa2_E >= max ||d/dt eta*||_{M_bar} over Omega_E: sqrt(max lambda_max(M_bar)) times
+        the kappa2 branch and bound over {e' P_e e + (w lambda_min/2) ||eta~||^2 <= l_w}."""
+        key = f"kappa2_E({w:g})"
+        if key not in self._bounds:
+            s = self.settings
+            lmin, lmax = self.energy_metric(w)
+            inner = self._kappa2_over("kappa2_E", key + " Euclidean",
+                                      self._weighted_qss(w * lmin.certified),
+                                      self.energy_level(w), samples=s.samples,
+                                      rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes)
+            root = math.sqrt(lmax.certified) * (1 + 1e-12) if lmax.certified else None
+            cert = None if inner.certified is None or root is None else inner.certified * root
+            self._bounds[key] = consistent(Bound(
+                key, "max", self._kappa2_E_sampled(w, lmin.sampled, s.weight_samples), cert,
+                "sqrt(max lambda_max(M_bar)) x kappa2 over the Euclidean level set "
+                f"{{e' P_e e + (w lambda_min(M_bar)/2) ||eta~||^2 <= l_w}} ({inner.method})",
+                inner.worst_case, reason=inner.reason, details={"euclidean": inner.to_json()}))
+        return self._bounds[key]
+
+    def K_E_level(self, rho: float, w: float) -> float:
+        """A Euclidean level holding S_E(rho) (theorems/energy.py)."""
+        g, ly = self.gains, self.lyapunov
+        lmin = self.energy_metric(w)[0].certified
+        b = self.energy_b(w)
+        e_part = ly.lambda_max * (g.gamma1**2 + g.gamma2**2) * b**2 * rho**2
+        return (min(self.energy_level(w), e_part) + 0.5 * rho**2 / lmin) * (1 + 1e-12)
+
+    def K_E(self, rho: float, w: float) -> float | None:
+        """K_E(rho) >= max ||d/dt eta*||_{M_bar} over S_E(rho) (certified; None if not)."""
+        key = f"K_E({rho:g}, w={w:g})"
+        if key not in self._bounds:
+            s = self.settings
+            self._bounds[key] = self._kappa2_over(
+                "K_E(rho)", key, self.qss, self.K_E_level(rho, w),
+                samples=min(s.samples, s.K_samples), starts=2, rtol=s.K_rtol,
+                max_boxes=s.K_work)
+        k = self._bounds[key].certified
+        lmax = self.energy_metric(w)[1].certified
+        return None if k is None or lmax is None else k * math.sqrt(lmax) * (1 + 1e-12)
+
+    def energy_b(self, w: float, sampled: bool = False) -> float:
+        """b_E = 1 / (s_minus sqrt(min lambda_min(M_bar)))."""
+        st = self.structural
+        s_minus = st["s_minus_sampled"] if sampled else st["s_minus"]
+        lmin = self._energy_lmin_sampled() if sampled else self.energy_metric(w)[0].certified
+        return 1.0 / (s_minus * math.sqrt(lmin)) * (1 + 1e-12)
+
+    def _energy_lmin_sampled(self):
+        """Sampled extremes of the eigenvalues of M_bar over the joint ranges (weight choice)."""
+        def make():
+            model, n, N = self.problem.model, self.problem.model.n, 4000
+            r = self.problem.joint_ranges
+            Q = self.rng("lambda_Mbar~").uniform(r[:, :1], r[:, 1:], (n, N))
+            Mb = np.array(model.M.map(N)(Q, np.repeat(model.theta_nominal[:, None], N, 1)))
+            wv = np.linalg.eigvalsh(Mb.reshape(n, N, n).transpose(1, 0, 2))
+            return float(wv[:, 0].min()), float(wv[:, -1].max())
+        return self._once("lambda_Mbar~", make)[0]
+
+    def energy_missing(self, w: float) -> list[str]:
+        """Why the inertia-metric theorem cannot be applied at w, or []."""
+        st = self.structural
+        if not st["certified"]:
+            return [f"s_minus, s_plus ({st['reason']})"]
+        dom, why = self.energy_domain(w)
+        if dom is None:
+            return [f"joint ranges of Omega_E ({why})"]
+        lmin, lmax = self.energy_metric(w)
+        for b in (lmin, lmax):
+            if b.certified is None:
+                return [f"{b.name} ({b.reason})"]
+        if not lmin.certified > 0:
+            return [f"lambda_min(M_bar) is not proved positive (certified {lmin.certified:.4g}, "
+                    f"attained {lmin.sampled:.4g}, {lmin.details.get('note')})"]
+        beta = self.energy_beta(w)
+        if beta.certified is None:
+            return [f"beta ({beta.reason})"]
+        k2 = self.kappa2_E(w)
+        if k2.certified is None:
+            return [f"{k2.name} ({k2.reason})"]
+        return []
+
+    def energy_constants(self, w: float, sampled: bool = False):
+        """The constants of the inertia-metric theorem at w (certified; ``sampled=True``: the
+        structural ones certified, the metric ones sampled, for the choice of w only)."""
+        from .theorems.energy import EnergyConstants
+        from .theorems.sharp import rho_grid
+
+        st, ly, g = self.structural, self.lyapunov, self.gains
+        if not st["certified"]:
+            return None
+        gamma = float(self.problem.gamma[0, 0])
+        k3 = gamma / st["s_plus"] * (1 - 1e-12)
+        W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
+        if sampled:
+            lmin = self._energy_lmin_sampled()
+            b = self.energy_b(w, sampled=True)
+            return EnergyConstants(kappa1=W * b, kappa3=k3, beta=0.0,
+                                   kappa2=self._kappa2_E_sampled(w, lmin, 2000), b=b,
+                                   gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam,
+                                   lambda_max=ly.lambda_max, lambda_min=ly.lambda_min,
+                                   l_w=self.energy_level(w, sampled=True))
+
+        def make():
+            from .rigorous.balls import spectral_norm_upper
+
+            Wc = spectral_norm_upper(2 * ly.P_e[:, self.problem.model.n:])
+            b = self.energy_b(w)
+            grid = rho_grid(self.problem.eps, g.gamma1, b)
+            K = tuple((r, k) for r in grid if (k := self.K_E(r, w)) is not None)
+            return EnergyConstants(kappa1=Wc * b * (1 + 1e-12), kappa3=k3,
+                                   beta=self.energy_beta(w).certified,
+                                   kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,
+                                   gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
+                                   lambda_min=ly.lambda_min, l_w=self.energy_level(w), K=K)
+        return self._once(("energy constants", w), make)
+
+    def energy_record(self, w: float) -> dict:
+        """The inertia-metric constants at w for the certificate (JSON)."""
+        lmin, lmax = self.energy_metric(w)
+        dom = self.energy_domain(w)[0]
+        return {"structural": self.structural, "lambda_min_Mbar": lmin.to_json(),
+                "lambda_max_Mbar": lmax.to_json(), "beta_bound": self.energy_beta(w).to_json(),
+                "kappa2_E_bound": self.kappa2_E(w).to_json(),
+                "c0": self.energy_c0(), "domain": dom.tolist(),
+                "rates": self.energy_rates(w).tolist(),
+                "K_E_levels": {k: b.to_json() for k, b in self._bounds.items()
+                               if k.startswith("K_E(") and k.endswith(f"w={w:g})")}}

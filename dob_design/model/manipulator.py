@@ -73,10 +73,12 @@ class Manipulator:
     G: ca.Function = field(repr=False)
     N: ca.Function = field(repr=False)
     description: str = ""
+    physical_bodies: tuple | None = None
 
     @classmethod
     def from_expressions(cls, name, q, dq, theta, M, C, G, theta_names, theta_nominal,
-                         theta_box, theta_actual=None, description="", N=None):
+                         theta_box, theta_actual=None, description="", N=None,
+                         physical_bodies=None):
         """Check the data and compile the model functions.
 
         Parameters
@@ -94,6 +96,8 @@ class Manipulator:
         N : casadi.SX, optional
             ``C dq + G`` as an equal but cheaper expression (e.g. a recursive Newton-Euler
             pass); by default formed from C and G. The caller answers for the equality.
+        physical_bodies : sequence of int, optional
+            See the class attributes; the caller answers for the physics.
         """
         n = q.numel()
         p = theta.numel()
@@ -114,6 +118,10 @@ class Manipulator:
                 raise InputError(f"theta_nominal.{nm}",
                                  f"nominal {nominal[i]:g} lies outside its range [{lo:g}, {hi:g}]")
         actual = nominal.copy() if theta_actual is None else _as_vector("theta_actual", theta_actual, p)
+        if physical_bodies is not None:
+            physical_bodies = tuple(sorted({int(k) for k in physical_bodies}))
+            if any(not 0 <= k < p for k in physical_bodies):
+                raise InputError("physical_bodies", f"parameter indices must lie in [0, {p})")
         M = (M + M.T) / 2  # exact symmetry; a symbolic derivation may differ by rounding order
         N = ca.mtimes(C, dq) + G if N is None else N
         if N.shape != (n, 1):
@@ -126,7 +134,7 @@ class Manipulator:
         )
         model = cls(name=name, n=n, theta_names=names, theta_nominal=nominal, theta_box=box,
                     theta_actual=actual, q=q, dq=dq, theta=theta, M_expr=M, C_expr=C, G_expr=G,
-                    description=description, **funcs)
+                    description=description, physical_bodies=physical_bodies, **funcs)
         model._check_inertia()
         return model
 
@@ -159,7 +167,7 @@ class Manipulator:
         return Manipulator.from_expressions(
             name or self.name, self.q, self.dq, self.theta, self.M_expr, self.C_expr, self.G_expr,
             self.theta_names, self.theta_nominal, box, self.theta_actual, self.description,
-            N=self.N_expr())
+            N=self.N_expr(), physical_bodies=self.physical_bodies)
 
     def _check_inertia(self) -> None:
         check_inertia_positive(self)

@@ -400,11 +400,17 @@ def urdf_arm(arm: UrdfArm, gravity=GRAVITY, payload: Payload | None = None,
     C = ca.cse(christoffel_C(M, q, dq))
     N, G = ca.cse(N), ca.cse(G)  # shared subexpressions once: fewer operations, same values
     table = np.array([r[1:] for r in rows], dtype=float).reshape(-1, 4)
+    # M = M_0 + sum_k theta_k M_k with every M_k the inertia matrix of one body (the payload
+    # per kg; a point mass at a link's centre of mass; a link's rotational inertia) and M_0 that
+    # of the bodies left once the scaled parts are taken out: a body of the arm if every link
+    # is scaled at most once per part (then the parts of a link sum to at most its own data)
+    keys = [(link, float(mass) > 0) for link, mass, _, _, off in parts if off == 1.0]
+    bodies = tuple(range(len(rows))) if len(keys) == len(set(keys)) else None
     desc = description or (f"URDF arm {arm.name!r} ({n} joints, {arm.source}), gravity "
                            f"[{', '.join(f'{x:g}' for x in g)}] m/s^2")
     return Manipulator.from_expressions(
         name or arm.name, q, dq, theta, M, C, G, [r[0] for r in rows], table[:, 1],
-        table[:, [0, 2]], table[:, 3], description=desc, N=N)
+        table[:, [0, 2]], table[:, 3], description=desc, N=N, physical_bodies=bodies)
 
 
 def _missing_link(link, arm: UrdfArm) -> str:

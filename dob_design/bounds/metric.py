@@ -1,0 +1,292 @@
+"""The nominal inertia matrix M_bar(q) as a metric: lambda_min, lambda_max and its rate beta.
+
+The inertia-metric certificate (docs/energy.md) measures the observer error in
+||x||_{M_bar(q)} = sqrt(x' M_bar(q) x). It needs, over a set of joint angles Q (the joint ranges,
+or the angles the closed loop can reach):
+
+* a positive lower bound of lambda_min(M_bar(q)) and an upper bound of lambda_max(M_bar(q))
+  (:func:`metric_eigen_bounds`). Branch and bound over the joints M_bar depends on, read off the
+  expression (``ca.depends_on``); a joint on which it depends only syntactically (its derivative
+  vanishes at every seeded point, e.g. the UR5's last joint with an axially symmetric payload) is
+  kept in the domain over its whole range but never split, so the bound stays sound whatever
+  the derivative is. Per box with centre c: K = chol(M_bar(c))^-1 (floating point; any matrix
+  would do) and the centred form of E(q) = K M_bar(q) K' - I, one expression with K substituted
+  as a constant input, so the correlations through q are kept. With y = K^-T x,
+  x' M_bar x = y' (I + E) y and ||x|| / ||K||_2 <= ||y|| <= ||K^-1||_2 ||x||, so
+
+      lambda_min(M_bar(q)) >= lambda_min(I + [E]) / ||K||_2^2      (when lambda_min(I + [E]) > 0)
+      lambda_max(M_bar(q)) <= lambda_max(I + [E]) ||K^-1||_2^2
+
+  for every q in the box, lambda(I + [E]) by Rohn's vertex theorem for the symmetric interval
+  matrix. The entrywise enclosure of M_bar itself would need boxes of the size
+  lambda_min / ||dM_bar/dq||; E nearly vanishes at c, so boxes of a few tenths of a radian do.
+* beta >= ||M_bar^-1/2 M_bar' M_bar^-1/2||_2, M_bar' = sum_i dM_bar/dq_i dq_i, over Q and the
+  joint rates |dq_i| <= v_i (:func:`beta_bound`). The simple sound bound
+  max ||M_bar'||_2 / min lambda_min(M_bar): on each cell of a grid over Q, the Jacobian columns
+  D_i = dM_bar/dq_i are enclosed by their centred form, ||sum_i dq_i D_i||_2 <= || sum_i v_i
+  |D_i| ||_2 (entrywise magnitudes; the spectral norm is monotone on nonnegative matrices).
+
+Floating-point linear algebra on enclosures (eigenvalues, singular values) is covered by the
+relative ``MARGIN`` of :mod:`~dob_design.bounds.interval`, as everywhere in the package.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..rigorous.rounding import up
+from .arrays import _batched, _stack
+from .branch_and_bound import grid_boxes, maximize
+from .constants import Bound, _initial_splits
+from .interval import MARGIN, CentredForm, IntervalFunction, _dn, _eig_lower, _up
+
+__all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
+           "nominal_inertia"]
+
+#: a joint whose derivative of M_bar stays below this, relative to ||M_bar||, at every seeded
+#: point is covered unsplit (a branching choice only: the enclosure covers its whole range)
+FLAT = 1e-12
+
+
+def nominal_inertia(model) -> ca.SX:
+    """M_bar(q) = M(q, theta_nominal) (dense)."""
+    return ca.substitute(ca.densify(model.M_expr), model.theta, ca.DM(model.theta_nominal))
+
+
+def metric_joints(model, samples: int = 64, seed: int = 0) -> dict:
+    """The joints M_bar depends on: ``{"depends": [...], "split": [...], "flat": [...]}``
+    (0-based indices). ``depends``: those the expression reads (``ca.depends_on``); ``flat``:
+    among them, those whose derivative dM_bar/dq_i is below ``FLAT`` ||M_bar|| at every seeded
+    point (not split by the branch and bound); ``split``: the others."""
+    Mb = nominal_inertia(model)
+    dep = [i for i in range(model.n) if ca.depends_on(Mb, model.q[i])]
+    rng = np.random.default_rng([seed, 7])
+    Q = rng.uniform(-math.pi, math.pi, (model.n, samples))
+    flat = []
+    if dep:
+        J = ca.jacobian(ca.vec(Mb), ca.vertcat(*[model.q[i] for i in dep]))
+        f = ca.Function("dMbar", [model.q], [J, ca.vec(Mb)]).map(samples)
+        Jv, Mv = (np.array(v) for v in f(Q))
+        Jv = Jv.reshape(Jv.shape[0], samples, len(dep))
+        scale = np.abs(Mv).max()
+        flat = [i for k, i in enumerate(dep) if np.abs(Jv[:, :, k]).max() <= FLAT * scale]
+    return {"depends": dep, "split": [i for i in dep if i not in flat], "flat": flat}
+
+
+class NominalMetric:
+    """Preconditioned enclosures of M_bar(q) over boxes of the joints it depends on (module
+    docstring). ``lo``, ``hi``: the domain of those joints; ``split``: which may be split."""
+
+    def __init__(self, model, domain, joints: dict | None = None):
+        self.model, self.n = model, model.n
+        self.joints = metric_joints(model) if joints is None else joints
+        dep = self.joints["depends"]
+        domain = np.asarray(domain, dtype=float)
+        self.labels = [("q", i) for i in dep]
+        self.lo, self.hi = domain[dep, 0].copy(), domain[dep, 1].copy()
+        self.split = np.array([i in self.joints["split"] for i in dep], bool)
+        n = self.n
+        x = ca.vertcat(*[model.q[i] for i in dep]) if dep else ca.SX.sym("unused", 1)
+        Mb = nominal_inertia(model)
+        self._Mb = _batched(ca.Function("Mbar", [x], [ca.vec(Mb)]), {})
+        K = ca.SX.sym("K", n, n)
+        E = ca.vec(ca.mtimes(ca.mtimes(K, Mb), K.T) - ca.DM.eye(n))
+        J = ca.densify(ca.jacobian(E, x))
+        self._EJ = IntervalFunction(ca.Function("E_J", [x, ca.vec(K)], [E, ca.vec(J)]))
+        self.d = len(dep)
+
+    def values(self, X: np.ndarray) -> np.ndarray:
+        """M_bar at points X (d, N) -> (N, n, n)."""
+        return _stack(self._Mb(X)[0], self.n)
+
+    def point(self, x) -> dict:
+        q = np.zeros(self.n)
+        for (_, i), v in zip(self.labels, x):
+            q[i] = v
+        return {"q": q.tolist()}
+
+    def enclose(self, L: np.ndarray, H: np.ndarray):
+        """Per box: (bound of lambda_min(I + E) from below, of lambda_max(I + E) from above,
+        ||K||_2^2 rounded up, ||K^-1||_2^2 rounded up), each (N,)."""
+        n, N = self.n, L.shape[1]
+        c = np.clip(0.5 * L + 0.5 * H, L, H)
+        with np.errstate(all="ignore"):
+            r = _up(np.maximum(c - L, H - c))
+        Mc = self.values(c)
+        try:
+            K = np.linalg.inv(np.linalg.cholesky(Mc))
+        except np.linalg.LinAlgError:
+            K = np.stack([np.linalg.inv(np.linalg.cholesky(A)) if np.all(
+                np.linalg.eigvalsh(A) > 0) else np.full((n, n), np.nan) for A in Mc])
+        ok = np.isfinite(K).all(axis=(1, 2))
+        K = np.where(ok[:, None, None], K, np.eye(n))
+        Kv = K.transpose(0, 2, 1).reshape(N, n * n).T  # column-major vec per box
+        (el, eh), _ = self._EJ([c, Kv], [c, Kv])
+        (pl, ph), (jl, jh) = self._EJ([L, Kv], [H, Kv])
+        m = n * n
+        jm = np.maximum(np.abs(jl), np.abs(jh)).reshape(self.d, m, N)  # (d, m, N): col-major
+        with np.errstate(all="ignore"):
+            prod = jm * r[:, None, :]
+            prod[prod != prod] = np.inf
+            rad = _up(prod.sum(axis=0) * (1 + (self.d + 2) * 2.0**-51) + 1e-300)
+            lo = np.maximum(_dn(el - rad), pl)
+            hi = np.minimum(_up(eh + rad), ph)
+        lo3, hi3 = _stack(lo, n), _stack(hi, n)
+        mid, rd = (lo3 + hi3) / 2, (hi3 - lo3) / 2
+        with np.errstate(all="ignore"):
+            rd = _up(np.maximum(hi3 - mid, mid - lo3))
+        fin = ok & np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rd).all(axis=(1, 2))
+        eye = np.eye(n)[None]
+        lmin = np.full(N, -np.inf)
+        lmax = np.full(N, np.inf)
+        if fin.any():
+            lmin[fin] = _eig_lower(eye + mid[fin], rd[fin])
+            lmax[fin] = -_eig_lower(-(eye + mid[fin]), rd[fin])
+        s = np.linalg.svd(K, compute_uv=False)
+        smax = s[:, 0] * (1 + MARGIN)
+        smin = s[:, -1] - MARGIN * s[:, 0]
+        k2 = _up(smax * smax)
+        kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
+        return lmin, lmax, k2, kinv2
+
+    def lambda_min_lower(self, L, H):
+        lmin, _, k2, kinv2 = self.enclose(L, H)
+        with np.errstate(all="ignore"):
+            out = np.where(lmin > 0, _dn(lmin / k2), _dn(lmin * kinv2))
+        return np.where(np.isnan(out), -np.inf, out)
+
+    def lambda_max_upper(self, L, H):
+        _, lmax, _, kinv2 = self.enclose(L, H)
+        with np.errstate(all="ignore"):
+            out = _up(lmax * kinv2)
+        return np.where(np.isnan(out), np.inf, out)
+
+    def samples(self, rng, count: int) -> np.ndarray:
+        return rng.uniform(self.lo[:, None], self.hi[:, None], (self.d, count))
+
+
+def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bound:
+    """min lambda_min (kind "min") or max lambda_max (kind "max") of M_bar over the domain."""
+    start = time.perf_counter()
+    sign = 1.0 if kind == "max" else -1.0
+    pick = (lambda w: w[:, -1]) if kind == "max" else (lambda w: w[:, 0])
+    if mf.d == 0:  # a constant M_bar
+        w = pick(np.linalg.eigvalsh(mf.values(np.zeros((1, 1)))))[0]
+        b = (mf.lambda_max_upper if kind == "max" else mf.lambda_min_lower)(
+            np.zeros((1, 1)), np.zeros((1, 1)))[0]
+        return Bound(name, kind, float(w), float(b), "M_bar constant", {"q": []},
+                     details={"boxes": 1, "converged": True, "joints": mf.joints})
+    Xs = mf.samples(rng, samples)
+    vals = pick(np.linalg.eigvalsh(mf.values(Xs)))
+    k = int(np.argmax(sign * vals))
+
+    def upper(L, H):
+        return (mf.lambda_max_upper(L, H) if kind == "max" else -mf.lambda_min_lower(L, H))
+
+    def attained(L, H):
+        c = 0.5 * (L + H)
+        return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
+
+    grid = _initial_splits(mf.labels, 4096, mf.lo, mf.hi)
+    grid = [g if s else 1 for g, s in zip(grid, mf.split)]
+    res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes,
+                   initial_splits=grid, split=mf.split, incumbent=(sign * vals[k], Xs[:, k]))
+    if res.best > sign * vals[k]:
+        sampled, pt = sign * res.best, res.best_point
+    else:
+        sampled, pt = float(vals[k]), Xs[:, k]
+    certified = sign * res.upper
+    certified = max(certified, sampled) if kind == "max" else min(certified, sampled)
+    dep = [f"q{i + 1}" for i in mf.joints["depends"]]
+    flat = [f"q{i + 1}" for i in mf.joints["flat"]]
+    method = (f"branch and bound over {', '.join(dep)}"
+              + (f" ({', '.join(flat)} unsplit: dM_bar/dq vanishes at every seeded point)"
+                 if flat else "")
+              + "; per box Rohn's theorem on the centred form of K M_bar(q) K' - I, "
+              "K = chol(M_bar(centre))^-1")
+    return Bound(name, kind, float(sampled), float(certified), method, mf.point(pt),
+                 time_s=time.perf_counter() - start,
+                 details={"boxes": res.boxes, "max_boxes": res.max_boxes,
+                          "converged": res.converged, "note": res.note(),
+                          "joints": {k: [i + 1 for i in v] for k, v in mf.joints.items()},
+                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)]})
+
+
+def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0.05,
+                        max_boxes: int = 200_000, joints: dict | None = None):
+    """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar)) over the joint angles
+    ``domain`` ((n, 2) [lo, hi] per joint), by the branch and bound of the module docstring."""
+    mf = NominalMetric(model, domain, joints)
+    return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes),
+            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes))
+
+
+def beta_bound(model, domain, rates, lambda_min: float, rng, cells: int = 4096,
+               samples: int = 2000, joints: dict | None = None) -> Bound:
+    """beta >= max ||M_bar^-1/2 M_bar' M_bar^-1/2||_2 over the joint angles ``domain`` and the
+    joint rates |dq_i| <= ``rates[i]``, as max ||M_bar'||_2 / ``lambda_min`` (a certified lower
+    bound of lambda_min(M_bar) over the domain) on a grid of about ``cells`` cells (module
+    docstring). The sampled value: the generalized norm at seeded points and rates at the
+    corners of the rate box."""
+    start = time.perf_counter()
+    joints = metric_joints(model) if joints is None else joints
+    dep = joints["depends"]
+    n = model.n
+    domain = np.asarray(domain, dtype=float)
+    rates = np.asarray(rates, dtype=float)
+    Mb = nominal_inertia(model)
+    if not dep:
+        return Bound("beta", "max", 0.0, 0.0, "M_bar constant", {})
+    x = ca.vertcat(*[model.q[i] for i in dep])
+    D = ca.horzcat(*[ca.vec(ca.jacobian(ca.vec(Mb), model.q[i])) for i in dep])
+    cf = CentredForm(ca.Function("dMbar_dq", [x], [ca.vec(ca.densify(D))]))
+    lo, hi = domain[dep, 0], domain[dep, 1]
+    labels = [("q", i) for i in dep]
+    split = _initial_splits(labels, cells, lo, hi)
+    split = [s if i in joints["split"] else 1 for s, i in zip(split, dep)]
+    L, H = grid_boxes(lo, hi, split)
+    best = 0.0
+    v = rates
+    for s0 in range(0, L.shape[1], 1024):
+        dl, dh = cf.box(L[:, s0:s0 + 1024], H[:, s0:s0 + 1024])
+        mag = np.maximum(np.abs(dl), np.abs(dh))  # (n*n*d, N)
+        N = mag.shape[1]
+        mag = mag.reshape(len(dep), n * n, N)
+        S = np.zeros((n * n, N))
+        for k, i in enumerate(dep):
+            S += v[i] * mag[k]
+        S = _stack(_up(S * (1 + (len(dep) + 2) * 2.0**-51)), n)
+        norms = np.linalg.eigvalsh((S + S.transpose(0, 2, 1)) / 2)
+        top = np.abs(norms).max(axis=1) * (1 + MARGIN)
+        if not np.all(np.isfinite(top)):
+            best = math.inf
+            break
+        best = max(best, float(top.max()))
+    certified = up(up(best) / lambda_min) if lambda_min > 0 and math.isfinite(best) else None
+    # sampled: ||M_bar^-1/2 X M_bar^-1/2|| = max |generalized eigenvalue of (X, M_bar)|
+    from scipy.linalg import eigh
+
+    Q = rng.uniform(domain[:, :1], domain[:, 1:], (n, samples))
+    dqs = np.where(rng.integers(0, 2, (n, samples)) == 1, rates[:, None], -rates[:, None])
+    Jf = ca.Function("dM", [model.q], [D, ca.vec(Mb)]).map(samples)
+    Dv, Mv = (np.array(a) for a in Jf(Q))
+    Dv = Dv.reshape(n * n, samples, len(dep)).transpose(1, 0, 2)
+    Mv = Mv.reshape(n * n, samples).T
+    worst, wpt = 0.0, None
+    for k in range(samples):
+        X = (Dv[k] @ dqs[dep, k]).reshape(n, n, order="F")
+        g = np.abs(eigh((X + X.T) / 2, Mv[k].reshape(n, n, order="F"), eigvals_only=True)).max()
+        if g > worst:
+            worst, wpt = float(g), {"q": Q[:, k].tolist(), "dq": dqs[:, k].tolist()}
+    method = (f"max ||M_bar'||_2 / min lambda_min(M_bar): centred forms of dM_bar/dq on "
+              f"{L.shape[1]} cells of ({', '.join(f'q{i + 1}' for i in dep)}), |dq_i| <= "
+              f"[{', '.join(f'{r:.4g}' for r in rates)}] rad/s")
+    return Bound("beta", "max", worst, certified, method, wpt or {},
+                 reason=None if certified is not None else "lambda_min(M_bar) not positive",
+                 time_s=time.perf_counter() - start,
+                 details={"norm_dMbar": best, "lambda_min": lambda_min,
+                          "rates": rates.tolist(), "cells": int(L.shape[1])})
