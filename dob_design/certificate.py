@@ -233,7 +233,11 @@ class Certificate:
                        "title": None if self.design is None else self.design.title,
                        "mu_star": self.mu_star if self.certified else None,
                        "bandwidth_star": self.bandwidth if self.certified else None,
-                       "limit": None if self.design is None else self.design.limit},
+                       "limit": None if self.design is None else self.design.limit,
+                       "metric": None if self.design is None
+                       else self.design.details.get("metric"),
+                       "metric_reason": None if self.design is None
+                       else self.design.details.get("metric_reason")},
             "theorems": {k: d.to_json() for k, d in self.designs.items()},
             "eps": p.eps,
             "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
@@ -380,6 +384,30 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         return cert
 
 
+def _metric_choice(designs: dict, chosen: Design) -> dict | None:
+    """Which metric of the observer error decided the design (the Euclidean one of the sharp
+    theorem and Theorem 2, or the inertia metric ||eta~||_{M_bar(q)}) and why; None when the
+    inertia-metric theorem was not asked."""
+    energy = designs.get("energy")
+    if energy is None:
+        return None
+    euclid = [d for k, d in designs.items() if k != "energy" and d.mu_star is not None]
+    e_mu = max((d.mu_star for d in euclid), default=None)
+    i_mu = energy.mu_star
+    if chosen.mu_star is None:
+        return {"metric": None, "metric_reason": "Neither metric certifies a design (inertia "
+                f"metric: {energy.reason})."}
+    metric = "inertia" if chosen.theorem == "energy" else "euclidean"
+    show = lambda m: "not certified" if m is None else f"mu* = {m:.4g}"  # noqa: E731
+    why = (f"Metric: {metric} ({'inertia' if metric == 'inertia' else 'Euclidean'} metric "
+           f"{show(i_mu if metric == 'inertia' else e_mu)} against the "
+           f"{'Euclidean' if metric == 'inertia' else 'inertia'} metric's "
+           f"{show(e_mu if metric == 'inertia' else i_mu)}"
+           + (f": {energy.reason}" if i_mu is None and energy.reason else "") + ").")
+    return {"metric": metric, "metric_reason": why,
+            "mu_star_euclidean": e_mu, "mu_star_inertia": i_mu}
+
+
 #: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
 THEOREMS = {"simplified": (Sharp(), Energy(), Theorem2()), "full": (Theorem1(),)}
 
@@ -436,6 +464,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     else:
         verdict = f"Not certified: {chosen.reason}."
+    metric = _metric_choice(designs, chosen)
+    if metric is not None:
+        chosen.details.update(metric)
+        verdict = f"{verdict} {metric['metric_reason']}"
     paper = designs.get("theorem2") or designs.get("theorem1")
     th = None
     if paper is not None and paper.details.get("eps_bar") is not None:

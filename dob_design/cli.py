@@ -192,6 +192,7 @@ class ExampleName(str, Enum):
     planar_3link = "planar-3link"
     planar_3link_vertical = "planar-3link-vertical"
     ur5 = "ur5"
+    panda = "panda"
 
 
 @app.command()

@@ -46,7 +46,8 @@ __all__ = ["load_problem", "problem_from_dict", "default_toml", "example_toml", 
 
 #: Templates shipped in ``dob_design/problems``: example name -> file name.
 EXAMPLES = {"paper-2dof": "default.toml", "planar-3link": "planar-3link.toml",
-            "planar-3link-vertical": "planar-3link-vertical.toml", "ur5": "ur5.toml"}
+            "planar-3link-vertical": "planar-3link-vertical.toml", "ur5": "ur5.toml",
+            "panda": "panda.toml"}
 
 #: No quantity of a manipulator in SI units comes near this; larger numbers only overflow later.
 MAX_MAGNITUDE = 1e9

@@ -199,7 +199,10 @@ def structural_bounds(model, joint_ranges=None, seed: int = 0, samples: int = 40
         return out
     s_lo, s_hi, method = res
     out["method"] = method
-    if not (s_lo <= s_lo_att and s_hi >= s_hi_att):
+    # the sampled values are floating-point eigenvalues (errors of a few ulps, relative to the
+    # scale 1): a certified value beyond them by more than that is a bug, never a bound
+    tol = 1e-12
+    if not (s_lo <= s_lo_att + tol and s_hi >= s_hi_att - tol):
         out["reason"] = (f"the certified [{s_lo:.6g}, {s_hi:.6g}] does not enclose the attained "
                          f"[{s_lo_att:.6g}, {s_hi_att:.6g}]")
         return out

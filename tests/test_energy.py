@@ -1,0 +1,212 @@
+"""The inertia-metric certificate (docs/energy.md): structural bounds, lambda(M_bar), beta and
+the invariance of Omega_E, each against an independent computation."""
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+from scipy.linalg import eigh
+
+import dob_design as dd
+from dob_design.bounds.metric import beta_bound, metric_eigen_bounds, metric_joints, \
+    nominal_inertia
+from dob_design.bounds.structural import structural_bounds
+from dob_design.evidence import Evidence
+from dob_design.model.joints import full_turn
+from dob_design.problem_file import EXAMPLES, load_problem, example_toml
+from dob_design.settings import Settings
+from dob_design.theorems.energy import Energy, eps_energy
+
+SMALL = Settings(samples=2000, matrix_samples=2000, kappa1_boxes=20000, norm_boxes=20000,
+                 kappa3_boxes=20000, kappa2_boxes=20000, weight_samples=500, K_samples=500,
+                 K_boxes=2000)
+
+
+def _example(name, tmp_path_factory):
+    path = tmp_path_factory.mktemp(name) / f"{name}.toml"
+    path.write_text(example_toml(name))
+    return load_problem(path)
+
+
+@pytest.fixture(scope="module")
+def ur5(tmp_path_factory):
+    return _example("ur5", tmp_path_factory)
+
+
+def _gen_eigs(model, Q, TH):
+    out = []
+    for q, th in zip(Q.T, TH.T):
+        M = np.array(model.M(q, th))
+        Mb = np.array(model.M(q, model.theta_nominal))
+        out.append(eigh(M, Mb, eigvals_only=True))
+    return np.array(out)
+
+
+def _seeded_points(model, seed, count):
+    rng = np.random.default_rng(seed)
+    box = model.theta_box
+    Q = rng.uniform(-math.pi, math.pi, (model.n, count))
+    TH = rng.uniform(box[:, :1], box[:, 1:], (model.n_theta, count))
+    corner = rng.random(count) < 0.5
+    TH[:, corner] = np.where(rng.random((model.n_theta, corner.sum())) < 0.5,
+                             box[:, :1], box[:, 1:])
+    return Q, TH
+
+
+def test_vertex_check_encloses_the_generalized_eigenvalues_and_is_tight(paper_model):
+    r = structural_bounds(paper_model)
+    assert r["certified"], r["reason"]
+    w = _gen_eigs(paper_model, *_seeded_points(paper_model, 11, 3000))
+    assert r["s_minus"] <= w.min() and w.max() <= r["s_plus"]
+    # tight: the extremes sit at cos q2 = +-1 and a vertex of (a1, a2, a3)
+    V = paper_model.box_vertices()
+    grid = [np.stack([np.zeros(len(V)), np.full(len(V), c)]) for c in (0.0, math.pi)]
+    w = np.concatenate([_gen_eigs(paper_model, g, V.T) for g in grid])
+    assert w.min() - r["s_minus"] <= 1e-8 and r["s_plus"] - w.max() <= 1e-8
+
+
+def test_physical_bodies_give_the_box_ratios(ur5):
+    m = ur5.model
+    assert m.physical_bodies == (0,)
+    r = structural_bounds(m, ur5.joint_ranges)
+    assert r["certified"] and r["method"].startswith("M = M_0")
+    assert r["s_minus"] <= 0.9 <= r["s_minus"] * (1 + 1e-15)
+    assert r["s_plus"] >= 1.1 >= r["s_plus"] * (1 - 1e-15)
+    w = _gen_eigs(m, *_seeded_points(m, 12, 400))
+    assert r["s_minus"] <= w.min() and w.max() <= r["s_plus"]
+    assert w.min() > 0.9 and w.max() < 1.1  # M_0 (the arm) is not scaled: not attained
+
+
+def test_scales_of_every_part_make_the_physical_bound_exact(tmp_path):
+    """With every inertial part scaled and no payload, M_0 = 0: at the all-low vertex
+    M = 0.9 M_bar exactly, so every generalized eigenvalue equals s_minus."""
+    from dob_design.model.urdf import LinkScale, packaged_urdf, read_urdf, urdf_arm
+
+    arm = read_urdf(packaged_urdf("ur5"))
+    links = [k for k, v in arm.links.items() if v is not None]
+    spec = (0.9, 1.0, 1.1, 1.0)
+    m = urdf_arm(arm, scales=[LinkScale(k, mass=spec, inertia=spec) for k in links])
+    r = structural_bounds(m, samples=200)
+    assert r["certified"]
+    Q = np.random.default_rng(4).uniform(-3, 3, (m.n, 20))
+    w = _gen_eigs(m, Q, np.full((m.n_theta, 20), 0.9))
+    assert np.allclose(w, 0.9, rtol=1e-9, atol=0) and r["s_minus"] <= w.min() + 1e-12
+    assert abs(r["s_minus"] - 0.9) <= 1e-15
+
+
+def test_models_of_another_form_are_not_certified(tmp_path_factory):
+    p = _example("planar-3link", tmp_path_factory)
+    r = structural_bounds(p.model, samples=200)
+    assert not r["certified"] and r["s_minus"] is None
+    assert "neither declared a sum of physical bodies" in r["reason"]
+    assert np.isfinite(r["s_minus_sampled"])
+
+
+def test_joints_of_M_bar_found_from_the_expression(ur5, paper_model):
+    j = metric_joints(ur5.model)
+    assert j["split"] == [1, 2, 3, 4]      # q2..q5
+    assert j["flat"] == [5]                # q6: read by the expression, derivative zero
+    assert metric_joints(paper_model) == {"depends": [1], "split": [1], "flat": []}
+
+
+@pytest.mark.parametrize("name", ["paper-2dof", "planar-3link"])
+def test_lambda_bounds_enclose_dense_sampling(name, tmp_path_factory):
+    model = _example(name, tmp_path_factory).model
+    rng = np.random.default_rng(5)
+    lo, hi = metric_eigen_bounds(model, full_turn(model.n), rng, samples=500,
+                                 max_boxes=40_000)
+    assert lo.certified is not None and lo.certified > 0
+    Q = np.random.default_rng(6).uniform(-math.pi, math.pi, (model.n, 20000))
+    Mb = np.array(model.M.map(Q.shape[1])(Q, np.repeat(model.theta_nominal[:, None],
+                                                         Q.shape[1], 1)))
+    w = np.linalg.eigvalsh(Mb.reshape(model.n, -1, model.n).transpose(1, 0, 2))
+    assert lo.certified <= w[:, 0].min() and lo.sampled >= lo.certified
+    assert hi.certified >= w[:, -1].max()
+    assert lo.certified >= 0.5 * w[:, 0].min()   # useful, not only sound
+
+
+def test_beta_bounds_finite_differences_along_sampled_velocities(paper_model):
+    rng = np.random.default_rng(8)
+    dom, rates = full_turn(2), np.array([1.5, 2.5])
+    lo, _ = metric_eigen_bounds(paper_model, dom, rng, samples=500)
+    b = beta_bound(paper_model, dom, rates, lo.certified, rng, samples=200)
+    assert b.certified is not None and b.certified >= b.sampled > 0
+    Mb = ca.Function("Mb", [paper_model.q], [nominal_inertia(paper_model)])
+    h, worst = 1e-6, 0.0
+    for _ in range(2000):
+        q = rng.uniform(-math.pi, math.pi, 2)
+        dq = rng.uniform(-rates, rates)
+        X = (np.array(Mb(q + h * dq)) - np.array(Mb(q - h * dq))) / (2 * h)
+        worst = max(worst, np.abs(eigh(X, np.array(Mb(q)), eigvals_only=True)).max())
+    assert worst <= b.certified
+    assert worst > 0.5 * b.sampled           # the sampled value is a real one
+
+
+@pytest.fixture(scope="module")
+def paper_energy():
+    problem = dd.paper_problem(eps=0.1)
+    ev = Evidence(problem, SMALL)
+    th = Energy()
+    assert th.missing(ev) == []
+    th.weight(ev)
+    return problem, ev, th, th.constants(ev)
+
+
+def test_energy_design_arithmetic(paper_energy):
+    problem, ev, th, c = paper_energy
+    assert c.mu_inv is not None and c.mu_inv > 0
+    mus = np.geomspace(c.mu_inv * 1e-4, c.mu_inv, 12)
+    eps = [eps_energy(m, c) for m in mus]
+    assert all(e is not None for e in eps) and all(a <= b for a, b in zip(eps, eps[1:]))
+    assert eps_energy(c.mu_inv * 1.01, c) is None
+    d = th.design(ev, 0.1)
+    assert d.mu_star is not None and d.details["metric"] == "inertia"
+    assert eps_energy(d.mu_star, c) <= 0.1
+
+
+def test_omega_E_invariance_holds_on_the_exact_vector_field(paper_energy):
+    """V_E' on the boundary of Omega_E at seeded (t, e, eta~, box vertex), from the exact
+    closed-loop vector field: V_E' = A + B / mu with A = 2 e' P_e e' - w eta~' M_bar d/dt eta*
+    + (w/2) eta~' M_bar' eta~ and B = w eta~' M_bar F (F = mu d/dt eta). Every mu the test
+    proves must keep V_E' < 0 there: the sampled critical mu min(-B/A) lies above mu_inv."""
+    problem, ev, th, c = paper_energy
+    model, n, N = problem.model, problem.model.n, 20_000
+    w, l_w = c.w, c.l_w
+    es, edot, esd, F = (ev.qss.function(k).map(N) for k in
+                        ("eta_star_closed", "e_dot", "eta_star_dot", "F"))
+    Mb = nominal_inertia(model)
+    Mdot = ca.reshape(ca.mtimes(ca.jacobian(ca.vec(Mb), model.q), model.dq), n, n)
+    fM = ca.Function("M_Mdot", [model.q, model.dq], [ca.vec(Mb), ca.vec(Mdot)]).map(N)
+    rng = np.random.default_rng(3)
+    t = rng.uniform(0, ev.period, N)
+    e, y = rng.normal(size=(2 * n, N)), rng.normal(size=(n, N))
+    share = rng.random(N)
+    P = ev.lyapunov.P_e
+    e *= np.sqrt(share * l_w / np.einsum("in,ij,jn->n", e, P, e))
+    ref = [problem.reference(float(s)) for s in t]
+    q = np.stack([r[0] for r in ref], 1) - e[:n]
+    dq = np.stack([r[1] for r in ref], 1) - e[n:]
+    Mv, Md = (np.array(a).reshape(n, n, N) for a in fM(q, dq))
+    L = np.linalg.cholesky(Mv.transpose(2, 0, 1))
+    y *= np.sqrt(2 * (1 - share) * l_w / w) / np.linalg.norm(y, axis=0)
+    et = np.linalg.solve(L.transpose(0, 2, 1), y.T[:, :, None])[:, :, 0].T  # et' M_bar et = |y|^2
+    V = model.box_vertices()
+    th_ = V[rng.integers(len(V), size=N)].T
+    T = t[None]
+    star = np.array(es(T, e, np.zeros((n, N)), th_))
+    Mx = lambda A, x: np.einsum("ijn,jn->in", A, x)  # noqa: E731
+    A = (2 * np.einsum("in,ij,jn->n", e, P, np.array(edot(T, e, et, th_)))
+         - w * (et * Mx(Mv, np.array(esd(T, e, et, th_)))).sum(0)
+         + 0.5 * w * (et * Mx(Md, et)).sum(0))
+    B = w * (et * Mx(Mv, np.array(F(T, e, star + et, th_)))).sum(0)
+    assert np.allclose((et * Mx(Mv, et)).sum(0) * w / 2 + np.einsum("in,ij,jn->n", e, P, e),
+                       l_w)                      # the points lie on the boundary
+    assert np.all(B < 0)
+    crit = np.where(A > 0, -B / np.where(A > 0, A, 1.0), np.inf)
+    assert np.isfinite(crit).any()
+    assert crit.min() > c.mu_inv
+
+
+def test_examples_are_listed():
+    assert "panda" in EXAMPLES
