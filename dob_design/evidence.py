@@ -513,6 +513,17 @@ class Evidence:
         beta = self.energy_beta(w)
         if beta.certified is None:
             return [f"beta ({beta.reason})"]
+        # the kappa2 branch and bounds behind kappa2_E and K_E use matrix constants that hold
+        # over the joint ranges only: each of their level sets must stay inside them
+        from .theorems.sharp import rho_grid
+
+        g = self.gains
+        sets = [(f"K_E({r:.4g}) level set", self.K_E_level(r, w))
+                for r in rho_grid(self.problem.eps, g.gamma1, self.energy_b(w))]
+        bad = [f"joint ranges ({name}: {jr['reason']})" for name, level in sets
+               for jr in [self.joint_ranges_check(name, level)] if not jr["ok"]]
+        if bad:
+            return bad
         k2 = self.kappa2_E(w)
         if k2.certified is None:
             return [f"{k2.name} ({k2.reason})"]
