@@ -13,6 +13,7 @@ import numpy as np
 from .closed_loop import PAPER_DQ0, PAPER_Q0, ClosedLoop
 from .controller import make_controller, spd_matrix
 from .errors import InputError
+from .implementation.spec import Implementation
 from .model import Manipulator, paper_two_link
 from .model.joints import FULL_TURN_MARGIN, is_full_turn, is_periodic, joint_ranges as _joint_ranges
 from .signals import Signal, commensurate, disturbance as disturbance_by_name, paper_reference
@@ -49,6 +50,9 @@ class Problem:
         Assumption 1 are taken; a full turn [-pi - 1e-9, pi + 1e-9] per joint by default (see
         :mod:`dob_design.model.joints`). A narrower range is only used by a certificate when
         the level set keeps every joint inside it (:func:`level_set_in_joint_ranges`).
+    implementation : Implementation
+        Control rate, measurement-error bounds and torque limits (all optional; see
+        :mod:`dob_design.implementation`).
     """
 
     model: Manipulator
@@ -64,9 +68,18 @@ class Problem:
     settings: dict = field(default_factory=dict)
     observer_init: str = "zero"
     joint_ranges: np.ndarray | None = None
+    implementation: Implementation = field(default_factory=Implementation)
 
     def __post_init__(self):
         n = self.model.n
+        impl = Implementation() if self.implementation is None else self.implementation
+        if not isinstance(impl, Implementation):
+            raise InputError("implementation", "expected a dob_design.implementation."
+                             f"Implementation, got {type(impl).__name__}")
+        try:
+            object.__setattr__(self, "implementation", impl.validated(n))
+        except InputError as exc:
+            raise InputError(f"implementation.{exc.field}", exc.problem) from None
         object.__setattr__(self, "joint_ranges", _joint_ranges(self.joint_ranges, n))
         object.__setattr__(self, "Kp", spd_matrix("Kp", self.Kp, n))
         object.__setattr__(self, "Kd", spd_matrix("Kd", self.Kd, n))
@@ -228,10 +241,19 @@ def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> di
     return out
 
 
-def paper_problem(eps: float = 0.1, gamma=170.0, model: Manipulator | None = None) -> Problem:
-    """The example of Section 4: 2-DOF arm, Kp = Kd = 2 I, Gamma = 170 I, eps = 0.1."""
+#: The implementation the default problem file states for the paper's arm (the paper gives
+#: none): 1 kHz, 20-bit encoders with dq by the backward difference, 100 and 50 N m.
+PAPER_IMPLEMENTATION = Implementation(rate=1000.0, counts=2.0**20, differentiation="backward",
+                                      torque_limits=[100.0, 50.0])
+
+
+def paper_problem(eps: float = 0.1, gamma=170.0, model: Manipulator | None = None,
+                  implementation: Implementation | None = PAPER_IMPLEMENTATION) -> Problem:
+    """The example of Section 4: 2-DOF arm, Kp = Kd = 2 I, Gamma = 170 I, eps = 0.1, with the
+    implementation of the default problem file (``implementation=None``: continuous time,
+    exact measurements, no limits)."""
     model = paper_two_link() if model is None else model
     return Problem(model=model, reference=paper_reference(),
                    disturbance=disturbance_by_name("sinusoid"), Kp=2 * np.eye(2),
                    Kd=2 * np.eye(2), gamma=gamma, q0=PAPER_Q0, dq0=PAPER_DQ0, eps=eps,
-                   name="paper-2dof")
+                   name="paper-2dof", implementation=implementation)

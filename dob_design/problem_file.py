@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .implementation import Implementation
 from .model import PAPER_TABLE1, inertial_parameters, paper_two_link, planar_chain
 from .model.joints import FULL_TURN_MARGIN, is_full_turn, joint_ranges
 from .model.urdf import (GRAVITY, PACKAGED_URDFS, LinkScale, Payload, packaged_urdf, read_urdf,
@@ -55,7 +56,7 @@ MAX_MAGNITUDE = 1e9
 MAX_LINKS = 6
 
 _TOP_KEYS = ("name", "eps", "model", "controller", "reference", "disturbance", "initial",
-             "settings")
+             "settings", "implementation")
 _MISSING = object()
 
 
@@ -140,13 +141,14 @@ def problem_from_dict(data: dict, default_name: str = "problem", base_dir=None) 
     dq0 = _vector(init.get("dq0"), "initial.dq0", n)
     eps = _number(top.get("eps"), "eps", positive=True)
     settings = _settings(top.table("settings", required=False))
+    implementation = _implementation(top.table("implementation", required=False), n)
     fields = {"Kp": "controller.Kp", "Kd": "controller.Kd", "gamma": "controller.gamma",
               "q0": "initial.q0", "dq0": "initial.dq0", "joint_ranges": "model.joint_ranges"}
     try:
         problem = Problem(model=model, reference=reference, disturbance=disturbance, Kp=Kp,
                           Kd=Kd, gamma=gamma, q0=q0, dq0=dq0, eps=eps, name=name.strip(),
                           settings=settings, observer_init=observer_init,
-                          joint_ranges=joint_ranges)
+                          joint_ranges=joint_ranges, implementation=implementation)
     except InputError as exc:  # the same checks as above; keep the key path of the file
         raise InputError(fields.get(exc.field, exc.field), exc.problem) from None
     if problem.name == "paper-2dof":
@@ -668,6 +670,43 @@ def _settings(table: _Table | None) -> dict:
     return out
 
 
+_IMPLEMENTATION_KEYS = ("rate", "q_error", "dq_error", "encoder_counts", "differentiation",
+                        "torque_limits")
+
+
+def _implementation(table: _Table | None, n: int) -> Implementation:
+    """The ``[implementation]`` table: control rate [Hz], measurement-error bounds of q [rad]
+    and dq [rad/s] (or encoder counts per turn and a differentiation scheme) and torque limits
+    [N m]; each per-joint value a number (every joint) or a list of n numbers."""
+    if table is None:
+        return Implementation()
+    t = _Table(table.data, "implementation", _IMPLEMENTATION_KEYS)
+
+    def joints(key):
+        if key not in t.data:
+            return None
+        value = t.data[key]
+        if isinstance(value, list):
+            return _vector(value, t.key(key), n, positive=True)
+        return _number(value, t.key(key), positive=True)
+
+    rate = _number(t.data["rate"], t.key("rate"), positive=True) if "rate" in t.data else None
+    diff = t.data.get("differentiation")
+    if diff is not None and not isinstance(diff, str):
+        raise InputError(t.key("differentiation"), f"expected a string, got {_what(diff)}")
+    counts = joints("encoder_counts")
+    if counts is not None and not np.all(np.asarray(counts) == np.round(counts)):
+        raise InputError(t.key("encoder_counts"), "expected whole numbers of counts per turn, "
+                         f"got {t.data['encoder_counts']!r}")
+    names = {"counts": "encoder_counts"}
+    q_err, dq_err, limits = joints("q_error"), joints("dq_error"), joints("torque_limits")
+    try:
+        return Implementation(rate=rate, q_error=q_err, dq_error=dq_err, torque_limits=limits,
+                              counts=counts, differentiation=diff).validated(n)
+    except InputError as exc:
+        raise InputError(t.key(names.get(exc.field, exc.field)), exc.problem) from None
+
+
 # ------------------------------------------------------------------------------ the paper
 def _paper_difference(problem: Problem) -> str | None:
     """The first key in which ``problem`` differs from the paper's example (eps, Gamma and the
@@ -744,6 +783,23 @@ def _joint_range_line(problem: Problem) -> str:
             "Assumption 1 are taken over them; tune checks that the level set stays inside)")
 
 
+def _implementation_line(impl: Implementation) -> str:
+    parts = []
+    if impl.rate is not None:
+        parts.append(f"control rate {impl.rate:g} Hz")
+    if impl.counts is not None:
+        parts.append(f"encoders {_short(impl.counts)} counts per turn")
+    for name, v, unit in (("|q - q_meas|", impl.q_error, "rad"),
+                          ("|dq - dq_meas|", impl.dq_error, "rad/s"),
+                          ("torque limits", impl.torque_limits, "N m")):
+        if v is not None:
+            parts.append(f"{name} <= {_short(v)} {unit}" if name[0] == "|" else
+                         f"{name} {_short(v)} {unit}")
+    assumed = impl.assumptions()
+    text = "implementation: " + ("; ".join(parts) if parts else "none stated")
+    return text + ("" if not assumed else "; the design assumes " + ", ".join(assumed))
+
+
 def describe(problem: Problem) -> str:
     """What a problem states, in plain text: model, box, gains, signals, initial condition, eps."""
     m = problem.model
@@ -780,6 +836,7 @@ def describe(problem: Problem) -> str:
     out.append(f"initial condition: q0 = {_short(problem.q0)} rad, dq0 = {_short(problem.dq0)} "
                f"rad/s, ||e(0)|| = {np.linalg.norm(e0):.4g}")
     out.append(f"tolerance: eps = {problem.eps:g} rad (limsup ||q_r - q|| <= eps)")
+    out.append(_implementation_line(problem.implementation))
     from .validation import VALIDATION_VERTICES  # describing only; parsing does not need it
 
     s = Settings(**problem.settings)
