@@ -114,6 +114,8 @@ class Certificate:
     #: the JSON a certificate was read from (None for a fresh one)
     source: dict | None = None
     computation: dict | None = None
+    #: the implementation section (dob_design.implementation.analysis), when computed
+    implementation: dict | None = None
 
     def __setattr__(self, name, value):
         # the status is always a Status, however it is set ("certified" or Status.CERTIFIED)
@@ -197,7 +199,8 @@ class Certificate:
                    validation=data["validation"], audit=data["paper_audit"],
                    status=data["status"], bandwidth=data["bandwidth_found"], designs=designs,
                    design=designs.get(data["design"]["theorem"]), source=data,
-                   computation=data.get("computation"))
+                   computation=data.get("computation"),
+                   implementation=data.get("implementation"))
 
     def __repr__(self) -> str:
         from .display import certificate_repr
@@ -263,6 +266,7 @@ class Certificate:
             "paper_audit": self.audit, "timings": self.timings,
             "reproducibility": {"versions": _versions(), **self.settings},
             "computation": self.computation,
+            "implementation": self.implementation,
         }
 
 
@@ -326,7 +330,7 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
             gamma_chi=None, alpha: float | None = None, theorem: str | None = None,
-            engine: Engine | None = None) -> Certificate:
+            engine: Engine | None = None, implementation: dict | bool = False) -> Certificate:
     """Certify the simplified DOB of ``problem`` by Theorem 2, or the full DOB by Theorem 1.
 
     Parameters
@@ -352,6 +356,10 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         Where the kappa2 / K(rho) sub-domains and the campaign's runs are computed
         (:class:`~dob_design.engine.Engine`; in this process by default).  The certificate
         is the same on every engine; its ``computation`` field records how it was computed.
+    implementation : bool or dict
+        Also compute the ``implementation`` section (design window at the control rate,
+        certified torque peak, sampled-data runs: :func:`dob_design.implementation.analysis.
+        implementation_section`, a dict gives its keyword arguments); simplified DOB only.
 
     Raises
     ------
@@ -376,6 +384,15 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         record = engine.computation()
         record["task_list"] = record["task_list"][first:]
         cert.computation = record
+        if implementation and form == "simplified":
+            from .implementation.analysis import implementation_section
+
+            opts = implementation if isinstance(implementation, dict) else {}
+            opts = {"seed": s.seed, **opts}
+            if progress is not None:
+                opts.setdefault("progress", progress)
+            cert.implementation = implementation_section(problem, cert.to_json(), **opts)
+            cert.timings["implementation"] = cert.implementation["timings"]["total"]
         return cert
 
 

@@ -371,6 +371,23 @@ def tune(
     report: Optional[Path] = typer.Option(None, help="write an HTML and PDF report here"),
     workers: Optional[int] = typer.Option(None, help=WORKERS_HELP, show_default=False),
     scheduler: Optional[str] = typer.Option(None, help=SCHEDULER_HELP, show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's implementation.rate]",
+        show_default=False),
+    q_error: Optional[str] = typer.Option(
+        None, help="bound of |q - q_meas| [rad], one value or one per joint (comma-separated)",
+        show_default=False),
+    dq_error: Optional[str] = typer.Option(
+        None, help="bound of |dq - dq_meas| [rad/s], one value or one per joint",
+        show_default=False),
+    torque_limits: Optional[str] = typer.Option(
+        None, help="torque limits [N m], one value or one per joint", show_default=False),
+    sampled_runs: int = typer.Option(6, help="sampled-data runs at the recommended mu"),
+    torque_boxes: int = typer.Option(100_000, help="work budget of the torque-peak branch "
+                                     "and bound per joint (boxes)"),
+    implementation: bool = typer.Option(
+        True, "--implementation/--no-implementation", help="report the design window, the "
+        "certified torque peak and sampled-data runs (simplified DOB)"),
 ):
     """Certify mu* for the paper's example or a problem file: every theorem that applies to
     the DOB form (sharp and Theorem 2 for the simplified DOB, Theorem 1 for the full one)."""
@@ -410,6 +427,13 @@ def tune(
                 settings = settings.replace(**{key: value})
             except InputError as exc:
                 raise InputError(options[key], exc.problem) from None
+    problem = _implementation_options(problem, rate, q_error, dq_error, torque_limits)
+    if sampled_runs < 0:
+        raise InputError("--sampled-runs", f"must be >= 0, got {sampled_runs}")
+    if torque_boxes < 1:
+        raise InputError("--torque-boxes", f"must be >= 1, got {torque_boxes}")
+    impl_opts = ({"runs": sampled_runs, "torque_boxes": torque_boxes}
+                 if implementation and controller.value == "simplified" else False)
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True,
@@ -419,7 +443,8 @@ def tune(
             cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                            progress=lambda name: bar.update(task, description=name),
                            command=command, form=controller.value,
-                           theorem=None if theorem is None else theorem.value, engine=engine)
+                           theorem=None if theorem is None else theorem.value, engine=engine,
+                           implementation=impl_opts)
     if cert.status == "not realisable":
         raise NotRealisable(cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the "
                             "uncertainty")
@@ -476,6 +501,8 @@ def tune(
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
     console.print(_theorems_table(data))
+    if data.get("implementation") is not None:
+        _print_implementation(data["implementation"])
     audit = data["paper_audit"]
     if audit is not None:
         at = Table(title="Paper audit (Ha & Back, Section 4)")
@@ -500,6 +527,96 @@ def tune(
         console.print(f"wrote {json_path}", markup=False, highlight=False)
     if report is not None:
         _write_report(problem, data, report)
+
+
+def _joint_values(option: str, text: Optional[str], n: int):
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.replace(";", ",").split(",")]
+    except ValueError:
+        raise InputError(option, f"expected one number or {n} comma-separated numbers, got "
+                         f"{text!r}") from None
+    if len(vals) not in (1, n):
+        raise InputError(option, f"expected one number or {n} (one per joint), got {text!r}")
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(option, f"must be positive finite numbers, got {text!r}")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _implementation_options(problem, rate, q_error, dq_error, torque_limits):
+    """The problem with the implementation options of tune applied (each given option
+    replaces the file's value; a new rate re-derives encoder bounds)."""
+    from dataclasses import replace
+
+    n = problem.model.n
+    given = {"q_error": _joint_values("--q-error", q_error, n),
+             "dq_error": _joint_values("--dq-error", dq_error, n),
+             "torque_limits": _joint_values("--torque-limits", torque_limits, n)}
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise InputError("--rate", f"must be a positive number of Hz, got {rate:g}")
+    if rate is None and all(v is None for v in given.values()):
+        return problem
+    impl = problem.implementation
+    changes = {k: v for k, v in given.items() if v is not None}
+    if rate is not None:
+        changes["rate"] = rate
+    if impl.counts is not None:   # encoder-derived bounds follow the new values
+        if "q_error" in changes or "dq_error" in changes:
+            changes.update(counts=None, differentiation=None)   # explicit bounds replace them
+        else:
+            changes.update(q_error=None, dq_error=None)
+    try:
+        return problem.with_(implementation=replace(impl, **changes))
+    except InputError as exc:
+        option = "--" + exc.field.split(".")[-1].replace("_", "-")
+        raise InputError(option, exc.problem) from None
+
+
+def _print_implementation(imp: dict) -> None:
+    """The implementation section of tune's output: window, torque peak, sampled-data runs."""
+    t = Table(title="Implementation (from the certificate to the robot)", show_header=False)
+    t.add_column("quantity")
+    t.add_column("value")
+    st, w = imp["stated"], imp["window"]
+    t.add_row("control rate", "continuous time (none stated)" if st["rate"] is None
+              else f"{st['rate']:g} Hz (T = {_fmt(w['period'])} s)")
+    t.add_row("discretisation", w["discretisation"])
+    t.add_row("rule", w["rule"])
+    if w["rate"] is not None:
+        t.add_row("mu_stab / mu_min", f"{_fmt(w['mu_stab'])} / {_fmt(w['mu_min'])}")
+        t.add_row("design window [mu_min, mu*]",
+                  "EMPTY: " + (w["reason"] or "") if w["empty"] else
+                  f"[{_fmt(w['window'][0])}, {_fmt(w['window'][1])}]")
+    if imp["recommended_mu"] is not None:
+        extra = ("" if w.get("eps_at_recommended") is None else
+                 f" (certified ultimate bound {_fmt(w['eps_at_recommended'])} rad, continuous "
+                 "time)")
+        t.add_row("recommended mu", _fmt(imp["recommended_mu"]) + extra)
+    tp = imp["torque_peak"]
+    for r in tp.get("joints", []):
+        lim = "" if r["limit"] is None else (
+            f" / limit {r['limit']:g}: " + ("within" if r["within_limit"] else "EXCEEDS"))
+        t.add_row(f"torque peak joint {r['joint']} [N m]",
+                  f"certified {_fmt(r['certified'])}, sampled {_fmt(r['sampled'])}{lim}")
+    if tp.get("reason"):
+        t.add_row("torque peak", tp["reason"])
+    nt = imp.get("noise_torque")
+    if nt is not None:
+        t.add_row("noise torque [N m] (estimate)", ", ".join(_fmt(v) for v in nt["estimate"]))
+    sd = imp.get("sampled_data")
+    if sd is not None:
+        bound = ("" if sd["certified_bound"] is None else
+                 f"; certified bound (continuous time) {_fmt(sd['certified_bound'])}")
+        t.add_row(f"sampled-data runs at mu = {sd['mu']:.4g} (simulated)",
+                  f"{sd['runs']} runs, worst steady error {_fmt(sd['max_steady_state_error'])} "
+                  f"rad ({sd['worst_run']}){bound}; largest torque "
+                  + ", ".join(_fmt(v) for v in sd["max_torque"]))
+    for a in imp["assumptions"]:
+        t.add_row("assumed", a)
+    console.print(t)
+    console.print(imp["verdict"], style="bold green" if imp["deployable"] else "bold yellow",
+                  markup=False, highlight=False)
 
 
 @app.command()

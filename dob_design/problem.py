@@ -242,9 +242,9 @@ def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> di
 
 
 #: The implementation the default problem file states for the paper's arm (the paper gives
-#: none): 1 kHz, 20-bit encoders with dq by the backward difference, 100 and 50 N m.
+#: none): 1 kHz, 20-bit encoders with dq by the backward difference, 150 and 60 N m.
 PAPER_IMPLEMENTATION = Implementation(rate=1000.0, counts=2.0**20, differentiation="backward",
-                                      torque_limits=[100.0, 50.0])
+                                      torque_limits=[150.0, 60.0])
 
 
 def paper_problem(eps: float = 0.1, gamma=170.0, model: Manipulator | None = None,

@@ -41,7 +41,7 @@ def test_default_file_states_rate_encoders_and_limits():
     # 20-bit encoder: q within one count, the backward difference within one count per sample
     np.testing.assert_allclose(im.q_error, 2 * math.pi / 2**20, rtol=0)
     np.testing.assert_allclose(im.dq_error, 2 * math.pi / 2**20 * 1000.0, rtol=1e-15)
-    np.testing.assert_array_equal(im.torque_limits, [100.0, 50.0])
+    np.testing.assert_array_equal(im.torque_limits, [150.0, 60.0])
     # paper_problem() states the same as the file
     ref = paper_problem().implementation
     for key in ("rate", "q_error", "dq_error", "torque_limits"):
@@ -164,3 +164,177 @@ def test_stability_rule_against_eigenvalues_of_the_sampled_data_map(q, vertex):
                                                                theta))).max()
         assert (rad < 1) == stable, (f, rad)
     assert w["mu_stab"] >= crit * (1 - 1e-12)
+
+
+# ------------------------------------------------------------------------------ torque peak
+@pytest.fixture(scope="module")
+def peak_setup():
+    from dob_design.implementation.torque import torque_peak
+    from dob_design.lyapunov import error_lyapunov
+
+    p = paper_problem()
+    ly = error_lyapunov(p.Kp, p.Kd)
+    w, l_w = 0.125, 0.4842
+    res = torque_peak(p, ly.P_e, l_w, w, 40.0, limits=[150.0, 60.0], samples=5000,
+                      max_boxes=30_000, rtol=0.05)
+    return p, ly.P_e, w, l_w, res
+
+
+def _independent_torque_samples(p, P, w, l_w, count, seed):
+    """|tau_i| at seeded states of Omega_w from the controller law itself (the closed loop's
+    outputs), the observer at eta = eta* + eta~ with ||eta~|| on the boundary, in the direction
+    that increases |tau_i| (tau is affine in xi with coefficient M_bar)."""
+    from dob_design.implementation.analysis import _eta_star
+
+    m, n = p.model, p.model.n
+    mu = 0.5
+    loop = p.closed_loop(p.controller("dob", mu=mu))
+    rng = np.random.default_rng(seed)
+    Lc = np.linalg.cholesky(np.linalg.inv(P))
+    verts = m.box_vertices()
+    best = np.zeros(n)
+    for _ in range(count):
+        t = rng.uniform(0, 40.0)
+        u = rng.normal(size=2 * n)
+        e = Lc @ (u / np.linalg.norm(u)) * math.sqrt(rng.random() ** 2 * l_w)
+        theta = verts[rng.integers(len(verts))]
+        rho = math.sqrt(max(0.0, 2 * (l_w - e @ P @ e) / w))
+        qr, dqr = p.reference(t)[:2]
+        q, dq = qr - e[:n], dqr - e[n:]
+        eta = _eta_star(p, t, e, theta)
+        x = np.concatenate([q, dq, p.gamma @ dq / mu + eta])
+        tau0 = np.array(loop.outputs(t, x, theta)[2]).ravel()
+        Mb = np.array(m.M(q, m.theta_nominal))
+        best = np.maximum(best, np.abs(tau0) + np.linalg.norm(Mb, axis=1) * rho)
+    return best
+
+
+def test_torque_peak_encloses_dense_sampling_and_is_tight(peak_setup):
+    p, P, w, l_w, res = peak_setup
+    dense = _independent_torque_samples(p, P, w, l_w, 3000, seed=11)
+    for i, row in enumerate(res["joints"]):
+        assert row["certified"] is not None
+        assert dense[i] <= row["certified"]            # sampled <= certified
+        assert row["sampled"] <= row["certified"]
+        # tight within 1.25 at this small budget (30,000 boxes; 5 % at the default budget)
+        assert row["certified"] <= 1.25 * max(dense[i], row["sampled"]), (row, dense[i])
+    # the module's own identity tau = M v + N - tau_d + M_bar eta~ agrees with the law
+    assert res["joints"][0]["sampled"] >= 0.95 * dense[0]
+
+
+def test_torque_peak_flags_a_limit_below_it(peak_setup):
+    p, P, w, l_w, res = peak_setup
+    assert res["deployable"] is True and all(r["within_limit"] for r in res["joints"])
+    from dob_design.implementation.torque import torque_peak
+
+    low = torque_peak(p, P, l_w, w, 40.0, limits=[50.0, 60.0], samples=2000, max_boxes=2000)
+    assert low["deployable"] is False and low["joints"][0]["within_limit"] is False
+
+
+# ------------------------------------------------------------------------------ sampled data
+def test_sampled_loop_converges_to_the_continuous_loop():
+    """At a high rate without noise and limits the sampled-data loop approaches the
+    continuous-time simulation (cvodes on the ODE of the controller)."""
+    from dob_design.implementation.sampled import SampledLoop
+    from dob_design.simulation import simulate
+
+    p = paper_problem(implementation=None)
+    mu = 0.5
+    cont = simulate(p.closed_loop(p.controller("dob", mu=mu)), t_final=2.0, dt=0.01,
+                    plant="actual", q0=p.q0, dq0=p.dq0, rtol=1e-10, atol=1e-12)
+    errs = []
+    for rate in (1000.0, 4000.0):
+        r = SampledLoop(p, mu, rate).run(p.model.theta_actual, p.q0, p.dq0, None, 2.0)
+        stride = int(round(0.01 * rate))
+        q = r["z"][:2, ::stride]
+        errs.append(np.abs(q - cont.q[:, :q.shape[1]]).max())
+    # first order in T: four times the rate, about a quarter of the difference
+    assert errs[1] < 0.4 * errs[0] and errs[1] < 2e-4, errs
+
+
+def test_sampled_runs_noise_saturation_and_instability_below_mu_stab():
+    from dob_design.implementation import Implementation
+    from dob_design.implementation.sampled import SampledLoop, sampled_runs
+
+    p = paper_problem().with_(implementation=Implementation(
+        rate=1000.0, q_error=1e-4, dq_error=0.05, torque_limits=[20.0, 8.0]))
+    cases = [{"label": "actual", "theta": p.model.theta_actual, "q0": p.q0, "dq0": p.dq0}]
+    res = sampled_runs(p, 0.5, cases, 2.0, seed=3, certified_bound=0.1)
+    assert res["label"].startswith("simulated") and res["noise"].startswith("seeded")
+    assert res["max_torque"][0] <= 20.0 and res["max_torque"][1] <= 8.0
+    assert res["runs_detail"][0]["saturated_share"] > 0
+    again = sampled_runs(p, 0.5, cases, 2.0, seed=3, certified_bound=0.1)
+    assert again["max_steady_state_error"] == res["max_steady_state_error"]   # seeded
+    # below the stability limit T gamma lambda_max / 2 the sampled loop diverges, above it not
+    q = paper_problem(implementation=None)
+    lam = 1.2   # lambda_max(M^-1 M_bar) of the actual plant stays below this along the run
+    from dob_design.errors import SolverError
+
+    try:
+        bad = SampledLoop(q, 0.6 * 1e-3 * 170 * lam / 2, 1000.0).run(
+            q.model.theta_actual, q.q0, q.dq0, None, 0.5)
+        diverged = not np.all(np.isfinite(bad["tau"])) or np.abs(bad["tau"]).max() > 1e3
+    except SolverError:            # cvodes gives up on the exploding state
+        diverged = True
+    good = SampledLoop(q, 2.0 * 1e-3 * 170 * lam, 1000.0).run(
+        q.model.theta_actual, q.q0, q.dq0, None, 0.5)
+    assert diverged and np.abs(good["tau"]).max() < 100
+
+
+# ------------------------------------------------------------------------------ the section
+def test_section_in_the_certificate_round_trips():
+    import json
+    from pathlib import Path
+
+    from dob_design.certificate import Certificate
+    from dob_design.implementation.analysis import implementation_section
+    from dob_design.schema import certificate_problem
+
+    data = json.loads((Path(__file__).parent / "data" / "example_certificate.json").read_text())
+    p = paper_problem(eps=data["eps"])
+    sec = implementation_section(p, data, torque_boxes=2000, torque_samples=2000, runs=1,
+                                 t_final=1.0)
+    data["implementation"] = json.loads(json.dumps(sec))
+    assert certificate_problem(data) is None
+    c = Certificate.from_json(json.dumps(data))
+    assert c.implementation == data["implementation"]
+    assert c.to_json() == data
+    # this small fixture's mu* lies below mu_min at 1 kHz: the window is empty and said so
+    w = sec["window"]
+    assert w["empty"] and w["mu_min"] > data["mu_star"] and "exceeds mu*" in w["reason"]
+    assert sec["deployable"] is False and sec["verdict"].startswith("Not deployable")
+    assert sec["sampled_data"]["mu"] == data["mu_star"]
+    bad = copy_with(data, ("implementation", "deployable"), "yes")
+    assert certificate_problem(bad).startswith("implementation.deployable")
+
+
+def copy_with(data, path, value):
+    import copy as _copy
+
+    out = _copy.deepcopy(data)
+    out[path[0]][path[1]] = value
+    return out
+
+
+@pytest.mark.parametrize("args, field", [
+    (["--torque-limits", "1,2,3"], "--torque-limits"),
+    (["--rate", "-5"], "--rate"),
+    (["--dq-error", "x"], "--dq-error"),
+    (["--sampled-runs", "-1"], "--sampled-runs"),
+])
+def test_tune_implementation_options_are_checked_first(capsys, args, field):
+    assert one_line(capsys, ["tune", *args]) == field
+
+
+def test_tune_options_replace_the_stated_values():
+    from dob_design.cli import _implementation_options
+
+    p = paper_problem()
+    q = _implementation_options(p, 500.0, None, None, "10")
+    assert q.implementation.rate == 500.0
+    np.testing.assert_array_equal(q.implementation.torque_limits, [10.0, 10.0])
+    # the encoder's dq bound follows the new rate
+    np.testing.assert_allclose(q.implementation.dq_error, 2 * math.pi / 2**20 * 500.0)
+    r = _implementation_options(p, None, "1e-5", "0.01,0.02", None)
+    np.testing.assert_array_equal(r.implementation.dq_error, [0.01, 0.02])
+    assert r.implementation.counts is None
