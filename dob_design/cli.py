@@ -799,6 +799,78 @@ def report(
     _write_report(problem, data, out)
 
 
+@app.command()
+def export(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json"),
+    out: Path = typer.Option(..., "--out", help="directory for the C99 and Python files"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from [default: "
+        "the paper's example for its certificates]"),
+    mu: Optional[float] = typer.Option(
+        None, help="filter constant [default: the recommended mu of the certificate's "
+        "implementation section, else mu*]", show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's]", show_default=False),
+    check: bool = typer.Option(False, "--check", help="compile with the system C compiler "
+                               "(in a temporary directory) and compare with the Python step"),
+):
+    """Write the certified design's controller step (computed torque + simplified DOB,
+    forward Euler at the control rate) as C99 source and header, an example main and a
+    plain-Python module."""
+    from .implementation.export import check_export, export_controller
+    from .problem import paper_problem
+
+    data = _read_certificate("CERTIFICATE", certificate)
+    if data["controller"] != "simplified":
+        raise InputError("CERTIFICATE", "export writes the simplified DOB; this certificate "
+                         "is of the full form")
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a directory")
+    if problem_path is not None:
+        problem = _problem_file("--problem", problem_path)
+        _same_problem(problem, data)
+    elif data["problem"]["name"] == "paper-2dof":
+        problem = paper_problem()
+    else:
+        raise InputError("--problem", "give the problem file of this certificate (its model "
+                         "is not stored in the certificate)")
+    problem = problem.with_(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
+    problem = _implementation_options(problem, rate, None, None, None)
+    imp = data.get("implementation") or {}
+    if mu is None:
+        mu = imp.get("recommended_mu") or data["mu_star"]
+        if mu is None:
+            raise InputError("--mu", "the certificate certifies no mu*; give --mu")
+    elif not (math.isfinite(mu) and mu > 0):
+        raise InputError("--mu", f"must be a positive number, got {mu:g}")
+    window = (imp.get("window") or {}).get("window")
+    if data["mu_star"] is not None and mu > data["mu_star"]:
+        console.print(f"warning: mu = {mu:g} is above the certified mu* = {data['mu_star']:g}",
+                      style="yellow", markup=False)
+    elif window is not None and not window[0] <= mu <= window[1]:
+        console.print(f"warning: mu = {mu:g} lies outside the design window [{window[0]:.4g}, "
+                      f"{window[1]:.4g}]", style="yellow", markup=False)
+    impl = problem.implementation
+    res = export_controller(problem, mu, impl.rate, out, limits=impl.torque_limits,
+                            about=f"certificate {certificate.name}: {data['verdict']}")
+    console.print(f"wrote {', '.join(res['files'])}", markup=False, highlight=False,
+                  soft_wrap=True)
+    console.print(f"build: cc -std=c99 -O2 -o example {out}/example_main.c "
+                  f"{out}/dob_controller.c {out}/dob_step.c -lm", markup=False,
+                  highlight=False, soft_wrap=True)
+    if check:
+        c = check_export(problem, out, mu, impl.rate, limits=impl.torque_limits)
+        console.print(f"check ({c['compiler']}, -std=c99 -Wall -Werror): {c['points']} seeded "
+                      f"points, max relative difference C {c['max_relative_difference_c']:.3g}, "
+                      f"Python {c['max_relative_difference_python']:.3g}; closed loop "
+                      f"{c['closed_loop_seconds']:g} s at {impl.rate:g} Hz, max state "
+                      f"difference {c['closed_loop_max_difference']:.3g}: "
+                      + ("passed" if c["passed"] else "FAILED"), markup=False,
+                      highlight=False, soft_wrap=True)
+        if not c["passed"]:
+            raise typer.Exit(1)
+
+
 def _write_report(problem, data: dict, out: Path) -> None:
     """Figures (when there is a problem to simulate), then the HTML and the PDF, with the
     stage shown on stderr (a terminal only); the paths written are printed."""
