@@ -14,6 +14,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..rigorous.rounding import NONNEG_ABS
 from .compiled import _dp, _ptr, build_library, c_source, pool, split_runs
 from .interval import decode
 
@@ -40,8 +41,8 @@ __all__ = ["AffineFunction", "box_form_inputs", "instructions"]
 
 _U2 = 2.0**-52
 _U8 = 2.0**-50
-_RU = 1.0 + 2.0**-46
-_TA = 1e-300
+_RU = 1.0 + (30 + 2) * 2.0**-51   # up_nonneg(x, 30): exactly 1 + 2^-46, as the C kernels
+_TA = NONNEG_ABS
 _LREL = 4e-15
 _LABS = 1e-300
 
@@ -52,6 +53,8 @@ _AA_OPS = {ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN, ca.OP_ADD, ca.O
 
 
 def _ru(x):
+    """:func:`~dob_design.rigorous.rounding.up_nonneg` with k = 30 (factor 1 + 2^-46, the
+    generated C's ``ru``), inlined: the hot path of the affine evaluator."""
     return x * _RU + _TA
 
 
@@ -273,8 +276,8 @@ class AffineFunction:
     def forms(self, C, R, numpy: bool = False):
         if self._fn is not None and not numpy:
             out = self.raw(C, R)
-            return (out[:, :, 0].T.copy(), out[:, :, 1:-1].transpose(1, 2, 0).copy(),
-                    out[:, :, -1].T.copy())
+            return _unbounded_where_undefined(out[:, :, 0].T, out[:, :, 1:-1].transpose(1, 2, 0),
+                                              out[:, :, -1].T)
         return self.forms_numpy(C, R)
 
     def forms_numpy(self, C, R):
@@ -330,9 +333,14 @@ class AffineFunction:
                     w[s] = _aa_trig(w[op[2]], True)
                 else:  # pragma: no cover - _instructions only emits the kinds above
                     raise InputError("f", f"internal: unknown affine op {kind}")
-        c = np.stack([o[0] for o in outs])
-        lin = np.stack([o[1] for o in outs])
-        e = np.stack([o[2] for o in outs])
+        return _unbounded_where_undefined(np.stack([o[0] for o in outs]),
+                                          np.stack([o[1] for o in outs]),
+                                          np.stack([o[2] for o in outs]))
+
+
+def _unbounded_where_undefined(c, lin, e):
+    """Forms with a non-finite part (overflow, NaN of an undefined operation) become
+    ``0 +- inf``: the enclosure of that box certifies nothing (both evaluator paths)."""
+    with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(c) | ~np.isfinite(lin).all(axis=1) | ~(e < np.inf)
-        e = np.where(bad, np.inf, e)
-        return np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), e
+    return (np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), np.where(bad, np.inf, e))
