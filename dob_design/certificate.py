@@ -31,6 +31,7 @@ from .problem import Problem
 from .settings import Settings
 from .theorems import TheoremResult
 from .theorems.base import Design
+from .theorems.energy import Energy
 from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
@@ -114,6 +115,8 @@ class Certificate:
     #: the JSON a certificate was read from (None for a fresh one)
     source: dict | None = None
     computation: dict | None = None
+    #: the implementation section (dob_design.implementation.analysis), when computed
+    implementation: dict | None = None
     #: every branch and bound's partition by constant name (:mod:`dob_design.proof`; not in
     #: to_json: written to the proof file by :meth:`write_proof`)
     partitions: dict = field(default_factory=dict, repr=False)
@@ -202,7 +205,8 @@ class Certificate:
                    validation=data["validation"], audit=data["paper_audit"],
                    status=data["status"], bandwidth=data["bandwidth_found"], designs=designs,
                    design=designs.get(data["design"]["theorem"]), source=data,
-                   computation=data.get("computation"), proof=data.get("proof"))
+                   computation=data.get("computation"),
+                   implementation=data.get("implementation"), proof=data.get("proof"))
 
     def __repr__(self) -> str:
         from .display import certificate_repr
@@ -237,7 +241,11 @@ class Certificate:
                        "title": None if self.design is None else self.design.title,
                        "mu_star": self.mu_star if self.certified else None,
                        "bandwidth_star": self.bandwidth if self.certified else None,
-                       "limit": None if self.design is None else self.design.limit},
+                       "limit": None if self.design is None else self.design.limit,
+                       "metric": None if self.design is None
+                       else self.design.details.get("metric"),
+                       "metric_reason": None if self.design is None
+                       else self.design.details.get("metric_reason")},
             "theorems": {k: d.to_json() for k, d in self.designs.items()},
             "eps": p.eps,
             "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
@@ -268,6 +276,7 @@ class Certificate:
             "paper_audit": self.audit, "timings": self.timings,
             "reproducibility": {"versions": _versions(), **self.settings},
             "computation": self.computation,
+            "implementation": self.implementation,
             "proof": self.proof,
         }
 
@@ -343,7 +352,7 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
             gamma_chi=None, alpha: float | None = None, theorem: str | None = None,
-            engine: Engine | None = None) -> Certificate:
+            engine: Engine | None = None, implementation: dict | bool = False) -> Certificate:
     """Certify the simplified DOB of ``problem`` by Theorem 2, or the full DOB by Theorem 1.
 
     Parameters
@@ -369,6 +378,10 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         Where the kappa2 / K(rho) sub-domains and the campaign's runs are computed
         (:class:`~dob_design.engine.Engine`; in this process by default).  The certificate
         is the same on every engine; its ``computation`` field records how it was computed.
+    implementation : bool or dict
+        Also compute the ``implementation`` section (design window at the control rate,
+        certified torque peak, sampled-data runs: :func:`dob_design.implementation.analysis.
+        implementation_section`, a dict gives its keyword arguments); simplified DOB only.
 
     Raises
     ------
@@ -393,11 +406,44 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         record = engine.computation()
         record["task_list"] = record["task_list"][first:]
         cert.computation = record
+        if implementation and form == "simplified":
+            from .implementation.analysis import implementation_section
+
+            opts = implementation if isinstance(implementation, dict) else {}
+            opts = {"seed": s.seed, **opts}
+            if progress is not None:
+                opts.setdefault("progress", progress)
+            cert.implementation = implementation_section(problem, cert.to_json(), **opts)
+            cert.timings["implementation"] = cert.implementation["timings"]["total"]
         return cert
 
 
+def _metric_choice(designs: dict, chosen: Design) -> dict | None:
+    """Which metric of the observer error decided the design (the Euclidean one of the sharp
+    theorem and Theorem 2, or the inertia metric ||eta~||_{M_bar(q)}) and why; None when the
+    inertia-metric theorem was not asked."""
+    energy = designs.get("energy")
+    if energy is None:
+        return None
+    euclid = [d for k, d in designs.items() if k != "energy" and d.mu_star is not None]
+    e_mu = max((d.mu_star for d in euclid), default=None)
+    i_mu = energy.mu_star
+    if chosen.mu_star is None:
+        return {"metric": None, "metric_reason": "Neither metric certifies a design (inertia "
+                f"metric: {energy.reason})."}
+    metric = "inertia" if chosen.theorem == "energy" else "euclidean"
+    show = lambda m: "not certified" if m is None else f"mu* = {m:.4g}"  # noqa: E731
+    why = (f"Metric: {metric} ({'inertia' if metric == 'inertia' else 'Euclidean'} metric "
+           f"{show(i_mu if metric == 'inertia' else e_mu)} against the "
+           f"{'Euclidean' if metric == 'inertia' else 'inertia'} metric's "
+           f"{show(e_mu if metric == 'inertia' else i_mu)}"
+           + (f": {energy.reason}" if i_mu is None and energy.reason else "") + ").")
+    return {"metric": metric, "metric_reason": why,
+            "mu_star_euclidean": e_mu, "mu_star_inertia": i_mu}
+
+
 #: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
-THEOREMS = {"simplified": (Sharp(), Theorem2()), "full": (Theorem1(),)}
+THEOREMS = {"simplified": (Sharp(), Energy(), Theorem2()), "full": (Theorem1(),)}
 
 
 def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,
@@ -452,6 +498,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     else:
         verdict = f"Not certified: {chosen.reason}."
+    metric = _metric_choice(designs, chosen)
+    if metric is not None:
+        chosen.details.update(metric)
+        verdict = f"{verdict} {metric['metric_reason']}"
     paper = designs.get("theorem2") or designs.get("theorem1")
     th = None
     if paper is not None and paper.details.get("eps_bar") is not None:

@@ -1,7 +1,9 @@
 """The ``dob-design`` command line: parse, call the library, render with rich.
 
-Every :class:`~dob_design.errors.DobDesignError` and every usage error becomes one line on stderr
-and exit code 2; nothing is written when an input is rejected.
+Exit codes, the same for every command (:data:`dob_design.errors.EXIT_CODES`): 0 certified
+(falsify, verify: nothing refuted); 1 ran to the end but not certified, not realisable, failed
+validation, a violation found or verification failed, with the JSON still written; 2 bad input
+(one line on stderr, nothing written); 3 the wall-clock cap (nothing written); 130 interrupted.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from .errors import DobDesignError, InputError, NotRealisable
+from .errors import (EXIT_ABORTED, EXIT_BAD_INPUT, EXIT_CODES, EXIT_NOT_CERTIFIED, EXIT_OK,
+                     DobDesignError, InputError)
 from .settings import Settings
 
 #: The defaults the help texts quote (one place: dob_design/settings.py).
@@ -30,7 +33,8 @@ _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "Usag
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
                   rich_markup_mode=None,  # help texts hold [rad], [s], [default: ...] literally
                   help="Design and certify disturbance-observer-based tracking controllers "
-                       "for uncertain robot manipulators (Ha & Back).")
+                       "for uncertain robot manipulators (Ha & Back).  Exit codes: "
+                       + "; ".join(f"{k} {v}" for k, v in EXIT_CODES.items()) + ".")
 console = Console()
 
 
@@ -192,6 +196,7 @@ class ExampleName(str, Enum):
     planar_3link = "planar-3link"
     planar_3link_vertical = "planar-3link-vertical"
     ur5 = "ur5"
+    panda = "panda"
 
 
 @app.command()
@@ -237,8 +242,8 @@ class TheoremName(str, Enum):
 
 
 def _fmt(x) -> str:
-    """The report's number format (:func:`dob_design.report.render.fmt`); None: not certified."""
-    from .report.render import fmt
+    """The report's number format (:func:`dob_design.report.format.fmt`); None: not certified."""
+    from .report.format import fmt
 
     return "not certified" if x is None else fmt(x)
 
@@ -339,7 +344,10 @@ def tune(
     gamma: Optional[float] = typer.Option(
         None, help="observer gain Gamma (scalar: Gamma I) [default: the problem's, 170 for the "
         "paper]", show_default=False),
-    controller: FormName = typer.Option("simplified", help="DOB form to certify"),
+    form: FormName = typer.Option("simplified", "--form",
+                                  help="DOB form to certify: the simplified DOB (21)-(22) or "
+                                  "the full DOB (7), (10), (12) (simulate's --controller names "
+                                  "the controller to simulate)"),
     theorem: Optional[TheoremName] = typer.Option(
         None, help="design by this theorem only [default: every theorem that applies; the "
         "one certifying the largest mu is the design]", show_default=False),
@@ -364,6 +372,9 @@ def tune(
     validation_runs: Optional[int] = typer.Option(
         None, help="runs of the validation's falsification campaign [default: the file's, "
         f"else {_DEFAULTS.validation_runs}]", show_default=False),
+    audit: bool = typer.Option(
+        False, "--audit", help="give Theorem 2's own kappa2 (the audited reference) the full "
+        f"kappa2 budget [default: at most {_DEFAULTS.theorem2_kappa2_boxes} boxes]"),
     mu: Optional[float] = typer.Option(None, help="report the eps guaranteed for this mu"),
     validate_runs: bool = typer.Option(True, "--validate/--no-validate",
                                        help="simulate the design over the box"),
@@ -371,6 +382,23 @@ def tune(
     report: Optional[Path] = typer.Option(None, help="write an HTML and PDF report here"),
     workers: Optional[int] = typer.Option(None, help=WORKERS_HELP, show_default=False),
     scheduler: Optional[str] = typer.Option(None, help=SCHEDULER_HELP, show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's implementation.rate]",
+        show_default=False),
+    q_error: Optional[str] = typer.Option(
+        None, help="bound of |q - q_meas| [rad], one value or one per joint (comma-separated)",
+        show_default=False),
+    dq_error: Optional[str] = typer.Option(
+        None, help="bound of |dq - dq_meas| [rad/s], one value or one per joint",
+        show_default=False),
+    torque_limits: Optional[str] = typer.Option(
+        None, help="torque limits [N m], one value or one per joint", show_default=False),
+    sampled_runs: int = typer.Option(6, help="sampled-data runs at the recommended mu"),
+    torque_boxes: int = typer.Option(100_000, help="work budget of the torque-peak branch "
+                                     "and bound per joint (boxes)"),
+    implementation: bool = typer.Option(
+        True, "--implementation/--no-implementation", help="report the design window, the "
+        "certified torque peak and sampled-data runs (simplified DOB)"),
 ):
     """Certify mu* for the paper's example or a problem file: every theorem that applies to
     the DOB form (sharp and Theorem 2 for the simplified DOB, Theorem 1 for the full one)."""
@@ -410,6 +438,15 @@ def tune(
                 settings = settings.replace(**{key: value})
             except InputError as exc:
                 raise InputError(options[key], exc.problem) from None
+    if audit:
+        settings = settings.replace(theorem2_kappa2_boxes=None)
+    problem = _implementation_options(problem, rate, q_error, dq_error, torque_limits)
+    if sampled_runs < 0:
+        raise InputError("--sampled-runs", f"must be >= 0, got {sampled_runs}")
+    if torque_boxes < 1:
+        raise InputError("--torque-boxes", f"must be >= 1, got {torque_boxes}")
+    impl_opts = ({"runs": sampled_runs, "torque_boxes": torque_boxes}
+                 if implementation and form.value == "simplified" else False)
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True,
@@ -418,15 +455,16 @@ def tune(
         with Engine.start(workers, scheduler) as engine:
             cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                            progress=lambda name: bar.update(task, description=name),
-                           command=command, form=controller.value,
-                           theorem=None if theorem is None else theorem.value, engine=engine)
+                           command=command, form=form.value,
+                           theorem=None if theorem is None else theorem.value, engine=engine,
+                           implementation=impl_opts)
     if cert.status == "not realisable":
-        raise NotRealisable(cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the "
-                            "uncertainty")
-    cause = _uncertifiable(cert)
-    if cause is not None:
-        raise InputError("eps", f"no mu certifies eps = {problem.eps:g} for this problem: "
-                         f"{cause}; narrow the uncertainty or change Gamma")
+        outcome = cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the uncertainty"
+    elif _uncertifiable(cert) is not None:
+        outcome = (f"no mu certifies eps = {problem.eps:g} for this problem: "
+                   f"{_uncertifiable(cert)}; narrow the uncertainty or change Gamma")
+    else:
+        outcome = cert.verdict.rstrip(".")
     data = cert.to_json()
     console.print(_constants_table(data))
     summary = Table(title=f"Design ({problem.name})", show_header=False)
@@ -476,6 +514,8 @@ def tune(
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
     console.print(_theorems_table(data))
+    if data.get("implementation") is not None:
+        _print_implementation(data["implementation"])
     audit = data["paper_audit"]
     if audit is not None:
         at = Table(title="Paper audit (Ha & Back, Section 4)")
@@ -502,6 +542,100 @@ def tune(
                       highlight=False)
     if report is not None:
         _write_report(problem, data, report)
+    if not data["certified"]:
+        print(f"dob-design: {data['status']}: {outcome}", file=sys.stderr)
+        return EXIT_NOT_CERTIFIED
+    return EXIT_OK
+
+
+def _joint_values(option: str, text: Optional[str], n: int):
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.replace(";", ",").split(",")]
+    except ValueError:
+        raise InputError(option, f"expected one number or {n} comma-separated numbers, got "
+                         f"{text!r}") from None
+    if len(vals) not in (1, n):
+        raise InputError(option, f"expected one number or {n} (one per joint), got {text!r}")
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(option, f"must be positive finite numbers, got {text!r}")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _implementation_options(problem, rate, q_error, dq_error, torque_limits):
+    """The problem with the implementation options of tune applied (each given option
+    replaces the file's value; a new rate re-derives encoder bounds)."""
+    from dataclasses import replace
+
+    n = problem.model.n
+    given = {"q_error": _joint_values("--q-error", q_error, n),
+             "dq_error": _joint_values("--dq-error", dq_error, n),
+             "torque_limits": _joint_values("--torque-limits", torque_limits, n)}
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise InputError("--rate", f"must be a positive number of Hz, got {rate:g}")
+    if rate is None and all(v is None for v in given.values()):
+        return problem
+    impl = problem.implementation
+    changes = {k: v for k, v in given.items() if v is not None}
+    if rate is not None:
+        changes["rate"] = rate
+    if impl.counts is not None:   # encoder-derived bounds follow the new values
+        if "q_error" in changes or "dq_error" in changes:
+            changes.update(counts=None, differentiation=None)   # explicit bounds replace them
+        else:
+            changes.update(q_error=None, dq_error=None)
+    try:
+        return problem.with_(implementation=replace(impl, **changes))
+    except InputError as exc:
+        option = "--" + exc.field.split(".")[-1].replace("_", "-")
+        raise InputError(option, exc.problem) from None
+
+
+def _print_implementation(imp: dict) -> None:
+    """The implementation section of tune's output: window, torque peak, sampled-data runs."""
+    t = Table(title="Implementation (from the certificate to the robot)", show_header=False)
+    t.add_column("quantity")
+    t.add_column("value")
+    st, w = imp["stated"], imp["window"]
+    t.add_row("control rate", "continuous time (none stated)" if st["rate"] is None
+              else f"{st['rate']:g} Hz (T = {_fmt(w['period'])} s)")
+    t.add_row("discretisation", w["discretisation"])
+    t.add_row("rule", w["rule"])
+    if w["rate"] is not None:
+        t.add_row("mu_stab / mu_min", f"{_fmt(w['mu_stab'])} / {_fmt(w['mu_min'])}")
+        t.add_row("design window [mu_min, mu*]",
+                  "EMPTY: " + (w["reason"] or "") if w["empty"] else
+                  f"[{_fmt(w['window'][0])}, {_fmt(w['window'][1])}]")
+    if imp["recommended_mu"] is not None:
+        extra = ("" if w.get("eps_at_recommended") is None else
+                 f" (certified ultimate bound {_fmt(w['eps_at_recommended'])} rad, continuous "
+                 "time)")
+        t.add_row("recommended mu", _fmt(imp["recommended_mu"]) + extra)
+    tp = imp["torque_peak"]
+    for r in tp.get("joints", []):
+        lim = "" if r["limit"] is None else (
+            f" / limit {r['limit']:g}: " + ("within" if r["within_limit"] else "EXCEEDS"))
+        t.add_row(f"torque peak joint {r['joint']} [N m]",
+                  f"certified {_fmt(r['certified'])}, sampled {_fmt(r['sampled'])}{lim}")
+    if tp.get("reason"):
+        t.add_row("torque peak", tp["reason"])
+    nt = imp.get("noise_torque")
+    if nt is not None:
+        t.add_row("noise torque [N m] (estimate)", ", ".join(_fmt(v) for v in nt["estimate"]))
+    sd = imp.get("sampled_data")
+    if sd is not None:
+        bound = ("" if sd["certified_bound"] is None else
+                 f"; certified bound (continuous time) {_fmt(sd['certified_bound'])}")
+        t.add_row(f"sampled-data runs at mu = {sd['mu']:.4g} (simulated)",
+                  f"{sd['runs']} runs, worst steady error {_fmt(sd['max_steady_state_error'])} "
+                  f"rad ({sd['worst_run']}){bound}; largest torque "
+                  + ", ".join(_fmt(v) for v in sd["max_torque"]))
+    for a in imp["assumptions"]:
+        t.add_row("assumed", a)
+    console.print(t)
+    console.print(imp["verdict"], style="bold green" if imp["deployable"] else "bold yellow",
+                  markup=False, highlight=False)
 
 
 @app.command()
@@ -615,7 +749,7 @@ def falsify(
         from .figures import falsification_histogram
 
         falsification_histogram(out).savefig(plot, dpi=120)
-    return 1 if out["violations"] else 0
+    return EXIT_NOT_CERTIFIED if out["violations"] else EXIT_OK
 
 
 def _fmt_list(v) -> str:
@@ -682,6 +816,78 @@ def report(
         console.print("no simulation figures: pass --problem FILE with the certificate's "
                       "problem file to draw them", style="yellow", markup=False)
     _write_report(problem, data, out)
+
+
+@app.command()
+def export(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json"),
+    out: Path = typer.Option(..., "--out", help="directory for the C99 and Python files"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from [default: "
+        "the paper's example for its certificates]"),
+    mu: Optional[float] = typer.Option(
+        None, help="filter constant [default: the recommended mu of the certificate's "
+        "implementation section, else mu*]", show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's]", show_default=False),
+    check: bool = typer.Option(False, "--check", help="compile with the system C compiler "
+                               "(in a temporary directory) and compare with the Python step"),
+):
+    """Write the certified design's controller step (computed torque + simplified DOB,
+    forward Euler at the control rate) as C99 source and header, an example main and a
+    plain-Python module."""
+    from .implementation.export import check_export, export_controller
+    from .problem import paper_problem
+
+    data = _read_certificate("CERTIFICATE", certificate)
+    if data["controller"] != "simplified":
+        raise InputError("CERTIFICATE", "export writes the simplified DOB; this certificate "
+                         "is of the full form")
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a directory")
+    if problem_path is not None:
+        problem = _problem_file("--problem", problem_path)
+        _same_problem(problem, data)
+    elif data["problem"]["name"] == "paper-2dof":
+        problem = paper_problem()
+    else:
+        raise InputError("--problem", "give the problem file of this certificate (its model "
+                         "is not stored in the certificate)")
+    problem = problem.with_(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
+    problem = _implementation_options(problem, rate, None, None, None)
+    imp = data.get("implementation") or {}
+    if mu is None:
+        mu = imp.get("recommended_mu") or data["mu_star"]
+        if mu is None:
+            raise InputError("--mu", "the certificate certifies no mu*; give --mu")
+    elif not (math.isfinite(mu) and mu > 0):
+        raise InputError("--mu", f"must be a positive number, got {mu:g}")
+    window = (imp.get("window") or {}).get("window")
+    if data["mu_star"] is not None and mu > data["mu_star"]:
+        console.print(f"warning: mu = {mu:g} is above the certified mu* = {data['mu_star']:g}",
+                      style="yellow", markup=False)
+    elif window is not None and not window[0] <= mu <= window[1]:
+        console.print(f"warning: mu = {mu:g} lies outside the design window [{window[0]:.4g}, "
+                      f"{window[1]:.4g}]", style="yellow", markup=False)
+    impl = problem.implementation
+    res = export_controller(problem, mu, impl.rate, out, limits=impl.torque_limits,
+                            about=f"certificate {certificate.name}: {data['verdict']}")
+    console.print(f"wrote {', '.join(res['files'])}", markup=False, highlight=False,
+                  soft_wrap=True)
+    console.print(f"build: cc -std=c99 -O2 -o example {out}/example_main.c "
+                  f"{out}/dob_controller.c {out}/dob_step.c -lm", markup=False,
+                  highlight=False, soft_wrap=True)
+    if check:
+        c = check_export(problem, out, mu, impl.rate, limits=impl.torque_limits)
+        console.print(f"check ({c['compiler']}, -std=c99 -Wall -Werror): {c['points']} seeded "
+                      f"points, max relative difference C {c['max_relative_difference_c']:.3g}, "
+                      f"Python {c['max_relative_difference_python']:.3g}; closed loop "
+                      f"{c['closed_loop_seconds']:g} s at {impl.rate:g} Hz, max state "
+                      f"difference {c['closed_loop_max_difference']:.3g}: "
+                      + ("passed" if c["passed"] else "FAILED"), markup=False,
+                      highlight=False, soft_wrap=True)
+        if not c["passed"]:
+            raise typer.Exit(1)
 
 
 def _write_report(problem, data: dict, out: Path) -> None:
@@ -829,12 +1035,12 @@ def verify(
         print(f"dob-design: verification failed: {', '.join(res.failed)} not confirmed",
               file=sys.stderr)
         console.print("VERIFICATION FAILED", style="bold red")
-        return 1
+        return EXIT_NOT_CERTIFIED
     console.print("PARTIAL CHECK PASSED (not a full verification): every checked leaf and the "
                   "chain confirmed" if partial else
                   f"VERIFIED: every constant and the chain to mu* confirmed in {res.time_s:.1f} s",
                   style="bold yellow" if partial else "bold green")
-    return 0
+    return EXIT_OK
 
 
 def main(argv=None) -> int:
@@ -843,16 +1049,16 @@ def main(argv=None) -> int:
         result = app(args=argv, prog_name="dob-design", standalone_mode=False)
     except typer.Exit as exc:
         return exc.exit_code
-    except typer.Abort:
-        print("dob-design: aborted", file=sys.stderr)
-        return 1
+    except (typer.Abort, KeyboardInterrupt):
+        print("dob-design: interrupted", file=sys.stderr)
+        return EXIT_ABORTED
     except DobDesignError as exc:
         print(f"dob-design: error: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", 2)
+        return getattr(exc, "exit_code", EXIT_BAD_INPUT)
     except _USAGE_ERROR as exc:
         print(f"dob-design: error: {' '.join(exc.format_message().split())}", file=sys.stderr)
-        return 2
-    return result if isinstance(result, int) else 0
+        return EXIT_BAD_INPUT
+    return result if isinstance(result, int) else EXIT_OK
 
 
 if __name__ == "__main__":
