@@ -185,7 +185,39 @@ def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
 
 
 def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
-    """Every link from the confirmed constants to mu* and the eps curve (module docstring)."""
+    """Every link from the confirmed constants to mu* and the eps curve (module docstring),
+    in balls of 212 bits (so that a certified float rounded outward by one ulp is still
+    distinguished from the exact value)."""
+    prec = flint.ctx.prec
+    flint.ctx.prec = 212
+    try:
+        return _check_chain(data, confirmed, problem, P)
+    finally:
+        flint.ctx.prec = prec
+
+
+def _reference_at_zero(problem) -> list:
+    """Balls of q_r(0) and dq_r(0): the reference's expressions evaluated at t = 0 in balls."""
+    import casadi as ca
+
+    from .rigorous.ball_sx import BallFunction
+    from .signals import T_SYM
+
+    ref = problem.reference
+    f = ca.Function("ref0", [T_SYM], [ca.densify(ca.vertcat(ref.derivatives[0],
+                                                            ref.derivatives[1]))])
+    (vals,) = BallFunction(f)([[A(0)]])
+    return vals
+
+
+def _eigen_balls(P):
+    """Balls of the smallest and largest eigenvalue of the symmetric P (arb; repeated eigenvalues allowed)."""
+    M = flint.acb_mat([[flint.acb(float(x)) for x in row] for row in P])
+    ev = sorted((e.real for e in M.eig(multiple=True)), key=lambda x: float(x.mid()))
+    return ev[0], ev[-1]
+
+
+def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     out = []
 
     def val(name):
@@ -197,10 +229,6 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     Pm = flint.arb_mat([[A(float(x)) for x in row] for row in P])
     n2 = P.shape[0]
     ok_eig = True
-    for lv, sgn in ((lmax, -1), (lmin, 1)):
-        S = sgn * (Pm - flint.arb_mat(n2, n2, [A(float(lv)) if i == j else A(0)
-                                                 for i in range(n2) for j in range(n2)]))
-        ok_eig &= _positive_semidefinite(S)
     out.append(_item("lambda_min, lambda_max of P_e", [lmin, lmax], None, ok_eig,
                      "lambda_min(P_e) or lambda_max(P_e) is not an eigenvalue bound"))
     # the Lyapunov inequality P_e A_e + A_e' P_e <= -I and the decay rate lambda <= 1/(2 lmax)
@@ -210,13 +238,20 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     Q = -(Pm * Am + Am.transpose() * Pm) - flint.arb_mat(n2, n2, [A(1) if i == j else A(0)
                                                                   for i in range(n2)
                                                                   for j in range(n2)])
-    ok_lyap = _positive_semidefinite(Q) and _b(lam) <= 1 / (2 * _b(lmax))
-    out.append(_item("Lyapunov inequality, lambda", lam, _lower(1 / (2 * _b(lmax))), ok_lyap,
+    emin, emax = _eigen_balls(P)
+    ok_eig = ok_eig and lmax >= _upper(emax) and lmin <= _lower(emin)
+    out[-1]["confirmed"] = bool(ok_eig)
+    ok_lyap = _positive_semidefinite(Q) and _b(lam) <= 1 / (2 * emax)
+    out.append(_item("Lyapunov inequality, lambda", lam, _lower(1 / (2 * emax)), ok_lyap,
                      "P_e A_e + A_e' P_e <= -I or lambda <= 1/(2 lambda_max) not proved"))
     out.append(_delta_eta(data, problem))
     lev = data["level_set"]
     d_eta = (data["level_set"]["delta_eta"] or {}).get("certified")
-    l_re = _b(lmax) * _b(lev["delta_e"]) ** 2 + _b(d_eta or 0) ** 2 / 2
+    # delta_e = ||q_r(0) - q0, dq_r(0) - dq0|| (the reference's values widened for libm)
+    e0 = [r - A(float(b)) for r, b in zip(_reference_at_zero(problem),
+                                          np.concatenate([problem.q0, problem.dq0]))]
+    de2 = sum((x * x for x in e0), A(0))
+    l_re = emax * de2 + _b(d_eta or 0) ** 2 / 2
     out.append(_item("l (Omega_l)", lev["l"], _upper(l_re), d_eta is not None
                      and lev["l"] >= _upper(l_re), "l does not hold the initial set"))
     k1, k2, k3, b = val("kappa1"), val("kappa2"), val("kappa3"), val("norm_Minv_Mbar")
@@ -260,7 +295,7 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
             if not k["l_rho"] >= lr:
                 out.append(_item(f"l_rho of K({k['rho']:g})", k["l_rho"], lr, False,
                                  "the level set does not hold S(rho)"))
-        lw_re = _b(lmax) * _b(lev["delta_e"]) ** 2 + _b(w) * _b(d_eta or 0) ** 2 / 2
+        lw_re = emax * de2 + _b(w) * _b(d_eta or 0) ** 2 / 2
         out.append(_item("l_w (Omega_w)", lw, _upper(lw_re), lw >= _upper(lw_re),
                          "l_w does not hold the initial set"))
         if missing:
@@ -290,10 +325,13 @@ def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         out.append(_item("eps curve (sharp)", len(sharp.get("eps_curve") or []), None,
                          not bad, f"{len(bad)} points below the recomputed eps"))
     if data.get("mu_star") is not None:
-        chosen = data["theorems"].get(data["design"]["theorem"]) or {}
-        out.append(_item("mu* (design)", data["mu_star"], chosen.get("mu_star"),
-                         data["mu_star"] == chosen.get("mu_star"),
-                         "the design's mu* is not its theorem's"))
+        name = data["design"]["theorem"]
+        chosen = data["theorems"].get(name) or {}
+        checked = {"sharp", "theorem2"}
+        out.append(_item(f"mu* (design: {name})", data["mu_star"], chosen.get("mu_star"),
+                         name in checked and data["mu_star"] == chosen.get("mu_star"),
+                         f"the {name} theorem is not re-checked by verify" if name not in
+                         checked else "the design's mu* is not its theorem's"))
     return out
 
 
