@@ -35,6 +35,9 @@ from .rigorous.rounding import down_array as dn, up_array as up
 
 __all__ = ["Kappa2Checker"]
 
+#: per problem (by identity): what every checker of that problem shares
+_SHARED: dict = {}
+
 
 def _mul(al, ah, bl, bh):
     """Interval product, rounded outward (0 * inf, undefined, gives the whole line)."""
@@ -79,10 +82,19 @@ class Kappa2Checker:
     kind = "max"
 
     def __init__(self, qss, P, l: float, weight: float, c_MM: float, seed: int = 0):
-        model, n = qss.problem.model, qss.problem.model.n
-        self.n, self.P, self.l, self.weight, self.c_MM = n, np.asarray(P, float), l, weight, c_MM
+        self.n, self.P, self.l, self.weight, self.c_MM = (qss.problem.model.n,
+                                                          np.asarray(P, float), l, weight, c_MM)
+        self.d = 1 + 2 * self.n
+        key = id(qss.problem)
+        if key not in _SHARED or _SHARED[key][0] is not qss.problem:
+            _SHARED[key] = (qss.problem, self._functions(qss, seed))
+        self.__dict__.update(_SHARED[key][1])
+
+    def _functions(self, qss, seed) -> dict:
+        """What depends on the problem only (shared by every level set of it): the interval
+        functions of g, its Jacobian and D, the parameter vertices, the identity check."""
+        model, n = qss.problem.model, self.n
         y = ca.vertcat(qss.t, qss.e)
-        self.d = 1 + 2 * n
         th, eta = qss.theta, qss.eta_tilde
         f = qss.eta_star_dot
         Hs = ca.jacobian(f, eta)
@@ -98,16 +110,15 @@ class Kappa2Checker:
         ga = ca.densify(ca.vertcat(ca.substitute(g, th, nom), ca.vec(ca.substitute(G1, th, nom))))
         da = ca.densify(ca.vertcat(ca.vec(ca.substitute(D, th, nom)),
                                    ca.vec(ca.substitute(DG, th, nom))))
-        self.G = IntervalFunction(ca.Function("v_g", [y], [ga]))
-        self.J = IntervalFunction(ca.Function("v_gy", [y], [ca.densify(ca.jacobian(ga, y))]))
-        self.D = IntervalFunction(ca.Function("v_D", [y], [da]))
-        self.p = model.n_theta
         # parameter-box vertices as offsets from the nominal values, enclosed outward
         V = model.box_vertices().T
         off = V - model.theta_nominal[:, None]
-        self.vlo, self.vhi = dn(off), up(off)
-        self.nv = V.shape[1]
-        self.identity = self._check_identity(qss, seed)
+        out = {"G": IntervalFunction(ca.Function("v_g", [y], [ga])),
+               "J": IntervalFunction(ca.Function("v_gy", [y], [ca.densify(ca.jacobian(ga, y))])),
+               "D": IntervalFunction(ca.Function("v_D", [y], [da])),
+               "p": model.n_theta, "vlo": dn(off), "vhi": up(off), "nv": V.shape[1]}
+        out["identity"] = self._check_identity(qss, seed)
+        return out
 
     def _check_identity(self, qss, seed, points=8) -> dict:
         """H = D (-M^-1 M_bar) at seeded points of the domain, in ball arithmetic (the

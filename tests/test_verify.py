@@ -15,15 +15,18 @@ from dob_design.proof import read_proof
 from dob_design.rigorous.ball_sx import BallFunction, ball, box_ball
 from dob_design.verify import verify
 
-SMALL = dd.Settings(samples=1000, matrix_samples=1000, kappa2_boxes=20_000, K_boxes=2000,
-                    kappa1_rtol=0.05, norm_rtol=0.05, validation_runs=0, random_plants=1,
+SMALL = dd.Settings(samples=500, matrix_samples=500, kappa2_boxes=20_000, K_boxes=2000,
+                    K_samples=500, kappa1_rtol=0.05, norm_rtol=0.05, kappa1_boxes=12_000,
+                    norm_boxes=12_000, kappa3_boxes=8000, validation_runs=0, random_plants=1,
                     boundary_starts=0, weight=0.125)
 
 
 @pytest.fixture(scope="module")
 def cert_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("verify")
-    cert = dd.certify(dd.paper_problem(eps=0.5), settings=SMALL, validate_design=False)
+    cert = dd.certify(dd.paper_problem(eps=0.5), settings=SMALL, validate_design=False,
+                      theorem="sharp")
+    assert cert.status == "certified", cert.verdict
     data = cert.to_json()
     data["proof"] = cert.write_proof(d / "c.json")
     (d / "c.json").write_text(json.dumps(data))
@@ -44,8 +47,9 @@ def test_verify_confirms_kappa2_and_the_chain(cert_dir):
     (k2,) = res.constants
     assert k2.confirmed and k2.checked == k2.leaves > 0
     assert k2.bound <= k2.certified
-    assert all(c["confirmed"] for c in res.chain if c["name"] in ("l (Omega_l)", "l_w (Omega_w)",
-                                                                 "lambda_min, lambda_max of P_e"))
+    linked = ("l (Omega_l)", "l_w (Omega_w)", "lambda_min, lambda_max of P_e", "delta_eta",
+              "Lyapunov inequality, lambda")
+    assert {c["name"] for c in res.chain if c["confirmed"]} >= set(linked)
 
 
 def test_partial_check_passes_and_says_so(cert_dir, capsys, tmp_path):
