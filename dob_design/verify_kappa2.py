@@ -117,6 +117,14 @@ class Kappa2Checker:
                "J": IntervalFunction(ca.Function("v_gy", [y], [ca.densify(ca.jacobian(ga, y))])),
                "D": IntervalFunction(ca.Function("v_D", [y], [da])),
                "p": model.n_theta, "vlo": dn(off), "vhi": up(off), "nv": V.shape[1]}
+        # per parameter: its distinct vertex offsets (intervals) and each vertex's choice
+        out["sides"] = []
+        for j in range(model.n_theta):
+            vals = np.unique(np.stack([out["vlo"][j], out["vhi"][j]]), axis=1)
+            side = np.array([int(np.flatnonzero((vals[0] == out["vlo"][j, v])
+                                                & (vals[1] == out["vhi"][j, v]))[0])
+                             for v in range(out["nv"])])
+            out["sides"].append((None, None) if np.all(vals == 0) else (vals, side))
         out["identity"] = self._check_identity(qss, seed)
         return out
 
@@ -198,15 +206,11 @@ class Kappa2Checker:
         nv = self.nv
         acc_l = np.broadcast_to(base_l, (nv,) + base_l.shape).copy()
         acc_h = np.broadcast_to(base_h, (nv,) + base_h.shape).copy()
-        for j in range(self.p):
-            bl, bh = blocks_l[j * m0:(j + 1) * m0], blocks_h[j * m0:(j + 1) * m0]
-            vals = np.unique(np.stack([self.vlo[j], self.vhi[j]]), axis=1)  # (2, sides)
-            if np.all(vals == 0):
+        for j, (vals, side) in enumerate(self.sides):
+            if vals is None:
                 continue
+            bl, bh = blocks_l[j * m0:(j + 1) * m0], blocks_h[j * m0:(j + 1) * m0]
             prods = [_mul(bl, bh, vals[0, c], vals[1, c]) for c in range(vals.shape[1])]
-            side = np.array([int(np.flatnonzero((vals[0] == self.vlo[j, v])
-                                                & (vals[1] == self.vhi[j, v]))[0])
-                             for v in range(nv)])
             pl = np.stack([q[0] for q in prods])[side]
             ph = np.stack([q[1] for q in prods])[side]
             acc_l, acc_h = _add(acc_l, acc_h, pl, ph)
