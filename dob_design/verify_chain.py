@@ -276,7 +276,7 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     if sharp is not None and sharp.get("mu_star") is not None:
         w, lw = sharp["w"], sharp["l_w"]
         k2w_name = next((n for n in confirmed if n.startswith("kappa2_w")), None)
-        k2w = confirmed.get(k2w_name) if w != 1.0 else k2
+        k2w = confirmed.get(k2w_name) if k2w_name is not None else (k2 if w == 1.0 else None)
         Ks = []
         missing = [n for n, v in (("kappa1", k1), ("kappa3", k3), ("norm_Minv_Mbar", b),
                                   ("kappa2_w", k2w)) if v is None]

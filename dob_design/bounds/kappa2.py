@@ -934,8 +934,9 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
         return Bound("kappa2", "max", best_s, None, method, prob.worst_case(best_pt),
                      reason=reason, time_s=time.perf_counter() - start, details=details)
     certified = max(res.upper, best_s)
-    partition = {"objective": "kappa2", "l": float(l), "weight": prob.weight,
-                 "c_MM": float(c_MM.certified), "period": float(period), **res.partition}
+    partition = None if res.partition is None else {
+        "objective": "kappa2", "l": float(l), "weight": prob.weight,
+        "c_MM": float(c_MM.certified), "period": float(period), **res.partition}
     return Bound("kappa2", "max", best_s, certified, method, prob.worst_case(best_pt),
                  time_s=time.perf_counter() - start, details=details, partition=partition)
 
@@ -1092,8 +1093,9 @@ def branch_and_bound_parts(common: dict, lo, hi, grid, parts: int, max_boxes: in
                          int(cols[i][-1] // max(1, H0.shape[1] // int(grid[0]))) + 1],
              "upper": r["upper"], "boxes": r["boxes"], "converged": r["converged"],
              "round": rnd} for i, (r, rnd) in enumerate(zip(results, rounds))]
-    res.partition = {"lo": np.asarray(lo, dtype=float), "hi": np.asarray(hi, dtype=float),
-                     "grid": [int(g) for g in grid],
-                     "parts": [{"cols": [int(c[0]), int(c[-1]) + 1], **r["partition"]}
-                               for c, r in zip(cols, results)]}
+    if all(r.get("partition") is not None for r in results):
+        res.partition = {"lo": np.asarray(lo, dtype=float), "hi": np.asarray(hi, dtype=float),
+                         "grid": [int(g) for g in grid],
+                         "parts": [{"cols": [int(c[0]), int(c[-1]) + 1], **r["partition"]}
+                                   for c, r in zip(cols, results)]}
     return res, info
