@@ -221,6 +221,7 @@ def _checker(task):
 def _leaf_task(task) -> dict:
     """Bound one chunk of one constant's leaves (plain data in and out)."""
     t0 = time.perf_counter()
+    check_wall_clock()
     chk = _checker(task)
     target = task["target"]
     fn = ((lambda L, H: chk.bound(L, H, target=target)) if chk.kind == "max" else chk.bound)

@@ -112,6 +112,12 @@ def test_cli_exit_codes(cert_dir, tmp_path, capsys):
     assert rc == 1 and "mu* (sharp)" in err and err.count("\n") == 1
 
 
+def test_wall_clock_cap_exits_3(cert_dir, capsys):
+    # a cap far below any work: the first check stops the run
+    assert main(["verify", str(cert_dir / "c.json"), "--time-budget", "1e-6"]) == 3
+    assert capsys.readouterr().err.count("\n") == 1
+
+
 def test_proof_file_round_trip(cert_dir):
     data = json.loads((cert_dir / "c.json").read_text())
     parts = read_proof(data, cert_dir / "c.json")
