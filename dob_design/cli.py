@@ -1029,6 +1029,9 @@ def verify(
                       else ", ".join(_fmt(x) for x in c["certificate"]), _fmt(c["recomputed"]),
                       "confirmed" if c["confirmed"] else f"NOT CONFIRMED: {c['reason']}")
     console.print(chain)
+    for c in res.skipped:
+        console.print(f"not re-checked: {c['name']} ({c['reason']})", style="yellow",
+                      markup=False, highlight=False)
     if json_path is not None:
         write_json(json_path, res.to_json())
     if not res.ok:

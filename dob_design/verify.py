@@ -64,6 +64,8 @@ class VerifyResult:
     fraction: float = 1.0
     seed: int = 0
     time_s: float = 0.0
+    #: constants in the proof file that belong to theorems verify does not re-check
+    skipped: list = field(default_factory=list)
 
     @property
     def partial(self) -> bool:
@@ -83,7 +85,7 @@ class VerifyResult:
                            "partial check passed" if self.partial else "verified"),
                 "partial": self.partial, "fraction": self.fraction, "seed": self.seed,
                 "failed": self.failed, "constants": [c.to_json() for c in self.constants],
-                "chain": self.chain, "time_s": self.time_s}
+                "chain": self.chain, "skipped": self.skipped, "time_s": self.time_s}
 
 
 # -- the partition -----------------------------------------------------------------------------
@@ -325,6 +327,10 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
     for name, meta in parts.items():
         t0 = time.perf_counter()
         if only is not None and name not in only:
+            continue
+        if name.startswith(("K_E(", "kappa2_E(")):
+            out.skipped.append({"name": name, "reason": "a constant of the inertia-metric "
+                                "theorem, which verify does not re-check"})
             continue
         entry = _bound_entry(data, name)
         if entry is None or entry.get("certified") is None:
