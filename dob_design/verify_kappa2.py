@@ -20,6 +20,11 @@ vertex v (||g|| + c_MM ||D|| rho is convex in theta along the box, its maximum a
 
 (the tangent of the concave sqrt at any w0 > 0), K_v >= c_MM sup_B ||D_v||, and
 sup_B (||g_v|| + kap W) <= its value at the centre + sum_i |d/dy_i|(B) r_i (mean value).
+
+Known limit: tune's bound of ||H|| (the local LMI bound K_H of :mod:`dob_design.bounds.kappa2`)
+is tighter than c_MM ||D_v|| here; on the default problem's converged partitions this bound is
+1.5-2.7 times the leaves' claims, so those leaves are not closed within the refinement budget
+(small-budget certificates, whose claims have more room, are).
 """
 
 from __future__ import annotations
