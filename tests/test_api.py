@@ -132,8 +132,8 @@ def test_reprs_are_short_and_html_tables(cert):
 
 
 def test_theorem_objects_and_problem_loading(tmp_path):
-    assert {t.name for ts in dd.THEOREMS.values() for t in ts} == {"sharp", "theorem2",
-                                                                   "theorem1"}
+    assert {t.name for ts in dd.THEOREMS.values() for t in ts} == {"sharp", "energy",
+                                                                   "theorem2", "theorem1"}
     assert all(isinstance(t, dd.Theorem) for ts in dd.THEOREMS.values() for t in ts)
     assert isinstance(dd.THEOREMS["simplified"][0], dd.Sharp)
     from dob_design.problem_file import example_toml

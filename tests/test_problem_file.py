@@ -530,8 +530,12 @@ def test_an_uncertifiable_problem_is_one_line_naming_eps(tmp_path, capsys):
     out = tmp_path / "cert.json"
     code, _, err = run(["tune", "--problem", path, "--kappa2-boxes", "20000", "--samples", "3000",
                         "--no-validate", "--json", out], capsys)
-    assert code == 2 and one_line_error(err) == "eps" and "kappa3 <= 0" in err
-    assert not out.exists()
+    # the run happened and certifies nothing: exit 1, one line, the certificate says why
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("dob-design: not certified: no mu certifies eps = 0.1")
+    assert "kappa3 <= 0" in lines[0]
+    assert json.loads(out.read_text())["status"] == "not certified"
 
 
 @pytest.mark.slow

@@ -35,8 +35,8 @@ V <= lambda_max(P_e) (gamma1^2 + gamma2^2) b^2 rho^2 + rho^2 / 2 on S(rho), so t
 and bound over that smaller Omega (and over Omega_l) bounds K(rho)
 (:meth:`dob_design.evidence.Evidence.K`).
 
-Every result is rounded outward by the helpers of :mod:`~dob_design.theorems.theorem2`
-(relative :data:`~dob_design.theorems.theorem2.ROUNDING`).
+Every scalar chain is evaluated in ball arithmetic and converted outward
+(:mod:`dob_design.rigorous.balls`).
 """
 
 from __future__ import annotations
@@ -47,7 +47,7 @@ from functools import cached_property
 
 from ..bounds.invariance import InvarianceData, mu_direct
 from .base import Design, Theorem
-from .theorem2 import _down, _up
+from ..rigorous.balls import ball, lower, upper
 
 __all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp",
            "Sharp", "rho_grid", "choose_weight", "WEIGHTS", "settling_time"]
@@ -59,8 +59,9 @@ def mu_invariance(kappa1: float, kappa3: float, kappa2_w: float, w: float, lam: 
     kappa3 <= 0."""
     if not kappa3 > 0:
         return None
-    denom = kappa1**2 / (2 * w) + w * kappa2_w**2 / (4 * lam * l_w) + 1 / (4 * lambda_max)
-    return _down(kappa3 / denom)
+    k1, k2, w, lam, lm, lw = (ball(x) for x in (kappa1, kappa2_w, w, lam, lambda_max, l_w))
+    denom = k1 * k1 / (2 * w) + w * k2 * k2 / (4 * lam * lw) + 1 / (4 * lm)
+    return lower(ball(kappa3) / denom)
 
 
 @dataclass(frozen=True)
@@ -144,10 +145,10 @@ class SharpConstants:
 
 def rho_limit(mu: float, c: SharpConstants, max_iter: int = 200) -> tuple[float, list]:
     """The fixed point rho_inf(mu) of step 4 and the iterates [rho_1, rho_2, ...]."""
-    rho = _up(mu * c.kappa2_w / c.kappa3)
+    rho = _observer_limit(mu, c.kappa2_w, c)
     trace = [rho]
     for _ in range(max_iter):
-        nxt = min(rho, _up(mu * c.K_above(rho) / c.kappa3))
+        nxt = min(rho, _observer_limit(mu, c.K_above(rho), c))
         if nxt >= rho:
             break
         rho = nxt
@@ -155,12 +156,17 @@ def rho_limit(mu: float, c: SharpConstants, max_iter: int = 200) -> tuple[float,
     return rho, trace
 
 
+def _observer_limit(mu: float, K: float, c: SharpConstants) -> float:
+    """mu K / kappa3 rounded up (step 2's limit of ||eta~||); nondecreasing in mu and K."""
+    return upper(ball(mu) * ball(K) / ball(c.kappa3))
+
+
 def eps_sharp(mu: float, c: SharpConstants) -> float | None:
     """The certified ultimate bound of ||q_r - q|| at this mu, None above mu_inv."""
     mu_inv = c.mu_inv
     if mu_inv is None or not (0 < mu <= mu_inv):
         return None
-    return _up(c.gamma1 * c.b * rho_limit(mu, c)[0])
+    return upper(ball(c.gamma1) * ball(c.b) * ball(rho_limit(mu, c)[0]))
 
 
 def settling_time(mu: float, eps: float, c: SharpConstants, max_iter: int = 200) -> dict:
@@ -186,39 +192,45 @@ def settling_time(mu: float, eps: float, c: SharpConstants, max_iter: int = 200)
     if not e_lim < eps:
         return {"T": None, "reason": f"eps_sharp(mu) = {e_lim:.4g} is not below eps",
                 "stages": []}
-    kP = math.sqrt(c.lambda_max / c.lambda_min)
-    E0 = math.sqrt(c.l_w / c.lambda_min)
+    lmax, lmin = ball(c.lambda_max), ball(c.lambda_min)
+    kP = (lmax / lmin).sqrt()
+    E0 = (ball(c.l_w) / lmin).sqrt()
     g_min = min(c.gamma1, c.gamma2)
+    rate = ball(mu) / ball(c.kappa3)
 
     def wait_eta(R, rho, h):        # time until exp(-kappa3 t / mu) R + rho <= h
-        if not h - rho > 0:
+        room = ball(h) - ball(rho)
+        if not lower(room) > 0:
             return math.inf
-        return 0.0 if R <= h - rho else _up(mu / c.kappa3 * math.log(R / (h - rho)))
+        return 0.0 if R <= lower(room) else max(0.0, upper(rate * (ball(R) / room).log()))
 
     def wait_e(margin):             # time until kP exp(-t / (2 lambda_max)) E0 <= margin
-        if not margin > 0:
+        if not lower(margin) > 0:
             return math.inf
-        return 0.0 if kP * E0 <= margin else _up(2 * c.lambda_max * math.log(kP * E0 / margin))
+        if upper(kP * E0) <= lower(margin):
+            return 0.0
+        return max(0.0, upper(2 * lmax * (kP * E0 / margin).log()))
 
-    t, R = 0.0, math.sqrt(2 * c.l_w / c.w)    # from t on: ||eta~(t)|| <= R at time t
-    rho = _up(mu * c.kappa2_w / c.kappa3)     # ... and the limit of the observer bound
+    t, R = 0.0, upper((2 * ball(c.l_w) / ball(c.w)).sqrt())  # from t on: ||eta~(t)|| <= R
+    rho = _observer_limit(mu, c.kappa2_w, c)  # ... and the limit of the observer bound
     stages = []
     for _ in range(max_iter):
         g = next((r for r, _ in c.K if r > rho), None)
         if g is None:
             break
-        nxt = _up(mu * c.K_above(rho) / c.kappa3)
+        nxt = _observer_limit(mu, c.K_above(rho), c)
         if nxt >= rho:
             break
         h = 0.5 * (rho + g)
         t_eta = wait_eta(R, rho, h)
-        t_e = wait_e(g_min * c.b * (g - h))
-        t = _up(t + t_eta + t_e)
+        t_e = wait_e(ball(g_min) * ball(c.b) * (ball(g) - ball(h)))
+        t = upper(ball(t) + ball(t_eta) + ball(t_e))
         stages.append({"set_rho": g, "K": c.K_above(rho), "t": t})
         R, rho = h, nxt
     h_f = 0.5 * (rho + eps / (c.gamma1 * c.b))
     t_eta = wait_eta(R, rho, h_f)
-    T = _up(t + t_eta + wait_e(eps - c.gamma1 * c.b * h_f))
+    T = upper(ball(t) + ball(t_eta) + ball(wait_e(ball(eps) - ball(c.gamma1) * ball(c.b)
+                                                   * ball(h_f))))
     if not math.isfinite(T):
         return {"T": None, "reason": "the bound reaches eps only in the limit (mu sits on the "
                 "edge of a K(rho) grid cell)", "stages": stages}
