@@ -338,3 +338,28 @@ def test_tune_options_replace_the_stated_values():
     r = _implementation_options(p, None, "1e-5", "0.01,0.02", None)
     np.testing.assert_array_equal(r.implementation.dq_error, [0.01, 0.02])
     assert r.implementation.counts is None
+
+
+def test_report_templates_show_the_implementation():
+    """Both templates render the section: the window, the torque rows, the verdict and the
+    build command (the typst source is checked as text; test_report compiles PDFs)."""
+    import json
+    from pathlib import Path
+
+    from dob_design.implementation.analysis import implementation_section
+    from dob_design.report.render import _environments, report_view
+
+    data = json.loads((Path(__file__).parent / "data" / "example_certificate.json").read_text())
+    p = paper_problem(eps=data["eps"])
+    data["implementation"] = json.loads(json.dumps(implementation_section(
+        p, data, torque_boxes=1000, torque_samples=1000, runs=0)))
+    view = report_view(data)
+    html_env, typ_env = _environments()
+    for env, name in ((html_env, "report.html.j2"), (typ_env, "report.typ.j2")):
+        text = env.get_template(name).render(v=view, figs={})
+        plain = text.replace("\\", "")        # typst escapes punctuation with a backslash
+        assert "From the certificate to the robot" in plain
+        assert "design window [mu_min, mu*]" in plain and "torque peak, joint 2" in plain
+        assert "Not deployable" in plain and "dob-design export" in plain
+    data["implementation"] = None
+    assert report_view(data)["implementation"] is None

@@ -190,3 +190,67 @@ def _verdict(out: dict, problem) -> tuple[bool, str]:
                                            out["recommended_mu"] is not None else "?")
                   + (" (window non-empty, torque peaks within the limits, sampled-data runs "
                      "within eps)") + tail + ".")
+
+
+def report_rows(imp: dict | None) -> dict | None:
+    """The implementation section as the report shows it: (label, text) rows of the window,
+    the torque peak against the limits and the sampled-data runs, the verdict and how to build
+    the exported step."""
+    from ..report.format import fmt, fmt_vector
+
+    if imp is None:
+        return None
+    st, w = imp["stated"], imp["window"]
+    rows = [("control rate", "continuous time (none stated)" if st["rate"] is None else
+             f"{fmt(st['rate'])} Hz, T = {fmt(w['period'])} s")]
+    if st.get("q_error") is not None or st.get("dq_error") is not None:
+        rows.append(("measurement errors", f"|q - q_meas| <= {fmt_vector(st['q_error'])} rad, "
+                     f"|dq - dq_meas| <= {fmt_vector(st['dq_error'])} rad/s"
+                     + (f" (encoders of {fmt_vector(st['counts'])} counts per turn, "
+                        f"{st['differentiation']} difference)" if st.get("counts") else "")))
+    if st.get("torque_limits") is not None:
+        rows.append(("torque limits", f"{fmt_vector(st['torque_limits'])} N m"))
+    rows.append(("discretisation", w["discretisation"]))
+    rows.append(("stability and accuracy rule", w["rule"]))
+    if w["rate"] is not None:
+        rows.append(("mu_stab, mu_min", f"{fmt(w['mu_stab'])}, {fmt(w['mu_min'])}"))
+        rows.append(("design window [mu_min, mu*]", "empty: " + (w["reason"] or "")
+                     if w["empty"] else f"[{fmt(w['window'][0])}, {fmt(w['window'][1])}]"))
+    if imp["recommended_mu"] is not None:
+        rows.append(("recommended mu", fmt(imp["recommended_mu"]) + (
+            "" if w.get("eps_at_recommended") is None else
+            f"; certified ultimate bound there {fmt(w['eps_at_recommended'])} rad "
+            "(continuous time)")))
+    tp = imp["torque_peak"]
+    level = (tp.get("level_set") or {}).get("name")
+    for r in tp.get("joints", []):
+        text = (f"certified {fmt(r['certified'])}, sampled {fmt(r['sampled'])} (gap "
+                f"{fmt(100 * r['gap'], 3)} %, {r['boxes']:,} boxes)")
+        if r["limit"] is not None:
+            text += (f"; limit {fmt(r['limit'])}: " + ("within" if r["within_limit"]
+                                                       else "EXCEEDED"))
+        rows.append((f"torque peak, joint {r['joint']} [N m]", text))
+    if tp.get("reason"):
+        rows.append(("torque peak", tp["reason"]))
+    elif level:
+        rows.append(("torque peak over", f"{level}, one period, the parameter box: {tp['expression']}"))
+    if imp.get("noise_torque"):
+        rows.append(("measurement noise through Gamma/mu [N m]",
+                     fmt_vector(imp["noise_torque"]["estimate"]) + " (estimate, not certified)"))
+    sd = imp.get("sampled_data")
+    if sd is not None:
+        rows.append((f"sampled-data runs at mu = {fmt(sd['mu'])} (simulated)",
+                     f"{sd['runs']} runs of {fmt(sd['t_final'])} s, noise: {sd['noise']}, "
+                     f"saturation: {'none' if sd['saturation'] is None else 'at the limits'}; "
+                     f"worst steady error {fmt(sd['max_steady_state_error'])} rad "
+                     f"({sd['worst_run']}), worst transient {fmt(sd['max_error'])} rad, largest "
+                     f"torque {fmt_vector(sd['max_torque'])} N m"
+                     + ("" if sd["certified_bound"] is None else
+                        f"; certified bound (continuous time) {fmt(sd['certified_bound'])} rad")))
+    for a in imp["assumptions"]:
+        rows.append(("assumed", a))
+    return {"rows": [{"label": a, "value": b} for a, b in rows], "verdict": imp["verdict"],
+            "deployable": imp["deployable"],
+            "build": ["dob-design export CERTIFICATE --out ctrl --check",
+                      "cc -std=c99 -O2 -o example ctrl/example_main.c ctrl/dob_controller.c "
+                      "ctrl/dob_step.c -lm"]}

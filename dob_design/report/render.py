@@ -456,7 +456,15 @@ def report_view(cert: dict) -> dict:
         "timings_total": total,
         "repro": repro,
         "schema": cert["schema"],
+        "implementation": _implementation_view(cert),
     }
+
+
+def _implementation_view(cert: dict) -> dict | None:
+    """The certificate's implementation section (optional) as rows."""
+    from ..implementation.analysis import report_rows
+
+    return report_rows(cert.get("implementation"))
 
 
 # ------------------------------------------------------------------------------ figures
