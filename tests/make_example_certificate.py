@@ -25,6 +25,8 @@ MU_QUERY = 1e-3
 SETTINGS = dict(seed=0, samples=2000, matrix_samples=2000, kappa2_boxes=50_000,
                 random_plants=2, validation_runs=20)
 COMMAND = "python tests/make_example_certificate.py"
+#: The implementation section (the paper's arm at 1 kHz, its encoders and limits): small budgets.
+IMPLEMENTATION = dict(runs=2, torque_boxes=20_000, torque_samples=20_000, t_final=10.0)
 
 
 def example_certificate(engine=None) -> dict:
@@ -34,7 +36,7 @@ def example_certificate(engine=None) -> dict:
 
     settings = Settings(**SETTINGS)
     cert = certify(paper_problem(eps=EPS), settings=settings, mu=MU_QUERY, command=COMMAND,
-                   engine=engine)
+                   engine=engine, implementation=IMPLEMENTATION)
     return cert.to_json()
 
 
