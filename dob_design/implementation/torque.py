@@ -193,7 +193,10 @@ class TorquePeakProblem:
             quad_hi = up_array(up_array(quad) + up_array(quad_err * (1 + 2.0**-40)))
             inner = up_array(quad_hi + up_array(up_array(2 * up_array(norm * norm)) / self.w))
             peak = up_array(np.sqrt(up_array(self.l_w * inner)))
+            # the other variables' linear terms, the remainder, and the rounding of a = lin/R
+            # (|a - fl(a)| |e - C| <= 2^-52 |lin| per variable)
             rest = _up_abs_sum(np.zeros_like(c), np.concatenate([lin[:1], lin[1 + n2:]]), err)
+            rest = up_array(rest + up_array(np.abs(le).sum(axis=0) * 2.0**-50))
             out = up_array(up_array(cp_hi + peak) + rest)
         return np.where(np.isfinite(out) & (Re > 0).all(axis=0), out, np.inf)
 
