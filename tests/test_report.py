@@ -495,8 +495,10 @@ def test_a_fresh_certificate_follows_the_schema(fresh_certificate, example):
     assert certificate_problem(example) is None
     assert set(example) - {"_comment"} == set(fresh_certificate)
     assert set(example["reproducibility"]) == set(fresh_certificate["reproducibility"])
-    # every key is required but the optional record of how it was computed
-    assert set(certificate_schema()["required"]) == set(fresh_certificate) - {"computation"}
+    # every key is required but the optional record of how it was computed and the optional
+    # implementation section
+    assert set(certificate_schema()["required"]) == set(fresh_certificate) - {"computation",
+                                                                              "implementation"}
 
 
 @pytest.mark.parametrize("path", [("kappa2",), ("status",), ("kappa1", "certified"),
