@@ -436,46 +436,55 @@ class Evidence:
             return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
         return self._once(("kappa2_E~", w, samples), make)
 
+    def _metric_kappa2(self, step: str, key: str, weight: float, level: float, samples: int,
+                       rtol: float, max_boxes: int, starts: int, w: float) -> Bound:
+        """The kappa2 branch and bound in the inertia metric: max ||d/dt eta*||_{M_bar} over
+        one period, {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box
+        (:func:`~dob_design.bounds.metric.metric_qss`, with c_MM = b_E), in-process."""
+        from .bounds.kappa2 import kappa2_bound
+        from .bounds.metric import metric_qss
+
+        s = self.settings
+        mq = self._once(("metric qss", weight), lambda: metric_qss(self.qss, weight))
+        bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
+                   "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
+        b = self.timed(step, kappa2_bound, mq, self.lyapunov, level, self.period, bE,
+                       self.rng(key), samples=samples, starts=starts, rtol=rtol,
+                       max_boxes=max_boxes, parts=s.kappa2_parts, engine=None,
+                       part_boxes=s.kappa2_part_boxes)
+        b.name = key
+        b.method = "in the inertia metric (y = L' eta~, L L' = M_bar(q)): " + b.method
+        return consistent(b)
+
     def kappa2_E(self, w: float) -> Bound:
-        """kappa2_E >= max ||d/dt eta*||_{M_bar} over Omega_E: sqrt(max lambda_max(M_bar)) times
-        the kappa2 branch and bound over {e' P_e e + (w lambda_min/2) ||eta~||^2 <= l_w}."""
+        """kappa2_E >= max ||d/dt eta*||_{M_bar} over one period, Omega_E and the box."""
         key = f"kappa2_E({w:g})"
         if key not in self._bounds:
             s = self.settings
-            lmin, lmax = self.energy_metric(w)
-            inner = self._kappa2_over("kappa2_E", key + " Euclidean",
-                                      self._weighted_qss(w * lmin.certified),
-                                      self.energy_level(w), samples=s.samples,
-                                      rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes)
-            root = math.sqrt(lmax.certified) * (1 + 1e-12) if lmax.certified else None
-            cert = None if inner.certified is None or root is None else inner.certified * root
-            self._bounds[key] = consistent(Bound(
-                key, "max", self._kappa2_E_sampled(w, lmin.sampled, s.weight_samples), cert,
-                "sqrt(max lambda_max(M_bar)) x kappa2 over the Euclidean level set "
-                f"{{e' P_e e + (w lambda_min(M_bar)/2) ||eta~||^2 <= l_w}} ({inner.method})",
-                inner.worst_case, reason=inner.reason, details={"euclidean": inner.to_json()}))
+            self._bounds[key] = self._metric_kappa2(
+                "kappa2_E", key, w, self.energy_level(w), samples=s.samples,
+                rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes, starts=8, w=w)
         return self._bounds[key]
 
     def K_E_level(self, rho: float, w: float) -> float:
-        """A Euclidean level holding S_E(rho) (theorems/energy.py)."""
+        """A level l_rho with S_E(rho) inside {e' P_e e + ||eta~||_{M_bar}^2 / 2 <= l_rho}:
+        on S_E(rho), e' P_e e <= min(l_w, lambda_max (gamma1^2 + gamma2^2) b_E^2 rho^2) and
+        ||eta~||_{M_bar} <= rho."""
         g, ly = self.gains, self.lyapunov
-        lmin = self.energy_metric(w)[0].certified
         b = self.energy_b(w)
         e_part = ly.lambda_max * (g.gamma1**2 + g.gamma2**2) * b**2 * rho**2
-        return (min(self.energy_level(w), e_part) + 0.5 * rho**2 / lmin) * (1 + 1e-12)
+        return (min(self.energy_level(w), e_part) + 0.5 * rho**2) * (1 + 1e-12)
 
     def K_E(self, rho: float, w: float) -> float | None:
         """K_E(rho) >= max ||d/dt eta*||_{M_bar} over S_E(rho) (certified; None if not)."""
         key = f"K_E({rho:g}, w={w:g})"
         if key not in self._bounds:
             s = self.settings
-            self._bounds[key] = self._kappa2_over(
-                "K_E(rho)", key, self.qss, self.K_E_level(rho, w),
-                samples=min(s.samples, s.K_samples), starts=2, rtol=s.K_rtol,
-                max_boxes=s.K_work)
-        k = self._bounds[key].certified
-        lmax = self.energy_metric(w)[1].certified
-        return None if k is None or lmax is None else k * math.sqrt(lmax) * (1 + 1e-12)
+            self._bounds[key] = self._metric_kappa2(
+                "K_E(rho)", key, 1.0, self.K_E_level(rho, w),
+                samples=min(s.samples, s.K_samples), rtol=s.K_rtol, max_boxes=s.K_work,
+                starts=2, w=w)
+        return self._bounds[key].certified
 
     def energy_b(self, w: float, sampled: bool = False) -> float:
         """b_E = 1 / (s_minus sqrt(min lambda_min(M_bar)))."""
@@ -503,10 +512,9 @@ class Evidence:
         dom, why = self.energy_domain(w)
         if dom is None:
             return [f"joint ranges of Omega_E ({why})"]
-        lmin, lmax = self.energy_metric(w)
-        for b in (lmin, lmax):
-            if b.certified is None:
-                return [f"{b.name} ({b.reason})"]
+        lmin = self.energy_metric(w)[0]
+        if lmin.certified is None:
+            return [f"{lmin.name} ({lmin.reason})"]
         if not lmin.certified > 0:
             return [f"lambda_min(M_bar) is not proved positive (certified {lmin.certified:.4g}, "
                     f"attained {lmin.sampled:.4g}, {lmin.details.get('note')})"]

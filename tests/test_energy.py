@@ -210,3 +210,25 @@ def test_omega_E_invariance_holds_on_the_exact_vector_field(paper_energy):
 
 def test_examples_are_listed():
     assert "panda" in EXAMPLES
+
+
+def test_metric_coordinates_give_the_M_bar_norm(paper_energy):
+    """||L' d/dt eta*(eta~ = L^-T y)|| of metric_qss equals sqrt(f' M_bar(q) f) of the
+    Euclidean d/dt eta* at eta~ = L^-T y, with L from numpy's Cholesky factor."""
+    from dob_design.bounds.metric import metric_qss
+
+    problem, ev, _, _ = paper_energy
+    model, n = problem.model, problem.model.n
+    mq = metric_qss(ev.qss)
+    f_m, f_e = mq.function("eta_star_dot"), ev.qss.function("eta_star_dot")
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        t, e, y = rng.uniform(0, ev.period), rng.normal(size=2 * n), rng.normal(size=n)
+        th = rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])
+        q = problem.reference(t)[0] - e[:n]
+        Mb = np.array(model.M(q, model.theta_nominal))
+        L = np.linalg.cholesky(Mb)
+        et = np.linalg.solve(L.T, y)
+        f = np.array(f_e(t, e, et, th)).ravel()
+        assert np.isclose(np.linalg.norm(np.array(f_m(t, e, y, th))), math.sqrt(f @ Mb @ f),
+                          rtol=1e-9)

@@ -45,7 +45,7 @@ from .constants import Bound, _initial_splits
 from .interval import MARGIN, CentredForm, IntervalFunction, _dn, _eig_lower, _up
 
 __all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
-           "nominal_inertia"]
+           "nominal_inertia", "cholesky_sx", "metric_qss"]
 
 #: a joint whose derivative of M_bar stays below this, relative to ||M_bar||, at every seeded
 #: point is covered unsplit (a branching choice only: the enclosure covers its whole range)
@@ -290,3 +290,46 @@ def beta_bound(model, domain, rates, lambda_min: float, rng, cells: int = 4096,
                  time_s=time.perf_counter() - start,
                  details={"norm_dMbar": best, "lambda_min": lambda_min,
                           "rates": rates.tolist(), "cells": int(L.shape[1])})
+
+
+def cholesky_sx(A: ca.SX) -> ca.SX:
+    """The lower Cholesky factor L of a symmetric positive definite SX matrix (L L' = A),
+    written out entry by entry (sqrt and divisions: defined wherever A > 0)."""
+    n = A.shape[0]
+    L = ca.SX.zeros(n, n)
+    for j in range(n):
+        s = A[j, j] - sum((L[j, k] ** 2 for k in range(j)), ca.SX(0))
+        L[j, j] = ca.sqrt(s)
+        for i in range(j + 1, n):
+            L[i, j] = (A[i, j] - sum((L[i, k] * L[j, k] for k in range(j)), ca.SX(0))) / L[j, j]
+    return L
+
+
+def metric_qss(qss, weight: float = 1.0):
+    """The quasi-steady state in the coordinates of the inertia metric: y = L(q)' eta~ with
+    L L' = M_bar(q), q = q_r(t) - e1, so ||y|| = ||eta~||_{M_bar(q)}, and the output
+    L' d/dt eta*, whose norm is ||d/dt eta*||_{M_bar(q)}.
+
+    Returns a :class:`~dob_design.quasi_steady_state.QuasiSteadyState` whose symbol
+    ``eta_tilde`` stands for y: ``eta_star_dot`` = L' (g + H L^-T y), ``g`` = L' g (still affine
+    in theta: L depends on (t, e1) only), ``H`` = L' H L^-T and ``eta_star_closed`` = L' eta*
+    (its e2-Jacobian is L' D, D = d eta*/d e2, as L does not depend on e2). With
+    H = D (-M^-1 M_bar), L' H L^-T = (L' D)(-M^-1 L) and ||M^-1 L|| = ||M^-1 M_bar^1/2|| <= b_E,
+    so the kappa2 branch and bound of this object with c_MM = b_E over
+    {e' P_e e + (w/2) ||y||^2 <= l} bounds max ||d/dt eta*||_{M_bar} over Omega_E
+    (:func:`dob_design.bounds.kappa2.kappa2_bound`, in-process: an engine task rebuilds the
+    Euclidean quasi-steady state from the problem)."""
+    import dataclasses
+
+    problem = qss.problem
+    model, n = problem.model, problem.model.n
+    q = problem.reference.derivatives[0] - qss.e[:n]
+    Mb = ca.densify(model.M(q, ca.DM(model.theta_nominal)))
+    Lt = cholesky_sx(Mb).T
+    LinvT = ca.inv(Lt) if n <= 3 else ca.solve(Lt, ca.SX.eye(n))
+    y = qss.eta_tilde
+    esd = ca.mtimes(Lt, ca.substitute(qss.eta_star_dot, y, ca.mtimes(LinvT, y)))
+    return dataclasses.replace(
+        qss, eta_star_dot=esd, g=ca.mtimes(Lt, qss.g), H=ca.mtimes(ca.mtimes(Lt, qss.H), LinvT),
+        eta_star_closed=ca.mtimes(Lt, qss.eta_star_closed), functions={},
+        fast_weight=float(weight))

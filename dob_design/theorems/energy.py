@@ -12,9 +12,9 @@ Gamma = gamma I, V_E = e' P_e e + (w/2) c^2 and Omega_E = {V_E <= l_w}, along (2
   kappa1_E = ||2 P_e [0; I]||_2 b_E and b_E >= max ||M^-1 M_bar^1/2||_2: with M >= s_minus M_bar,
   ||M^-1 M_bar^1/2|| <= ||M^-1/2|| ||M^-1/2 M_bar^1/2|| <= 1 / (s_minus sqrt(min lambda_min(M_bar)));
 * the drift: |w eta~' M_bar d/dt eta*| <= w c kappa2_E, kappa2_E >= max ||d/dt eta*||_{M_bar(q)}
-  over Omega_E, one period and the box: <= sqrt(max lambda_max(M_bar)) times the kappa2 branch
-  and bound over the Euclidean level set {e' P_e e + (w lambda_min / 2) ||eta~||^2 <= l_w}, which
-  contains Omega_E (docs/energy.md's first sound option);
+  over Omega_E, one period and the box: the kappa2 branch and bound in the coordinates
+  y = L(q)' eta~ (L L' = M_bar(q)), where Omega_E is {e' P_e e + (w/2) ||y||^2 <= l_w} and the
+  objective ||L' d/dt eta*|| (:func:`dob_design.bounds.metric.metric_qss`);
 * the moving metric: (w/2) |eta~' M_bar' eta~| <= (w/2) beta c^2
   (:func:`dob_design.bounds.metric.beta_bound`).
 
@@ -28,8 +28,8 @@ Then, as in the sharp certificate (:mod:`.sharp`) with (kappa3, b, K) replaced b
 (kappa3_E - mu beta / 2, b_E, K_E): d/dt (c^2/2) <= -((kappa3_E - mu beta/2)/mu) c^2 + K_E c, the
 error loop's input u = -M^-1 M_bar eta~ has ||u|| <= b_E c, the shrinking sets
 S_E(rho) = Omega_E with ||e1|| <= gamma1 b_E rho, ||e2|| <= gamma2 b_E rho, c <= rho lie in
-{e' P_e e + ||eta~||^2 / 2 <= min(l_w, lambda_max (gamma1^2 + gamma2^2) b_E^2 rho^2)
-+ rho^2 / (2 lambda_min(M_bar))}, over which K_E(rho) <= sqrt(lambda_max(M_bar)) K; the fixed point,
+{e' P_e e + c^2 / 2 <= min(l_w, lambda_max (gamma1^2 + gamma2^2) b_E^2 rho^2) + rho^2 / 2},
+over which K_E(rho) is bounded by the same metric branch and bound; the fixed point,
 eps_E(mu) = gamma1 b_E rho_inf, the settling time and mu* follow by the sharp theorem's own
 functions on the constants at that mu.
 
