@@ -393,15 +393,14 @@ class Evidence:
         return (ref + e2) * (1 + 1e-12) + 1e-300
 
     def energy_metric(self, w: float):
-        """(Bound lambda_min(M_bar), Bound lambda_max(M_bar)) over the domain of Omega_E."""
+        """(Bound lambda_min(M_bar), None) over the domain of Omega_E."""
         from .bounds.metric import metric_eigen_bounds
 
         dom = self.energy_domain(w)[0]
-        return self._once(("energy metric", dom.tobytes()), lambda: tuple(
-            consistent(b) for b in self.timed(
-                "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
-                self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
-                max_boxes=self.settings.kappa3_boxes)))
+        return self._once(("energy metric", dom.tobytes()), lambda: (consistent(self.timed(
+            "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
+            self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
+            max_boxes=self.settings.kappa3_boxes, maximum=False)[0]), None))
 
     def energy_beta(self, w: float) -> Bound:
         from .bounds.metric import beta_bound
@@ -574,10 +573,11 @@ class Evidence:
 
     def energy_record(self, w: float) -> dict:
         """The inertia-metric constants at w for the certificate (JSON)."""
-        lmin, lmax = self.energy_metric(w)
+        lmin = self.energy_metric(w)[0]
         dom = self.energy_domain(w)[0]
         return {"structural": self.structural, "lambda_min_Mbar": lmin.to_json(),
-                "lambda_max_Mbar": lmax.to_json(), "beta_bound": self.energy_beta(w).to_json(),
+                "lambda_max_Mbar_q0": self._metric_at_q0()[1],
+                "beta_bound": self.energy_beta(w).to_json(),
                 "kappa2_E_bound": self.kappa2_E(w).to_json(),
                 "c0": self.energy_c0(), "domain": dom.tolist(),
                 "rates": self.energy_rates(w).tolist(),

@@ -105,6 +105,7 @@ def test_models_of_another_form_are_not_certified(tmp_path_factory):
 
 def test_joints_of_M_bar_found_from_the_expression(ur5, paper_model):
     j = metric_joints(ur5.model)
+    assert j["depends"] == [1, 2, 3, 4, 5]  # q2..q6 (q1 substituted out by the URDF model)
     assert j["split"] == [1, 2, 3, 4]      # q2..q5
     assert j["flat"] == [5]                # q6: read by the expression, derivative zero
     assert metric_joints(paper_model) == {"depends": [1], "split": [1], "flat": []}

@@ -32,6 +32,7 @@ relative ``MARGIN`` of :mod:`~dob_design.bounds.interval`, as everywhere in the 
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -59,9 +60,11 @@ def nominal_inertia(model) -> ca.SX:
 
 def metric_joints(model, samples: int = 64, seed: int = 0) -> dict:
     """The joints M_bar depends on: ``{"depends": [...], "split": [...], "flat": [...]}``
-    (0-based indices). ``depends``: those the expression reads (``ca.depends_on``); ``flat``:
-    among them, those whose derivative dM_bar/dq_i is below ``FLAT`` ||M_bar|| at every seeded
-    point (not split by the branch and bound); ``split``: the others."""
+    (0-based indices). ``depends``: those the expression reads (``ca.depends_on``), which the
+    branch and bound covers and splits; ``flat``: among them, those whose derivative
+    dM_bar/dq_i is below ``FLAT`` ||M_bar|| at every seeded point (M_bar is constant in them
+    up to rounding, but the expression does not show it, so they are split all the same);
+    ``split``: the others."""
     Mb = nominal_inertia(model)
     dep = [i for i in range(model.n) if ca.depends_on(Mb, model.q[i])]
     rng = np.random.default_rng([seed, 7])
@@ -88,7 +91,9 @@ class NominalMetric:
         domain = np.asarray(domain, dtype=float)
         self.labels = [("q", i) for i in dep]
         self.lo, self.hi = domain[dep, 0].copy(), domain[dep, 1].copy()
-        self.split = np.array([i in self.joints["split"] for i in dep], bool)
+        # every joint M_bar reads is split: a joint whose derivative vanishes only by
+        # cancellation (the UR5's q6) still widens the enclosure over a wide range
+        self.split = np.ones(len(dep), bool)
         n = self.n
         x = ca.vertcat(*[model.q[i] for i in dep]) if dep else ca.SX.sym("unused", 1)
         Mb = nominal_inertia(model)
@@ -98,6 +103,81 @@ class NominalMetric:
         J = ca.densify(ca.jacobian(E, x))
         self._EJ = IntervalFunction(ca.Function("E_J", [x, ca.vec(K)], [E, ca.vec(J)]))
         self.d = len(dep)
+
+    def _affine(self):
+        """The affine-arithmetic evaluator of vec(M_bar) (generated C), or None."""
+        if not hasattr(self, "_aa"):
+            from ..errors import InputError
+            from .affine import AffineFunction
+
+            self._aa = None
+            if self.d:
+                x = ca.vertcat(*[self.model.q[i] for i in self.joints["depends"]])
+                try:
+                    aa = AffineFunction(ca.Function("Mbar_aa", [x], [ca.vec(
+                        nominal_inertia(self.model))]))
+                    self._aa = aa if aa.compiled else None
+                except InputError:
+                    self._aa = None
+        return self._aa
+
+    def enclose_affine(self, L: np.ndarray, H: np.ndarray):
+        """As :meth:`enclose`, from the affine form of M_bar: M_bar(c + R eps) = M0 + sum_j
+        eps_j M_j + D with |D| <= Me entrywise, so K M_bar K' - I = E0 + sum_j eps_j A_j + K D K'
+        with A_j = K M_j K' symmetric. lambda_min(I + E0 + sum_j eps_j A_j) is concave in eps,
+        so its minimum over the eps box is at a vertex (all 2^d evaluated; lambda_max convex,
+        its maximum likewise), and ||K D K'||_2 <= || |K| Me |K|' ||_2. The float products are
+        covered by gamma_(2n+2) |K| |X| |K|' added to the remainder."""
+        from .affine import box_form_inputs
+
+        n, N, d = self.n, L.shape[1], self.d
+        C, R = box_form_inputs(L, H)
+        c, lin, e = self._affine().forms(C, R)          # (m, N), (m, d, N), (m, N)
+        M0 = _stack(c, n)                                # (N, n, n)
+        Mj = [_stack(lin[:, j, :], n) for j in range(d)]
+        Me = _stack(e, n)
+        try:
+            K = np.linalg.inv(np.linalg.cholesky((M0 + M0.transpose(0, 2, 1)) / 2))
+        except np.linalg.LinAlgError:
+            K = np.full((N, n, n), np.nan)
+        ok = np.isfinite(K).all(axis=(1, 2)) & np.isfinite(Me).all(axis=(1, 2))
+        K = np.where(ok[:, None, None], K, np.eye(n))
+        Ka = np.abs(K)
+        g = (2 * n + 2) * 2.0**-53 * 1.01
+
+        def congr(X):
+            return K @ X @ K.transpose(0, 2, 1), g * (Ka @ np.abs(X) @ Ka.transpose(0, 2, 1))
+
+        E0, err = congr(M0)
+        E0 = E0 - np.eye(n)[None]
+        err = err + Ka @ np.where(ok[:, None, None], Me, 0.0) @ Ka.transpose(0, 2, 1)
+        A = []
+        for X in Mj:
+            Aj, ej = congr(X)
+            A.append((Aj + Aj.transpose(0, 2, 1)) / 2)
+            err = err + ej
+        err = (err + err.transpose(0, 2, 1)) / 2
+        enorm = np.linalg.eigvalsh(err)[:, -1] * (1 + MARGIN) + 1e-300
+        I0 = np.eye(n)[None] + (E0 + E0.transpose(0, 2, 1)) / 2
+        lmin = np.full(N, np.inf)
+        lmax = np.full(N, -np.inf)
+        for signs in itertools.product((-1.0, 1.0), repeat=d):
+            S = I0.copy()
+            for sj, Aj in zip(signs, A):
+                S += sj * Aj
+            w = np.linalg.eigvalsh(S)
+            lmin = np.minimum(lmin, w[:, 0])
+            lmax = np.maximum(lmax, w[:, -1])
+        scale = MARGIN * (np.abs(I0).sum(axis=(1, 2)) + sum(np.abs(Aj).sum(axis=(1, 2))
+                                                           for Aj in A))
+        lmin = np.where(ok, lmin - enorm - scale, -np.inf)
+        lmax = np.where(ok, lmax + enorm + scale, np.inf)
+        s = np.linalg.svd(K, compute_uv=False)
+        smax = s[:, 0] * (1 + MARGIN)
+        smin = s[:, -1] - MARGIN * s[:, 0]
+        k2 = _up(smax * smax)
+        kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
+        return lmin, lmax, k2, kinv2
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """M_bar at points X (d, N) -> (N, n, n)."""
@@ -153,14 +233,27 @@ class NominalMetric:
         kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
         return lmin, lmax, k2, kinv2
 
+    def _enclosures(self, L, H) -> list:
+        """The affine enclosure where its evaluator compiles (measured on the UR5 example: about
+        five times cheaper and far tighter than the centred form), else the centred form."""
+        if self._affine() is not None:
+            return [self.enclose_affine(L, H)]
+        return [self.enclose(L, H)]
+
     def lambda_min_lower(self, L, H):
-        lmin, _, k2, kinv2 = self.enclose(L, H)
+        return np.max([self._lmin_from(*r) for r in self._enclosures(L, H)], axis=0)
+
+    @staticmethod
+    def _lmin_from(lmin, lmax, k2, kinv2):
         with np.errstate(all="ignore"):
             out = np.where(lmin > 0, _dn(lmin / k2), _dn(lmin * kinv2))
         return np.where(np.isnan(out), -np.inf, out)
 
     def lambda_max_upper(self, L, H):
-        _, lmax, _, kinv2 = self.enclose(L, H)
+        return np.min([self._lmax_from(*r) for r in self._enclosures(L, H)], axis=0)
+
+    @staticmethod
+    def _lmax_from(lmin, lmax, k2, kinv2):
         with np.errstate(all="ignore"):
             out = _up(lmax * kinv2)
         return np.where(np.isnan(out), np.inf, out)
@@ -192,7 +285,6 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
         return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
 
     grid = _initial_splits(mf.labels, 4096, mf.lo, mf.hi)
-    grid = [g if s else 1 for g, s in zip(grid, mf.split)]
     res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes,
                    initial_splits=grid, split=mf.split, incumbent=(sign * vals[k], Xs[:, k]))
     if res.best > sign * vals[k]:
@@ -204,10 +296,12 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
     dep = [f"q{i + 1}" for i in mf.joints["depends"]]
     flat = [f"q{i + 1}" for i in mf.joints["flat"]]
     method = (f"branch and bound over {', '.join(dep)}"
-              + (f" ({', '.join(flat)} unsplit: dM_bar/dq vanishes at every seeded point)"
-                 if flat else "")
-              + "; per box Rohn's theorem on the centred form of K M_bar(q) K' - I, "
-              "K = chol(M_bar(centre))^-1")
+              + (f" ({', '.join(flat)}: dM_bar/dq vanishes at every seeded point, but only "
+                 "by cancellation in the expression)" if flat else "")
+              + ("; per box the affine form of M_bar, K M_bar K' - I at the vertices of its "
+                 "linear part (concavity) minus the remainder's norm" if mf._affine() is not None
+                 else "; per box Rohn's theorem on the centred form of K M_bar(q) K' - I")
+              + ", K = chol(M_bar(centre))^-1")
     return Bound(name, kind, float(sampled), float(certified), method, mf.point(pt),
                  time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
@@ -217,12 +311,15 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
 
 
 def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0.05,
-                        max_boxes: int = 200_000, joints: dict | None = None):
-    """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar)) over the joint angles
-    ``domain`` ((n, 2) [lo, hi] per joint), by the branch and bound of the module docstring."""
+                        max_boxes: int = 200_000, joints: dict | None = None,
+                        maximum: bool = True):
+    """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar) or None without
+    ``maximum``) over the joint angles ``domain`` ((n, 2) [lo, hi] per joint), by the branch
+    and bound of the module docstring."""
     mf = NominalMetric(model, domain, joints)
     return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes),
-            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes))
+            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes)
+            if maximum else None)
 
 
 def beta_bound(model, domain, rates, lambda_min: float, rng, cells: int = 4096,
@@ -247,7 +344,6 @@ def beta_bound(model, domain, rates, lambda_min: float, rng, cells: int = 4096,
     lo, hi = domain[dep, 0], domain[dep, 1]
     labels = [("q", i) for i in dep]
     split = _initial_splits(labels, cells, lo, hi)
-    split = [s if i in joints["split"] else 1 for s, i in zip(split, dep)]
     L, H = grid_boxes(lo, hi, split)
     best = 0.0
     v = rates
