@@ -431,8 +431,12 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
     conditions = ev.conditions()
     designs = {}
     for t in theorems:
-        if conditions:
-            designs[t.name] = Design(t.name, t.title, None, reason="; ".join(conditions))
+        # the inertia-metric theorem proves positivity of M itself on its domain
+        # (lambda_min(M) >= s_minus lambda_min(M_bar) > 0): Assumption 1 is not its condition
+        cond = [c for c in conditions if not (t.name == "energy"
+                                              and c.startswith("Assumption 1"))]
+        if cond:
+            designs[t.name] = Design(t.name, t.title, None, reason="; ".join(cond))
         else:
             designs[t.name] = t.design(ev, problem.eps)
     # each theorem's certified eps over a common log grid of mu (the report's central chart)

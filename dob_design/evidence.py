@@ -373,10 +373,22 @@ class Evidence:
             jr = level_set_in_joint_ranges(self.problem, self.lyapunov.P_e, self.energy_level(w))
             if not jr["ok"]:
                 return None, jr["reason"]
+            from .problem import _inverse_diagonal_upper, _reference_range
+
             dom = np.array(self.problem.joint_ranges, dtype=float)
-            for i, row in enumerate(jr["joints"]):
-                if row["reach"] is not None:
-                    dom[i] = max(dom[i, 0], row["reach"][0]), min(dom[i, 1], row["reach"][1])
+            qr = _reference_range(self.problem.reference)
+            if qr is None:
+                return dom, None
+            # q = q_r - e1 with |e1_i| <= sqrt(l_w (P_e^-1)_ii) on Omega_E (rounded outward);
+            # a joint range is kept where the reach is wider (periodic M: a full turn suffices)
+            diag = _inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
+            n = self.problem.model.n
+            r = np.sqrt(self.energy_level(w) * diag[:n]) * (1 + 1e-12)
+            lo, hi = qr[:, 0] - r, qr[:, 1] + r
+            lo, hi = lo - np.abs(lo) * 2.0**-51, hi + np.abs(hi) * 2.0**-51
+            ok = np.isfinite(lo) & np.isfinite(hi)
+            dom[ok, 0] = np.maximum(dom[ok, 0], lo[ok])
+            dom[ok, 1] = np.minimum(dom[ok, 1], hi[ok])
             return dom, None
         return self._once(("energy domain", w), make)
 
@@ -575,7 +587,12 @@ class Evidence:
         """The inertia-metric constants at w for the certificate (JSON)."""
         lmin = self.energy_metric(w)[0]
         dom = self.energy_domain(w)[0]
+        from .rigorous.rounding import down
+
+        m_minus = down(self.structural["s_minus"] * lmin.certified)
         return {"structural": self.structural, "lambda_min_Mbar": lmin.to_json(),
+                "assumption_1": {"m_minus": m_minus, "domain": dom.tolist(),
+                                 "method": "lambda_min(M) >= s_minus lambda_min(M_bar)"},
                 "lambda_max_Mbar_q0": self._metric_at_q0()[1],
                 "beta_bound": self.energy_beta(w).to_json(),
                 "kappa2_E_bound": self.kappa2_E(w).to_json(),

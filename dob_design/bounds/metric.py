@@ -401,6 +401,18 @@ def cholesky_sx(A: ca.SX) -> ca.SX:
     return L
 
 
+def _upper_inverse(U: ca.SX) -> ca.SX:
+    """The inverse of an upper triangular SX matrix by back substitution (a symbolic solve
+    would factor it again)."""
+    n = U.shape[0]
+    X = ca.SX.zeros(n, n)
+    for j in range(n):
+        X[j, j] = 1 / U[j, j]
+        for i in range(j - 1, -1, -1):
+            X[i, j] = -sum((U[i, k] * X[k, j] for k in range(i + 1, j + 1)), ca.SX(0)) / U[i, i]
+    return X
+
+
 def metric_qss(qss, weight: float = 1.0):
     """The quasi-steady state in the coordinates of the inertia metric: y = L(q)' eta~ with
     L L' = M_bar(q), q = q_r(t) - e1, so ||y|| = ||eta~||_{M_bar(q)}, and the output
@@ -422,7 +434,7 @@ def metric_qss(qss, weight: float = 1.0):
     q = problem.reference.derivatives[0] - qss.e[:n]
     Mb = ca.densify(model.M(q, ca.DM(model.theta_nominal)))
     Lt = cholesky_sx(Mb).T
-    LinvT = ca.inv(Lt) if n <= 3 else ca.solve(Lt, ca.SX.eye(n))
+    LinvT = _upper_inverse(Lt)
     y = qss.eta_tilde
     esd = ca.mtimes(Lt, ca.substitute(qss.eta_star_dot, y, ca.mtimes(LinvT, y)))
     return dataclasses.replace(
