@@ -405,14 +405,16 @@ class Evidence:
         return (ref + e2) * (1 + 1e-12) + 1e-300
 
     def energy_metric(self, w: float):
-        """(Bound lambda_min(M_bar), None) over the domain of Omega_E."""
+        """(Bound lambda_min(M_bar), None) over the domain of Omega_E, to within half the
+        attained value (half of lambda_min costs a factor sqrt(2) in b_E; what matters is that
+        it is positive)."""
         from .bounds.metric import metric_eigen_bounds
 
         dom = self.energy_domain(w)[0]
         return self._once(("energy metric", dom.tobytes()), lambda: (consistent(self.timed(
             "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
             self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
-            max_boxes=self.settings.kappa3_boxes, maximum=False)[0]), None))
+            max_boxes=self.settings.kappa3_boxes, maximum=False, rtol=0.5)[0]), None))
 
     def energy_beta(self, w: float) -> Bound:
         from .bounds.metric import beta_bound
