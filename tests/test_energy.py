@@ -105,6 +105,7 @@ def test_models_of_another_form_are_not_certified(tmp_path_factory):
 
 def test_joints_of_M_bar_found_from_the_expression(ur5, paper_model):
     j = metric_joints(ur5.model)
+    assert j["depends"] == [1, 2, 3, 4, 5]  # q2..q6 (q1 substituted out by the URDF model)
     assert j["split"] == [1, 2, 3, 4]      # q2..q5
     assert j["flat"] == [5]                # q6: read by the expression, derivative zero
     assert metric_joints(paper_model) == {"depends": [1], "split": [1], "flat": []}
@@ -210,3 +211,44 @@ def test_omega_E_invariance_holds_on_the_exact_vector_field(paper_energy):
 
 def test_examples_are_listed():
     assert "panda" in EXAMPLES
+
+
+def test_metric_coordinates_give_the_M_bar_norm(paper_energy):
+    """||L' d/dt eta*(eta~ = L^-T y)|| of metric_qss equals sqrt(f' M_bar(q) f) of the
+    Euclidean d/dt eta* at eta~ = L^-T y, with L from numpy's Cholesky factor."""
+    from dob_design.bounds.metric import metric_qss
+
+    problem, ev, _, _ = paper_energy
+    model, n = problem.model, problem.model.n
+    mq = metric_qss(ev.qss)
+    f_m, f_e = mq.function("eta_star_dot"), ev.qss.function("eta_star_dot")
+    rng = np.random.default_rng(21)
+    for _ in range(50):
+        t, e, y = rng.uniform(0, ev.period), rng.normal(size=2 * n), rng.normal(size=n)
+        th = rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])
+        q = problem.reference(t)[0] - e[:n]
+        Mb = np.array(model.M(q, model.theta_nominal))
+        L = np.linalg.cholesky(Mb)
+        et = np.linalg.solve(L.T, y)
+        f = np.array(f_e(t, e, et, th)).ravel()
+        assert np.isclose(np.linalg.norm(np.array(f_m(t, e, y, th))), math.sqrt(f @ Mb @ f),
+                          rtol=1e-9)
+
+
+def test_the_certificate_names_the_metric_that_decided():
+    from dob_design.certificate import _metric_choice
+    from dob_design.theorems.base import Design
+
+    sharp = Design("sharp", "sharp", 0.78)
+    energy = Design("energy", "inertia metric", 0.4)
+    out = _metric_choice({"sharp": sharp, "energy": energy}, sharp)
+    assert out["metric"] == "euclidean" and "0.78" in out["metric_reason"]
+    assert out["mu_star_inertia"] == 0.4
+    energy = Design("energy", "inertia metric", None, reason="lambda_min(M_bar) not positive")
+    sharp = Design("sharp", "sharp", None, reason="kappa3")
+    out = _metric_choice({"sharp": sharp, "energy": energy}, sharp)
+    assert out["metric"] is None and "lambda_min(M_bar) not positive" in out["metric_reason"]
+    energy = Design("energy", "inertia metric", 1e-3)
+    out = _metric_choice({"sharp": sharp, "energy": energy}, energy)
+    assert out["metric"] == "inertia" and "not certified" in out["metric_reason"]
+    assert _metric_choice({"sharp": sharp}, sharp) is None
