@@ -80,7 +80,7 @@ def _cycles(graph):
 def test_the_walker_finds_imports_and_cycles():
     g = import_graph()
     assert "dob_design.report.format" in g["dob_design.figures"]
-    assert "dob_design.bounds.interval" in g["dob_design.bounds.affine"]
+    assert "dob_design.rigorous.sx" in g["dob_design.bounds.affine"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 
@@ -92,5 +92,6 @@ def test_the_rigorous_layer_is_domain_free():
     g = import_graph()
     for m, targets in g.items():
         if m.startswith("dob_design.rigorous"):
-            outside = {t for t in targets if not t.startswith("dob_design.rigorous")}
+            outside = {t for t in targets if not t.startswith("dob_design.rigorous")
+                       and t != "dob_design.errors"}   # the package's exception family
             assert not outside, (m, outside)

@@ -456,7 +456,7 @@ def test_mx_function_raises_value_error():
 # ------------------------------------------------------------------ the one instruction decoder
 def test_decode_classifies_constant_operands_read_before_the_result_is_written():
     from dob_design.bounds.affine import instructions
-    from dob_design.bounds.interval import decode
+    from dob_design.rigorous.sx import decode
 
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
     f = ca.Function("f", [x, y], [ca.vertcat(3.0 * x, x / 4.0, x ** 2.5, x * y, ca.sin(x) + x,

@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..rigorous.rounding import NONNEG_ABS
 from .compiled import _dp, _ptr, build_library, c_source, pool, split_runs
-from .interval import decode
+from ..rigorous.sx import decode
 
 __all__ = ["AffineFunction", "box_form_inputs", "instructions"]
 

@@ -124,7 +124,7 @@ class BallFunction:
     """
 
     def __init__(self, f: ca.Function):
-        from ..bounds.interval import decode
+        from .sx import decode
 
         if not isinstance(f, ca.Function) or not f.is_a("SXFunction"):
             raise InputError("f", "must be a casadi SX Function")

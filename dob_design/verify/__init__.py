@@ -9,13 +9,13 @@ on each leaf.  :func:`verify`
 2. per constant, rebuilds the starting grid of the root box, replays the splits (the leaves then
    cover the root box by construction), checks that the stored leaves are exactly the nodes
    never split, and bounds the objective on every leaf with its own evaluator: kappa2, kappa2_w
-   and K(rho) by the mean-value form of :mod:`dob_design.verify_kappa2`, kappa1,
+   and K(rho) by the mean-value form of :mod:`dob_design.verify.kappa2`, kappa1,
    ||M^-1 M_bar|| and kappa3 by ball arithmetic over the model's expression graph
-   (:mod:`dob_design.verify_matrix`); a leaf its enclosure cannot close is split further (a
+   (:mod:`dob_design.verify.matrix`); a leaf its enclosure cannot close is split further (a
    work budget per leaf).  A constant is confirmed when every leaf's bound is at most the
    certified value;
 3. recomputes the chain of scalars to mu* (level sets, invariance, K(rho) iteration, eps curve)
-   in arb ball arithmetic from the confirmed constants (:mod:`dob_design.verify_chain`) and
+   in arb ball arithmetic from the confirmed constants (:mod:`dob_design.verify.chain`) and
    compares it with the certificate.
 
 ``fraction < 1`` checks a seeded share of every constant's leaves: a partial check, never
@@ -32,8 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .budget import check_wall_clock, wall_clock_cap
-from .errors import InputError
+from ..budget import check_wall_clock, wall_clock_cap
+from ..errors import InputError
 
 __all__ = ["verify", "VerifyResult", "replay", "refine"]
 
@@ -201,7 +201,7 @@ def refine(bound, L, H, target: float, width, max_extra: int, kind: str = "max")
 
 def _checker(task):
     """The evaluator of one constant (rebuilt once per process and content)."""
-    from .engine import problem_from_bytes, worker_cache
+    from ..engine import problem_from_bytes, worker_cache
     import hashlib
 
     meta = task["meta"]
@@ -211,10 +211,10 @@ def _checker(task):
     def build():
         problem = problem_from_bytes(task["problem"])
         if meta["objective"] == "kappa2":
-            from .verify_kappa2 import Kappa2Checker
+            from .kappa2 import Kappa2Checker
 
             return Kappa2Checker.for_partition(problem, task["P"], meta, task["seed"])
-        from .verify_matrix import MatrixChecker
+        from .matrix import MatrixChecker
 
         return MatrixChecker(problem, task["name"], meta, task["P"])
     return worker_cache(key, build)
@@ -236,7 +236,7 @@ def _leaf_task(task) -> dict:
 def _check_claims(name: str, claims, kind: str, objective: str, certified: float) -> None:
     """The proof must be consistent with the certificate: every leaf's claimed bound (the
     search's upper bound of its objective; float32 rounded up) at most the certified value."""
-    from .bounds.constants import MARGIN
+    from ..bounds.constants import MARGIN
 
     c = np.asarray(claims, dtype=np.float64)
     c = c[np.isfinite(c) | (c > 0)]  # -inf: the leaf is claimed infeasible
@@ -259,7 +259,7 @@ def _objective_target(name: str, meta: dict, certified: float):
     """(kind, target on the leaf objective) of a constant: the objective is the constant
     itself for kappa2 (max) and kappa3 (min); 1 / sigma_min for the inverse norms, whose
     leaf objective is sigma_min (min), certified = (1 / sigma_lo)(1 + MARGIN)."""
-    from .bounds.constants import MARGIN
+    from ..bounds.constants import MARGIN
 
     if meta["objective"] == "kappa2":
         return "max", certified
@@ -296,10 +296,10 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
     InputError
         Unreadable certificate or proof file, schema mismatch, or a problem that does not match.
     """
-    from .engine import Engine
-    from .proof import read_proof
-    from .schema import check_certificate
-    from .verify_chain import check_chain, load_problem
+    from ..engine import Engine
+    from ..proof import read_proof
+    from ..schema import check_certificate
+    from .chain import check_chain, load_problem
 
     t_start = time.perf_counter()
     if not (0 < fraction <= 1):
@@ -367,7 +367,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
                                   "max_extra": max_extra_per_leaf * min(chunk, L.shape[1] - s)})
             if not np.all(cover == 1):
                 raise InputError("proof", "the sub-domains do not cover the starting grid once")
-            from .verify_chain import check_domain
+            from .chain import check_domain
 
             check_domain(name, meta, data, problem, P)
             _checker(tasks[0]) if tasks else None  # refuse a partition it cannot read here
@@ -383,7 +383,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
         bounds = [r["bound"] for r in res if r["n"]]
         reached = (max(bounds) if kind == "max" else min(bounds)) if bounds else None
         if reached is not None and meta["objective"] == "inverse_norm":
-            from .bounds.constants import MARGIN
+            from ..bounds.constants import MARGIN
 
             reached = (1 + MARGIN) / reached if reached > 0 else math.inf
         chk.bound = reached
@@ -407,7 +407,7 @@ def run(cert_path, problem_path=None, workers=None, scheduler=None, fraction=1.0
         time_budget=None, progress=None) -> VerifyResult:
     """:func:`verify` on an engine of ``workers`` processes (or a scheduler), under the
     wall-clock cap ``time_budget`` (:mod:`dob_design.budget`)."""
-    from .engine import Engine
+    from ..engine import Engine
 
     with wall_clock_cap(time_budget):
         with Engine.start(workers, scheduler) as engine:

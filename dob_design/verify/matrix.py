@@ -20,8 +20,8 @@ import casadi as ca
 import flint
 import numpy as np
 
-from .errors import InputError
-from .rigorous.ball_sx import BallFunction, box_ball, ball
+from ..errors import InputError
+from ..rigorous.ball_sx import BallFunction, box_ball, ball
 
 __all__ = ["MatrixChecker"]
 

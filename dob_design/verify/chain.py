@@ -15,7 +15,7 @@ import math
 import flint
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 __all__ = ["load_problem", "check_domain", "check_chain"]
 
@@ -29,11 +29,11 @@ def _b(x) -> flint.arb:
 def load_problem(data: dict, problem_path=None):
     """The certificate's problem and P_e, re-derived: the paper's example from its eps and
     Gamma, or the problem file given; refused when it does not match the certificate."""
-    from .lyapunov import error_lyapunov
-    from .problem import paper_problem
+    from ..lyapunov import error_lyapunov
+    from ..problem import paper_problem
 
     if problem_path is not None:
-        from .problem_file import load_problem as load
+        from ..problem_file import load_problem as load
 
         problem = load(problem_path).with_(eps=data["eps"],
                                            gamma=np.asarray(data["gamma"], dtype=float))
@@ -200,8 +200,8 @@ def _reference_at_zero(problem) -> list:
     """Balls of q_r(0) and dq_r(0): the reference's expressions evaluated at t = 0 in balls."""
     import casadi as ca
 
-    from .rigorous.ball_sx import BallFunction
-    from .signals import T_SYM
+    from ..rigorous.ball_sx import BallFunction
+    from ..signals import T_SYM
 
     ref = problem.reference
     f = ca.Function("ref0", [T_SYM], [ca.densify(ca.vertcat(ref.derivatives[0],
@@ -340,8 +340,8 @@ def _delta_eta(data: dict, problem) -> dict:
     (eta*(0) affine in theta, checked exactly, so its distance to eta(0) is convex in theta)."""
     import casadi as ca
 
-    from .quasi_steady_state import derive
-    from .rigorous.ball_sx import BallFunction
+    from ..quasi_steady_state import derive
+    from ..rigorous.ball_sx import BallFunction
 
     cert = (data["level_set"]["delta_eta"] or {}).get("certified")
     qss = derive(problem)

@@ -34,9 +34,9 @@ import dataclasses
 import casadi as ca
 import numpy as np
 
-from .bounds.interval import IntervalFunction
-from .errors import SolverError
-from .rigorous.rounding import down_array as dn, up_array as up
+from ..bounds.interval import IntervalFunction
+from ..errors import SolverError
+from ..rigorous.rounding import down_array as dn, up_array as up
 
 __all__ = ["Kappa2Checker"]
 
@@ -136,7 +136,7 @@ class Kappa2Checker:
     def _check_identity(self, qss, seed, points=8) -> dict:
         """H = D (-M^-1 M_bar) at seeded points of the domain, in ball arithmetic (the
         structure the bound uses; a check at points, not a proof)."""
-        from .rigorous.ball_sx import BallFunction, ball
+        from ..rigorous.ball_sx import BallFunction, ball
 
         model, n = qss.problem.model, self.n
         q = qss.problem.reference.derivatives[0] - qss.e[:n]
@@ -311,7 +311,7 @@ class Kappa2Checker:
     @classmethod
     def for_partition(cls, problem, P, meta: dict, seed: int = 0):
         """The checker of one stored kappa2 partition (its level set, weight and c_MM)."""
-        from .quasi_steady_state import derive
+        from ..quasi_steady_state import derive
 
         qss = derive(problem)
         if meta["weight"] != 1.0:
