@@ -363,3 +363,35 @@ def test_report_templates_show_the_implementation():
         assert "Not deployable" in plain and "dob-design export" in plain
     data["implementation"] = None
     assert report_view(data)["implementation"] is None
+
+
+def test_torque_peak_in_the_inertia_metric_encloses_sampling():
+    """Omega_E of the inertia-metric theorem: ||eta~||_M_bar <= rho, so the largest
+    (M_bar eta~)_i is rho sqrt((M_bar)_ii), at eta~ = rho e_i / sqrt((M_bar)_ii)."""
+    from dob_design.implementation.torque import TorquePeakProblem, torque_peak
+    from dob_design.lyapunov import error_lyapunov
+
+    p = paper_problem()
+    P = error_lyapunov(p.Kp, p.Kd).P_e
+    res = torque_peak(p, P, 0.3, 0.5, 40.0, samples=3000, max_boxes=20_000,
+                      metric="inertia")
+    prob = TorquePeakProblem(p, P, 0.3, 0.5, 40.0, metric="inertia")
+    Y = prob.samples(np.random.default_rng(8), 3000)
+    m, n = p.model, 2
+    best = np.zeros(n)
+    for y in Y.T:
+        t, e, th = y[0], y[1:5], y[5:]
+        qr, dqr, ddqr = p.reference(t)[:3]
+        q, dq = qr - e[:n], dqr - e[n:]
+        Mb = np.array(m.M(q, m.theta_nominal))
+        rho = math.sqrt(max(0.0, 2 * (0.3 - e @ P @ e) / 0.5))
+        v = ddqr + p.Kp @ e[:n] + p.Kd @ e[n:]
+        g = (np.array(m.M(q, th)) @ v + np.array(m.N(q, dq, th)).ravel()
+             - np.asarray(p.disturbance(t)[0]).ravel())
+        for i in range(n):
+            eta = rho * np.eye(n)[i] / math.sqrt(Mb[i, i]) * np.sign(g[i])
+            assert eta @ Mb @ eta <= rho**2 * (1 + 1e-12)
+            best[i] = max(best[i], abs(g[i] + (Mb @ eta)[i]))
+    for i, row in enumerate(res["joints"]):
+        assert best[i] <= row["certified"] <= 1.3 * max(best[i], row["sampled"])
+    assert res["level_set"]["metric"] == "inertia"

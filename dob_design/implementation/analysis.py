@@ -10,6 +10,7 @@ with noise and saturation (:mod:`.sampled`, simulated, never certified).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -22,16 +23,18 @@ from .window import design_window
 __all__ = ["implementation_section", "design_level_set", "sampled_cases"]
 
 
-def design_level_set(data: dict) -> tuple[float, float, str] | None:
-    """(w, l_w, name) of the invariant level set of the certificate's design: the sharp
-    theorem's Omega_w, or Omega_l (w = 1) for Theorem 2; None for other designs."""
+def design_level_set(data: dict) -> tuple[float, float, str, str] | None:
+    """(w, l_w, name, metric) of the invariant level set of the certificate's design: the sharp
+    theorem's Omega_w, the inertia-metric theorem's Omega_E (||eta~|| in the M_bar(q) metric),
+    or Omega_l (w = 1) for Theorem 2; None for other designs."""
     theorem = data["design"]["theorem"]
-    if theorem == "sharp":
-        t = data["theorems"]["sharp"]
-        if t.get("w") is not None and t.get("l_w") is not None:
-            return float(t["w"]), float(t["l_w"]), f"Omega_w (w = {t['w']:g})"
+    t = data["theorems"].get(theorem) or {}
+    if theorem in ("sharp", "energy") and t.get("w") is not None and t.get("l_w") is not None:
+        if theorem == "sharp":
+            return float(t["w"]), float(t["l_w"]), f"Omega_w (w = {t['w']:g})", "euclidean"
+        return float(t["w"]), float(t["l_w"]), f"Omega_E (w = {t['w']:g})", "inertia"
     if theorem == "theorem2":
-        return 1.0, float(data["level_set"]["l"]), "Omega_l"
+        return 1.0, float(data["level_set"]["l"]), "Omega_l", "euclidean"
     return None
 
 
@@ -63,14 +66,21 @@ def sampled_cases(problem, data: dict, runs: int, seed: int = 0) -> list[dict]:
               "dq0": problem.dq0}]
     ls = design_level_set(data)
     if ls is not None:
-        w, l_w, _ = ls
+        w, l_w, _, metric = ls
         n = m.n
         P, l = np.asarray(data["P_e"], dtype=float), float(data["level_set"]["l"])
         rng = np.random.default_rng([seed, 5])
         qr = problem.reference(0.0)
         for k in range(max(0, runs - len(cases))):
             e, eta_t = level_set_point(rng.normal(size=3 * n), P, l,
-                                       weighted=[(w, l_w)] if w != 1.0 else ())
+                                       weighted=[(w, l_w)] if w != 1.0 and metric ==
+                                       "euclidean" else ())
+            for _ in range(20 if metric == "inertia" else 0):   # into Omega_E as well
+                Mb = np.array(m.M(qr[0] - e[:n], m.theta_nominal))
+                v_e = (e @ P @ e + 0.5 * w * eta_t @ Mb @ eta_t) / l_w
+                if v_e <= 1:
+                    break
+                e, eta_t = (x / math.sqrt(v_e) * (1 - 1e-9) for x in (e, eta_t))
             theta = vertices[rng.integers(len(vertices))]
             cases.append({"label": f"boundary start {k}", "theta": theta,
                           "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
@@ -114,11 +124,11 @@ def implementation_section(problem, data: dict, seed: int = 0, torque_boxes: int
     else:
         step("torque peak")
         t1 = time.perf_counter()
-        w, l_w, name = ls
+        w, l_w, name, metric = ls
         out["torque_peak"] = torque_peak(problem, data["P_e"], l_w, w, period,
                                          limits=impl.torque_limits, seed=seed,
                                          samples=torque_samples, rtol=torque_rtol,
-                                         max_boxes=torque_boxes)
+                                         max_boxes=torque_boxes, metric=metric)
         out["torque_peak"]["level_set"]["name"] = name
         timings["torque_peak"] = time.perf_counter() - t1
     # measurement errors through (1/mu) Gamma dq: an estimate beside the certified peak

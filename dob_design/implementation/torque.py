@@ -67,7 +67,8 @@ class TorquePeakProblem:
         The common period of the reference and the disturbance (t ranges over one period).
     """
 
-    def __init__(self, problem, P_e, l_w: float, w: float, period: float):
+    def __init__(self, problem, P_e, l_w: float, w: float, period: float,
+                 metric: str = "euclidean"):
         from ..problem import _inverse_diagonal_upper
 
         m = problem.model
@@ -75,6 +76,11 @@ class TorquePeakProblem:
         if period is None:
             raise InputError("period", "the reference and the disturbance share no period: "
                              "the torque peak over time cannot be certified")
+        if metric not in ("euclidean", "inertia"):
+            raise InputError("metric", f"unknown metric {metric!r}")
+        # ||eta~|| <= rho (euclidean) or ||eta~||_M_bar <= rho (inertia): the largest
+        # (M_bar eta~)_i is rho ||row_i M_bar|| or rho sqrt((M_bar)_ii)
+        self.metric = metric
         self.n, self.p, self.w, self.l_w = n, p, float(w), float(l_w)
         self.P = np.asarray(P_e, dtype=float)
         y = ca.SX.sym("y", 1 + 2 * n + p)
@@ -119,7 +125,9 @@ class TorquePeakProblem:
         n = self.n
         g, Mb, quad = out[:n], out[n:n + n * n].reshape(n, n, N), out[-1]
         rho = np.sqrt(np.maximum(0.0, 2 * (self.l_w - quad) / self.w))
-        return np.abs(g) + np.linalg.norm(Mb, axis=1) * rho
+        nu = (np.linalg.norm(Mb, axis=1) if self.metric == "euclidean" else
+              np.sqrt(np.maximum(0.0, np.einsum("iiN->iN", Mb))))
+        return np.abs(g) + nu * rho
 
     def feasible(self, Y: np.ndarray) -> np.ndarray:
         """Points with e scaled into e' P_e e <= l_w."""
@@ -155,11 +163,15 @@ class TorquePeakProblem:
         C, R = box_form_inputs(L, H)
         c, lin, err = self.aa.forms(C, R)
         g = _up_abs_sum(c[joint], lin[joint], err[joint])
-        rows = [_up_abs_sum(c[n + joint * n + j], lin[n + joint * n + j],
-                            err[n + joint * n + j]) for j in range(n)]
-        sq = np.zeros_like(g)
-        for a in rows:
-            sq = up_array(sq + up_array(a * a))
+        if self.metric == "euclidean":
+            rows = [_up_abs_sum(c[n + joint * n + j], lin[n + joint * n + j],
+                                err[n + joint * n + j]) for j in range(n)]
+            sq = np.zeros_like(g)
+            for a in rows:
+                sq = up_array(sq + up_array(a * a))
+        else:
+            k = n + joint * n + joint
+            sq = _up_abs_sum(c[k], lin[k], err[k])
         norm = up_array(np.sqrt(sq))
         quad_lo = _down_low(c[-1], lin[-1], err[-1])
         slack = up_array(self.l_w - quad_lo)
@@ -206,7 +218,8 @@ class TorquePeakProblem:
 
 
 def torque_peak(problem, P_e, l_w: float, w: float, period: float, limits=None, seed: int = 0,
-                samples: int = 100_000, rtol: float = 0.05, max_boxes: int = 100_000) -> dict:
+                samples: int = 100_000, rtol: float = 0.05, max_boxes: int = 100_000,
+                metric: str = "euclidean") -> dict:
     """The certified peak of every |tau_i| over one period, Omega_w and the parameter box.
 
     Returns
@@ -218,7 +231,7 @@ def torque_peak(problem, P_e, l_w: float, w: float, period: float, limits=None, 
         limit); ``deployable`` (every certified peak within its limit, None without limits);
         ``level_set`` (w, l_w) and the settings of the search.
     """
-    prob = TorquePeakProblem(problem, P_e, l_w, w, period)
+    prob = TorquePeakProblem(problem, P_e, l_w, w, period, metric)
     rng = np.random.default_rng([seed, 22])
     Y = prob.samples(rng, samples)
     vals = prob.values(Y)
@@ -247,7 +260,7 @@ def torque_peak(problem, P_e, l_w: float, w: float, period: float, limits=None, 
     flags = [r["within_limit"] for r in rows]
     return {"joints": rows,
             "deployable": None if limits is None else all(f is True for f in flags),
-            "level_set": {"w": float(w), "l_w": float(l_w)},
+            "level_set": {"w": float(w), "l_w": float(l_w), "metric": metric},
             "expression": "tau = M v + N - tau_d + M_bar eta~ on Omega_w (exact measurements, "
                           "continuous time)",
             "search": {"samples": samples, "rtol": rtol, "max_boxes": max_boxes, "seed": seed}}
