@@ -31,6 +31,7 @@ from .problem import Problem
 from .settings import Settings
 from .theorems import TheoremResult
 from .theorems.base import Design
+from .theorems.energy import Energy
 from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
@@ -116,6 +117,11 @@ class Certificate:
     computation: dict | None = None
     #: the implementation section (dob_design.implementation.analysis), when computed
     implementation: dict | None = None
+    #: every branch and bound's partition by constant name (:mod:`dob_design.proof`; not in
+    #: to_json: written to the proof file by :meth:`write_proof`)
+    partitions: dict = field(default_factory=dict, repr=False)
+    #: the ``proof`` entry of the JSON (set by :meth:`write_proof`, or read from a file)
+    proof: dict | None = None
 
     def __setattr__(self, name, value):
         # the status is always a Status, however it is set ("certified" or Status.CERTIFIED)
@@ -200,7 +206,7 @@ class Certificate:
                    status=data["status"], bandwidth=data["bandwidth_found"], designs=designs,
                    design=designs.get(data["design"]["theorem"]), source=data,
                    computation=data.get("computation"),
-                   implementation=data.get("implementation"))
+                   implementation=data.get("implementation"), proof=data.get("proof"))
 
     def __repr__(self) -> str:
         from .display import certificate_repr
@@ -235,7 +241,11 @@ class Certificate:
                        "title": None if self.design is None else self.design.title,
                        "mu_star": self.mu_star if self.certified else None,
                        "bandwidth_star": self.bandwidth if self.certified else None,
-                       "limit": None if self.design is None else self.design.limit},
+                       "limit": None if self.design is None else self.design.limit,
+                       "metric": None if self.design is None
+                       else self.design.details.get("metric"),
+                       "metric_reason": None if self.design is None
+                       else self.design.details.get("metric_reason")},
             "theorems": {k: d.to_json() for k, d in self.designs.items()},
             "eps": p.eps,
             "Kp": p.Kp.tolist(), "Kd": p.Kd.tolist(), "gamma": gamma.tolist(),
@@ -267,7 +277,19 @@ class Certificate:
             "reproducibility": {"versions": _versions(), **self.settings},
             "computation": self.computation,
             "implementation": self.implementation,
+            "proof": self.proof,
         }
+
+    def write_proof(self, json_path) -> dict:
+        """Write the partitions of every branch and bound next to the certificate
+        ``json_path`` (``c.proof.npz`` for ``c.json``, :mod:`dob_design.proof`) and record the
+        file in the JSON's ``proof`` entry; returns that entry."""
+        from .proof import write_proof
+
+        self.proof = write_proof(self.partitions, Path(json_path))
+        if self.source is not None:
+            self.source["proof"] = self.proof
+        return self.proof
 
 
 def _falsify(validation: dict, mu: float, theorems, ev, conditions) -> list[dict]:
@@ -396,8 +418,32 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         return cert
 
 
+def _metric_choice(designs: dict, chosen: Design) -> dict | None:
+    """Which metric of the observer error decided the design (the Euclidean one of the sharp
+    theorem and Theorem 2, or the inertia metric ||eta~||_{M_bar(q)}) and why; None when the
+    inertia-metric theorem was not asked."""
+    energy = designs.get("energy")
+    if energy is None:
+        return None
+    euclid = [d for k, d in designs.items() if k != "energy" and d.mu_star is not None]
+    e_mu = max((d.mu_star for d in euclid), default=None)
+    i_mu = energy.mu_star
+    if chosen.mu_star is None:
+        return {"metric": None, "metric_reason": "Neither metric certifies a design (inertia "
+                f"metric: {energy.reason})."}
+    metric = "inertia" if chosen.theorem == "energy" else "euclidean"
+    show = lambda m: "not certified" if m is None else f"mu* = {m:.4g}"  # noqa: E731
+    why = (f"Metric: {metric} ({'inertia' if metric == 'inertia' else 'Euclidean'} metric "
+           f"{show(i_mu if metric == 'inertia' else e_mu)} against the "
+           f"{'Euclidean' if metric == 'inertia' else 'inertia'} metric's "
+           f"{show(e_mu if metric == 'inertia' else i_mu)}"
+           + (f": {energy.reason}" if i_mu is None and energy.reason else "") + ").")
+    return {"metric": metric, "metric_reason": why,
+            "mu_star_euclidean": e_mu, "mu_star_inertia": i_mu}
+
+
 #: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
-THEOREMS = {"simplified": (Sharp(), Theorem2()), "full": (Theorem1(),)}
+THEOREMS = {"simplified": (Sharp(), Energy(), Theorem2()), "full": (Theorem1(),)}
 
 
 def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,
@@ -419,8 +465,12 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
     conditions = ev.conditions()
     designs = {}
     for t in theorems:
-        if conditions:
-            designs[t.name] = Design(t.name, t.title, None, reason="; ".join(conditions))
+        # the inertia-metric theorem proves positivity of M itself on its domain
+        # (lambda_min(M) >= s_minus lambda_min(M_bar) > 0): Assumption 1 is not its condition
+        cond = [c for c in conditions if not (t.name == "energy"
+                                              and c.startswith("Assumption 1"))]
+        if cond:
+            designs[t.name] = Design(t.name, t.title, None, reason="; ".join(cond))
         else:
             designs[t.name] = t.design(ev, problem.eps)
     # each theorem's certified eps over a common log grid of mu (the report's central chart)
@@ -452,6 +502,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     else:
         verdict = f"Not certified: {chosen.reason}."
+    metric = _metric_choice(designs, chosen)
+    if metric is not None:
+        chosen.details.update(metric)
+        verdict = f"{verdict} {metric['metric_reason']}"
     paper = designs.get("theorem2") or designs.get("theorem1")
     th = None
     if paper is not None and paper.details.get("eps_bar") is not None:
@@ -520,5 +574,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             cert.status, cert.certified = "failed validation", False
             cert.verdict = ("FAILED VALIDATION: a simulated run exceeds a certified bound ("
                             + "; ".join(broken) + "): the certificate is wrong.")
+    cert.partitions = {name: b.partition for name, b in ev._bounds.items()
+                       if b.partition is not None and b.certified is not None}
     ev.timings["total"] = sum(ev.timings.values())
     return cert

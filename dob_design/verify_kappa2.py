@@ -1,0 +1,300 @@
+"""The checker's own bound of ||d/dt eta*|| over a (t, e) box: kappa2, kappa2_w and K(rho).
+
+Independent of the evaluator that produced the certificate (affine arithmetic in generated C,
+:mod:`dob_design.bounds.kappa2` and :mod:`dob_design.bounds.affine`): a mean-value form
+written here, on enclosures of the functions and their Jacobians by the numpy interval
+arithmetic of :class:`~dob_design.bounds.interval.IntervalFunction` (which tune does not use
+for these bounds), every step of the combination rounded outward
+(:mod:`dob_design.rigorous.rounding`).
+
+The objective over a box B of (t, e) of the level set {e' P_e e + (w/2) ||eta~||^2 <= l} is
+sup ||g(y, theta) + H(y, theta) eta~|| over y in B, the eta~ disk of radius
+rho(y) = sqrt(W(y)), W = 2 (l - e' P_e e) / w, and theta in the parameter box.  Checked here
+exactly (symbolically): d/dt eta* is affine in eta~ (so it is g + H eta~ with g its value at
+eta~ = 0 and H its Jacobian), g and D = d eta*/d e2 are affine in theta.  Used and checked at
+seeded points only: H = D B with B = -M^-1 M_bar, so ||H eta~|| <= c_MM ||D|| ||eta~|| with
+c_MM >= ||M^-1 M_bar|| (the certificate's norm_Minv_Mbar, itself re-checked).  Per parameter
+vertex v (||g|| + c_MM ||D|| rho is convex in theta along the box, its maximum at a vertex):
+
+    ||g_v|| + K_v rho <= sup_B (||g_v|| + kap W) + K_v sqrt(w0) / 2,   kap = K_v / (2 sqrt(w0))
+
+(the tangent of the concave sqrt at any w0 > 0), K_v >= c_MM sup_B ||D_v||, and
+sup_B (||g_v|| + kap W) <= its value at the centre + sum_i |d/dy_i|(B) r_i (mean value).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import casadi as ca
+import numpy as np
+
+from .bounds.interval import IntervalFunction
+from .errors import SolverError
+from .rigorous.rounding import down_array as dn, up_array as up
+
+__all__ = ["Kappa2Checker"]
+
+
+def _mul(al, ah, bl, bh):
+    """Interval product, rounded outward (0 * inf, undefined, gives the whole line)."""
+    with np.errstate(invalid="ignore"):
+        p1, p2, p3, p4 = al * bl, al * bh, ah * bl, ah * bh
+        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
+    bad = np.isnan(lo) | np.isnan(hi)
+    if np.any(bad):
+        lo = np.where(bad, -np.inf, lo)
+        hi = np.where(bad, np.inf, hi)
+    return dn(lo), up(hi)
+
+
+def _add(al, ah, bl, bh):
+    return dn(al + bl), up(ah + bh)
+
+
+def _mag(lo, hi):
+    return np.maximum(np.abs(lo), np.abs(hi))
+
+
+def _mig(lo, hi):
+    return np.where((lo > 0) | (hi < 0), np.minimum(np.abs(lo), np.abs(hi)), 0.0)
+
+
+def _sqrt_up(x):
+    return up(np.sqrt(up(np.maximum(x, 0.0))))
+
+
+def _sqrt_dn(x):
+    return np.maximum(dn(np.sqrt(np.maximum(dn(x), 0.0))), 0.0)
+
+
+class Kappa2Checker:
+    """The checker's bound of the kappa2 objective over boxes of (t, e) (module docstring).
+
+    ``qss`` is ``derive(problem)``; ``l``, ``weight`` the level set; ``c_MM`` the bound of
+    ||M^-1 M_bar|| the certificate used (re-checked separately).
+    """
+
+    kind = "max"
+
+    def __init__(self, qss, P, l: float, weight: float, c_MM: float, seed: int = 0):
+        model, n = qss.problem.model, qss.problem.model.n
+        self.n, self.P, self.l, self.weight, self.c_MM = n, np.asarray(P, float), l, weight, c_MM
+        y = ca.vertcat(qss.t, qss.e)
+        self.d = 1 + 2 * n
+        th, eta = qss.theta, qss.eta_tilde
+        f = qss.eta_star_dot
+        Hs = ca.jacobian(f, eta)
+        if ca.depends_on(Hs, eta):
+            raise SolverError("verify: d/dt eta* is not affine in eta~")
+        g = ca.substitute(f, eta, ca.DM.zeros(n))
+        G1 = ca.jacobian(g, th)
+        D = ca.densify(ca.jacobian(qss.eta_star_closed, qss.e)[:, n:])
+        DG = ca.jacobian(ca.vec(D), th)
+        if ca.depends_on(G1, th) or ca.depends_on(DG, th):
+            raise SolverError("verify: g or D is not affine in theta")
+        nom = ca.DM(model.theta_nominal)
+        ga = ca.densify(ca.vertcat(ca.substitute(g, th, nom), ca.vec(ca.substitute(G1, th, nom))))
+        da = ca.densify(ca.vertcat(ca.vec(ca.substitute(D, th, nom)),
+                                   ca.vec(ca.substitute(DG, th, nom))))
+        self.G = IntervalFunction(ca.Function("v_g", [y], [ga]))
+        self.J = IntervalFunction(ca.Function("v_gy", [y], [ca.densify(ca.jacobian(ga, y))]))
+        self.D = IntervalFunction(ca.Function("v_D", [y], [da]))
+        self.p = model.n_theta
+        # parameter-box vertices as offsets from the nominal values, enclosed outward
+        V = model.box_vertices().T
+        off = V - model.theta_nominal[:, None]
+        self.vlo, self.vhi = dn(off), up(off)
+        self.nv = V.shape[1]
+        self.identity = self._check_identity(qss, seed)
+
+    def _check_identity(self, qss, seed, points=8) -> dict:
+        """H = D (-M^-1 M_bar) at seeded points of the domain, in ball arithmetic (the
+        structure the bound uses; a check at points, not a proof)."""
+        from .rigorous.ball_sx import BallFunction, ball
+
+        model, n = qss.problem.model, self.n
+        q = qss.problem.reference.derivatives[0] - qss.e[:n]
+        Mx = ca.densify(model.M(q, qss.theta))
+        Mb = ca.substitute(Mx, qss.theta, ca.DM(model.theta_nominal))
+        D = ca.densify(ca.jacobian(qss.eta_star_closed, qss.e)[:, n:])
+        # residual H M_bar^-1 ... written without an inverse: H (M_bar^-1 M) + D, times M_bar:
+        # (H + D M^-1 M_bar) = 0  <=>  H M_bar^-1 M + D = 0  <=>  H + D M^-1 M_bar = 0
+        Hs = ca.densify(qss.H)
+        R = ca.mtimes(Hs, ca.solve(Mb, Mx)) + D
+        fn = BallFunction(ca.Function("identity", [qss.t, qss.e, qss.theta], [ca.vec(R)]))
+        rng = np.random.default_rng([seed, 7])
+        box = model.theta_box
+        worst = 0.0
+        for _ in range(points):
+            t = rng.uniform(0, 10.0)
+            e = rng.uniform(-0.1, 0.1, 2 * n)
+            th = rng.uniform(box[:, 0], box[:, 1])
+            (res,) = fn([[ball(t)], [ball(x) for x in e], [ball(x) for x in th]])
+            D0 = np.array(ca.Function("D", [qss.t, qss.e, qss.theta], [D])(t, e, th))
+            scale = 1.0 + float(np.abs(D0).max())
+            mag = max(float(abs(r).upper()) for r in res) / scale
+            worst = max(worst, mag)
+        return {"points": points, "max_residual": worst, "holds": worst <= 1e-9}
+
+    def quad(self, L, H):
+        """An interval of e' P e over boxes (natural extension, rounded outward)."""
+        e_lo, e_hi = L[1:], H[1:]
+        m = self.P.shape[0]
+        qlo = np.zeros(L.shape[1])
+        qhi = np.zeros(L.shape[1])
+        for i in range(m):
+            for j in range(m):
+                c = self.P[i, j]
+                if c == 0:
+                    continue
+                if i == j:
+                    sl = np.where((e_lo[i] <= 0) & (e_hi[i] >= 0), 0.0,
+                                  np.minimum(e_lo[i]**2, e_hi[i]**2))
+                    sh = np.maximum(e_lo[i]**2, e_hi[i]**2)
+                    pl, ph = dn(sl), up(sh)
+                else:
+                    pl, ph = _mul(e_lo[i], e_hi[i], e_lo[j], e_hi[j])
+                tl, th = _mul(c, c, pl, ph)
+                qlo, qhi = dn(qlo + tl), up(qhi + th)
+        return qlo, qhi
+
+    def bound(self, L, H, target: float | None = None, chunk: int = 2048) -> np.ndarray:
+        """Upper bounds of the objective over the boxes [L, H] (d, N); -inf for a box proved
+        outside e' P e <= l (no eta~ there).  With a ``target`` the cheap decoupled bound
+        max_v ||g_v|| + K_v sqrt(W) is tried first and the mean-value form is computed only
+        for the boxes it leaves above the target (either bound is sound)."""
+        L = np.asarray(L, float)
+        H = np.asarray(H, float)
+        out = np.empty(L.shape[1])
+        for s in range(0, L.shape[1], chunk):
+            Ls, Hs = L[:, s:s + chunk], H[:, s:s + chunk]
+            if target is None:
+                out[s:s + chunk] = self._bound(Ls, Hs)
+                continue
+            cheap = self._bound(Ls, Hs, cheap=True)
+            redo = np.flatnonzero(cheap > target)
+            if redo.size:
+                cheap[redo] = np.minimum(cheap[redo], self._bound(Ls[:, redo], Hs[:, redo]))
+            out[s:s + chunk] = cheap
+        return out
+
+    def _vertex_sum(self, base_l, base_h, blocks_l, blocks_h, m0):
+        """Intervals of base + sum_j block_j v_j at every vertex v: arrays (nv, m0, ...)
+        (blocks_l[j * m0:(j + 1) * m0] the block of parameter j; v_j the outward-rounded
+        offset interval of the vertex)."""
+        nv = self.nv
+        acc_l = np.broadcast_to(base_l, (nv,) + base_l.shape).copy()
+        acc_h = np.broadcast_to(base_h, (nv,) + base_h.shape).copy()
+        for j in range(self.p):
+            bl, bh = blocks_l[j * m0:(j + 1) * m0], blocks_h[j * m0:(j + 1) * m0]
+            vals = np.unique(np.stack([self.vlo[j], self.vhi[j]]), axis=1)  # (2, sides)
+            if np.all(vals == 0):
+                continue
+            prods = [_mul(bl, bh, vals[0, c], vals[1, c]) for c in range(vals.shape[1])]
+            side = np.array([int(np.flatnonzero((vals[0] == self.vlo[j, v])
+                                                & (vals[1] == self.vhi[j, v]))[0])
+                             for v in range(nv)])
+            pl = np.stack([q[0] for q in prods])[side]
+            ph = np.stack([q[1] for q in prods])[side]
+            acc_l, acc_h = _add(acc_l, acc_h, pl, ph)
+        return acc_l, acc_h
+
+    def _bound(self, L, H, cheap: bool = False) -> np.ndarray:
+        N = L.shape[1]
+        n, d = self.n, self.d
+        C = 0.5 * (L + H)
+        C = np.minimum(np.maximum(C, L), H)
+        R = up(np.maximum(H - C, C - L))
+        qlo, _ = self.quad(L, H)
+        lw = self.l
+        Whi = up(2.0 * up(lw - qlo) / self.weight)
+        out = np.full(N, -np.inf)
+        feas = Whi >= 0
+        if not feas.any():
+            return out
+        idx = np.flatnonzero(feas)
+        L, H, C, R, Whi = L[:, idx], H[:, idx], C[:, idx], R[:, idx], Whi[idx]
+        k = idx.size
+        (gl, gh), = self.G([L], [H])            # (n + n p, k)
+        (dl, dh), = self.D([L], [H])            # (n^2 + n^2 p, k)
+        gvl, gvh = self._vertex_sum(gl[:n], gh[:n], gl[n:], gh[n:], n)          # (nv, n, k)
+        Dvl, Dvh = self._vertex_sum(dl[:n * n], dh[:n * n], dl[n * n:], dh[n * n:], n * n)
+        g_hi = _sqrt_up(up((_mag(gvl, gvh) ** 2).sum(axis=1) * (1 + 2.0**-50)))  # (nv, k)
+        # K_v >= c_MM sup ||D_v||_2, ||D||_2 <= || |D| ||_2 <= min(||.||_F, sqrt(||.||_1 ||.||_inf))
+        A = _mag(Dvl, Dvh).reshape(self.nv, n, n, k)                              # [v, col, row]
+        fro = _sqrt_up(up((A ** 2).sum(axis=(1, 2)) * (1 + 2.0**-50)))
+        n1 = up(A.sum(axis=2).max(axis=1) * (1 + 2.0**-50))                      # max column sum
+        ninf = up(A.sum(axis=1).max(axis=1) * (1 + 2.0**-50))                    # max row sum
+        Kv = up(self.c_MM * np.minimum(fro, _sqrt_up(up(n1 * ninf))))            # (nv, k)
+        # the decoupled bound ||g|| + K sqrt(W_hi), always valid
+        cand = up(g_hi + up(Kv * _sqrt_up(Whi)[None]))
+        if cheap:
+            out[idx] = np.where(np.isnan(cand), np.inf, cand).max(axis=0)
+            return out
+        (cl, ch), = self.G([C], [C])
+        (jl, jh), = self.J([L], [H])            # ((n + n p) d, k), column-major
+        m = n + n * self.p
+        jl = jl.reshape(d, m, k).transpose(1, 0, 2)    # (output, d/dy_i, k)
+        jh = jh.reshape(d, m, k).transpose(1, 0, 2)
+        # W = 2 (l - e' P e) / w at the centre (from above) and its gradient over the box
+        qcl, _ = self.quad(C, C)
+        Wc_hi = up(2.0 * up(lw - qcl) / self.weight)
+        Pe_l = np.zeros((2 * n, k))
+        Pe_h = np.zeros((2 * n, k))
+        for i in range(2 * n):
+            for j in range(2 * n):
+                a, b = _mul(self.P[i, j], self.P[i, j], L[1 + j], H[1 + j])
+                Pe_l[i], Pe_h[i] = _add(Pe_l[i], Pe_h[i], a, b)
+        sW = -4.0 / self.weight
+        gWl = np.zeros((d, k))
+        gWh = np.zeros((d, k))
+        gWl[1:], gWh[1:] = _mul(sW, sW, Pe_l, Pe_h)
+        # every quantity at every parameter vertex: leading axis nv
+        gcl, gch = self._vertex_sum(cl[:n], ch[:n], cl[n:], ch[n:], n)
+        Jl, Jh = self._vertex_sum(jl[:n], jh[:n], jl[n:], jh[n:], n)            # (nv, n, d, k)
+        gc_hi = _sqrt_up(up((_mag(gcl, gch) ** 2).sum(axis=1) * (1 + 2.0**-50)))   # (nv, k)
+        g_lo = _sqrt_dn(dn((_mig(gvl, gvh) ** 2).sum(axis=1) * (1 - 2.0**-50)))
+        # d ||g_v|| / dy_i in (sum_k g_k J_ki) / ||g||, and |.| <= ||J_:i|| (Lipschitz)
+        numl = np.zeros(Jl.shape[:1] + Jl.shape[2:])                              # (nv, d, k)
+        numh = np.zeros_like(numl)
+        for kk in range(n):
+            a, b = _mul(gvl[:, kk, None], gvh[:, kk, None], Jl[:, kk], Jh[:, kk])
+            numl, numh = _add(numl, numh, a, b)
+        lip = _sqrt_up(up((_mag(Jl, Jh) ** 2).sum(axis=1) * (1 + 2.0**-50)))     # (nv, d, k)
+        pos = (g_lo > 0)[:, None, :]
+        glo_s = np.where(pos, g_lo[:, None, :], 1.0)
+        ghi_s = np.where(pos, g_hi[:, None, :], 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q = np.stack([numl / glo_s, numl / ghi_s, numh / glo_s, numh / ghi_s])
+        dfl = np.where(pos, np.maximum(dn(q.min(axis=0)), -lip), -lip)
+        dfh = np.where(pos, np.minimum(up(q.max(axis=0)), lip), lip)
+        for choice in range(3):
+            if choice == 0:
+                w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
+            else:
+                w0 = Whi / (1.0, 1.0, 4.0)[choice]
+            ok = w0 > 0
+            sq = np.sqrt(np.where(ok, w0, 1.0))
+            kap = up(Kv / dn(2.0 * dn(sq)))                                       # (nv, k)
+            centre = up(gc_hi + up(kap * Wc_hi[None]))
+            tl, th = _mul(kap[:, None], kap[:, None], gWl[None], gWh[None])
+            sl, sh = _add(dfl, dfh, tl, th)
+            slope = up((_mag(sl, sh) * R[None]).sum(axis=1) * (1 + 2.0**-48))
+            val = up(up(centre + slope) + up(Kv * up(0.5 * sq)[None]))
+            cand = np.where(ok[None], np.minimum(cand, val), cand)
+        cand = np.where(np.isnan(cand), np.inf, cand)
+        out[idx] = cand.max(axis=0)
+        return out
+
+    @classmethod
+    def for_partition(cls, problem, P, meta: dict, seed: int = 0):
+        """The checker of one stored kappa2 partition (its level set, weight and c_MM)."""
+        from .quasi_steady_state import derive
+
+        qss = derive(problem)
+        if meta["weight"] != 1.0:
+            qss = dataclasses.replace(qss, fast_weight=meta["weight"])
+        return cls(qss, P, meta["l"], meta["weight"], meta["c_MM"], seed)
+
