@@ -395,3 +395,20 @@ def test_torque_peak_in_the_inertia_metric_encloses_sampling():
     for i, row in enumerate(res["joints"]):
         assert best[i] <= row["certified"] <= 1.3 * max(best[i], row["sampled"])
     assert res["level_set"]["metric"] == "inertia"
+
+
+def test_without_an_implementation_the_section_says_what_is_assumed():
+    import json
+    from pathlib import Path
+
+    from dob_design.implementation.analysis import implementation_section
+
+    data = json.loads((Path(__file__).parent / "data" / "example_certificate.json").read_text())
+    p = paper_problem(eps=data["eps"], implementation=None)
+    sec = implementation_section(p, data, torque_boxes=500, torque_samples=500, runs=3)
+    assert sec["window"]["mu_min"] is None and sec["recommended_mu"] == data["mu_star"]
+    assert sec["sampled_data"] is None and sec["sampled_data_reason"] == "no control rate stated"
+    assert all(r["limit"] is None for r in sec["torque_peak"]["joints"])
+    assert sec["deployable"] is None and sec["verdict"].startswith("Deployability not assessed")
+    assert "the design assumes continuous time" in sec["verdict"]
+    assert "exact measurements" in sec["verdict"] and "no torque saturation" in sec["verdict"]

@@ -177,9 +177,10 @@ def implementation_section(problem, data: dict, seed: int = 0, torque_boxes: int
     return out
 
 
-def _verdict(out: dict, problem) -> tuple[bool, str]:
+def _verdict(out: dict, problem) -> tuple[bool | None, str]:
     """Deployable: a non-empty window, every certified torque peak within its limit and the
-    sampled-data runs within eps (each part that the problem states)."""
+    sampled-data runs within eps; None (not assessed) when the problem states no rate or no
+    limits and nothing failed."""
     w, tp, sd = out["window"], out["torque_peak"], out.get("sampled_data")
     why = []
     if w["empty"]:
@@ -196,6 +197,11 @@ def _verdict(out: dict, problem) -> tuple[bool, str]:
     tail = ("; the design assumes " + ", ".join(assumed)) if assumed else ""
     if why:
         return False, "Not deployable: " + "; ".join(why) + tail + "."
+    impl = problem.implementation
+    if impl.rate is None or impl.torque_limits is None:
+        # without a rate or limits there is nothing to check the design against
+        return None, ("Deployability not assessed: no failure found, but the design assumes "
+                      + ", ".join(assumed) + ".")
     return True, ("Deployable at mu = " + (f"{out['recommended_mu']:.4g}" if
                                            out["recommended_mu"] is not None else "?")
                   + (" (window non-empty, torque peaks within the limits, sampled-data runs "
