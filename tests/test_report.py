@@ -495,10 +495,10 @@ def test_a_fresh_certificate_follows_the_schema(fresh_certificate, example):
     assert certificate_problem(example) is None
     assert set(example) - {"_comment"} == set(fresh_certificate)
     assert set(example["reproducibility"]) == set(fresh_certificate["reproducibility"])
-    # every key is required but the optional record of how it was computed and the optional
-    # implementation section
-    assert set(certificate_schema()["required"]) == set(fresh_certificate) - {"computation",
-                                                                              "implementation"}
+    # every key is required but the optional record of how it was computed, the optional
+    # implementation section and the optional proof record
+    optional = {"computation", "implementation", "proof"}
+    assert set(certificate_schema()["required"]) == set(fresh_certificate) - optional
 
 
 @pytest.mark.parametrize("path", [("kappa2",), ("status",), ("kappa1", "certified"),
