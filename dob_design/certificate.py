@@ -410,7 +410,8 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
             from .implementation.analysis import implementation_section
 
             opts = implementation if isinstance(implementation, dict) else {}
-            opts = {"seed": s.seed, **opts}
+            opts = {"seed": s.seed, "runs": s.sampled_runs, "t_final": s.sampled_t_final,
+                    "torque_boxes": min(s.torque_boxes, s.kappa2_boxes), **opts}
             if progress is not None:
                 opts.setdefault("progress", progress)
             cert.implementation = implementation_section(problem, cert.to_json(), **opts)

@@ -394,11 +394,12 @@ def tune(
     torque_limits: Optional[str] = typer.Option(
         None, help="torque limits [N m], one value or one per joint", show_default=False),
     sampled_runs: Optional[int] = typer.Option(
-        None, help="sampled-data runs at the recommended mu [default: one per 32 runs of the "
-        "validation campaign, 1 to 6; none with --no-validate]", show_default=False),
+        None, help="sampled-data runs at the recommended mu [default: the file's, else "
+        f"{_DEFAULTS.sampled_runs}; none with --no-validate]", show_default=False),
     torque_boxes: Optional[int] = typer.Option(
         None, help="work budget of the torque-peak branch and bound per joint (boxes) "
-        "[default: the smaller of 100000 and the kappa2 budget]", show_default=False),
+        f"[default: the file's, else {_DEFAULTS.torque_boxes}, at most the kappa2 budget]",
+        show_default=False),
     implementation: bool = typer.Option(
         True, "--implementation/--no-implementation", help="report the design window, the "
         "certified torque peak and sampled-data runs (simplified DOB)"),
@@ -445,14 +446,15 @@ def tune(
         settings = settings.replace(theorem2_kappa2_boxes=None)
     problem = _implementation_options(problem, rate, q_error, dq_error, torque_limits)
     if sampled_runs is None:
-        sampled_runs = min(6, max(1, settings.validation_runs // 32)) if validate_runs else 0
+        sampled_runs = settings.sampled_runs if validate_runs else 0
     if torque_boxes is None:
-        torque_boxes = min(100_000, settings.kappa2_boxes)
+        torque_boxes = min(settings.torque_boxes, settings.kappa2_boxes)
     if sampled_runs < 0:
         raise InputError("--sampled-runs", f"must be >= 0, got {sampled_runs}")
     if torque_boxes < 1:
         raise InputError("--torque-boxes", f"must be >= 1, got {torque_boxes}")
-    impl_opts = ({"runs": sampled_runs, "torque_boxes": torque_boxes}
+    impl_opts = ({"runs": sampled_runs, "torque_boxes": torque_boxes,
+                  "t_final": settings.sampled_t_final}
                  if implementation and form.value == "simplified" else False)
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),

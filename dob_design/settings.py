@@ -50,6 +50,11 @@ class Settings:
         Sub-domains (slabs of the period) each kappa2 and K(rho) branch and bound is cut into:
         the tasks an engine runs (:func:`~dob_design.bounds.kappa2.branch_and_bound_parts`);
         fewer when each would get a budget below ``kappa2_part_boxes`` boxes.
+    sampled_runs, sampled_t_final, torque_boxes : int, float, int
+        The implementation section (a problem that states a control rate or torque limits):
+        sampled-data runs at the recommended mu and their length [s] (each restarts cvodes
+        at every control sample, so they are few and short by default), and the work budget
+        of the certified torque peak per joint (at most ``kappa2_boxes``).
     random_plants : int
         Seeded random plants simulated by the validation besides the box vertices.
     validation_runs : int
@@ -88,6 +93,9 @@ class Settings:
     weight_samples: int = 20_000
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000
+    sampled_runs: int = 2
+    sampled_t_final: float = 20.0
+    torque_boxes: int = 100_000
     random_plants: int = 16
     validation_runs: int = 200
     boundary_starts: int = 8
@@ -100,7 +108,7 @@ class Settings:
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
                 "K_samples": 100, "boundary_starts": 0, "weight_samples": 100,
                 "kappa2_parts": 1, "kappa2_part_boxes": 1, "validation_runs": 0,
-                "validation_max_steps": 100}
+                "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
@@ -121,6 +129,10 @@ class Settings:
                 and self.max_bandwidth > 0):
             raise InputError("max_bandwidth", f"must be a positive number of rad/s, got "
                              f"{self.max_bandwidth!r}")
+        t = self.sampled_t_final
+        if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
+            raise InputError("sampled_t_final", f"must be a positive number of seconds, got "
+                             f"{t!r}")
         cap = self.wall_clock_cap_s
         if cap is not None and not (isinstance(cap, (int, float)) and cap > 0):
             raise InputError("wall_clock_cap_s", f"must be a positive number of seconds or "
