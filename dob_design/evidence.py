@@ -31,6 +31,10 @@ from .theorems.theorem1 import (choose_alpha, condition18, initial_psi_bounds,
 
 __all__ = ["Evidence", "consistent"]
 
+#: least work budget of the lambda_min(M_bar) branch and bound (the inertia metric; the UR5
+#: example needs about 200,000 boxes of its five joints)
+LAMBDA_MBAR_BOXES = 400_000
+
 
 def consistent(bound: Bound) -> Bound:
     """Withdraw a certified value that is not finite or lies on the wrong side of an attained
@@ -414,7 +418,8 @@ class Evidence:
         return self._once(("energy metric", dom.tobytes()), lambda: (consistent(self.timed(
             "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
             self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
-            max_boxes=self.settings.kappa3_boxes, maximum=False, rtol=0.5)[0]), None))
+            max_boxes=max(self.settings.kappa3_boxes, LAMBDA_MBAR_BOXES), maximum=False,
+            rtol=0.5)[0]), None))
 
     def energy_beta(self, w: float) -> Bound:
         from .bounds.metric import beta_bound
