@@ -237,6 +237,7 @@ class FormName(str, Enum):
 
 class TheoremName(str, Enum):
     sharp = "sharp"
+    energy = "energy"
     theorem2 = "theorem2"
     theorem1 = "theorem1"
 
@@ -430,7 +431,7 @@ def tune(
                            theorem=None if theorem is None else theorem.value, engine=engine)
     if cert.status == "not realisable":
         outcome = cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the uncertainty"
-    elif _uncertifiable(cert) is not None:
+    elif not cert.certified and _uncertifiable(cert) is not None:
         outcome = (f"no mu certifies eps = {problem.eps:g} for this problem: "
                    f"{_uncertifiable(cert)}; narrow the uncertainty or change Gamma")
     else:
