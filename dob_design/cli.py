@@ -243,8 +243,8 @@ class TheoremName(str, Enum):
 
 
 def _fmt(x) -> str:
-    """The report's number format (:func:`dob_design.report.render.fmt`); None: not certified."""
-    from .report.render import fmt
+    """The report's number format (:func:`dob_design.report.format.fmt`); None: not certified."""
+    from .report.format import fmt
 
     return "not certified" if x is None else fmt(x)
 
@@ -373,6 +373,9 @@ def tune(
     validation_runs: Optional[int] = typer.Option(
         None, help="runs of the validation's falsification campaign [default: the file's, "
         f"else {_DEFAULTS.validation_runs}]", show_default=False),
+    audit: bool = typer.Option(
+        False, "--audit", help="give Theorem 2's own kappa2 (the audited reference) the full "
+        f"kappa2 budget [default: at most {_DEFAULTS.theorem2_kappa2_boxes} boxes]"),
     mu: Optional[float] = typer.Option(None, help="report the eps guaranteed for this mu"),
     validate_runs: bool = typer.Option(True, "--validate/--no-validate",
                                        help="simulate the design over the box"),
@@ -380,6 +383,26 @@ def tune(
     report: Optional[Path] = typer.Option(None, help="write an HTML and PDF report here"),
     workers: Optional[int] = typer.Option(None, help=WORKERS_HELP, show_default=False),
     scheduler: Optional[str] = typer.Option(None, help=SCHEDULER_HELP, show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's implementation.rate]",
+        show_default=False),
+    q_error: Optional[str] = typer.Option(
+        None, help="bound of |q - q_meas| [rad], one value or one per joint (comma-separated)",
+        show_default=False),
+    dq_error: Optional[str] = typer.Option(
+        None, help="bound of |dq - dq_meas| [rad/s], one value or one per joint",
+        show_default=False),
+    torque_limits: Optional[str] = typer.Option(
+        None, help="torque limits [N m], one value or one per joint", show_default=False),
+    sampled_runs: Optional[int] = typer.Option(
+        None, help="sampled-data runs at the recommended mu [default: one per 32 runs of the "
+        "validation campaign, 1 to 6; none with --no-validate]", show_default=False),
+    torque_boxes: Optional[int] = typer.Option(
+        None, help="work budget of the torque-peak branch and bound per joint (boxes) "
+        "[default: the smaller of 100000 and the kappa2 budget]", show_default=False),
+    implementation: bool = typer.Option(
+        True, "--implementation/--no-implementation", help="report the design window, the "
+        "certified torque peak and sampled-data runs (simplified DOB)"),
 ):
     """Certify mu* for the paper's example or a problem file: every theorem that applies to
     the DOB form (sharp and Theorem 2 for the simplified DOB, Theorem 1 for the full one)."""
@@ -419,6 +442,19 @@ def tune(
                 settings = settings.replace(**{key: value})
             except InputError as exc:
                 raise InputError(options[key], exc.problem) from None
+    if audit:
+        settings = settings.replace(theorem2_kappa2_boxes=None)
+    problem = _implementation_options(problem, rate, q_error, dq_error, torque_limits)
+    if sampled_runs is None:
+        sampled_runs = min(6, max(1, settings.validation_runs // 32)) if validate_runs else 0
+    if torque_boxes is None:
+        torque_boxes = min(100_000, settings.kappa2_boxes)
+    if sampled_runs < 0:
+        raise InputError("--sampled-runs", f"must be >= 0, got {sampled_runs}")
+    if torque_boxes < 1:
+        raise InputError("--torque-boxes", f"must be >= 1, got {torque_boxes}")
+    impl_opts = ({"runs": sampled_runs, "torque_boxes": torque_boxes}
+                 if implementation and form.value == "simplified" else False)
     command = "dob-design " + " ".join(sys.argv[1:]) if sys.argv else "dob-design tune"
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=Console(stderr=True), transient=True,
@@ -428,7 +464,8 @@ def tune(
             cert = certify(problem, settings=settings, mu=mu, validate_design=validate_runs,
                            progress=lambda name: bar.update(task, description=name),
                            command=command, form=form.value,
-                           theorem=None if theorem is None else theorem.value, engine=engine)
+                           theorem=None if theorem is None else theorem.value, engine=engine,
+                           implementation=impl_opts)
     if cert.status == "not realisable":
         outcome = cert.verdict.rstrip(".") + "; raise eps or Gamma, or narrow the uncertainty"
     elif not cert.certified and _uncertifiable(cert) is not None:
@@ -485,6 +522,8 @@ def tune(
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
     console.print(_theorems_table(data))
+    if data.get("implementation") is not None:
+        _print_implementation(data["implementation"])
     audit = data["paper_audit"]
     if audit is not None:
         at = Table(title="Paper audit (Ha & Back, Section 4)")
@@ -505,14 +544,106 @@ def tune(
     if json_path is not None:
         if json_in_report:
             report.mkdir(exist_ok=True)
+        data["proof"] = cert.write_proof(json_path)  # the partitions, for dob-design verify
         write_json(json_path, data)
-        console.print(f"wrote {json_path}", markup=False, highlight=False)
+        console.print(f"wrote {json_path} and {data['proof']['file']}", markup=False,
+                      highlight=False)
     if report is not None:
         _write_report(problem, data, report)
     if not data["certified"]:
         print(f"dob-design: {data['status']}: {outcome}", file=sys.stderr)
         return EXIT_NOT_CERTIFIED
     return EXIT_OK
+
+
+def _joint_values(option: str, text: Optional[str], n: int):
+    if text is None:
+        return None
+    try:
+        vals = [float(v) for v in text.replace(";", ",").split(",")]
+    except ValueError:
+        raise InputError(option, f"expected one number or {n} comma-separated numbers, got "
+                         f"{text!r}") from None
+    if len(vals) not in (1, n):
+        raise InputError(option, f"expected one number or {n} (one per joint), got {text!r}")
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise InputError(option, f"must be positive finite numbers, got {text!r}")
+    return vals[0] if len(vals) == 1 else vals
+
+
+def _implementation_options(problem, rate, q_error, dq_error, torque_limits):
+    """The problem with the implementation options of tune applied (each given option
+    replaces the file's value; a new rate re-derives encoder bounds)."""
+    from dataclasses import replace
+
+    n = problem.model.n
+    given = {"q_error": _joint_values("--q-error", q_error, n),
+             "dq_error": _joint_values("--dq-error", dq_error, n),
+             "torque_limits": _joint_values("--torque-limits", torque_limits, n)}
+    if rate is not None and not (math.isfinite(rate) and rate > 0):
+        raise InputError("--rate", f"must be a positive number of Hz, got {rate:g}")
+    if rate is None and all(v is None for v in given.values()):
+        return problem
+    impl = problem.implementation
+    changes = {k: v for k, v in given.items() if v is not None}
+    if rate is not None:
+        changes["rate"] = rate
+    if impl.counts is not None:   # encoder-derived bounds follow the new values
+        if "q_error" in changes or "dq_error" in changes:
+            changes.update(counts=None, differentiation=None)   # explicit bounds replace them
+        else:
+            changes.update(q_error=None, dq_error=None)
+    try:
+        return problem.with_(implementation=replace(impl, **changes))
+    except InputError as exc:
+        option = "--" + exc.field.split(".")[-1].replace("_", "-")
+        raise InputError(option, exc.problem) from None
+
+
+def _print_implementation(imp: dict) -> None:
+    """The implementation section of tune's output: window, torque peak, sampled-data runs."""
+    t = Table(title="Implementation (from the certificate to the robot)", show_header=False)
+    t.add_column("quantity")
+    t.add_column("value")
+    st, w = imp["stated"], imp["window"]
+    t.add_row("control rate", "continuous time (none stated)" if st["rate"] is None
+              else f"{st['rate']:g} Hz (T = {_fmt(w['period'])} s)")
+    t.add_row("discretisation", w["discretisation"])
+    t.add_row("rule", w["rule"])
+    if w["rate"] is not None:
+        t.add_row("mu_stab / mu_min", f"{_fmt(w['mu_stab'])} / {_fmt(w['mu_min'])}")
+        t.add_row("design window [mu_min, mu*]",
+                  "EMPTY: " + (w["reason"] or "") if w["empty"] else
+                  f"[{_fmt(w['window'][0])}, {_fmt(w['window'][1])}]")
+    if imp["recommended_mu"] is not None:
+        extra = ("" if w.get("eps_at_recommended") is None else
+                 f" (certified ultimate bound {_fmt(w['eps_at_recommended'])} rad, continuous "
+                 "time)")
+        t.add_row("recommended mu", _fmt(imp["recommended_mu"]) + extra)
+    tp = imp["torque_peak"]
+    for r in tp.get("joints", []):
+        lim = "" if r["limit"] is None else (
+            f" / limit {r['limit']:g}: " + ("within" if r["within_limit"] else "EXCEEDS"))
+        t.add_row(f"torque peak joint {r['joint']} [N m]",
+                  f"certified {_fmt(r['certified'])}, sampled {_fmt(r['sampled'])}{lim}")
+    if tp.get("reason"):
+        t.add_row("torque peak", tp["reason"])
+    nt = imp.get("noise_torque")
+    if nt is not None:
+        t.add_row("noise torque [N m] (estimate)", ", ".join(_fmt(v) for v in nt["estimate"]))
+    sd = imp.get("sampled_data")
+    if sd is not None:
+        bound = ("" if sd["certified_bound"] is None else
+                 f"; certified bound (continuous time) {_fmt(sd['certified_bound'])}")
+        t.add_row(f"sampled-data runs at mu = {sd['mu']:.4g} (simulated)",
+                  f"{sd['runs']} runs, worst steady error {_fmt(sd['max_steady_state_error'])} "
+                  f"rad ({sd['worst_run']}){bound}; largest torque "
+                  + ", ".join(_fmt(v) for v in sd["max_torque"]))
+    for a in imp["assumptions"]:
+        t.add_row("assumed", a)
+    console.print(t)
+    console.print(imp["verdict"], style="bold green" if imp["deployable"] else "bold yellow",
+                  markup=False, highlight=False)
 
 
 @app.command()
@@ -695,6 +826,78 @@ def report(
     _write_report(problem, data, out)
 
 
+@app.command()
+def export(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json"),
+    out: Path = typer.Option(..., "--out", help="directory for the C99 and Python files"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from [default: "
+        "the paper's example for its certificates]"),
+    mu: Optional[float] = typer.Option(
+        None, help="filter constant [default: the recommended mu of the certificate's "
+        "implementation section, else mu*]", show_default=False),
+    rate: Optional[float] = typer.Option(
+        None, help="control rate [Hz] [default: the problem's]", show_default=False),
+    check: bool = typer.Option(False, "--check", help="compile with the system C compiler "
+                               "(in a temporary directory) and compare with the Python step"),
+):
+    """Write the certified design's controller step (computed torque + simplified DOB,
+    forward Euler at the control rate) as C99 source and header, an example main and a
+    plain-Python module."""
+    from .implementation.export import check_export, export_controller
+    from .problem import paper_problem
+
+    data = _read_certificate("CERTIFICATE", certificate)
+    if data["controller"] != "simplified":
+        raise InputError("CERTIFICATE", "export writes the simplified DOB; this certificate "
+                         "is of the full form")
+    if out.exists() and not out.is_dir():
+        raise InputError("--out", f"{out} exists and is not a directory")
+    if problem_path is not None:
+        problem = _problem_file("--problem", problem_path)
+        _same_problem(problem, data)
+    elif data["problem"]["name"] == "paper-2dof":
+        problem = paper_problem()
+    else:
+        raise InputError("--problem", "give the problem file of this certificate (its model "
+                         "is not stored in the certificate)")
+    problem = problem.with_(eps=data["eps"], gamma=np.asarray(data["gamma"], dtype=float))
+    problem = _implementation_options(problem, rate, None, None, None)
+    imp = data.get("implementation") or {}
+    if mu is None:
+        mu = imp.get("recommended_mu") or data["mu_star"]
+        if mu is None:
+            raise InputError("--mu", "the certificate certifies no mu*; give --mu")
+    elif not (math.isfinite(mu) and mu > 0):
+        raise InputError("--mu", f"must be a positive number, got {mu:g}")
+    window = (imp.get("window") or {}).get("window")
+    if data["mu_star"] is not None and mu > data["mu_star"]:
+        console.print(f"warning: mu = {mu:g} is above the certified mu* = {data['mu_star']:g}",
+                      style="yellow", markup=False)
+    elif window is not None and not window[0] <= mu <= window[1]:
+        console.print(f"warning: mu = {mu:g} lies outside the design window [{window[0]:.4g}, "
+                      f"{window[1]:.4g}]", style="yellow", markup=False)
+    impl = problem.implementation
+    res = export_controller(problem, mu, impl.rate, out, limits=impl.torque_limits,
+                            about=f"certificate {certificate.name}: {data['verdict']}")
+    console.print(f"wrote {', '.join(res['files'])}", markup=False, highlight=False,
+                  soft_wrap=True)
+    console.print(f"build: cc -std=c99 -O2 -o example {out}/example_main.c "
+                  f"{out}/dob_controller.c {out}/dob_step.c -lm", markup=False,
+                  highlight=False, soft_wrap=True)
+    if check:
+        c = check_export(problem, out, mu, impl.rate, limits=impl.torque_limits)
+        console.print(f"check ({c['compiler']}, -std=c99 -Wall -Werror): {c['points']} seeded "
+                      f"points, max relative difference C {c['max_relative_difference_c']:.3g}, "
+                      f"Python {c['max_relative_difference_python']:.3g}; closed loop "
+                      f"{c['closed_loop_seconds']:g} s at {impl.rate:g} Hz, max state "
+                      f"difference {c['closed_loop_max_difference']:.3g}: "
+                      + ("passed" if c["passed"] else "FAILED"), markup=False,
+                      highlight=False, soft_wrap=True)
+        if not c["passed"]:
+            raise typer.Exit(1)
+
+
 def _write_report(problem, data: dict, out: Path) -> None:
     """Figures (when there is a problem to simulate), then the HTML and the PDF, with the
     stage shown on stderr (a terminal only); the paths written are printed."""
@@ -789,6 +992,63 @@ def _problem_figures(problem, data) -> dict:
                                                  f"{dist} disturbance"),
             "ctc_actual": simulation_figure(ctc, f"Computed torque alone, actual plant, {dist} "
                                                  "disturbance")}
+
+
+@app.command()
+def verify(
+    certificate: Path = typer.Argument(..., help="a certificate written by tune --json (its "
+                                       "proof file next to it)"),
+    problem_path: Optional[Path] = typer.Option(
+        None, "--problem", help="the problem file the certificate was made from [default: the "
+        "paper's example for its certificates]"),
+    fraction: float = typer.Option(1.0, help="check this seeded share of every constant's "
+                                   "leaves (a partial check)"),
+    seed: int = typer.Option(0, help="seed of the share checked with --fraction"),
+    time_budget: Optional[float] = typer.Option(
+        None, help="wall-clock cap in seconds (exit code 3)", show_default=False),
+    json_path: Optional[Path] = typer.Option(None, "--json", help="write the outcome as JSON"),
+    workers: Optional[int] = typer.Option(None, help=WORKERS_HELP, show_default=False),
+    scheduler: Optional[str] = typer.Option(None, help=SCHEDULER_HELP, show_default=False),
+):
+    """Re-check a certificate with evaluators independent of tune's: every leaf of every
+    branch and bound, and the chain of scalars to mu*.  Exit code 0: every constant
+    confirmed; 1: one is not (named on stderr); 2: bad input; 3: the wall-clock cap."""
+    from .verify import run
+
+    _check_writable("--json", json_path)
+    res = run(certificate, problem_path, workers=workers, scheduler=scheduler,
+              fraction=fraction, seed=seed, time_budget=time_budget)
+    partial = res.partial
+    table = Table(title=("PARTIAL CHECK: " if partial else "") + f"verify {certificate}"
+                  + (f" ({fraction:g} of the leaves, seed {seed})" if partial else ""))
+    for col in ("constant", "certified", "leaves checked", "bound confirmed", "extra boxes",
+                "time [s]", "verdict"):
+        table.add_column(col)
+    for c in res.constants:
+        table.add_row(c.name, _fmt(c.certified), f"{c.checked} of {c.leaves}",
+                      _fmt(c.bound), str(c.extra_boxes), f"{c.time_s:.1f}",
+                      "confirmed" if c.confirmed else f"NOT CONFIRMED: {c.reason}")
+    console.print(table)
+    chain = Table(title="chain of scalars (arb ball arithmetic)")
+    for col in ("link", "certificate", "recomputed", "verdict"):
+        chain.add_column(col)
+    for c in res.chain:
+        chain.add_row(c["name"], _fmt(c["certificate"]) if not isinstance(c["certificate"], list)
+                      else ", ".join(_fmt(x) for x in c["certificate"]), _fmt(c["recomputed"]),
+                      "confirmed" if c["confirmed"] else f"NOT CONFIRMED: {c['reason']}")
+    console.print(chain)
+    if json_path is not None:
+        write_json(json_path, res.to_json())
+    if not res.ok:
+        print(f"dob-design: verification failed: {', '.join(res.failed)} not confirmed",
+              file=sys.stderr)
+        console.print("VERIFICATION FAILED", style="bold red")
+        return EXIT_NOT_CERTIFIED
+    console.print("PARTIAL CHECK PASSED (not a full verification): every checked leaf and the "
+                  "chain confirmed" if partial else
+                  f"VERIFIED: every constant and the chain to mu* confirmed in {res.time_s:.1f} s",
+                  style="bold yellow" if partial else "bold green")
+    return EXIT_OK
 
 
 def main(argv=None) -> int:

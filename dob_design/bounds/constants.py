@@ -30,7 +30,8 @@ from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .inertia_ratio import AffineInRatio, RatioSingularValues
-from .interval import MARGIN, _eig_lower
+from ..rigorous.rounding import up_array
+from .interval import MARGIN, IntervalFunction, _eig_lower
 
 __all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
@@ -53,6 +54,9 @@ class Bound:
     reason: str | None = None
     time_s: float = 0.0
     details: dict = field(default_factory=dict)
+    #: the branch and bound's partition for an independent checker (not part of to_json:
+    #: the certificate writes it to a sidecar file, :mod:`dob_design.proof`)
+    partition: dict | None = field(default=None, repr=False, compare=False)
 
     @property
     def gap(self) -> float | None:
@@ -183,18 +187,25 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
                    np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
                    max_boxes=max_boxes, initial_splits=grid,
                    split=np.append(np.ones(int(free.sum()), bool), False),
-                   incumbent=(-vals[k], Xs[:, k]), scale=scale)
+                   incumbent=(-vals[k], Xs[:, k]), scale=scale, record=True)
     if -res.best < vals[k]:
         sampled, pt = -res.best, res.best_point
     else:
         sampled, pt = float(vals[k]), Xs[:, k]
     certified = min(-res.upper, sampled)
+    partition = {"objective": "min_eig", "lo": np.append(mf.lo[free], 0.0),
+                 "hi": np.append(mf.hi[free], float(nv)), "grid": list(grid),
+                 "labels": [list(lb) for lb in labels] + [["vertex", "index"]],
+                 "vertices": V, "vertex_dims": [i for k, i in mf.labels if k == "theta"] if vertex
+                 else [], "free": free, "domain": (mf.lo, mf.hi),
+                 "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]}
     return Bound(name, "min", sampled, certified,
                  f"interval branch and bound ({mf.describe()}) with Rohn's vertex theorem "
                  "for the symmetric interval matrix" + method,
                  mf.point(pt), time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
-                          "converged": res.converged, "note": res.note()})
+                          "converged": res.converged, "note": res.note()},
+                 partition=partition)
 
 
 def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
@@ -226,8 +237,9 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
         C = (L + H) / 2
         return -sigma(C), C
 
+    grid = _initial_splits(sv.labels, 4096, sv.lo, sv.hi)
     res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
-                   initial_splits=_initial_splits(sv.labels, 4096, sv.lo, sv.hi), incumbent=(-vals[k], Xs[:, k]))
+                   initial_splits=grid, incumbent=(-vals[k], Xs[:, k]), record=True)
     if -res.best < vals[k]:
         s_min, pt = -res.best, res.best_point
     else:
@@ -244,7 +256,11 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
                           "converged": res.converged,
                           "sigma_min": {"sampled": s_min, "certified": s_lo},
-                          "note": res.note()})
+                          "note": res.note()},
+                 partition={"objective": "inverse_norm", "lo": sv.lo, "hi": sv.hi,
+                            "grid": list(grid), "labels": [list(lb) for lb in sv.labels],
+                            "Q": np.asarray(Q, dtype=float), "theta_offsets": True,
+                            "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]})
 
 
 def _affine_in_theta(model, expr) -> bool:
@@ -305,19 +321,35 @@ def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
     """max over the parameter box of ||expr(theta)|| for an expression affine in theta.
 
     Its norm is convex in theta, so the maximum over the box is attained at a vertex:
-    enumerating the vertices is exact.
+    enumerating the vertices is exact.  The certified value encloses the exact norms: expr at
+    each vertex by the interval evaluator of :mod:`~dob_design.bounds.interval` on degenerate
+    boxes, the norm of the componentwise magnitudes rounded upward
+    (:mod:`dob_design.rigorous.rounding`); ``sampled`` is the float evaluation.
     """
     start = time.perf_counter()
     if not _affine_in_theta(model, expr):
         return Bound(name, "max", np.nan, None, "none", {},
                      reason=f"{what} is not affine in theta for this model")
-    f = ca.Function(name, [model.theta], [expr])
+    f = ca.Function(name, [model.theta], [ca.densify(expr)])
     V = model.box_vertices().T
     vals = np.linalg.norm(np.array(f.map(V.shape[1])(V)), axis=0)
     k = int(np.argmax(vals))
-    return Bound(name, "max", float(vals[k]), float(vals[k]) * (1 + MARGIN),
-                 f"vertex enumeration ({what} affine in theta, its norm convex)",
-                 {"theta": V[:, k].tolist()}, time_s=time.perf_counter() - start)
+    try:
+        lo, hi = IntervalFunction(f)([V], [V])[0]
+    except ValueError as exc:  # an operation without an interval extension
+        return Bound(name, "max", float(vals[k]), None, "none", {"theta": V[:, k].tolist()},
+                     reason=f"{what} cannot be enclosed: {exc}")
+    mag = np.maximum(np.abs(lo), np.abs(hi))
+    sq = np.zeros(mag.shape[1])
+    for row in mag:
+        sq = up_array(sq + up_array(row * row))
+    cert = float(up_array(np.sqrt(sq)).max())
+    return Bound(name, "max", float(vals[k]), cert if np.isfinite(cert) else None,
+                 f"vertex enumeration ({what} affine in theta, its norm convex; vertex values "
+                 "enclosed by interval arithmetic, norm rounded up)",
+                 {"theta": V[:, k].tolist()},
+                 reason=None if np.isfinite(cert) else f"{what}: no finite enclosure",
+                 time_s=time.perf_counter() - start)
 
 
 def delta_eta_bound(qss: QuasiSteadyState, e0: np.ndarray, t0: float = 0.0,

@@ -280,19 +280,9 @@ class _Kappa2Problem:
             t_aa = AffineFunction(taug, use_c=True)
             if not t_aa.compiled:
                 return None
-            # structural check H = D (-T^-1) at random points (else the bound does not apply)
-            rng = np.random.default_rng(12345)
-            Hf = ca.Function("Hc", [qss.t, qss.e, qss.theta], [ca.densify(qss.H)])
-            Df = ca.Function("Dc", [qss.t, qss.e, qss.theta], [ca.densify(D)])
-            Tf = ca.Function("Tc", [qss.t, qss.e, qss.theta], [ca.solve(Mb, Mx)])
-            for _ in range(5):
-                t = rng.uniform(0, self.period)
-                e = rng.uniform(self.lo[1:], self.hi[1:])
-                th = rng.uniform(self.theta_lo, self.theta_hi)
-                Hv = np.array(Hf(t, e, th))
-                Hs = -np.array(Df(t, e, th)) @ np.linalg.inv(np.array(Tf(t, e, th)))
-                if not np.allclose(Hv, Hs, rtol=1e-9, atol=1e-9 * (1 + np.abs(Hv).max())):
-                    return None
+            # H = D (-T^-1) proved on the expression graph (quasi_steady_state._h_factor)
+            if not getattr(qss, "h_factor_proved", False):
+                return None
         except (InputError, RuntimeError):
             return None
         lib = build_library(_C_HBOUND, "k2_hbound")
@@ -939,12 +929,15 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
               "interval branch and bound over (t, e) (centred form, boxes outside "
               "e' P_e e <= l discarded), closed-form maximum over the eta~ disk and the "
               "parameter-box vertices (d/dt eta* = g + H eta~, g affine in theta)")
+    method += "".join(f"; {p}" for p in getattr(qss, "proofs", ()))
     if reason is not None:
         return Bound("kappa2", "max", best_s, None, method, prob.worst_case(best_pt),
                      reason=reason, time_s=time.perf_counter() - start, details=details)
     certified = max(res.upper, best_s)
+    partition = {"objective": "kappa2", "l": float(l), "weight": prob.weight,
+                 "c_MM": float(c_MM.certified), "period": float(period), **res.partition}
     return Bound("kappa2", "max", best_s, certified, method, prob.worst_case(best_pt),
-                 time_s=time.perf_counter() - start, details=details)
+                 time_s=time.perf_counter() - start, details=details, partition=partition)
 
 
 def initial_splits(prob: _Kappa2Problem, cells_per_second=1.0, total=10240):
@@ -1035,10 +1028,10 @@ def _part_task(task) -> dict:
                    max_boxes=task["max_boxes"], batch=task["batch"],
                    split=np.ones(prob.lo.size, bool), boxes=(task["L"], task["H"]),
                    scale=task["scale"], attain_fraction=task["attain_fraction"],
-                   incumbent=task["incumbent"])
+                   incumbent=task["incumbent"], record=True)
     return {"upper": res.upper, "best": res.best, "best_point": res.best_point,
             "boxes": res.boxes, "iterations": res.iterations, "converged": res.converged,
-            "time_s": res.time_s}
+            "time_s": res.time_s, "partition": res.partition}
 
 
 def branch_and_bound_parts(common: dict, lo, hi, grid, parts: int, max_boxes: int,
@@ -1099,4 +1092,8 @@ def branch_and_bound_parts(common: dict, lo, hi, grid, parts: int, max_boxes: in
                          int(cols[i][-1] // max(1, H0.shape[1] // int(grid[0]))) + 1],
              "upper": r["upper"], "boxes": r["boxes"], "converged": r["converged"],
              "round": rnd} for i, (r, rnd) in enumerate(zip(results, rounds))]
+    res.partition = {"lo": np.asarray(lo, dtype=float), "hi": np.asarray(hi, dtype=float),
+                     "grid": [int(g) for g in grid],
+                     "parts": [{"cols": [int(c[0]), int(c[-1]) + 1], **r["partition"]}
+                               for c, r in zip(cols, results)]}
     return res, info
