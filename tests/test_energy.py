@@ -252,3 +252,24 @@ def test_the_certificate_names_the_metric_that_decided():
     out = _metric_choice({"sharp": sharp, "energy": energy}, energy)
     assert out["metric"] == "inertia" and "not certified" in out["metric_reason"]
     assert _metric_choice({"sharp": sharp}, sharp) is None
+
+
+def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():
+    """a3 in [2.5, 5.75]: Gamma M^-1 M_bar is indefinite somewhere (kappa3 < 0, no Euclidean
+    certificate), while gamma / s_plus > 0. The inertia metric certifies a mu*, and the
+    simulation at mu* (box vertices, boundary starts) stays below its certified bound."""
+    from dob_design.certificate import certify
+    from dob_design.problem_file import problem_from_dict
+    import tomllib
+
+    doc = tomllib.loads(example_toml("paper-2dof"))
+    doc["name"] = "wide a3"
+    doc["model"]["parameters"]["a3"] = {"min": 2.5, "nominal": 5.0, "max": 5.75}
+    problem = problem_from_dict(doc)
+    s = SMALL.replace(validation_runs=20, random_plants=2)
+    d = certify(problem, settings=s, validate_design=True).to_json()
+    assert d["kappa3"]["sampled"] < 0
+    assert d["status"] == "certified" and d["design"]["metric"] == "inertia"
+    v = d["validation"]["against_certificates"]
+    assert [x["theorem"] for x in v] == ["energy"] and all(x["holds"] for x in v)
+    assert d["validation"]["max_steady_state_error"] <= v[0]["certified"]

@@ -528,8 +528,9 @@ def test_an_uncertifiable_problem_is_one_line_naming_eps(tmp_path, capsys):
     code, _, _ = run(["check", path], capsys)
     assert code == 0  # a valid problem: M > 0 on the box, only Theorem 2 cannot hold
     out = tmp_path / "cert.json"
+    # the Euclidean sharp theorem (the inertia metric certifies this box: tests/test_energy.py)
     code, _, err = run(["tune", "--problem", path, "--kappa2-boxes", "20000", "--samples", "3000",
-                        "--no-validate", "--json", out], capsys)
+                        "--no-validate", "--theorem", "sharp", "--json", out], capsys)
     # the run happened and certifies nothing: exit 1, one line, the certificate says why
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1 and "Traceback" not in err, err
