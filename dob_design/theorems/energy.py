@@ -50,7 +50,11 @@ from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, rho_
                     rho_limit, settling_time)
 from .theorem2 import _down, _up
 
-__all__ = ["EnergyConstants", "Energy", "mu_direct_energy"]
+__all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS"]
+
+#: weights tried, best sampled mu first, until lambda_min(M_bar) is proved positive over the
+#: joint angles Omega_E reaches
+FALLBACKS = 3
 
 
 @dataclass(frozen=True)
@@ -184,7 +188,8 @@ class Energy(Theorem):
     def weight(self, ev) -> tuple[float, list[dict]]:
         """w of Omega_E: ``settings.weight`` if given, else the w of :data:`WEIGHTS` with the
         largest direct-test mu for the certified structural constants and the sampled metric
-        constants (kappa2_E at seeded points of Omega_E)."""
+        constants (kappa2_E at seeded points of Omega_E), among the first :data:`FALLBACKS` of
+        them for which lambda_min(M_bar) is proved positive over Omega_E's joint angles."""
         def choose():
             if ev.settings.weight is not None:
                 return float(ev.settings.weight), []
@@ -195,8 +200,17 @@ class Energy(Theorem):
                 rows.append({"w": w, "l_w": None if c is None else c.l_w,
                              "kappa2_E_sampled": None if c is None else c.kappa2,
                              "mu_inv": mu})
-            best = max(rows, key=lambda r: -1.0 if r["mu_inv"] is None else r["mu_inv"])
-            return best["w"], rows
+            ranked = sorted(rows, key=lambda r: -1.0 if r["mu_inv"] is None else -r["mu_inv"])
+            # a larger Omega_E reaches more joint angles: where lambda_min(M_bar) is not proved
+            # positive there, the next weights (smaller level sets nearby) are tried
+            for r in ranked[:FALLBACKS]:
+                if ev.energy_domain(r["w"])[0] is None:
+                    continue
+                lmin = ev.energy_metric(r["w"])[0].certified
+                if lmin is not None and lmin > 0:
+                    r["chosen"] = True
+                    return r["w"], rows
+            return ranked[0]["w"], rows
         return ev._once("energy weight", choose)
 
     def constants(self, ev) -> EnergyConstants:
