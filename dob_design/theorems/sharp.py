@@ -381,6 +381,8 @@ class Sharp(Theorem):
             return None, "; ".join(missing)
         c = self.constants(ev)
         e = eps_sharp(mu, c)
+        if e is None and c.mu_inv is None:
+            return None, "kappa3 <= 0: Omega_w is not proved invariant for any mu"
         if e is None:
             return None, (f"mu = {mu:g} is above mu_inv = {c.mu_inv:.4g}: Omega_w (w = {c.w:g}) "
                           "is not proved invariant")
