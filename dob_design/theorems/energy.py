@@ -46,8 +46,8 @@ from dataclasses import dataclass
 
 from ..bounds.invariance import InvarianceData, prove_decrease
 from .base import Design, Theorem
-from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, rho_grid,
-                    rho_limit, settling_time)
+from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, largest_mu,
+                    rho_grid, rho_limit, settling_time)
 from .theorem2 import _down, _up
 
 __all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS"]
@@ -151,22 +151,9 @@ def eps_energy(mu: float, c: EnergyConstants) -> float | None:
 
 def mu_star_energy(eps: float, c: EnergyConstants, iterations: int = 200):
     """The largest mu <= mu_inv with eps_E(mu) <= eps (eps_E is nondecreasing in mu) and what
-    limits it."""
-    mu_inv = c.mu_inv
-    if mu_inv is None:
-        return None, "invariance"
-    if eps_energy(mu_inv, c) <= eps:
-        return mu_inv, "invariance"
-    lo, hi = math.log(mu_inv) - 80.0, math.log(mu_inv)
-    if eps_energy(math.exp(lo), c) > eps:
-        return None, "eps"
-    for _ in range(iterations):
-        mid = 0.5 * (lo + hi)
-        if eps_energy(math.exp(mid), c) <= eps:
-            lo = mid
-        else:
-            hi = mid
-    return math.exp(lo), "eps"
+    limits it (:func:`~dob_design.theorems.sharp.largest_mu`)."""
+    return largest_mu(eps, c.mu_inv, lambda mu: eps_energy(mu, c), iterations,
+                      without="invariance")
 
 
 class Energy(Theorem):

@@ -50,6 +50,7 @@ from .base import Design, Theorem
 from ..rigorous.balls import ball, lower, upper
 
 __all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp",
+           "largest_mu",
            "Sharp", "rho_grid", "choose_weight", "WEIGHTS", "settling_time"]
 
 
@@ -237,25 +238,32 @@ def settling_time(mu: float, eps: float, c: SharpConstants, max_iter: int = 200)
     return {"T": T, "reason": None, "stages": stages}
 
 
-def mu_star_sharp(eps: float, c: SharpConstants, iterations: int = 200) -> tuple[float | None, str]:
-    """The design: the largest mu <= mu_inv with eps_sharp(mu) <= eps, and what limits it:
-    "invariance" or "eps".  Bisection on log mu is sound because eps_sharp is nondecreasing in
-    mu (:attr:`SharpConstants.K_monotone`), so every 0 < mu <= mu* has eps_sharp(mu) <= eps."""
-    mu_inv = c.mu_inv
+def largest_mu(eps: float, mu_inv: float | None, eps_of, iterations: int = 200,
+               without: str = "kappa3 <= 0") -> tuple[float | None, str]:
+    """The largest mu <= mu_inv with eps_of(mu) <= eps, for a certified bound eps_of that is
+    nondecreasing in mu (bisection on log mu: every 0 < mu <= mu* then has eps_of(mu) <= eps),
+    and what limits it: "invariance", "eps", or ``without`` when no mu is invariant."""
     if mu_inv is None:
-        return None, "kappa3 <= 0"
-    if eps_sharp(mu_inv, c) <= eps:
+        return None, without
+    if eps_of(mu_inv) <= eps:
         return mu_inv, "invariance"
     lo, hi = math.log(mu_inv) - 80.0, math.log(mu_inv)
-    if eps_sharp(math.exp(lo), c) > eps:
+    if eps_of(math.exp(lo)) > eps:
         return None, "eps"
     for _ in range(iterations):
         mid = 0.5 * (lo + hi)
-        if eps_sharp(math.exp(mid), c) <= eps:
+        if eps_of(math.exp(mid)) <= eps:
             lo = mid
         else:
             hi = mid
     return math.exp(lo), "eps"
+
+
+def mu_star_sharp(eps: float, c: SharpConstants, iterations: int = 200) -> tuple[float | None, str]:
+    """The design: the largest mu <= mu_inv with eps_sharp(mu) <= eps, and what limits it:
+    "invariance" or "eps" (:func:`largest_mu`; eps_sharp is nondecreasing in mu through
+    :attr:`SharpConstants.K_monotone`)."""
+    return largest_mu(eps, c.mu_inv, lambda mu: eps_sharp(mu, c), iterations)
 
 
 #: rho values of K(rho) near the reference itself (for the eps-mu curve at small mu)
