@@ -44,13 +44,24 @@ __all__ = ["Certificate", "Status", "certify", "SCHEMA", "SIMULATION_FLOOR"]
 SCHEMA = "dob-design certificate 2"
 
 
+#: the packages a certificate names, each with the distributions that may provide it (cvxpy
+#: is installed as cvxpy-base, without bundled solvers)
+_VERSIONED = {"dob-design": ("dob-design",), "casadi": ("casadi",), "numpy": ("numpy",),
+              "scipy": ("scipy",), "cvxpy": ("cvxpy-base", "cvxpy"), "clarabel": ("clarabel",),
+              "python-flint": ("python-flint",)}
+
+
 def _versions() -> dict:
+    """The versions of Python and of the packages that compute a certificate (a package that
+    is not installed is left out)."""
     out = {"python": platform.python_version()}
-    for pkg in ("dob-design", "casadi", "numpy", "scipy", "cvxpy", "clarabel"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
+    for name, dists in _VERSIONED.items():
+        for dist in dists:
+            try:
+                out[name] = metadata.version(dist)
+                break
+            except metadata.PackageNotFoundError:
+                continue
     return out
 
 
