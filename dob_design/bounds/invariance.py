@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 from ..rigorous.rounding import down, up
 
-__all__ = ["InvarianceData", "boundary_bound", "prove_decrease", "mu_direct"]
+__all__ = ["InvarianceData", "boundary_bound", "prove_decrease", "mu_direct", "largest_proved"]
 
 
 @dataclass(frozen=True)
@@ -105,38 +105,30 @@ def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000) -> dict
     return {"proved": True, "boxes": boxes, "upper": worst}
 
 
-def mu_direct(d: InvarianceData, mu_lo: float | None = None, rel: float = 1e-4,
-              max_boxes: int = 20000, iterations: int = 200) -> dict:
-    """The largest mu the direct test proves, by bisection on log mu.
+def largest_proved(proved, start: float, mu_lo: float | None = None, rel: float = 1e-4,
+                   iterations: int = 200) -> dict:
+    """The largest mu for which ``proved(mu)`` holds, for a test that holds for every mu below
+    a proved one, by bisection on log mu.
 
-    ``mu_lo`` is a starting point below the answer (e.g. the Young-inequality mu_inv); it is
-    itself proved before use.  The bisection stops when the bracket is within ``rel`` relative.
-    Returns {"mu": proved mu or None, "mu_refuted": the smallest mu tried that the test did not
-    prove, "boxes": total boxes, "bisections": steps}.
+    ``mu_lo`` is a starting point below the answer (it is itself proved before use); without
+    it the search steps down from ``start`` by factors of 4.  Returns {"mu": proved mu or None,
+    "mu_refuted": the smallest mu tried that the test did not prove, "bisections": steps}.
     """
-    boxes = 0
-
-    def proved(mu):
-        nonlocal boxes
-        r = prove_decrease(d, mu, max_boxes)
-        boxes += r["boxes"]
-        return r["proved"]
-
     lo = mu_lo if mu_lo is not None and mu_lo > 0 else None
     if lo is not None and not proved(lo):
         lo = None
-    if lo is None:              # search downwards from the largest c-scale mu
-        lo = d.kappa3 / max(d.kappa2_w, 1e-300) * d.c_max
+    if lo is None:
+        lo = start
         for _ in range(iterations):
             if proved(lo):
                 break
             lo /= 4
         else:
-            return {"mu": None, "mu_refuted": lo, "boxes": boxes, "bisections": 0}
+            return {"mu": None, "mu_refuted": lo, "bisections": 0}
     hi = 2 * lo
     steps = 0
-    while proved(hi):           # the test fails for mu large enough: at a = 0, c = c_max the
-        lo, hi = hi, 2 * hi     # bound tends to w kappa2_w c_max > 0
+    while proved(hi):
+        lo, hi = hi, 2 * hi
         steps += 1
         if steps > iterations:
             break
@@ -147,4 +139,24 @@ def mu_direct(d: InvarianceData, mu_lo: float | None = None, rel: float = 1e-4,
         else:
             hi = mid
         steps += 1
-    return {"mu": lo, "mu_refuted": hi, "boxes": boxes, "bisections": steps}
+    return {"mu": lo, "mu_refuted": hi, "bisections": steps}
+
+
+def mu_direct(d: InvarianceData, mu_lo: float | None = None, rel: float = 1e-4,
+              max_boxes: int = 20000, iterations: int = 200) -> dict:
+    """The largest mu the direct test proves (:func:`largest_proved`; the test fails for mu
+    large enough: at a = 0, c = c_max the bound tends to w kappa2_w c_max > 0), searched down
+    from the c-scale mu kappa3 c_max / kappa2_w.  Returns {"mu", "mu_refuted", "boxes": total
+    boxes, "bisections"}.
+    """
+    boxes = 0
+
+    def proved(mu):
+        nonlocal boxes
+        r = prove_decrease(d, mu, max_boxes)
+        boxes += r["boxes"]
+        return r["proved"]
+
+    out = largest_proved(proved, d.kappa3 / max(d.kappa2_w, 1e-300) * d.c_max, mu_lo, rel,
+                         iterations)
+    return {**out, "boxes": boxes}

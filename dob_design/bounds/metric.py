@@ -80,6 +80,17 @@ def metric_joints(model, samples: int = 64, seed: int = 0) -> dict:
     return {"depends": dep, "split": [i for i in dep if i not in flat], "flat": flat}
 
 
+
+def _preconditioner_norms(K: np.ndarray) -> tuple:
+    """Upper bounds of ||K||^2 and ||K^-1||^2 per preconditioner K (N, n, n) from the singular
+    values (relative MARGIN; inf where K is not proved invertible)."""
+    s = np.linalg.svd(K, compute_uv=False)
+    smax = s[:, 0] * (1 + MARGIN)
+    smin = s[:, -1] - MARGIN * s[:, 0]
+    k2 = _up(smax * smax)
+    kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
+    return k2, kinv2
+
 class NominalMetric:
     """Preconditioned enclosures of M_bar(q) over boxes of the joints it depends on (module
     docstring). ``lo``, ``hi``: the domain of those joints; ``split``: which may be split."""
@@ -172,12 +183,7 @@ class NominalMetric:
                                                            for Aj in A))
         lmin = np.where(ok, lmin - enorm - scale, -np.inf)
         lmax = np.where(ok, lmax + enorm + scale, np.inf)
-        s = np.linalg.svd(K, compute_uv=False)
-        smax = s[:, 0] * (1 + MARGIN)
-        smin = s[:, -1] - MARGIN * s[:, 0]
-        k2 = _up(smax * smax)
-        kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
-        return lmin, lmax, k2, kinv2
+        return (lmin, lmax) + _preconditioner_norms(K)
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """M_bar at points X (d, N) -> (N, n, n)."""
@@ -226,12 +232,7 @@ class NominalMetric:
         if fin.any():
             lmin[fin] = _eig_lower(eye + mid[fin], rd[fin])
             lmax[fin] = -_eig_lower(-(eye + mid[fin]), rd[fin])
-        s = np.linalg.svd(K, compute_uv=False)
-        smax = s[:, 0] * (1 + MARGIN)
-        smin = s[:, -1] - MARGIN * s[:, 0]
-        k2 = _up(smax * smax)
-        kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
-        return lmin, lmax, k2, kinv2
+        return (lmin, lmax) + _preconditioner_norms(K)
 
     def _enclosures(self, L, H) -> list:
         """The affine enclosure where its evaluator compiles (measured on the UR5 example: about

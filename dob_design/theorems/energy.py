@@ -44,7 +44,7 @@ import math
 from dataclasses import dataclass
 
 
-from ..bounds.invariance import InvarianceData, prove_decrease
+from ..bounds.invariance import InvarianceData, largest_proved, prove_decrease
 from .base import Design, Theorem
 from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, largest_mu,
                     rho_grid, rho_limit, settling_time)
@@ -123,23 +123,9 @@ def mu_direct_energy(c: EnergyConstants, rel: float = 1e-4, max_boxes: int = 200
 
     if not (c.kappa3 > 0 and c.kappa2 > 0):
         return {"mu": None, "mu_refuted": None, "boxes": 0, "bisections": 0}
-    c_max = math.sqrt(2 * c.l_w / c.w)
-    lo = c.kappa3 * c_max / c.kappa2
-    for _ in range(iterations):
-        if proved(lo):
-            break
-        lo /= 4
-    else:
-        return {"mu": None, "mu_refuted": lo, "boxes": boxes, "bisections": 0}
-    hi, steps = 2 * lo, 0
-    while proved(hi) and steps < iterations:
-        lo, hi = hi, 2 * hi
-        steps += 1
-    while hi - lo > rel * lo and steps < iterations:
-        mid = math.sqrt(lo * hi)
-        lo, hi = (mid, hi) if proved(mid) else (lo, mid)
-        steps += 1
-    return {"mu": lo, "mu_refuted": hi, "boxes": boxes, "bisections": steps}
+    out = largest_proved(proved, c.kappa3 * math.sqrt(2 * c.l_w / c.w) / c.kappa2, rel=rel,
+                         iterations=iterations)
+    return {**out, "boxes": boxes}
 
 
 def eps_energy(mu: float, c: EnergyConstants) -> float | None:
