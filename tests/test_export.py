@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -15,7 +16,9 @@ from dob_design.implementation.step import step_function
 from dob_design.problem import paper_problem
 
 CC = shutil.which("cc") or shutil.which("gcc")
-needs_cc = pytest.mark.skipif(CC is None, reason="no C compiler on this system")
+# a C compiler is part of CI's machine (CI=1): there a missing one fails instead of skipping
+needs_cc = pytest.mark.skipif(CC is None and not os.environ.get("CI"),
+                              reason="no C compiler on this system")
 MU, RATE, LIMITS = 0.54, 1000.0, [150.0, 60.0]
 
 
