@@ -30,13 +30,14 @@ is tighter than c_MM ||D_v|| here; on the default problem's converged partitions
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import casadi as ca
 import numpy as np
 
 from ..bounds.interval import IntervalFunction
 from ..errors import SolverError
-from ..rigorous.rounding import down_array as dn, up_array as up
+from ..rigorous.rounding import down_array as dn, up_array as up, up_nonneg
 
 __all__ = ["Kappa2Checker"]
 
@@ -130,7 +131,19 @@ class Kappa2Checker:
                                                 & (vals[1] == out["vhi"][j, v]))[0])
                              for v in range(out["nv"])])
             out["sides"].append((None, None) if np.all(vals == 0) else (vals, side))
+        from .taylor import TaylorFunction
+
+        try:
+            out["TG"] = TaylorFunction(ca.Function("t_g", [y], [ga]))
+        except SolverError:
+            out["TG"] = None       # an operation without a Taylor form: the mean-value form
         out["identity"] = self._check_identity(qss, seed)
+        from .hbound import HBound
+
+        try:
+            out["hb"] = HBound(qss)
+        except SolverError:
+            out["hb"] = None       # the local bound does not apply: c_MM ||D_v|| alone
         return out
 
     def _check_identity(self, qss, seed, points=8) -> dict:
@@ -184,13 +197,68 @@ class Kappa2Checker:
                 qlo, qhi = dn(qlo + tl), up(qhi + th)
         return qlo, qhi
 
+    def contract(self, L, H, passes: int = 2):
+        """Shrink boxes to a box holding their part of the ellipsoid e' P e <= l (the objective
+        is a supremum over that part only).  Per error coordinate x = e_i, with
+        b = sum_{k != i} P_ik e_k and the Schur complement S_i = P_{-i,-i} - p p' / P_ii >= 0:
+        e' P e = P_ii (x + b / P_ii)^2 + e_{-i}' S_i e_{-i} >= P_ii (x + b / P_ii)^2 + s_i m^2,
+        s_i <= lambda_min(S_i) (ball arithmetic), m^2 <= ||e_{-i}||^2 on the box, so
+        |x + b / P_ii| <= sqrt((l - s_i m^2) / P_ii).  Returns (L, H, mask of boxes that may
+        meet the ellipsoid)."""
+        L = np.array(L, float)
+        H = np.array(H, float)
+        P, l = self.P, self.l
+        m = P.shape[0]
+        if getattr(self, "_schur", None) is None:
+            from ..rigorous.balls import ball_matrix, eigenvalue_bounds
+
+            sl = []
+            for i in range(m):
+                o = [k for k in range(m) if k != i]
+                B = ball_matrix(P[np.ix_(o, o)]) - ball_matrix(P[o, i][:, None]) * \
+                    ball_matrix(P[i, o][None, :]) / ball_matrix([[P[i, i]]])[0, 0]
+                try:
+                    sl.append(max(0.0, eigenvalue_bounds(B).min_lo))
+                except Exception:       # not proved: drop the term (s_i = 0 is sound)
+                    sl.append(0.0)
+            self._schur = np.array(sl)
+        ok = np.ones(L.shape[1], bool)
+        for _ in range(passes):
+            for i in range(m):
+                o = [k for k in range(m) if k != i]
+                lo, hi = L[1:][o], H[1:][o]
+                Pi = P[i, o][:, None]
+                blo = dn((np.where(Pi >= 0, dn(Pi * lo), dn(Pi * hi))).sum(axis=0)
+                         - 2.0**-50 * (np.abs(Pi) * np.maximum(-lo, hi)).sum(axis=0))
+                bhi = up((np.where(Pi >= 0, up(Pi * hi), up(Pi * lo))).sum(axis=0)
+                         + 2.0**-50 * (np.abs(Pi) * np.maximum(-lo, hi)).sum(axis=0))
+                mig = _mig(lo, hi)
+                m2 = dn(dn(mig * mig).sum(axis=0) * (1 - 2.0**-48))
+                room = dn(l - up(self._schur[i] * m2))
+                good = room >= 0
+                rad = _sqrt_up(up(np.maximum(room, 0.0) / P[i, i]))
+                xlo = dn(dn(-bhi / P[i, i]) - rad)
+                xhi = up(up(-blo / P[i, i]) + rad)
+                ok &= good
+                L[1 + i] = np.where(good, np.maximum(L[1 + i], xlo), L[1 + i])
+                H[1 + i] = np.where(good, np.minimum(H[1 + i], xhi), H[1 + i])
+                bad = L[1 + i] > H[1 + i]
+                ok &= ~bad
+                H[1 + i] = np.where(bad, L[1 + i], H[1 + i])
+        return L, H, ok
+
     def bound(self, L, H, target: float | None = None, chunk: int = 2048) -> np.ndarray:
         """Upper bounds of the objective over the boxes [L, H] (d, N); -inf for a box proved
         outside e' P e <= l (no eta~ there).  With a ``target`` the cheap decoupled bound
         max_v ||g_v|| + K_v sqrt(W) is tried first and the mean-value form is computed only
         for the boxes it leaves above the target (either bound is sound)."""
-        L = np.asarray(L, float)
-        H = np.asarray(H, float)
+        L, H, meets = self.contract(L, H)
+        out = np.full(L.shape[1], -np.inf)
+        keep = np.flatnonzero(meets)
+        out[keep] = self._bound_chunks(L[:, keep], H[:, keep], target, chunk)
+        return out
+
+    def _bound_chunks(self, L, H, target, chunk):
         out = np.empty(L.shape[1])
         for s in range(0, L.shape[1], chunk):
             Ls, Hs = L[:, s:s + chunk], H[:, s:s + chunk]
@@ -248,10 +316,21 @@ class Kappa2Checker:
         n1 = up(A.sum(axis=2).max(axis=1) * (1 + 2.0**-50))                      # max column sum
         ninf = up(A.sum(axis=1).max(axis=1) * (1 + 2.0**-50))                    # max row sum
         Kv = up(self.c_MM * np.minimum(fro, _sqrt_up(up(n1 * ninf))))            # (nv, k)
-        # the decoupled bound ||g|| + K sqrt(W_hi), always valid
-        cand = up(g_hi + up(Kv * _sqrt_up(Whi)[None]))
+        # K_H >= sup ||H|| over the box and the whole parameter box (one for every vertex)
+        KH = (self.hb.bound(L, H, self.c_MM) if self.hb is not None
+              else np.full(k, np.inf))[None]
+        # the decoupled bounds ||g|| + K sqrt(W_hi), always valid
+        sW = _sqrt_up(Whi)[None]
+        cand = up(g_hi + up(Kv * sW))
+        cand_h = up(g_hi + up(KH * sW))
         if cheap:
-            out[idx] = np.where(np.isnan(cand), np.inf, cand).max(axis=0)
+            best = np.minimum(cand.max(axis=0), cand_h.max(axis=0))
+            out[idx] = np.where(np.isnan(best), np.inf, best)
+            return out
+        if self.TG is not None:
+            best = self._taylor(L, H, Kv, KH[0], Whi)
+            best = np.minimum(best, np.minimum(cand.max(axis=0), cand_h.max(axis=0)))
+            out[idx] = np.where(np.isnan(best), np.inf, best)
             return out
         (cl, ch), = self.G([C], [C])
         (jl, jh), = self.J([L], [H])            # ((n + n p) d, k), column-major
@@ -290,6 +369,83 @@ class Kappa2Checker:
             q = np.stack([numl / glo_s, numl / ghi_s, numh / glo_s, numh / ghi_s])
         dfl = np.where(pos, np.maximum(dn(q.min(axis=0)), -lip), -lip)
         dfh = np.where(pos, np.minimum(up(q.max(axis=0)), lip), lip)
+        best = None
+        for K, cnd in ((Kv, cand), (np.broadcast_to(KH, Kv.shape), cand_h)):
+            for choice in range(3):
+                if choice == 0:
+                    w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
+                else:
+                    w0 = Whi / (1.0, 1.0, 4.0)[choice]
+                ok = w0 > 0
+                sq = np.sqrt(np.where(ok, w0, 1.0))
+                kap = up(K / dn(2.0 * dn(sq)))                                    # (nv, k)
+                centre = up(gc_hi + up(kap * Wc_hi[None]))
+                tl, th = _mul(kap[:, None], kap[:, None], gWl[None], gWh[None])
+                sl, sh = _add(dfl, dfh, tl, th)
+                slope = up((_mag(sl, sh) * R[None]).sum(axis=1) * (1 + 2.0**-48))
+                val = up(up(centre + slope) + up(K * up(0.5 * sq)[None]))
+                cnd = np.where(ok[None], np.minimum(cnd, val), cnd)
+            top = np.where(np.isnan(cnd), np.inf, cnd).max(axis=0)
+            best = top if best is None else np.minimum(best, top)
+        out[idx] = best
+        return out
+
+    def _taylor(self, L, H, Kv, KH, Whi):
+        """The bound from first-order Taylor forms of g (:mod:`dob_design.verify.taylor`):
+        per parameter vertex v and tangent point w0,
+        ``||g_v(y)|| + K rho <= ||c_v + A_v eps|| + ||e_v|| + kap (W_c + gW . eps) + K sqrt(w0)/2``
+        (W concave: below its tangent plane at the centre), convex in eps, so its largest value
+        is at a corner of the eps box; K either c_MM ||D_v|| (per vertex) or K_H (all)."""
+        n, d, p = self.n, self.d, self.p
+        k = L.shape[1]
+        C = np.minimum(np.maximum(0.5 * L + 0.5 * H, L), H)
+        R = up(np.maximum(H - C, C - L))
+        (c, A, e), = self.TG(C, R)                      # (m, k), (d, m, k), (m, k)
+        # the vertex offsets as mid +- rad (the float offsets of the real vertices)
+        om = 0.5 * self.vlo + 0.5 * self.vhi            # (p, nv)
+        orr = up(np.maximum(self.vhi - om, om - self.vlo))
+        cv = np.broadcast_to(c[:n], (self.nv, n, k)).copy()
+        Av = np.broadcast_to(A[:, :n], (self.nv, d, n, k)).copy()
+        ev = np.broadcast_to(e[:n], (self.nv, n, k)).copy()
+        scale = np.abs(c[:n]) + np.abs(A[:, :n]).sum(axis=0)
+        scale = np.broadcast_to(scale, (self.nv, n, k)).copy()
+        for j in range(p):
+            cj, Aj, ej = c[n * (j + 1):n * (j + 2)], A[:, n * (j + 1):n * (j + 2)], \
+                e[n * (j + 1):n * (j + 2)]
+            o, r_ = om[j][:, None, None], orr[j][:, None, None]
+            cv += o * cj[None]
+            Av += o[:, None] * Aj[None]
+            mj = np.abs(cj) + np.abs(Aj).sum(axis=0)
+            ev += np.abs(o) * ej[None] + r_ * (mj + ej)[None]
+            scale += np.abs(o) * mj[None]
+        corners = np.array(list(itertools.product((-1.0, 1.0), repeat=d))).T   # (d, 2^d)
+        # u = c_v + A_v eps at every corner; its rounding (d + 1 terms) into the remainder
+        ev = up_nonneg(ev + (2 * p + d + 4) * 2.0**-52 * scale, 2 * p + d + 6)
+        u = cv[:, :, None] + np.einsum("vdnk,dc->vnck", Av, corners)            # (nv, n, 2^d, k)
+        nu = _sqrt_up(up_nonneg((u * u).sum(axis=1), n + 2))                    # (nv, 2^d, k)
+        ne = _sqrt_up(up_nonneg((ev * ev).sum(axis=1), n + 2))                  # (nv, k)
+        Nrm = up(nu + ne[:, None])
+        # W <= W_c + gW . eps: gW = -(4 / w) (P c_e)_i R_i, in intervals
+        qcl, _ = self.quad(C, C)
+        Wc_hi = up(2.0 * up(self.l - qcl) / self.weight)
+        gl = np.zeros((d, k))
+        gh = np.zeros((d, k))
+        for i in range(2 * n):
+            al, ah = np.zeros(k), np.zeros(k)
+            for j in range(2 * n):
+                a, b = _mul(self.P[i, j], self.P[i, j], C[1 + j], C[1 + j])
+                al, ah = _add(al, ah, a, b)
+            sW = -4.0 / self.weight
+            a, b = _mul(sW, sW, al, ah)
+            gl[1 + i], gh[1 + i] = _mul(a, b, R[1 + i], R[1 + i])
+        gm = 0.5 * gl + 0.5 * gh
+        gr = up(np.maximum(gh - gm, gm - gl))
+        s = corners.T @ gm                                                      # (2^d, k)
+        s = up(s + up_nonneg((d + 1) * 2.0**-52 * np.abs(gm).sum(axis=0)
+                             + gr.sum(axis=0), d + 4)[None])
+        Wlin = up(Wc_hi[None] + s)                                              # (2^d, k)
+        top_h = Nrm.max(axis=0)                                                 # (2^d, k)
+        best = np.full(k, np.inf)
         for choice in range(3):
             if choice == 0:
                 w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
@@ -297,16 +453,16 @@ class Kappa2Checker:
                 w0 = Whi / (1.0, 1.0, 4.0)[choice]
             ok = w0 > 0
             sq = np.sqrt(np.where(ok, w0, 1.0))
-            kap = up(Kv / dn(2.0 * dn(sq)))                                       # (nv, k)
-            centre = up(gc_hi + up(kap * Wc_hi[None]))
-            tl, th = _mul(kap[:, None], kap[:, None], gWl[None], gWh[None])
-            sl, sh = _add(dfl, dfh, tl, th)
-            slope = up((_mag(sl, sh) * R[None]).sum(axis=1) * (1 + 2.0**-48))
-            val = up(up(centre + slope) + up(Kv * up(0.5 * sq)[None]))
-            cand = np.where(ok[None], np.minimum(cand, val), cand)
-        cand = np.where(np.isnan(cand), np.inf, cand)
-        out[idx] = cand.max(axis=0)
-        return out
+            half = up(0.5 * sq)
+            den = dn(2.0 * dn(sq))
+            # K_H for every vertex: the largest of ||.|| first
+            kap = up(KH / den)
+            val = up(up(top_h + up(kap[None] * Wlin)) + up(KH * half)[None]).max(axis=0)
+            best = np.where(ok, np.minimum(best, val), best)
+            kapv = up(Kv / den[None])                                           # (nv, k)
+            val = up(up(Nrm + up(kapv[:, None] * Wlin[None])) + up(Kv * half[None])[:, None])
+            best = np.where(ok, np.minimum(best, val.max(axis=(0, 1))), best)
+        return np.where(np.isnan(best), np.inf, best)
 
     @classmethod
     def for_partition(cls, problem, P, meta: dict, seed: int = 0):
