@@ -262,7 +262,7 @@ class Kappa2Checker:
         out = np.empty(L.shape[1])
         for s in range(0, L.shape[1], chunk):
             Ls, Hs = L[:, s:s + chunk], H[:, s:s + chunk]
-            if target is None:
+            if target is None or (self.TG is not None and self.hb is not None):
                 out[s:s + chunk] = self._bound(Ls, Hs)
                 continue
             cheap = self._bound(Ls, Hs, cheap=True)
@@ -305,6 +305,11 @@ class Kappa2Checker:
         idx = np.flatnonzero(feas)
         L, H, C, R, Whi = L[:, idx], H[:, idx], C[:, idx], R[:, idx], Whi[idx]
         k = idx.size
+        if self.TG is not None and self.hb is not None:
+            # Taylor forms of g and the local K_H (the path that closes converged partitions)
+            KH = self.hb.bound(L, H, self.c_MM)
+            out[idx] = self._taylor(L, H, None, KH, Whi)
+            return out
         (gl, gh), = self.G([L], [H])            # (n + n p, k)
         (dl, dh), = self.D([L], [H])            # (n^2 + n^2 p, k)
         gvl, gvh = self._vertex_sum(gl[:n], gh[:n], gl[n:], gh[n:], n)          # (nv, n, k)
@@ -459,6 +464,8 @@ class Kappa2Checker:
             kap = up(KH / den)
             val = up(up(top_h + up(kap[None] * Wlin)) + up(KH * half)[None]).max(axis=0)
             best = np.where(ok, np.minimum(best, val), best)
+            if Kv is None:
+                continue
             kapv = up(Kv / den[None])                                           # (nv, k)
             val = up(up(Nrm + up(kapv[:, None] * Wlin[None])) + up(Kv * half[None])[:, None])
             best = np.where(ok, np.minimum(best, val.max(axis=(0, 1))), best)
