@@ -173,3 +173,148 @@ def test_ball_and_interval_enclosures_contain_sampled_values():
         for k, v in enumerate(vals):
             assert np.all(S[k] >= float(v.lower())) and np.all(S[k] <= float(v.upper()))
             assert np.all(S[k] >= il[k, 0]) and np.all(S[k] <= ih[k, 0])
+
+
+# -- the kappa2 path against independent truth (dense seeded sampling) -------------------------
+
+def _qss():
+    from dob_design.quasi_steady_state import derive
+
+    return derive(dd.paper_problem())
+
+
+def _boxes(rng, N, scale):
+    C = np.vstack([rng.uniform(0, 10, N), rng.uniform(-0.3, 0.3, (4, N))])
+    R = np.array([0.2, 0.05, 0.05, 0.2, 0.2])[:, None] * scale * rng.uniform(0.2, 1, (5, N))
+    return C - R, C + R
+
+
+def test_taylor_forms_contain_sampled_values():
+    from dob_design.verify.taylor import TaylorFunction
+
+    x = ca.SX.sym("x", 3)
+    f = ca.Function("f", [x], [ca.vertcat(ca.sin(x[0]) * x[1] / (2 + ca.cos(x[2])),
+                                          (x[0] - x[2]) ** 2 - 3 * x[1] / 7,
+                                          ca.cos(x[0] * x[1]) + 1 / (x[2] + 4))])
+    tf = TaylorFunction(f)
+    rng = np.random.default_rng(3)
+    N = 50
+    C = rng.uniform(-2, 2, (3, N))
+    R = rng.uniform(0.01, 0.8, (3, N))
+    (c, A, e), = tf(C, R)
+    for _ in range(20):
+        eps = rng.uniform(-1, 1, (3, N))
+        eps[:, :10] = np.sign(eps[:, :10])          # corners too
+        val = np.array(f.map(N)(C + R * eps))
+        lin = c + np.einsum("dmN,dN->mN", A, eps)
+        assert np.all(np.abs(val - lin) <= e)
+    # first order: the remainder shrinks like r^2
+    (_, _, e2), = tf(C, R / 16)
+    assert np.median(e2 / np.maximum(e, 1e-300)) < 1 / 64
+
+
+def _sampled_h_norms(qss, L, H, rng, S):
+    """||H|| at S seeded points of every box (t, e) x parameter box (half at its vertices)."""
+    box = qss.problem.model.theta_box
+    N = L.shape[1]
+    Hf = ca.Function("H", [qss.t, qss.e, qss.theta], [ca.densify(qss.H)])
+    y = L[:, :, None] + (H - L)[:, :, None] * rng.random((5, N, S))
+    th = box[:, :1, None] + (box[:, 1:] - box[:, :1])[:, :, None] * rng.random((6, N, S))
+    corner = rng.random((1, N, S)) < 0.5
+    th = np.where(corner, np.where(rng.random((6, N, S)) < 0.5, box[:, :1, None],
+                                   box[:, 1:, None]), th)
+    out = np.array(Hf.map(N * S)(y[0].reshape(1, -1), y[1:].reshape(4, -1), th.reshape(6, -1)))
+    Hm = out.reshape(2, N * S, 2).transpose(1, 0, 2)          # hcat of 2 x 2 blocks
+    return (y, th), np.linalg.norm(Hm, 2, axis=(1, 2)).reshape(N, S).max(axis=1)
+
+
+def test_local_h_bound_is_never_below_sampled_norms():
+    from dob_design.verify.hbound import HBound
+
+    qss = _qss()
+    hb = HBound(qss)
+    rng = np.random.default_rng(5)
+    N, S = 40, 300
+    L, H = _boxes(rng, N, 0.5)
+    # ||M^-1 M_bar|| over these boxes, sampled with room: the bound takes an upper bound of it
+    c_MM = 2.5
+    K = hb.bound(L, H, c_MM)
+    Ls, Hs = _boxes(np.random.default_rng(6), N, 0.02)
+    _, worst_s = _sampled_h_norms(qss, Ls, Hs, rng, S)
+    Ks = hb.bound(Ls, Hs, c_MM)
+    assert np.all(Ks >= worst_s)
+    # on small boxes the loss is that of the sub-boxes of theta (second order in their width)
+    assert np.min(Ks / worst_s) < 1.1 and np.median(Ks / worst_s) < 1.4
+    (y, th), worst = _sampled_h_norms(qss, L, H, rng, S)
+    assert np.all(np.isfinite(K)) and np.all(K >= worst)
+    assert np.median(K / worst) < 1.7
+    # the c_MM it was given matters only through the spread terms (never below either way)
+    Mf = ca.Function("MM", [qss.t, qss.e, qss.theta], [ca.densify(-qss.B)])
+    MM = np.array(Mf.map(N * S)(y[0].reshape(1, -1), y[1:].reshape(4, -1), th.reshape(6, -1)))
+    Bm = MM.reshape(2, N * S, 2).transpose(1, 0, 2)
+    assert np.linalg.norm(Bm, 2, axis=(1, 2)).max() <= c_MM
+
+
+def test_kappa2_leaf_bound_is_never_below_the_sampled_objective():
+    from dob_design.lyapunov import error_lyapunov
+    from dob_design.verify.kappa2 import Kappa2Checker
+
+    qss = _qss()
+    p = qss.problem
+    P = error_lyapunov(p.Kp, p.Kd).P_e
+    l, c_MM = 0.05, 2.5
+    chk = Kappa2Checker(qss, P, l, 1.0, c_MM)
+    assert chk.TG is not None and chk.hb is not None
+    f = qss.function("eta_star_dot")
+    rng = np.random.default_rng(7)
+    N, S = 30, 400
+    # boxes about points of the ellipsoid e' P e <= l
+    Lc = np.linalg.cholesky(np.linalg.inv(P))
+    u = rng.normal(size=(4, N))
+    e = Lc @ (u / np.linalg.norm(u, axis=0)) * np.sqrt(l) * rng.uniform(0.3, 0.95, N)
+    C = np.vstack([rng.uniform(0, 10, N), e])
+    R = np.array([0.1, 0.01, 0.01, 0.03, 0.03])[:, None] * rng.uniform(0.3, 1, (5, N))
+    L, H = C - R, C + R
+    b = chk.bound(L, H)
+    box = p.model.theta_box
+    y = L[:, :, None] + (H - L)[:, :, None] * rng.random((5, N, S))
+    ee = y[1:].reshape(4, -1)
+    q = np.einsum("iN,ij,jN->N", ee, P, ee)
+    rho = np.sqrt(np.maximum(0.0, 2 * (l - q)))
+    th = np.where(rng.random((6, N * S)) < 0.5, box[:, :1], box[:, 1:])
+    # g and H at every sample, then ||g + H eta|| on the circle ||eta|| = rho (the maximum over
+    # the disk of a convex function is on its boundary), 90 directions
+    t = y[0].reshape(1, -1)
+    g = np.array(f.map(N * S)(t, ee, np.zeros((2, N * S)), th))
+    Hf = ca.Function("H", [qss.t, qss.e, qss.theta], [ca.densify(qss.H)])
+    Hm = np.array(Hf.map(N * S)(t, ee, th)).reshape(2, N * S, 2).transpose(1, 0, 2)
+    phi = np.linspace(0, 2 * np.pi, 90, endpoint=False)
+    u = np.stack([np.cos(phi), np.sin(phi)])                               # (2, 90)
+    vals = g.T[:, :, None] + rho[:, None, None] * np.einsum("Nij,jk->Nik", Hm, u)
+    val = np.linalg.norm(vals, axis=1).max(axis=1)
+    val = np.where(q <= l, val, -np.inf).reshape(N, S).max(axis=1)
+    assert np.all(np.isfinite(b[np.isfinite(val)]))
+    assert np.all(b >= val)
+    # useful on these small boxes (the decoupling ||g|| + K rho costs about a fifth)
+    assert np.median(b / val) < 1.3
+
+
+def test_contraction_keeps_every_point_of_the_ellipsoid():
+    from dob_design.verify.kappa2 import Kappa2Checker
+
+    qss = _qss()
+    rng = np.random.default_rng(11)
+    A = rng.normal(size=(4, 4))
+    P = A @ A.T + 0.5 * np.eye(4)
+    l = 0.3
+    chk = Kappa2Checker(qss, P, l, 1.0, 2.5)
+    N, S = 200, 500
+    L, H = _boxes(rng, N, 2.0)
+    L2, H2, ok = chk.contract(L, H)
+    y = L[:, :, None] + (H - L)[:, :, None] * rng.random((5, N, S))
+    e = y[1:]
+    inside = np.einsum("iNs,ij,jNs->Ns", e, P, e) <= l
+    within = np.all((y >= L2[:, :, None]) & (y <= H2[:, :, None]), axis=0)
+    assert np.all(within[inside])
+    assert np.all(ok[inside.any(axis=1)])
+    assert np.any(~ok) and np.any((H2 - L2) < (H - L))     # it does contract
