@@ -318,3 +318,12 @@ def test_contraction_keeps_every_point_of_the_ellipsoid():
     assert np.all(within[inside])
     assert np.all(ok[inside.any(axis=1)])
     assert np.any(~ok) and np.any((H2 - L2) < (H - L))     # it does contract
+
+
+def test_lowered_gamma1_is_refuted_and_the_rest_is_listed(cert_dir, tmp_path):
+    def edit(data, _):
+        data["theorems"]["sharp"]["gamma1"] *= 0.99
+    res = verify(_copy(cert_dir, tmp_path, edit), only={"kappa2"})
+    assert "gamma1 (peak gain)" in res.failed and "gamma2 (peak gain)" not in res.failed
+    names = {c["name"] for c in res.skipped}
+    assert "design window, torque peaks, bandwidth" in names

@@ -283,6 +283,22 @@ def _bound_entry(data: dict, name: str):
     return None
 
 
+def _not_rechecked(data: dict) -> list[dict]:
+    """What the certificate states beyond the chain verify re-checks (listed, never silent)."""
+    out = []
+    energy = data["theorems"].get("energy")
+    if isinstance(energy, dict) and energy.get("mu_star") is not None:
+        used = (data.get("design") or {}).get("metric")
+        out.append({"name": "theorems.energy", "reason": "the inertia-metric theorem's chain "
+                    f"(mu* {energy['mu_star']:.6g}; the design uses the {used} metric)"})
+    if data.get("validation"):
+        out.append({"name": "validation", "reason": "the sampled-data simulation runs "
+                    "(evidence, not part of the proof)"})
+    out.append({"name": "design window, torque peaks, bandwidth", "reason": "derived "
+                "quantities reported beside the certificate, not recomputed"})
+    return out
+
+
 def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fraction: float = 1.0,
            seed: int = 0, chunk: int = 20000, max_extra_per_leaf: int = 64,
            progress=None, only=None) -> VerifyResult:
@@ -399,6 +415,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
         chk.time_s = time.perf_counter() - t0
     confirmed = {c.name: c.certified for c in out.constants if c.confirmed}
     out.chain = check_chain(data, confirmed, problem, P)
+    out.skipped += _not_rechecked(data)
     out.time_s = time.perf_counter() - t_start
     return out
 

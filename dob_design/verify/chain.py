@@ -245,6 +245,7 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     out.append(_item("Lyapunov inequality, lambda", lam, _lower(1 / (2 * emax)), ok_lyap,
                      "P_e A_e + A_e' P_e <= -I or lambda <= 1/(2 lambda_max) not proved"))
     out.append(_delta_eta(data, problem))
+    out += _peak_gains(data, problem)
     lev = data["level_set"]
     d_eta = (data["level_set"]["delta_eta"] or {}).get("certified")
     # delta_e = ||q_r(0) - q0, dq_r(0) - dq0|| (the reference's values widened for libm)
@@ -333,6 +334,20 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
                          f"the {name} theorem is not re-checked by verify" if name not in
                          checked else "the design's mu* is not its theorem's"))
     return out
+
+
+def _peak_gains(data: dict, problem) -> dict:
+    """gamma1, gamma2 of the sharp theorem (the L1 norms of the error system's impulse
+    responses) recomputed by :func:`dob_design.lyapunov.peak_gains` (Arb matrix exponentials
+    and a proved tail): the certificate's values must be at least the recomputed bounds."""
+    from ..lyapunov import error_lyapunov, peak_gains
+
+    sharp = data["theorems"].get("sharp") or {}
+    if sharp.get("gamma1") is None:
+        return []
+    g = peak_gains(error_lyapunov(problem.Kp, problem.Kd))
+    return [_item(f"{k} (peak gain)", sharp[k], getattr(g, k), sharp[k] >= getattr(g, k),
+                  f"{k} is below the recomputed bound") for k in ("gamma1", "gamma2")]
 
 
 def _delta_eta(data: dict, problem) -> dict:
