@@ -5,13 +5,12 @@ d/dt eta* = g + H eta~ (Theorem 2) with ``H = D B``, ``D = d eta*/d e2`` affine 
 from its nominal value; M affine in theta).  The factorisation is the structural proof
 ``h_factor_proved`` of :mod:`dob_design.quasi_steady_state`; the affine structure is checked
 here on the expression graph.  Written here, independent of tune's evaluators (affine forms
-and the generated C of :mod:`dob_design.bounds.kappa2`): interval arithmetic in numpy over the
-model's expression graph (:class:`~dob_design.bounds.interval.IntervalFunction`) and closed
-forms rounded outward (:mod:`dob_design.rigorous.rounding`).
+and the generated C of :mod:`dob_design.bounds.kappa2`): the verifier's Taylor forms and
+closed forms in interval arithmetic rounded outward (:mod:`dob_design.rigorous.rounding`).
 
 Per box Y of y = (t, e) with centre c (radii r):
 
-1. at y = c, for every sub-box S of the parameters M depends on (``cells`` per parameter,
+1. at the centre, for every sub-box S of the parameters M depends on (``cells`` per parameter,
    times the whole range of the parameters only D depends on), with any fixed matrix T0:
    ``T' T >= G = T0' T + T' T0 - T0' T0`` ((T - T0)'(T - T0) >= 0), G affine in th.  The
    matrix ``[[k I, D], [D', k G]]`` is affine in th, so it is positive semidefinite on S as soon
@@ -20,8 +19,11 @@ Per box Y of y = (t, e) with centre c (radii r):
    ``||D(c, th) T(c, th)^-1|| <= k``.  For n = 2 the eigenvalue has the closed form
    ``(b + sqrt(b^2 - 4 det G det A)) / (2 det G)``, ``A = D' D``,
    ``b = a11 g22 + a22 g11 - 2 a12 g12``, evaluated in interval arithmetic.  k_c = max over S;
-2. mean value in y: ``D(y, th) = D(c, th) + dD``, ``T(y, th) = T(c, th) + dT`` with
-   ``|dD| <= sum_i |d_i D|(Y x Theta) r_i`` entrywise (the same for T), so
+2. the rest of the box by first-order Taylor forms of the blocks D_q, T_j
+   (:mod:`dob_design.verify.taylor`): ``D(y, th) = D_c(th) + dD``, ``T(y, th) = T_c(th) + dT``
+   with D_c, T_c the forms' centres (affine in th, the matrices of step 1) and
+   ``|dD| <= sum_i |A_i(th)| + e(th)`` entrywise over the box and the parameter box (the same
+   for T), so
    ``D T^-1 = D_c T_c^-1 (I - dT T^-1) + dD T^-1`` and, with ``||T^-1|| = ||M^-1 M_bar|| <= c_MM``
    (the certificate's norm_Minv_Mbar, re-checked by verify),
 
@@ -140,7 +142,8 @@ class HBound:
                 or ca.depends_on(ca.jacobian(ca.vec(D), th), th)):
             raise SolverError("verify: M or D is not affine in theta")
         box = model.theta_box
-        wide = box[:, 1] > box[:, 0]
+        # every parameter whose range is not the nominal value alone
+        wide = (box[:, 1] > box[:, 0]) | (box[:, 0] != model.theta_nominal)
         nom = ca.DM(model.theta_nominal)
         mpar = [j for j in range(model.n_theta) if wide[j] and ca.depends_on(Mx, th[j])]
         dpar = [j for j in range(model.n_theta)

@@ -217,10 +217,8 @@ class Kappa2Checker:
                 o = [k for k in range(m) if k != i]
                 B = ball_matrix(P[np.ix_(o, o)]) - ball_matrix(P[o, i][:, None]) * \
                     ball_matrix(P[i, o][None, :]) / ball_matrix([[P[i, i]]])[0, 0]
-                try:
-                    sl.append(max(0.0, eigenvalue_bounds(B).min_lo))
-                except Exception:       # not proved: drop the term (s_i = 0 is sound)
-                    sl.append(0.0)
+                # -inf when not proved: the term is dropped (s_i = 0 is sound)
+                sl.append(max(0.0, eigenvalue_bounds(B).min_lo))
             self._schur = np.array(sl)
         ok = np.ones(L.shape[1], bool)
         for _ in range(passes):
@@ -425,7 +423,7 @@ class Kappa2Checker:
             scale += np.abs(o) * mj[None]
         corners = np.array(list(itertools.product((-1.0, 1.0), repeat=d))).T   # (d, 2^d)
         # u = c_v + A_v eps at every corner; its rounding (d + 1 terms) into the remainder
-        ev = up_nonneg(ev + (2 * p + d + 4) * 2.0**-52 * scale, 2 * p + d + 6)
+        ev = up_nonneg(ev + (2 * p + d + 4) * 2.0**-52 * scale, 6 * p + d + 10)
         u = cv[:, :, None] + np.einsum("vdnk,dc->vnck", Av, corners)            # (nv, n, 2^d, k)
         nu = _sqrt_up(up_nonneg((u * u).sum(axis=1), n + 2))                    # (nv, 2^d, k)
         ne = _sqrt_up(up_nonneg((ev * ev).sum(axis=1), n + 2))                  # (nv, k)
