@@ -245,11 +245,15 @@ class Kappa2Checker:
                 H[1 + i] = np.where(bad, L[1 + i], H[1 + i])
         return L, H, ok
 
-    def bound(self, L, H, target: float | None = None, chunk: int = 2048) -> np.ndarray:
+    def bound(self, L, H, target: float | None = None, chunk: int = 512) -> np.ndarray:
         """Upper bounds of the objective over the boxes [L, H] (d, N); -inf for a box proved
-        outside e' P e <= l (no eta~ there).  With a ``target`` the cheap decoupled bound
+        outside e' P e <= l (no eta~ there).  The boxes are contracted first
+        (:meth:`contract`).  Where the Taylor forms and the local K_H apply, that bound alone
+        (:meth:`_taylor`); otherwise, with a ``target``, the cheap decoupled bound
         max_v ||g_v|| + K_v sqrt(W) is tried first and the mean-value form is computed only
         for the boxes it leaves above the target (either bound is sound)."""
+        # chunks of 512 boxes keep the temporaries of the Taylor path, some (64, 2, 32, k), small
+        # enough that the allocator does not map and unmap them on every call
         L, H, meets = self.contract(L, H)
         out = np.full(L.shape[1], -np.inf)
         keep = np.flatnonzero(meets)
