@@ -9,14 +9,17 @@ on each leaf.  :func:`verify`
 2. per constant, rebuilds the starting grid of the root box, replays the splits (the leaves then
    cover the root box by construction), checks that the stored leaves are exactly the nodes
    never split, and bounds the objective on every leaf with its own evaluator: kappa2, kappa2_w
-   and K(rho) by the mean-value form of :mod:`dob_design.verify.kappa2`, kappa1,
+   and K(rho) by the Taylor forms and the local bound of ||H|| of
+   :mod:`dob_design.verify.kappa2`, kappa1,
    ||M^-1 M_bar|| and kappa3 by ball arithmetic over the model's expression graph
    (:mod:`dob_design.verify.matrix`); a leaf its enclosure cannot close is split further (a
    work budget per leaf).  A constant is confirmed when every leaf's bound is at most the
    certified value;
-3. recomputes the chain of scalars to mu* (level sets, invariance, K(rho) iteration, eps curve)
-   in arb ball arithmetic from the confirmed constants (:mod:`dob_design.verify.chain`) and
-   compares it with the certificate.
+3. recomputes the chain of scalars to mu* (level sets, gamma1 and gamma2, invariance, K(rho)
+   iteration, eps curve) in arb ball arithmetic from the confirmed constants
+   (:mod:`dob_design.verify.chain`) and compares it with the certificate;
+4. lists what it does not re-check (the inertia-metric theorem, the simulations, the derived
+   design quantities) in ``skipped``.
 
 ``fraction < 1`` checks a seeded share of every constant's leaves: a partial check, never
 reported as a full verification.

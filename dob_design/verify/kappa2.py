@@ -1,30 +1,29 @@
 """The checker's own bound of ||d/dt eta*|| over a (t, e) box: kappa2, kappa2_w and K(rho).
 
 Independent of the evaluator that produced the certificate (affine arithmetic in generated C,
-:mod:`dob_design.bounds.kappa2` and :mod:`dob_design.bounds.affine`): a mean-value form
-written here, on enclosures of the functions and their Jacobians by the numpy interval
-arithmetic of :class:`~dob_design.bounds.interval.IntervalFunction` (which tune does not use
-for these bounds), every step of the combination rounded outward
-(:mod:`dob_design.rigorous.rounding`).
+:mod:`dob_design.bounds.kappa2` and :mod:`dob_design.bounds.affine`): the verifier's own
+first-order Taylor forms (:mod:`dob_design.verify.taylor`), its local bound of ||H||
+(:mod:`dob_design.verify.hbound`) and, where those do not apply, a mean-value form on the
+numpy interval arithmetic of :class:`~dob_design.bounds.interval.IntervalFunction` (which tune
+does not use for these bounds); every step rounded outward (:mod:`dob_design.rigorous.rounding`).
 
 The objective over a box B of (t, e) of the level set {e' P_e e + (w/2) ||eta~||^2 <= l} is
 sup ||g(y, theta) + H(y, theta) eta~|| over y in B, the eta~ disk of radius
 rho(y) = sqrt(W(y)), W = 2 (l - e' P_e e) / w, and theta in the parameter box.  Checked here
 exactly (symbolically): d/dt eta* is affine in eta~ (so it is g + H eta~ with g its value at
-eta~ = 0 and H its Jacobian), g and D = d eta*/d e2 are affine in theta.  Used and checked at
-seeded points only: H = D B with B = -M^-1 M_bar, so ||H eta~|| <= c_MM ||D|| ||eta~|| with
-c_MM >= ||M^-1 M_bar|| (the certificate's norm_Minv_Mbar, itself re-checked).  Per parameter
-vertex v (||g|| + c_MM ||D|| rho is convex in theta along the box, its maximum at a vertex):
+eta~ = 0 and H its Jacobian), g and D = d eta*/d e2 are affine in theta.  Every box is first
+contracted to a box holding its part of the ellipsoid (:meth:`Kappa2Checker.contract`).  Per
+parameter vertex v (||g|| is convex in theta, its maximum at a vertex) and K >= ||H||:
 
-    ||g_v|| + K_v rho <= sup_B (||g_v|| + kap W) + K_v sqrt(w0) / 2,   kap = K_v / (2 sqrt(w0))
+    ||g_v|| + K rho <= sup_B (||g_v|| + kap W) + K sqrt(w0) / 2,   kap = K / (2 sqrt(w0))
 
-(the tangent of the concave sqrt at any w0 > 0), K_v >= c_MM sup_B ||D_v||, and
-sup_B (||g_v|| + kap W) <= its value at the centre + sum_i |d/dy_i|(B) r_i (mean value).
-
-Known limit: tune's bound of ||H|| (the local LMI bound K_H of :mod:`dob_design.bounds.kappa2`)
-is tighter than c_MM ||D_v|| here; on the default problem's converged partitions this bound is
-1.5-2.7 times the leaves' claims, so those leaves are not closed within the refinement budget
-(small-budget certificates, whose claims have more room, are).
+(the tangent of the concave sqrt at any w0 > 0).  The main path (:meth:`Kappa2Checker._taylor`)
+takes K = K_H (the local bound over the box and the whole parameter box) and bounds
+sup_B (||g_v|| + kap W) by the Taylor form of g_v and the tangent plane of the concave W: a
+convex function of the box coordinates, maximised exactly at the corners.  The fallback takes
+K_v = c_MM sup_B ||D_v|| (H = D B, ||B|| = ||M^-1 M_bar|| <= c_MM; ||g|| + c_MM ||D|| rho is
+convex in theta) and sup_B (||g_v|| + kap W) <= its value at the centre
++ sum_i |d/dy_i|(B) r_i (mean value).
 """
 
 from __future__ import annotations
