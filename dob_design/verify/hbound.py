@@ -94,7 +94,8 @@ def _sqrt_up(x):
 def _norm2_nonneg(Z):
     """Upper bound of ||X||_2 over every X with |X| <= Z entrywise (Z >= 0, (..., n, n)):
     ||X||_2 <= || |X| ||_2 <= ||Z||_2 (Perron-Frobenius), ||Z||_2^2 the largest eigenvalue of
-    Z' Z in closed form for n = 2 (rounded up), the Frobenius norm otherwise."""
+    Z' Z in closed form for n = 2 (rounded up; it grows with every entry of the nonnegative
+    Z' Z, so upper bounds of the entries suffice), the Frobenius norm otherwise."""
     F = up((Z * Z).sum(axis=(-1, -2)) * (1 + 2.0**-48))
     frob = _sqrt_up(F)
     if Z.shape[-1] != 2:
@@ -103,7 +104,8 @@ def _norm2_nonneg(Z):
     d = up(Z[..., 0, 1] ** 2 + Z[..., 1, 1] ** 2)
     b = up(Z[..., 0, 0] * Z[..., 0, 1] + Z[..., 1, 0] * Z[..., 1, 1])
     h = 0.5 * (a + d)
-    rad = _sqrt_up(up(up(0.25 * up((a - d) ** 2)) + up(b * b)))
+    ad = up(np.abs(a - d))
+    rad = _sqrt_up(up(up(0.25 * up(ad * ad)) + up(b * b)))
     lam = up(up(h * (1 + 2.0**-50)) + rad)
     out = np.minimum(frob, _sqrt_up(lam))
     return np.where(np.isfinite(out), out, np.inf)

@@ -73,7 +73,8 @@ class TaylorFunction:
         self.d = f.nnz_in(0)
         self.nnz_out = [f.nnz_out(i) for i in range(f.n_out())]
         for ins in self.prog:
-            if ins.kind == "op" and ins.op not in self.OPS:
+            if ((ins.kind == "op" and ins.op not in self.OPS)
+                    or (ins.kind == "cpow" and ins.const not in (1.0, 2.0))):
                 raise SolverError(f"verify: operation {ins.name} has no Taylor form here")
 
     def __call__(self, C, R):
@@ -112,12 +113,7 @@ class TaylorFunction:
             elif kind == "cpow":
                 p = ins.const
                 x = w[ins.args[0]]
-                if p == 2:
-                    w[ins.out[0]] = self._sq(x)
-                elif p == 1:
-                    w[ins.out[0]] = x
-                else:
-                    raise SolverError("verify: a constant power has no Taylor form here")
+                w[ins.out[0]] = self._sq(x) if p == 2 else x      # p is 1 or 2 (checked)
             else:
                 name = self.OPS[ins.op]
                 a = w[ins.args[0]]
