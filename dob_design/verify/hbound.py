@@ -226,38 +226,39 @@ class HBound:
             return acc
         a11, a12, a22 = col_dot(Dv, 0, 0), col_dot(Dv, 0, 1), col_dot(Dv, 1, 1)
         detA = _sub(_mul(*a11, *a22), _sq(*a12))
-        lam = np.full((N, self.cell_vertices.shape[0]), -np.inf)
         mid_T = 0.5 * cl[:, 1 + k:] + 0.5 * ch[:, 1 + k:]              # (N, km, n, n)
-        for s, (ids, cen) in enumerate(zip(self.cell_vertices, self.cell_centres)):
-            # T0: any fixed matrix (float; its choice only affects the tightness)
-            T0 = np.eye(n)[None] + np.einsum("j,Njab->Nab", cen, mid_T)   # (N, n, n)
-            T0 = T0[:, None]
-            Tl, Th = Tv[0][:, ids], Tv[1][:, ids]                        # (N, V, n, n)
-            # G = T0' T + T' T0 - T0' T0, entries (i, j): sum_r T0_ri T_rj + T_ri T0_rj - T0_ri T0_rj
-            def g(i, j):
-                acc = None
-                for r in range(n):
-                    t = _add(_mulc(T0[..., r, i], Tl[..., r, j], Th[..., r, j]),
-                             _mulc(T0[..., r, j], Tl[..., r, i], Th[..., r, i]))
-                    c = T0[..., r, i] * T0[..., r, j]
-                    t = _sub(t, (dn(c), up(c)))
-                    acc = t if acc is None else _add(acc, t)
-                return acc
-            g11, g12, g22 = g(0, 0), g(0, 1), g(1, 1)
-            detG = _sub(_mul(*g11, *g22), _sq(*g12))
-            A11 = (a11[0][:, ids], a11[1][:, ids])
-            A12 = (a12[0][:, ids], a12[1][:, ids])
-            A22 = (a22[0][:, ids], a22[1][:, ids])
-            b = _sub(_add(_mul(*A11, *g22), _mul(*A22, *g11)), _mulc(2.0, *_mul(*A12, *g12)))
-            dA_lo = np.maximum(detA[0][:, ids], 0.0)
-            q_lo = np.maximum(dn(4.0 * dn(detG[0] * dA_lo)), 0.0)
-            bm = _mag(*b)
-            disc = up(up(bm * bm) - q_lo)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lv = up(up(bm + _sqrt_up(disc)) / dn(2.0 * detG[0]))
-            ok = (g11[0] > 0) & (detG[0] > 0) & np.isfinite(lv)
-            lv = np.where(ok, np.maximum(lv, 0.0), np.inf)
-            lam[:, s] = lv.max(axis=1)
+        CV = self.cell_vertices                                         # (nS, V)
+        # T0 per sub-box: any fixed matrix (float; its choice only affects the tightness)
+        T0 = np.eye(n) + np.einsum("sj,Njab->Nsab", self.cell_centres, mid_T)
+        T0 = T0[:, :, None]                                             # (N, nS, 1, n, n)
+        Tl, Th = Tv[0][:, CV], Tv[1][:, CV]                             # (N, nS, V, n, n)
+
+        def g(i, j):
+            """G = T0' T + T' T0 - T0' T0, entry (i, j):
+            sum_r T0_ri T_rj + T_ri T0_rj - T0_ri T0_rj."""
+            acc = None
+            for r in range(n):
+                t = _add(_mulc(T0[..., r, i], Tl[..., r, j], Th[..., r, j]),
+                         _mulc(T0[..., r, j], Tl[..., r, i], Th[..., r, i]))
+                c = T0[..., r, i] * T0[..., r, j]
+                t = _sub(t, (dn(c), up(c)))
+                acc = t if acc is None else _add(acc, t)
+            return acc
+        g11, g12, g22 = g(0, 0), g(0, 1), g(1, 1)                      # (N, nS, V)
+        detG = _sub(_mul(*g11, *g22), _sq(*g12))
+        A11 = (a11[0][:, CV], a11[1][:, CV])
+        A12 = (a12[0][:, CV], a12[1][:, CV])
+        A22 = (a22[0][:, CV], a22[1][:, CV])
+        b = _sub(_add(_mul(*A11, *g22), _mul(*A22, *g11)), _mulc(2.0, *_mul(*A12, *g12)))
+        dA_lo = np.maximum(detA[0][:, CV], 0.0)
+        q_lo = np.maximum(dn(4.0 * dn(detG[0] * dA_lo)), 0.0)
+        bm = _mag(*b)
+        disc = up(up(bm * bm) - q_lo)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lv = up(up(bm + _sqrt_up(disc)) / dn(2.0 * detG[0]))
+        ok = (g11[0] > 0) & (detG[0] > 0) & np.isfinite(lv)
+        lv = np.where(ok, np.maximum(lv, 0.0), np.inf)
+        lam = lv.max(axis=2)                                           # (N, nS)
         kc = _sqrt_up(lam.max(axis=1))
         return np.where(np.isfinite(kc), kc, np.inf)
 
