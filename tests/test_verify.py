@@ -255,7 +255,8 @@ def test_local_h_bound_is_never_below_sampled_norms():
     assert np.linalg.norm(Bm, 2, axis=(1, 2)).max() <= c_MM
 
 
-def test_kappa2_leaf_bound_is_never_below_the_sampled_objective():
+@pytest.mark.parametrize("local_h", [True, False])
+def test_kappa2_leaf_bound_is_never_below_the_sampled_objective(local_h):
     from dob_design.lyapunov import error_lyapunov
     from dob_design.verify.kappa2 import Kappa2Checker
 
@@ -265,6 +266,8 @@ def test_kappa2_leaf_bound_is_never_below_the_sampled_objective():
     l, c_MM = 0.05, 2.5
     chk = Kappa2Checker(qss, P, l, 1.0, c_MM)
     assert chk.TG is not None and chk.hb is not None
+    if not local_h:
+        chk.hb = None           # the path of problems without the local bound: c_MM ||D_v||
     f = qss.function("eta_star_dot")
     rng = np.random.default_rng(7)
     N, S = 30, 400
@@ -296,7 +299,7 @@ def test_kappa2_leaf_bound_is_never_below_the_sampled_objective():
     assert np.all(np.isfinite(b[np.isfinite(val)]))
     assert np.all(b >= val)
     # useful on these small boxes (the decoupling ||g|| + K rho costs about a fifth)
-    assert np.median(b / val) < 1.3
+    assert np.median(b / val) < (1.3 if local_h else 1.6)
 
 
 def test_contraction_keeps_every_point_of_the_ellipsoid():

@@ -462,14 +462,17 @@ class Kappa2Checker:
             half = up(0.5 * sq)
             den = dn(2.0 * dn(sq))
             # K_H for every vertex: the largest of ||.|| first
-            kap = up(KH / den)
-            val = up(up(top_h + up(kap[None] * Wlin)) + up(KH * half)[None]).max(axis=0)
-            best = np.where(ok, np.minimum(best, val), best)
+            fin = ok & np.isfinite(KH)          # an infinite K_H (not proved) gives nothing
+            kap = up(np.where(fin, KH, 0.0) / den)
+            val = up(up(top_h + up(kap[None] * Wlin)) + up(np.where(fin, KH, 0.0) * half)[None])
+            best = np.where(fin, np.minimum(best, val.max(axis=0)), best)
             if Kv is None:
                 continue
-            kapv = up(Kv / den[None])                                           # (nv, k)
-            val = up(up(Nrm + up(kapv[:, None] * Wlin[None])) + up(Kv * half[None])[:, None])
-            best = np.where(ok, np.minimum(best, val.max(axis=(0, 1))), best)
+            finv = np.isfinite(Kv).all(axis=0) & ok
+            Kf = np.where(finv[None], Kv, 0.0)
+            kapv = up(Kf / den[None])                                           # (nv, k)
+            val = up(up(Nrm + up(kapv[:, None] * Wlin[None])) + up(Kf * half[None])[:, None])
+            best = np.where(finv, np.minimum(best, val.max(axis=(0, 1))), best)
         return np.where(np.isnan(best), np.inf, best)
 
     @classmethod
