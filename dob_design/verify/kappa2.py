@@ -20,10 +20,11 @@ parameter vertex v (||g|| is convex in theta, its maximum at a vertex) and K >= 
 (the tangent of the concave sqrt at any w0 > 0).  The main path (:meth:`Kappa2Checker._taylor`)
 takes K = K_H (the local bound over the box and the whole parameter box) and bounds
 sup_B (||g_v|| + kap W) by the Taylor form of g_v and the tangent plane of the concave W: a
-convex function of the box coordinates, maximised exactly at the corners.  The fallback takes
-K_v = c_MM sup_B ||D_v|| (H = D B, ||B|| = ||M^-1 M_bar|| <= c_MM; ||g|| + c_MM ||D|| rho is
-convex in theta) and sup_B (||g_v|| + kap W) <= its value at the centre
-+ sum_i |d/dy_i|(B) r_i (mean value).
+convex function of the box coordinates, maximised exactly at the corners.  Where the local
+bound does not apply, K_v = c_MM sup_B ||D_v|| per vertex (H = D B, ||B|| = ||M^-1 M_bar|| <=
+c_MM; ||g|| + c_MM ||D|| rho is convex in theta) in the same Taylor bound; where g has an
+operation without a Taylor form, sup_B (||g_v|| + kap W) <= its value at the centre
++ sum_i |d/dy_i|(B) r_i (mean value on interval enclosures).
 """
 
 from __future__ import annotations
