@@ -19,6 +19,7 @@ from dob_design.bounds import inertia_ratio_norm_bound, kappa2_bound
 from dob_design.bounds import kappa2 as K2
 from dob_design.lyapunov import error_lyapunov
 from dob_design.problem import paper_problem
+from dob_design.rigorous.affine import box_form_inputs
 from dob_design.quasi_steady_state import derive
 
 L_PAPER = 2.735927708164806  # the tool's level set for this example
@@ -44,13 +45,13 @@ def main(argv):
         print(f"{nb:9d} {d['boxes']:9d} {d['branch_and_bound_s']:7.1f} {d['boxes_per_s']:9.0f} "
               f"{k.sampled:9.4f} {k.certified if k.certified is not None else float('nan'):10.4f}"
               f" {gap:8.4f} {str(d['converged']):>5}", flush=True)
-    prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, c.certified, use_c=use_c)
+    prob = K2.Kappa2Problem(qss, lyap, L_PAPER, 40.0, c.certified, use_c=use_c)
     rng = np.random.default_rng(1)
     N = 16384
     t, e, eta, th = prob.samples(rng, N)
     y = np.concatenate([t[None], e])
     r = np.full_like(y, 0.01)
-    C, R = K2.box_form_inputs(y - r, y + r)
+    C, R = box_form_inputs(y - r, y + r)
 
     def per_box(f, reps=3):
         f()
@@ -62,10 +63,10 @@ def main(argv):
     if prob.compiled:
         print(f"affine forms of g (C): {per_box(lambda: prob.g_aa.raw(C, R)):.2f} us/box")
         print(f"affine forms of D (C): {per_box(lambda: prob.d_aa.raw(C, R)):.2f} us/box")
-        if prob._hb is not None:
+        if prob.local_h is not None:
             df = prob.d_aa.raw(C, R)
             print(f"local bound of ||H|| (C, one box): "
-                  f"{per_box(lambda: prob._h_bound(C, R, df)):.2f} us/box")
+                  f"{per_box(lambda: prob.local_h.bound(C, R, df)):.2f} us/box")
     for name, numpy in (("C", False), ("numpy", True)):
         if name == "C" and not prob.compiled:
             continue

@@ -5,27 +5,49 @@ throughput of d/dt eta* (vectorised, compiled CasADi map).
 The budget is counted in boxes, never seconds: the certificate printed is the same on every
 machine, only the times differ.
 
+Wall times depend on the load of the machine; the CPU seconds printed beside them (this
+process and the worker processes it waited for, from ``resource.getrusage``) much less so.
+
 Run: python benchmarks/tune_bench.py [kappa2_boxes, default 1000000 (the default setting)]
+                                     [--json PATH: the certificate, to compare two versions]
 """
 
+import json
+import resource
 import sys
 import time
 
 import numpy as np
 
 
+def cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and of its finished child processes."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def main():
+    args = sys.argv[1:]
+    out = None
+    if "--json" in args:
+        k = args.index("--json")
+        out = args[k + 1]
+        del args[k:k + 2]
     t0 = time.perf_counter()
     from dob_design import Settings, certify
     from dob_design.problem import paper_problem
 
     t_import = time.perf_counter() - t0
-    boxes = int(float(sys.argv[1])) if len(sys.argv) > 1 else Settings().kappa2_boxes
+    boxes = int(float(args[0])) if args else Settings().kappa2_boxes
     settings = Settings(kappa2_boxes=boxes)
     cert = certify(paper_problem(eps=0.1), settings=settings)
     wall = time.perf_counter() - t0
+    cpu = cpu_seconds()
     print(f"dob-design tune --eps 0.1 --kappa2-boxes {boxes} (cold): {wall:.1f} s "
-          f"(import {t_import:.1f} s); status {cert.status}")
+          f"(import {t_import:.1f} s), {cpu:.1f} CPU s; status {cert.status}")
+    if out is not None:
+        with open(out, "w") as fh:
+            json.dump(cert.to_json(), fh, indent=1, default=str)
     for stage, sec in cert.timings.items():
         print(f"  {stage:26s} {sec:7.2f} s")
     print(f"  {'constant':15s} {'sampled':>11s} {'certified':>11s} {'gap':>9s} {'boxes':>9s} "

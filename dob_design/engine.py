@@ -11,6 +11,13 @@ of each, :meth:`Engine.computation`) differs.
     with Engine.start(workers=2) as engine:        # a distributed.LocalCluster of 2 processes
         cert = certify(problem, engine=engine)
 
+The in-process engine runs a list of tasks on the machine's cores (``DOB_DESIGN_PROCESSES``,
+default min(4, cores)) by forking this process (where ``fork`` exists: Linux): the children
+inherit everything built so far, so a task may also hold objects that cannot travel (a compiled
+bound), and each child runs its tasks with one compute thread.  Results come back in the order
+of the inputs; tasks are pure functions of their inputs, so the certificate is the same for any
+number of processes.
+
 A worker rebuilds the problem from its bytes (:func:`problem_from_bytes`, cached per process)
 and every CasADi function from the problem; nothing compiled travels.
 """
@@ -18,9 +25,11 @@ and every CasADi function from the problem; nothing compiled travels.
 from __future__ import annotations
 
 import hashlib
+import multiprocessing
 import os
 import pickle
 import socket
+import sys
 import time
 
 import casadi as ca
@@ -70,6 +79,39 @@ def worker_cache(key, make):
     return _CACHE[key]
 
 
+def processes() -> int:
+    """Processes of the in-process engine: ``DOB_DESIGN_PROCESSES`` or min(4, cores); 1 where
+    this process cannot be forked safely (no ``fork`` start method, or not Linux)."""
+    if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
+        return 1
+    v = os.environ.get("DOB_DESIGN_PROCESSES")
+    if v:
+        try:
+            return max(1, int(v))
+        except ValueError:
+            pass
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+# the tasks of the running fork map: (fn, items, remaining seconds, cap), read by the children
+_FORKED: tuple | None = None
+
+
+def _child_init():
+    """A forked child computes on one thread (its siblings use the other cores); the parent's
+    thread pool did not survive the fork."""
+    from .rigorous import compiled
+
+    os.environ["DOB_DESIGN_THREADS"] = "1"
+    os.environ["DOB_DESIGN_PROCESSES"] = "1"
+    compiled.reset_pool()
+
+
+def _forked_call(i: int):
+    fn, items, left, cap = _FORKED
+    return _timed_call(fn, items[i], left, cap)
+
+
 def _timed_call(fn, arg, remaining_s=None, cap_s=None):
     """Run one task (under the time its run has left, when the run has a wall-clock cap); its
     result with the task's wall time and where it ran."""
@@ -91,10 +133,22 @@ class Engine:
     """
 
     def __init__(self, client=None, cluster=None, kind: str = "in-process",
-                 address: str | None = None):
+                 address: str | None = None, processes: int | None = None):
         self.client, self.cluster, self.kind, self.address = client, cluster, kind, address
         self.tasks: list[dict] = []
         self._bytes: dict = {}
+        self._processes = processes
+
+    @property
+    def local(self) -> bool:
+        """Whether the tasks run on this machine, in forks of this process or in it (they may
+        then hold objects that cannot be sent elsewhere)."""
+        return self.client is None
+
+    @property
+    def processes(self) -> int:
+        """Processes the in-process engine runs a task list on (:func:`processes`)."""
+        return processes() if self._processes is None else max(1, int(self._processes))
 
     @classmethod
     def start(cls, workers: int | None = None, scheduler: str | None = None) -> "Engine":
@@ -148,9 +202,9 @@ class Engine:
 
     @property
     def workers(self) -> int:
-        """Worker processes (1 for the in-process engine)."""
+        """Worker processes (of the in-process engine: :attr:`processes`)."""
         if self.client is None:
-            return 1
+            return self.processes
         return max(1, len(self.client.scheduler_info(n_workers=-1).get("workers", {})))
 
     def problem_bytes(self, problem) -> bytes:
@@ -167,10 +221,14 @@ class Engine:
         out = [None] * len(items)
         meta = [None] * len(items)
         if self.client is None:
-            for i, x in enumerate(items):
-                out[i], meta[i] = _timed_call(fn, x)
-                if progress is not None:
-                    progress(i + 1, len(items), out[i])
+            n = min(self.processes, len(items))
+            if n > 1:
+                self._fork_map(fn, items, n, out, meta, progress)
+            else:
+                for i, x in enumerate(items):
+                    out[i], meta[i] = _timed_call(fn, x)
+                    if progress is not None:
+                        progress(i + 1, len(items), out[i])
         else:
             from distributed import as_completed
 
@@ -200,6 +258,22 @@ class Engine:
         for label, m in zip(labels, meta):
             self.tasks.append({"group": group, "label": label, **m})
         return out
+
+    @staticmethod
+    def _fork_map(fn, items, n, out, meta, progress):
+        """The tasks on ``n`` forked children (one task at a time each, in input order)."""
+        global _FORKED
+        from .budget import active_cap, remaining_seconds
+
+        _FORKED = (fn, items, remaining_seconds(), active_cap())
+        try:
+            with multiprocessing.get_context("fork").Pool(n, initializer=_child_init) as pool:
+                for i, r in enumerate(pool.imap(_forked_call, range(len(items)), chunksize=1)):
+                    out[i], meta[i] = r
+                    if progress is not None:
+                        progress(i + 1, len(items), out[i])
+        finally:
+            _FORKED = None
 
     def computation(self) -> dict:
         """How the work was done: the engine, its workers and every task with its time."""

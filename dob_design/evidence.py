@@ -17,9 +17,9 @@ import zlib
 import numpy as np
 
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
-                     kappa2_bound, kappa3_bound)
+                     kappa3_bound)
 from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
-from .bounds.kappa2 import kappa2_sampled
+from .bounds.kappa2 import kappa2_bounds, kappa2_sampled
 from .bounds.lmi import assumption1_lmi
 from .errors import InputError
 from .lyapunov import error_lyapunov, level_set_l, peak_gains
@@ -219,13 +219,27 @@ class Evidence:
         """The kappa2 branch and bound (simplified DOB) over one period, the level set
         {e' P_e e + (w/2) ||eta~||^2 <= level} (w = ``qss.fast_weight``) and the box, named
         ``key``, on this evidence's engine and sub-domains."""
+        return self._kappa2_many(step, [(key, self._kappa2_spec(
+            key, qss, level, self.get("norm_Minv_Mbar"), samples, rtol, max_boxes, starts))],
+            self.engine)[0]
+
+    def _kappa2_spec(self, key: str, qss, level: float, c_MM: Bound, samples: int, rtol: float,
+                     max_boxes: int, starts: int) -> dict:
+        """The arguments of one kappa2 branch and bound named ``key`` (its own random stream)."""
         s = self.settings
-        b = self.timed(step, kappa2_bound, qss, self.lyapunov, level, self.period,
-                       self.get("norm_Minv_Mbar"), self.rng(key), samples=samples,
-                       starts=starts, rtol=rtol, max_boxes=max_boxes, parts=s.kappa2_parts,
-                       engine=self.engine, part_boxes=s.kappa2_part_boxes)
-        b.name = key
-        return consistent(b)
+        return dict(qss=qss, lyap=self.lyapunov, l=level, period=self.period, c_MM=c_MM,
+                    rng=self.rng(key), samples=samples, starts=starts, rtol=rtol,
+                    max_boxes=max_boxes, parts=s.kappa2_parts, part_boxes=s.kappa2_part_boxes)
+
+    def _kappa2_many(self, step: str, items: list, engine, method: str = "") -> list[Bound]:
+        """The kappa2 branch and bounds of ``items`` [(key, spec)], their sub-domains as one
+        task list per round (:func:`~dob_design.bounds.kappa2.kappa2_bounds`); each Bound is
+        named by its key, ``method`` prefixed to its method, and checked (:func:`consistent`)."""
+        out = self.timed(step, kappa2_bounds, [sp for _, sp in items], engine)
+        for (key, _), b in zip(items, out):
+            b.name = key
+            b.method = method + b.method
+        return [consistent(b) for b in out]
 
     # -- the sharp theorem: weighted level sets and shrinking sets ---------------------------
 
@@ -277,19 +291,28 @@ class Evidence:
     def K(self, rho: float, w: float = 1.0) -> Bound:
         """K(rho) >= max ||d/dt eta*|| over S(rho), the kappa2 branch and bound over
         {V <= l_rho} (:meth:`K_level`)."""
-        key = f"K({rho:g})" if w == 1.0 else f"K({rho:g}, w={w:g})"
-        if key not in self._bounds:
+        return self.K_all([rho], w)[0]
+
+    def K_all(self, rhos, w: float = 1.0) -> list[Bound]:
+        """:meth:`K` of every rho of ``rhos``; those not yet computed are certified together
+        (their sub-domains one task list: they share the cores)."""
+        keys = [f"K({rho:g})" if w == 1.0 else f"K({rho:g}, w={w:g})" for rho in rhos]
+        todo = [(key, rho) for key, rho in dict(zip(keys, rhos)).items()
+                if key not in self._bounds]
+        if todo:
             s = self.settings
             cmm = self.get("norm_Minv_Mbar")
             if cmm.certified is None:
-                self._bounds[key] = Bound(key, "max", math.nan, None, "none", {},
-                                          reason="||M^-1 M_bar|| is not certified")
+                for key, _ in todo:
+                    self._bounds[key] = Bound(key, "max", math.nan, None, "none", {},
+                                              reason="||M^-1 M_bar|| is not certified")
             else:
-                self._bounds[key] = self._kappa2_over(
-                    "K(rho)", key, self.qss, self.K_level(rho, w),
-                    samples=min(s.samples, s.K_samples), starts=2, rtol=s.K_rtol,
-                    max_boxes=s.K_work)
-        return self._bounds[key]
+                items = [(key, self._kappa2_spec(key, self.qss, self.K_level(rho, w), cmm,
+                                                 min(s.samples, s.K_samples), s.K_rtol,
+                                                 s.K_work, 2)) for key, rho in todo]
+                for (key, _), b in zip(items, self._kappa2_many("K(rho)", items, self.engine)):
+                    self._bounds[key] = b
+        return [self._bounds[key] for key in keys]
 
     # -- the level set ----------------------------------------------------------------------
 
@@ -455,25 +478,22 @@ class Evidence:
             return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
         return self._once(("kappa2_E~", w, samples), make)
 
-    def _metric_kappa2(self, step: str, key: str, weight: float, level: float, samples: int,
-                       rtol: float, max_boxes: int, starts: int, w: float) -> Bound:
-        """The kappa2 branch and bound in the inertia metric: max ||d/dt eta*||_{M_bar} over
-        one period, {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box
-        (:func:`~dob_design.bounds.metric.metric_qss`, with c_MM = b_E), in-process."""
-        from .bounds.kappa2 import kappa2_bound
+    def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
+        """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
+        samples, rtol, max_boxes, starts)]: max ||d/dt eta*||_{M_bar} over one period,
+        {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box
+        (:func:`~dob_design.bounds.metric.metric_qss`, with c_MM = b_E), on this machine (a
+        local engine, else in-process: the metric problem cannot be rebuilt elsewhere)."""
         from .bounds.metric import metric_qss
 
-        s = self.settings
         mq = self._once(("metric qss", weight), lambda: metric_qss(self.qss, weight))
         bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
-        b = self.timed(step, kappa2_bound, mq, self.lyapunov, level, self.period, bE,
-                       self.rng(key), samples=samples, starts=starts, rtol=rtol,
-                       max_boxes=max_boxes, parts=s.kappa2_parts, engine=None,
-                       part_boxes=s.kappa2_part_boxes)
-        b.name = key
-        b.method = "in the inertia metric (y = L' eta~, L L' = M_bar(q)): " + b.method
-        return consistent(b)
+        specs = [(key, self._kappa2_spec(key, mq, level, bE, samples, rtol, max_boxes, starts))
+                 for key, level, samples, rtol, max_boxes, starts in items]
+        engine = self.engine if self.engine is not None and self.engine.local else None
+        return self._kappa2_many(step, specs, engine, method="in the inertia metric "
+                                 "(y = L' eta~, L L' = M_bar(q)): ")
 
     def kappa2_E(self, w: float) -> Bound:
         """kappa2_E >= max ||d/dt eta*||_{M_bar} over one period, Omega_E and the box."""
@@ -481,8 +501,8 @@ class Evidence:
         if key not in self._bounds:
             s = self.settings
             self._bounds[key] = self._metric_kappa2(
-                "kappa2_E", key, w, self.energy_level(w), samples=s.samples,
-                rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes, starts=8, w=w)
+                "kappa2_E", [(key, self.energy_level(w), s.samples, s.kappa2_rtol,
+                              s.kappa2_boxes, 8)], w, w)[0]
         return self._bounds[key]
 
     def K_E_level(self, rho: float, w: float) -> float:
@@ -496,14 +516,20 @@ class Evidence:
 
     def K_E(self, rho: float, w: float) -> float | None:
         """K_E(rho) >= max ||d/dt eta*||_{M_bar} over S_E(rho) (certified; None if not)."""
-        key = f"K_E({rho:g}, w={w:g})"
-        if key not in self._bounds:
+        return self.K_E_all([rho], w)[0]
+
+    def K_E_all(self, rhos, w: float) -> list:
+        """:meth:`K_E` of every rho of ``rhos``, those not yet computed certified together."""
+        keys = [f"K_E({rho:g}, w={w:g})" for rho in rhos]
+        todo = [(key, rho) for key, rho in dict(zip(keys, rhos)).items()
+                if key not in self._bounds]
+        if todo:
             s = self.settings
-            self._bounds[key] = self._metric_kappa2(
-                "K_E(rho)", key, 1.0, self.K_E_level(rho, w),
-                samples=min(s.samples, s.K_samples), rtol=s.K_rtol, max_boxes=s.K_work,
-                starts=2, w=w)
-        return self._bounds[key].certified
+            items = [(key, self.K_E_level(rho, w), min(s.samples, s.K_samples), s.K_rtol,
+                      s.K_work, 2) for key, rho in todo]
+            for (key, _), b in zip(todo, self._metric_kappa2("K_E(rho)", items, 1.0, w)):
+                self._bounds[key] = b
+        return [self._bounds[key].certified for key in keys]
 
     def energy_b(self, w: float, sampled: bool = False) -> float:
         """b_E = 1 / (s_minus sqrt(min lambda_min(M_bar)))."""
@@ -583,7 +609,7 @@ class Evidence:
             Wc = spectral_norm_upper(2 * ly.P_e[:, self.problem.model.n:])
             b = self.energy_b(w)
             grid = rho_grid(self.problem.eps, g.gamma1, b)
-            K = tuple((r, k) for r in grid if (k := self.K_E(r, w)) is not None)
+            K = tuple((r, k) for r, k in zip(grid, self.K_E_all(grid, w)) if k is not None)
             return EnergyConstants(kappa1=Wc * b * (1 + 1e-12), kappa3=k3,
                                    beta=self.energy_beta(w).certified,
                                    kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,

@@ -48,7 +48,7 @@ class Settings:
         ``weight_samples`` seeded points (then certified at the chosen w).
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains (slabs of the period) each kappa2 and K(rho) branch and bound is cut into:
-        the tasks an engine runs (:func:`~dob_design.bounds.kappa2.branch_and_bound_parts`);
+        the tasks an engine runs (:func:`~dob_design.bounds.kappa2_parts.run_parts`);
         fewer when each would get a budget below ``kappa2_part_boxes`` boxes.
     sampled_runs, sampled_t_final, torque_boxes : int, float, int
         The implementation section (a problem that states a control rate or torque limits):

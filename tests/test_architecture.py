@@ -80,7 +80,7 @@ def _cycles(graph):
 def test_the_walker_finds_imports_and_cycles():
     g = import_graph()
     assert "dob_design.report.format" in g["dob_design.figures"]
-    assert "dob_design.rigorous.sx" in g["dob_design.bounds.affine"]
+    assert "dob_design.rigorous.sx" in g["dob_design.rigorous.affine"]
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
 
 

@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dob_design.bounds import compiled
-from dob_design.bounds.affine import AffineFunction, box_form_inputs
+from dob_design.rigorous import compiled
+from dob_design.rigorous.affine import AffineFunction, box_form_inputs
 from dob_design.bounds.kappa2 import evaluator_note
 
 SOURCE = "double dob_test_{tag}(double x) {{ return x + {k}; }}\n"

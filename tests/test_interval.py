@@ -1,4 +1,4 @@
-"""Tests of dob_design.bounds.interval: soundness by sampling, exactness, tightness, errors."""
+"""Tests of dob_design.rigorous.interval: soundness by sampling, exactness, tightness, errors."""
 
 import math
 import zlib
@@ -7,7 +7,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from dob_design.bounds.interval import SUPPORTED_OPS, CentredForm, IntervalFunction, enclose
+from dob_design.rigorous.interval import SUPPORTED_OPS, CentredForm, IntervalFunction, enclose
 
 N_SAMPLES = 2000
 
@@ -455,7 +455,7 @@ def test_mx_function_raises_value_error():
 
 # ------------------------------------------------------------------ the one instruction decoder
 def test_decode_classifies_constant_operands_read_before_the_result_is_written():
-    from dob_design.bounds.affine import instructions
+    from dob_design.rigorous.affine import instructions
     from dob_design.rigorous.sx import decode
 
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
@@ -483,7 +483,8 @@ def test_decode_classifies_constant_operands_read_before_the_result_is_written()
 def test_product_by_a_constant_slot_is_bit_identical_to_the_interval_product(rng):
     """Decoding x * c as "mulc" instead of a product with the point interval [c, c] changes
     no enclosure: both round the same two products outward."""
-    from dob_design.bounds.interval import _divc, _div, _mul, _mulc
+    from dob_design.rigorous.interval_ops import HELPERS
+    _divc, _div, _mul, _mulc = (HELPERS[k] for k in ("_divc", "_div", "_mul", "_mulc"))
 
     lo = rng.normal(size=2000) * 10.0 ** rng.integers(-8, 8, 2000)
     hi = lo + np.abs(rng.normal(size=2000)) * 10.0 ** rng.integers(-8, 8, 2000)

@@ -9,7 +9,11 @@ import numpy as np
 import pytest
 
 from dob_design.bounds import kappa2 as K2
+from dob_design.bounds import kappa2_problem as K2P
+from dob_design.bounds.arrays import _mapped
 from dob_design.bounds.constants import Bound
+from dob_design.errors import InputError
+from dob_design.rigorous.affine import box_form_inputs
 from dob_design.lyapunov import error_lyapunov
 from dob_design.quasi_steady_state import derive
 
@@ -30,7 +34,7 @@ def setup():
 @pytest.fixture(scope="module")
 def prob(setup):
     _, qss, lyap = setup
-    return K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
+    return K2.Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
 
 
 def _cmm():
@@ -91,7 +95,7 @@ def test_affine_forms_enclose_and_c_matches_numpy(prob):
     N = 2000
     Cb = prob.lo[:, None] + (prob.hi - prob.lo)[:, None] * rng.random((5, N))
     Rb = np.abs(rng.normal(size=(5, N))) * 10.0 ** rng.uniform(-4, -1, N)
-    C, R = K2.box_form_inputs(Cb - Rb, Cb + Rb)
+    C, R = box_form_inputs(Cb - Rb, Cb + Rb)
     c, lin, e = prob.g_aa.forms(C, R, numpy=True)
     assert prob.g_aa.compiled  # a C compiler is part of the set-up: the C path must be tested
     c2, lin2, e2 = prob.g_aa.forms(C, R)
@@ -120,24 +124,24 @@ def test_box_bound_c_and_numpy_dominate_points(prob):
     assert np.all(ub_c >= vals)
     # the C path adds the local bound of ||H|| (tighter, never looser)
     assert np.all(ub_c <= ub_np * (1 + 1e-9))
-    hb, prob._hb = prob._hb, None
+    hb, prob.local_h = prob.local_h, None
     try:  # without it the C and numpy paths compute the same bound
         assert np.allclose(prob.upper(L, H), ub_np, rtol=1e-9)
     finally:
-        prob._hb = hb
+        prob.local_h = hb
 
 
 def test_local_h_bound_dominates_points(prob):
     """K_H >= ||H(t, e, theta)|| at random points of random boxes and of the parameter box."""
-    assert prob._hb is not None  # the paper's model has the compiled local bound of ||H||
+    assert prob.local_h is not None  # the paper's model has the compiled local bound of ||H||
     rng = np.random.default_rng(13)
     N = 3000
     t, e, _, _ = _fresh_points(prob, rng, N)
     y = np.concatenate([t[None], e])
     r = np.abs(rng.normal(size=y.shape)) * 10.0 ** rng.uniform(-4, -1.5, N)
     L, H = y - r, y + r
-    C, R = K2.box_form_inputs(L, H)
-    KH = prob._h_bound(C, R, prob.d_aa.raw(C, R))
+    C, R = box_form_inputs(L, H)
+    KH = prob.local_h.bound(C, R, prob.d_aa.raw(C, R))
     assert np.all(np.isfinite(KH))
     hmax = np.zeros(N)
     for _ in range(4):
@@ -148,7 +152,7 @@ def test_local_h_bound_dominates_points(prob):
         vert = rng.random(N) < 0.5
         th[:, vert] = np.where(corner, prob.theta_lo[:, None], prob.theta_hi[:, None])[:, vert]
         (Hm,) = prob.H_exact(np.concatenate([Y, th]))
-        Hn = np.linalg.norm(K2._mapped(Hm, prob.n, prob.n), ord=2, axis=(1, 2))
+        Hn = np.linalg.norm(_mapped(Hm, prob.n, prob.n), ord=2, axis=(1, 2))
         assert np.all(Hn <= KH)
         hmax = np.maximum(hmax, Hn)
     # and tight: c_MM ||D|| overestimates ||H|| about twofold at the maximiser
@@ -176,7 +180,7 @@ def test_certified_dominates_fresh_points(setup):
     # what this budget must reach on the paper's example (measured 1.281; 1.33 without the
     # local bound of ||H||)
     assert k.certified <= 1.30 * k.sampled
-    prob = K2._Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
+    prob = K2.Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
     rng = np.random.default_rng(11)
     t, e, eta, th = _fresh_points(prob, rng, 20000)
     vals = prob.point_values(t, e, eta, th)
@@ -221,10 +225,10 @@ def test_centred_form_fallback_is_sound(setup, monkeypatch):
     _, qss, lyap = setup
 
     def refuse(*args, **kwargs):
-        raise K2.InputError("f", "not translatable (test)")
+        raise InputError("f", "not translatable (test)")
 
-    monkeypatch.setattr(K2, "AffineFunction", refuse)
-    prob = K2._Kappa2Problem(qss, lyap, 0.3, 40.0, C_MM)
+    monkeypatch.setattr(K2P, "AffineFunction", refuse)
+    prob = K2.Kappa2Problem(qss, lyap, 0.3, 40.0, C_MM)
     assert prob.method == "centred" and not prob.compiled
     k = K2.kappa2_bound(qss, lyap, 0.3, 40.0, _cmm(), np.random.default_rng(5), samples=3000,
                         starts=1, max_boxes=5000)

@@ -95,7 +95,7 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
 
 @pytest.mark.slow
 def test_certify_does_not_depend_on_the_thread_count(fresh_certificate, monkeypatch):
-    from dob_design.bounds import compiled
+    from dob_design.rigorous import compiled
     from make_example_certificate import example_certificate
 
     other = 1 if compiled.threads() > 1 else 3  # the shared certificate used threads()

@@ -1,4 +1,4 @@
-"""C source of the kappa2 vertex-bound kernel (see :class:`dob_design.bounds.kappa2._Kappa2Problem`)."""
+"""C source of the kappa2 vertex-bound kernel (see :class:`dob_design.bounds.kappa2_problem.Kappa2Problem`)."""
 
 _C_BOUND = r"""
 #include <math.h>
@@ -300,7 +300,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
 
 #: K_H >= sup ||H|| = sup ||D T^-1|| over a (t, e) box and the whole parameter box, with
 #: T = M_bar^-1 M = I + sum_j th_j T_j (th offsets from nominal) and D = D0 + sum_q th_q D_q, both
-#: given as affine forms over the (t, e) box (see _Kappa2Problem.h_bound for the argument).
+#: given as affine forms over the (t, e) box (see :mod:`dob_design.bounds.kappa2_local_h` for the argument).
 _C_HBOUND = r"""
 #include <math.h>
 #include <string.h>

@@ -337,8 +337,9 @@ class Sharp(Theorem):
         k2 = ev.kappa2_w(w)
         if k2.certified is None:
             return [f"{k2.name} ({k2.reason})"]
-        return [f"K({rho:.4g}) ({ev.K(rho, w).reason})" for rho in self.grid(ev)
-                if ev.K(rho, w).certified is None]
+        return [f"K({rho:.4g}) ({k.reason})" for rho, k in zip(self.grid(ev),
+                                                               ev.K_all(self.grid(ev), w))
+                if k.certified is None]
 
     def joint_ranges(self, ev, w: float) -> list[str]:
         """The joint-range check of every level set this theorem relies on: Omega_w (the
