@@ -18,7 +18,7 @@ import numpy as np
 
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                      kappa3_bound)
-from .bounds.constants import theorem1_kappa3_bound, vertex_norm_bound
+from .bounds.constants import consistent, theorem1_kappa3_bound, vertex_norm_bound
 from .bounds.kappa2 import kappa2_bounds, kappa2_sampled
 from .bounds.lmi import assumption1_lmi
 from .errors import InputError
@@ -34,30 +34,6 @@ __all__ = ["Evidence", "consistent"]
 #: least work budget of the lambda_min(M_bar) branch and bound (the inertia metric; the UR5
 #: example needs about 200,000 boxes of its five joints)
 LAMBDA_MBAR_BOXES = 400_000
-
-
-def consistent(bound: Bound) -> Bound:
-    """Withdraw a certified value that is not finite or lies on the wrong side of an attained
-    one (a bug or an exhausted budget, never a bound)."""
-    if bound.certified is None:
-        return bound
-    if not math.isfinite(bound.certified):
-        bound.reason = (f"the enclosure is unbounded ({bound.certified}) after "
-                        f"{bound.details.get('boxes', '?')} boxes: the work budget did not "
-                        "suffice")
-        bound.certified = None
-        return bound
-    if not math.isfinite(bound.sampled):
-        bound.reason = "no value was attained at a feasible point, so nothing checks the bound"
-        bound.certified = None
-        return bound
-    wrong = (bound.certified < bound.sampled if bound.kind == "max"
-             else bound.certified > bound.sampled)
-    if wrong:
-        bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
-                        f"attained value {bound.sampled:.6g}")
-        bound.certified = None
-    return bound
 
 
 class Evidence:
@@ -100,6 +76,10 @@ class Evidence:
     def rng(self, name: str) -> np.random.Generator:
         """The random stream of one constant: the seed and the constant's name."""
         return np.random.default_rng([self.settings.seed, zlib.crc32(name.encode())])
+
+    def _todo(self, keys, values) -> list:
+        """The (key, value) pairs whose bound is not computed yet (each key once)."""
+        return [(k, v) for k, v in dict(zip(keys, values)).items() if k not in self._bounds]
 
     def _once(self, key, make):
         if key not in self._cache:
@@ -211,17 +191,16 @@ class Evidence:
             return self.timed("kappa2", theorem1_kappa2_bound, self.fqss, self.alpha,
                               self.lyapunov, self.l, self.period, cmm, self.rng("kappa2"),
                               s.samples, s.kappa2_boxes, rtol=s.kappa2_rtol)
-        return self._kappa2_over("kappa2", "kappa2", self.qss, self.l, samples=s.samples,
-                                 rtol=s.kappa2_rtol, max_boxes=s.theorem2_kappa2_work)
+        return self._kappa2_one("kappa2", "kappa2", self.qss, self.l, s.theorem2_kappa2_work)
 
-    def _kappa2_over(self, step: str, key: str, qss, level: float, samples: int, rtol: float,
-                     max_boxes: int, starts: int = 8) -> Bound:
+    def _kappa2_one(self, step: str, key: str, qss, level: float, max_boxes: int) -> Bound:
         """The kappa2 branch and bound (simplified DOB) over one period, the level set
         {e' P_e e + (w/2) ||eta~||^2 <= level} (w = ``qss.fast_weight``) and the box, named
-        ``key``, on this evidence's engine and sub-domains."""
+        ``key``, with the settings' samples and gap, on this evidence's engine."""
+        s = self.settings
         return self._kappa2_many(step, [(key, self._kappa2_spec(
-            key, qss, level, self.get("norm_Minv_Mbar"), samples, rtol, max_boxes, starts))],
-            self.engine)[0]
+            key, qss, level, self.get("norm_Minv_Mbar"), s.samples, s.kappa2_rtol, max_boxes,
+            8))], self.engine)[0]
 
     def _kappa2_spec(self, key: str, qss, level: float, c_MM: Bound, samples: int, rtol: float,
                      max_boxes: int, starts: int) -> dict:
@@ -262,9 +241,8 @@ class Evidence:
         key = f"kappa2_w({w:g})"
         if key not in self._bounds:
             s = self.settings
-            self._bounds[key] = self._kappa2_over("kappa2_w", key, self._weighted_qss(w),
-                                                  self.l_w(w), samples=s.samples,
-                                                  rtol=s.kappa2_rtol, max_boxes=s.kappa2_boxes)
+            self._bounds[key] = self._kappa2_one("kappa2_w", key, self._weighted_qss(w),
+                                                 self.l_w(w), s.kappa2_boxes)
         return self._bounds[key]
 
     def kappa2_w_sampled(self, w: float) -> float:
@@ -297,8 +275,7 @@ class Evidence:
         """:meth:`K` of every rho of ``rhos``; those not yet computed are certified together
         (their sub-domains one task list: they share the cores)."""
         keys = [f"K({rho:g})" if w == 1.0 else f"K({rho:g}, w={w:g})" for rho in rhos]
-        todo = [(key, rho) for key, rho in dict(zip(keys, rhos)).items()
-                if key not in self._bounds]
+        todo = self._todo(keys, rhos)
         if todo:
             s = self.settings
             cmm = self.get("norm_Minv_Mbar")
@@ -521,8 +498,7 @@ class Evidence:
     def K_E_all(self, rhos, w: float) -> list:
         """:meth:`K_E` of every rho of ``rhos``, those not yet computed certified together."""
         keys = [f"K_E({rho:g}, w={w:g})" for rho in rhos]
-        todo = [(key, rho) for key, rho in dict(zip(keys, rhos)).items()
-                if key not in self._bounds]
+        todo = self._todo(keys, rhos)
         if todo:
             s = self.settings
             items = [(key, self.K_E_level(rho, w), min(s.samples, s.K_samples), s.K_rtol,

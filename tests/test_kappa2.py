@@ -171,6 +171,28 @@ def test_deterministic_across_thread_counts(setup, monkeypatch):
     assert out[0] == out[1]
 
 
+def test_the_same_bounds_on_forked_processes_and_together(setup):
+    """Several bounds certified together (one task list per round) on a local engine of two
+    forked processes equal each certified alone in this process: the bound, the attained value,
+    the boxes and every sub-domain, in the order asked."""
+    from dob_design.engine import Engine
+
+    _, qss, lyap = setup
+    specs = [dict(qss=qss, lyap=lyap, l=l, period=40.0, c_MM=_cmm(), samples=3000, starts=1,
+                  max_boxes=24_000, parts=3, part_boxes=8_000, rtol=rtol)
+             for l, rtol in ((L_PAPER, 0.03), (0.05, 0.05), (1e-4, 0.05))]
+
+    def key(b):
+        return (b.certified, b.sampled, b.details["boxes"], b.details["sub_domains"],
+                b.partition["parts"][0]["claims"].tobytes())
+    alone = [key(K2.kappa2_bound(rng=np.random.default_rng(7), **s)) for s in specs]
+    engine = Engine(processes=2)
+    together = K2.kappa2_bounds([dict(s, rng=np.random.default_rng(7)) for s in specs], engine)
+    assert [key(b) for b in together] == alone
+    assert engine.workers == 2 and len({t["pid"] for t in engine.tasks}) >= 1
+    assert sum(t["group"] == "kappa2 branch and bound" for t in engine.tasks) >= 9
+
+
 def test_certified_dominates_fresh_points(setup):
     _, qss, lyap = setup
     k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(0),

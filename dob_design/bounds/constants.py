@@ -20,6 +20,7 @@ a full turn [-pi - 1e-9, pi + 1e-9] per revolute joint, which covers every angle
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -33,7 +34,7 @@ from .inertia_ratio import AffineInRatio, RatioSingularValues
 from ..rigorous.rounding import up_array
 from .interval import MARGIN, IntervalFunction, _eig_lower
 
-__all__ = ["Bound", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
+__all__ = ["Bound", "consistent", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
            "inverse_norm_bound", "MARGIN"]
 
@@ -388,3 +389,27 @@ def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
                        "theorem1_kappa3", joint_ranges=fqss.problem.joint_ranges)
     return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, max_boxes,
                                 method=" over (q, theta)")
+
+
+def consistent(bound: Bound) -> Bound:
+    """Withdraw a certified value that is not finite or lies on the wrong side of an attained
+    one (a bug or an exhausted budget, never a bound)."""
+    if bound.certified is None:
+        return bound
+    if not math.isfinite(bound.certified):
+        bound.reason = (f"the enclosure is unbounded ({bound.certified}) after "
+                        f"{bound.details.get('boxes', '?')} boxes: the work budget did not "
+                        "suffice")
+        bound.certified = None
+        return bound
+    if not math.isfinite(bound.sampled):
+        bound.reason = "no value was attained at a feasible point, so nothing checks the bound"
+        bound.certified = None
+        return bound
+    wrong = (bound.certified < bound.sampled if bound.kind == "max"
+             else bound.certified > bound.sampled)
+    if wrong:
+        bound.reason = (f"certified value {bound.certified:.6g} is not an enclosure of the "
+                        f"attained value {bound.sampled:.6g}")
+        bound.certified = None
+    return bound
