@@ -559,7 +559,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                       if form == "simplified" else [])
             out = ev.timed("validation", validate, problem, mu_val, seed=s.seed,
                         random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
-                        max_steps=s.validation_max_steps, starts=starts)
+                        max_steps=s.validation_max_steps, starts=starts, engine=engine)
             if form == "simplified" and s.validation_runs and not conditions:
                 bounds = {t.name: t.guarantee(ev, mu_val)[0] for t in theorems}
                 out["campaign"] = ev.timed(

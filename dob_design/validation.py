@@ -27,7 +27,7 @@ VALIDATION_VERTICES = 64
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
              t_final: float | None = None, envelope_points: int = 400, progress=None,
              controller=None, max_vertices: int = VALIDATION_VERTICES, extra_plants=(),
-             max_steps: int | None = 200_000, starts=()) -> dict:
+             max_steps: int | None = 200_000, starts=(), engine=None) -> dict:
     """Simulate the DOB at ``mu`` (the simplified form unless ``controller`` is given) over the
     box vertices, the actual plant, ``extra_plants`` ((label, theta) pairs) and random plants;
     return a JSON-ready summary with the error envelope over all runs.
@@ -37,7 +37,9 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     boundary of the level set.
 
     A run that fails or needs more than ``max_steps`` cvodes steps is recorded as failed, and
-    the design is then reported as "could not be validated by simulation"."""
+    the design is then reported as "could not be validated by simulation".  With a local
+    ``engine`` (:class:`~dob_design.engine.Engine`) the runs are its tasks, on forks of this
+    process (each run is a function of its case alone: the summary is the same)."""
     start = time.perf_counter()
     model = problem.model
     rng = np.random.default_rng(seed)
@@ -62,22 +64,28 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
     cases = [(label, theta, loop, problem.q0, problem.dq0) for label, theta in plants]
     cases += [(st["label"], np.asarray(st["theta"], dtype=float),
                problem.closed_loop(st["controller"]), st["q0"], st["dq0"]) for st in starts]
-    for k, (label, theta, case_loop, q0, dq0) in enumerate(cases):
-        check_wall_clock()
-        try:
-            r = simulate(case_loop, t_final=t_final, plant=theta, q0=q0, dq0=dq0,
-                         rtol=1e-8, atol=1e-10, dt=0.01, max_steps=max_steps)
-        except SolverError as exc:
+    tasks = [(case, t_final, max_steps) for case in cases]
+    if engine is not None and engine.local:
+        results = engine.map(_run_case, tasks, group="validation runs",
+                             labels=[c[0] for c in cases],
+                             progress=None if progress is None else
+                             (lambda k, n, _: progress(k, n)))
+    else:
+        results = []
+        for k, task in enumerate(tasks):
+            results.append(_run_case(task))
+            if progress is not None:
+                progress(k + 1, len(cases))
+    for (label, theta, *_), (summary, failed, error_norm, tr) in zip(cases, results):
+        if failed is not None:
             runs.append({"label": label, "theta": np.asarray(theta).tolist(),
-                         "steady_state_error": None, "max_error": None, "failed": str(exc)})
+                         "steady_state_error": None, "max_error": None, "failed": failed})
             continue
-        s = r.summary()
         runs.append({"label": label, "theta": np.asarray(theta).tolist(),
-                     "steady_state_error": s["steady_state_error"], "max_error": s["max_error"]})
-        envelope = r.error_norm if envelope is None else np.maximum(envelope, r.error_norm)
-        t = r.t
-        if progress is not None:
-            progress(k + 1, len(cases))
+                     "steady_state_error": summary["steady_state_error"],
+                     "max_error": summary["max_error"]})
+        envelope = error_norm if envelope is None else np.maximum(envelope, error_norm)
+        t = tr
     ok = [r for r in runs if r["steady_state_error"] is not None]
     failed = len(runs) - len(ok)
     worst = max(ok, key=lambda r: r["steady_state_error"]) if ok else None
@@ -104,3 +112,16 @@ def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16
                      "max_error": envelope[idx].tolist() if envelope is not None else []},
         "time_s": time.perf_counter() - start,
     }
+
+
+def _run_case(task):
+    """One validation run (a task): its summary, or why it failed, with its error norm and
+    time grid."""
+    (label, theta, case_loop, q0, dq0), t_final, max_steps = task
+    check_wall_clock()
+    try:
+        r = simulate(case_loop, t_final=t_final, plant=theta, q0=q0, dq0=dq0,
+                     rtol=1e-8, atol=1e-10, dt=0.01, max_steps=max_steps)
+    except SolverError as exc:
+        return None, str(exc), None, None
+    return r.summary(), None, r.error_norm, r.t

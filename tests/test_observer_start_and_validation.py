@@ -73,6 +73,20 @@ def test_validation_keeps_all_vertices_of_a_small_box():
     assert v["runs"] == 2 + 64 + 1 + 1
 
 
+def test_validation_runs_on_forked_processes_give_the_same_summary():
+    """The runs as tasks of a local engine of two processes: the same runs, errors and
+    envelope, in the same order, as one after the other here."""
+    from dob_design.engine import Engine
+
+    p = paper_problem()
+    here = validate(p, 0.5, random_plants=3, max_vertices=6, t_final=3.0)
+    engine = Engine(processes=2)
+    there = validate(p, 0.5, random_plants=3, max_vertices=6, t_final=3.0, engine=engine)
+    here.pop("time_s"), there.pop("time_s")
+    assert here == there and here["runs"] == 2 + 6 + 3
+    assert [t["label"] for t in engine.tasks] == [r["label"] for r in here["runs_detail"]]
+
+
 def test_validation_subsets_a_large_box_with_both_corners():
     p = _planar_problem(uncertainty=0.05)
     assert len(p.model.box_vertices()) == 512 > VALIDATION_VERTICES
