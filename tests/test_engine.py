@@ -173,3 +173,31 @@ def test_the_wall_clock_cap_stops_tasks_on_the_workers(cluster):
     assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
     assert cluster.map(len, ["ab"], group="after") == [2]  # the cluster still works
 
+
+
+def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
+    """The in-process engine on two forked processes: results in the order of the inputs, even
+    for a closure (nothing is pickled on the way out), tasks recorded with the workers' pids,
+    and a task that would run for a minute stopped in its fork by the run's cap."""
+    from dob_design.budget import check_wall_clock, wall_clock_cap
+    from dob_design.errors import WallClockCapExceeded
+
+    data = np.arange(5.0)
+    engine = Engine(processes=2)
+    assert engine.local and engine.workers == 2
+    assert engine.map(lambda i: float(data[i] ** 2), range(5), group="t") == [0, 1, 4, 9, 16]
+    assert all(t["pid"] != os.getpid() for t in engine.tasks)
+
+    def long_task(x):
+        t0 = time.perf_counter()
+        while time.perf_counter() - t0 < 60.0:
+            check_wall_clock()
+            time.sleep(0.01)
+        return "ran to the end"
+
+    t0 = time.perf_counter()
+    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
+        with wall_clock_cap(1.0):
+            engine.map(long_task, [0, 1], group="test")
+    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+    assert Engine(processes=1).map(len, ["ab"], group="here") == [2]
