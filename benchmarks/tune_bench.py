@@ -39,7 +39,9 @@ def main():
 
     t_import = time.perf_counter() - t0
     boxes = int(float(args[0])) if args else Settings().kappa2_boxes
-    settings = Settings(kappa2_boxes=boxes)
+    # no wall-clock cap: a loaded machine must slow the benchmark down, not stop it (the cap
+    # never changes what is certified)
+    settings = Settings(kappa2_boxes=boxes, wall_clock_cap_s=None)
     cert = certify(paper_problem(eps=0.1), settings=settings)
     wall = time.perf_counter() - t0
     cpu = cpu_seconds()
