@@ -22,12 +22,14 @@ import numpy as np
 
 from ..errors import InputError
 from ..rigorous.affine import AffineFunction, box_form_inputs
-from ..rigorous.compiled import _dp, _ptr, build_library, split_runs
+from ..rigorous.compiled import DOUBLE_P as _dp
+from ..rigorous.compiled import INT_P as _ip
+from ..rigorous.compiled import as_double_p as _ptr
+from ..rigorous.compiled import build_library, split_runs
 from .kappa2_kernel import _C_HBOUND
 
 __all__ = ["LocalH", "unique_rows"]
 
-_ip = ctypes.POINTER(ctypes.c_int)
 
 
 def unique_rows(keys: np.ndarray):

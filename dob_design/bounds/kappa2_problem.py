@@ -15,7 +15,10 @@ from ..errors import InputError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.affine import AffineFunction, box_form_inputs
-from ..rigorous.compiled import _dp, _ptr, build_library, split_runs
+from ..rigorous.compiled import DOUBLE_P as _dp
+from ..rigorous.compiled import INT_P as _ip
+from ..rigorous.compiled import as_double_p as _ptr
+from ..rigorous.compiled import build_library, split_runs
 from ..rigorous.interval import CentredForm, IntervalFunction
 from ..rigorous.rounding import NONNEG_ABS as _TA
 from ..rigorous.rounding import up_nonneg
@@ -27,7 +30,6 @@ from .kappa2_local_h import LocalH
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
 
-_ip = ctypes.POINTER(ctypes.c_int)
 
 
 def _ru(x):

@@ -19,7 +19,7 @@ import subprocess
 import tempfile
 
 __all__ = ["build_library", "cache_dir", "BUILD_LOG", "c_source", "pool", "threads", "split_runs",
-           "reset_pool"]
+           "reset_pool", "DOUBLE_P", "INT_P", "as_double_p"]
 
 _C_HELPERS = r"""
 #include <math.h>
@@ -238,11 +238,19 @@ def build_library(source: str, tag: str):
     return lib
 
 
-_dp = ctypes.POINTER(ctypes.c_double)
+#: the ctypes type of a double array argument of a generated kernel
+DOUBLE_P = ctypes.POINTER(ctypes.c_double)
+#: the ctypes type of an int array argument
+INT_P = ctypes.POINTER(ctypes.c_int)
+_dp = DOUBLE_P
 
 
-def _ptr(a):
-    return a.ctypes.data_as(_dp)
+def as_double_p(a):
+    """A contiguous float64 array as a kernel's double array argument."""
+    return a.ctypes.data_as(DOUBLE_P)
+
+
+_ptr = as_double_p
 
 
 _POOL = None
