@@ -81,8 +81,10 @@ def worker_cache(key, make):
 
 def processes() -> int:
     """Processes of the in-process engine: ``DOB_DESIGN_PROCESSES`` or min(4, cores); 1 where
-    this process cannot be forked safely (no ``fork`` start method, or not Linux)."""
-    if not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods():
+    this process cannot be forked safely (no ``fork`` start method, or not Linux) or may not
+    have children (a daemonic process, e.g. a pool worker)."""
+    if (not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods()
+            or multiprocessing.current_process().daemon):
         return 1
     v = os.environ.get("DOB_DESIGN_PROCESSES")
     if v:
