@@ -63,6 +63,21 @@ def main():
         rate = f"{rate:9.0f}" if rate else f"{'-':>9s}"
         print(f"  {name:15s} {b.sampled:11.6g} {certified:>11s} {gap:>9s} {n or '-':>9} "
               f"{b.details.get('max_boxes') or '-':>9} {b.time_s:7.2f} {rate}")
+    # the theorems' own branch and bounds: boxes per CPU second of one process (the rate the
+    # certificate records) and per wall second of the stage (all processes together)
+    data = cert.to_json()
+    th = data.get("theorems", {})
+    rows = [("kappa2_w", "kappa2_w", [th.get("sharp", {}).get("kappa2_w_bound")]),
+            ("kappa2_E", "kappa2_E", [th.get("energy", {}).get("kappa2_E_bound")]),
+            ("K_E(rho) x8", "K_E(rho)", list(th.get("energy", {}).get("K_E_levels", {}).values()))]
+    for name, stage, bs in rows:
+        bs = [b for b in bs if b and b.get("boxes")]
+        if not bs or stage not in cert.timings:
+            continue
+        n = sum(b["boxes"] for b in bs)
+        per = n / max(1e-9, sum(b["branch_and_bound_s"] for b in bs))
+        print(f"  {name:15s} {n:9d} boxes in {cert.timings[stage]:7.2f} s: {per:9.0f} boxes/s "
+              f"per process, {n / max(1e-9, cert.timings[stage]):9.0f} boxes/s of the stage")
     print(f"  mu* = {cert.mu_star}, Gamma/mu* = {cert.bandwidth}")
     f = cert_fn(cert)
     rng = np.random.default_rng(0)
