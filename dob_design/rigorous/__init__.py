@@ -1,5 +1,8 @@
 """Domain-free rigorous numerics: directed rounding, intervals and balls, enclosures of matrix
-functions.  Nothing here knows about robots; the bounds of :mod:`dob_design.bounds` and the
+functions, and the evaluators of CasADi SX functions over boxes (the instruction decoder
+:mod:`~dob_design.rigorous.sx`, interval arithmetic :mod:`~dob_design.rigorous.interval`,
+affine forms :mod:`~dob_design.rigorous.affine` and their generated C
+:mod:`~dob_design.rigorous.compiled`).  Nothing here knows about robots; the bounds of :mod:`dob_design.bounds` and the
 theorems of :mod:`dob_design.theorems` build on it.
 
 Soundness model: IEEE double with round to nearest and no FMA contraction; every certified
