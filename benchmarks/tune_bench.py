@@ -5,27 +5,51 @@ throughput of d/dt eta* (vectorised, compiled CasADi map).
 The budget is counted in boxes, never seconds: the certificate printed is the same on every
 machine, only the times differ.
 
+Wall times depend on the load of the machine; the CPU seconds printed beside them (this
+process and the worker processes it waited for, from ``resource.getrusage``) much less so.
+
 Run: python benchmarks/tune_bench.py [kappa2_boxes, default 1000000 (the default setting)]
+                                     [--json PATH: the certificate, to compare two versions]
 """
 
+import json
+import resource
 import sys
 import time
 
 import numpy as np
 
 
+def cpu_seconds() -> float:
+    """CPU seconds (user + system) of this process and of its finished child processes."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def main():
+    args = sys.argv[1:]
+    out = None
+    if "--json" in args:
+        k = args.index("--json")
+        out = args[k + 1]
+        del args[k:k + 2]
     t0 = time.perf_counter()
     from dob_design import Settings, certify
     from dob_design.problem import paper_problem
 
     t_import = time.perf_counter() - t0
-    boxes = int(float(sys.argv[1])) if len(sys.argv) > 1 else Settings().kappa2_boxes
-    settings = Settings(kappa2_boxes=boxes)
+    boxes = int(float(args[0])) if args else Settings().kappa2_boxes
+    # no wall-clock cap: a loaded machine must slow the benchmark down, not stop it (the cap
+    # never changes what is certified)
+    settings = Settings(kappa2_boxes=boxes, wall_clock_cap_s=None)
     cert = certify(paper_problem(eps=0.1), settings=settings)
     wall = time.perf_counter() - t0
+    cpu = cpu_seconds()
     print(f"dob-design tune --eps 0.1 --kappa2-boxes {boxes} (cold): {wall:.1f} s "
-          f"(import {t_import:.1f} s); status {cert.status}")
+          f"(import {t_import:.1f} s), {cpu:.1f} CPU s; status {cert.status}")
+    if out is not None:
+        with open(out, "w") as fh:
+            json.dump(cert.to_json(), fh, indent=1, default=str)
     for stage, sec in cert.timings.items():
         print(f"  {stage:26s} {sec:7.2f} s")
     print(f"  {'constant':15s} {'sampled':>11s} {'certified':>11s} {'gap':>9s} {'boxes':>9s} "
@@ -39,6 +63,21 @@ def main():
         rate = f"{rate:9.0f}" if rate else f"{'-':>9s}"
         print(f"  {name:15s} {b.sampled:11.6g} {certified:>11s} {gap:>9s} {n or '-':>9} "
               f"{b.details.get('max_boxes') or '-':>9} {b.time_s:7.2f} {rate}")
+    # the theorems' own branch and bounds: boxes per CPU second of one process (the rate the
+    # certificate records) and per wall second of the stage (all processes together)
+    data = cert.to_json()
+    th = data.get("theorems", {})
+    rows = [("kappa2_w", "kappa2_w", [th.get("sharp", {}).get("kappa2_w_bound")]),
+            ("kappa2_E", "kappa2_E", [th.get("energy", {}).get("kappa2_E_bound")]),
+            ("K_E(rho) x8", "K_E(rho)", list(th.get("energy", {}).get("K_E_levels", {}).values()))]
+    for name, stage, bs in rows:
+        bs = [b for b in bs if b and b.get("boxes")]
+        if not bs or stage not in cert.timings:
+            continue
+        n = sum(b["boxes"] for b in bs)
+        per = n / max(1e-9, sum(b["branch_and_bound_s"] for b in bs))
+        print(f"  {name:15s} {n:9d} boxes in {cert.timings[stage]:7.2f} s: {per:9.0f} boxes/s "
+              f"per process, {n / max(1e-9, cert.timings[stage]):9.0f} boxes/s of the stage")
     print(f"  mu* = {cert.mu_star}, Gamma/mu* = {cert.bandwidth}")
     f = cert_fn(cert)
     rng = np.random.default_rng(0)
