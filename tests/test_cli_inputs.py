@@ -32,7 +32,7 @@ def no_work(monkeypatch):
 
     monkeypatch.setattr(dob_design, "simulate_paper", refuse)
     monkeypatch.setattr(dob_design.certificate, "certify", refuse)
-    monkeypatch.setattr(cli, "_write_report", refuse)
+    monkeypatch.setattr(cli.certificates, "write_report", refuse)
 
 
 def one_line(err: str, field: str) -> None:
@@ -105,7 +105,7 @@ def _table_text(table) -> str:
 
 def test_constants_table_has_every_constant_in_the_report_format():
     data = json.loads(EXAMPLE.read_text())
-    text = _table_text(cli._constants_table(data))
+    text = _table_text(cli.tune.constants_table(data))
     rows = constant_rows(data)
     assert [r["name"] for r in rows] == ["kappa1", "norm_Minv_Mbar", "kappa2", "kappa3",
                                          "delta_eta"]
@@ -123,19 +123,19 @@ def test_constants_table_has_every_constant_in_the_report_format():
 def test_mu_statement_says_plainly_whether_mu_is_certified():
     data = json.loads(EXAMPLE.read_text())
     q = data["mu_query"]
-    text, _ = cli._mu_statement(data)
+    text, _ = cli.tune.mu_statement(data)
     best = min(v for v in q["eps_guaranteed"].values() if v is not None)
     assert (best <= data["eps"]) == q["certified_for_eps"]
     word = "IS certified" if q["certified_for_eps"] else "is NOT certified"
     assert text.startswith(f"mu = {q['mu']:g} {word} for eps = {data['eps']:g}")
     # the same query against a tolerance below every guarantee: not certified, and why
     tight = dict(data, eps=best / 2, mu_query=dict(q, certified_for_eps=False))
-    text, style = cli._mu_statement(tight)
+    text, style = cli.tune.mu_statement(tight)
     assert "is NOT certified" in text and "best guarantee" in text and style == "bold red"
     none = dict(data, mu_query=dict(q, certified_for_eps=False,
                                     eps_guaranteed={k: None for k in q["eps_guaranteed"]},
                                     reasons={k: "mu above mu_inv" for k in q["reasons"]}))
-    assert "no theorem guarantees any eps" in cli._mu_statement(none)[0]
+    assert "no theorem guarantees any eps" in cli.tune.mu_statement(none)[0]
 
 
 def test_tune_help_quotes_the_settings_defaults(capsys):

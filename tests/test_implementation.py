@@ -327,15 +327,15 @@ def test_tune_implementation_options_are_checked_first(capsys, args, field):
 
 
 def test_tune_options_replace_the_stated_values():
-    from dob_design.cli import _implementation_options
+    from dob_design.cli.common import implementation_options
 
     p = paper_problem()
-    q = _implementation_options(p, 500.0, None, None, "10")
+    q = implementation_options(p, 500.0, None, None, "10")
     assert q.implementation.rate == 500.0
     np.testing.assert_array_equal(q.implementation.torque_limits, [10.0, 10.0])
     # the encoder's dq bound follows the new rate
     np.testing.assert_allclose(q.implementation.dq_error, 2 * math.pi / 2**20 * 500.0)
-    r = _implementation_options(p, None, "1e-5", "0.01,0.02", None)
+    r = implementation_options(p, None, "1e-5", "0.01,0.02", None)
     np.testing.assert_array_equal(r.implementation.dq_error, [0.01, 0.02])
     assert r.implementation.counts is None
 
