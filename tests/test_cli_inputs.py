@@ -13,7 +13,8 @@ import dob_design
 import dob_design.certificate
 from dob_design import cli
 from dob_design.cli import main
-from dob_design.report.render import constant_rows, fmt_gap, report_view
+from dob_design.report.format import fmt_gap
+from dob_design.report.view import constant_rows, report_view
 
 EXAMPLE = Path(__file__).with_name("data") / "example_certificate.json"
 

@@ -347,14 +347,15 @@ def test_report_templates_show_the_implementation():
     from pathlib import Path
 
     from dob_design.implementation.analysis import implementation_section
-    from dob_design.report.render import _environments, report_view
+    from dob_design.report import report_view
+    from dob_design.report.render import template_environments
 
     data = json.loads((Path(__file__).parent / "data" / "example_certificate.json").read_text())
     p = paper_problem(eps=data["eps"])
     data["implementation"] = json.loads(json.dumps(implementation_section(
         p, data, torque_boxes=1000, torque_samples=1000, runs=0)))
     view = report_view(data)
-    html_env, typ_env = _environments()
+    html_env, typ_env = template_environments()
     for env, name in ((html_env, "report.html.j2"), (typ_env, "report.typ.j2")):
         text = env.get_template(name).render(v=view, figs={})
         plain = text.replace("\\", "")        # typst escapes punctuation with a backslash

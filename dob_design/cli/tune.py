@@ -36,7 +36,8 @@ class TheoremName(str, Enum):
 def constants_table(data: dict) -> Table:
     """Every constant in the report's order and formats (the same rows as its table)."""
     from ..display import CONSTANT_LABELS
-    from ..report.render import constant_rows, fmt_gap
+    from ..report.format import fmt_gap
+    from ..report.view import constant_rows
 
     title = ("Constants (simplified DOB)" if data.get("controller") != "full"
              else f"Constants of Theorem 1 (full DOB, alpha = {data['alpha']['alpha']:.4g})")

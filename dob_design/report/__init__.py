@@ -6,7 +6,9 @@
 """
 
 from .charts import envelope_chart, eps_mu_chart, runs_chart
-from .render import HTML_NAME, PDF_NAME, fmt, render_report, report_view
+from .format import fmt
+from .render import HTML_NAME, PDF_NAME, render_report
+from .view import report_view
 
 __all__ = ["render_report", "report_view", "fmt", "eps_mu_chart", "envelope_chart", "runs_chart",
            "HTML_NAME", "PDF_NAME"]
