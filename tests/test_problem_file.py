@@ -22,9 +22,12 @@ from dob_design.problem_file import (EXAMPLES, default_toml, describe, example_t
                                      is_paper_example, load_problem, problem_from_dict)
 from dob_design.settings import Settings
 
-# small work budgets (boxes and samples, never seconds): the same certificates on any machine
+# small work budgets (boxes and samples, never seconds): the same certificates on any machine;
+# Theorem 2 only: these tests compare its constants (kappa1, kappa2, kappa3, ||M^-1 M_bar||,
+# delta_eta) and the paper audit, not the sharp or inertia-metric theorems
 CERTIFY_FAST = dict(settings=Settings(seed=0, samples=3000, matrix_samples=3000,
-                                      kappa2_boxes=20_000), validate_design=False)
+                                      kappa2_boxes=20_000), validate_design=False,
+                    theorem="theorem2")
 
 
 def run(args, capsys):

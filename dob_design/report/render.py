@@ -366,10 +366,17 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
         build = stage / "typst"
         build.mkdir()
         for item in items:
-            png = _png_bytes(item["fig"])
+            fig = item.pop("fig")
+            png = _png_bytes(fig)
+            # the layout the PNG was drawn with serves the SVG too: constrained layout is most
+            # of the cost of a save (every tick label measured), and it is the same layout
+            engine = fig.get_layout_engine()
+            fig.set_layout_engine("none")
+            try:
+                item["file"] = _pdf_image(fig, item["key"], png, build)
+            finally:
+                fig.set_layout_engine(engine)
             item["data_uri"] = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
-            item["file"] = _pdf_image(item["fig"], item["key"], png, build)
-            del item["fig"]
         fig_by_section = {}
         for item in items:
             fig_by_section.setdefault(item["section"], []).append(item)
