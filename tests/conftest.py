@@ -21,9 +21,64 @@ LONG_FILES = ("test_problem_file.py", "test_report.py", "test_sharp.py", "test_c
               "test_constants.py", "test_joint_ranges.py", "test_notebooks.py")
 
 
+#: Tests measured at more than about two seconds on 2 idle cores (--durations), or that need a
+#: module fixture that long, by file: marked ``slow`` here as well as where a test file says so
+#: itself. ``pytest -m "not slow"`` leaves them out while editing; CI runs every test.
+SLOW_TESTS = {
+    "test_api.py": {"test_readme_example_runs_as_written"},
+    "test_energy.py": {"test_scales_of_every_part_make_the_physical_bound_exact",
+                       "test_energy_design_arithmetic",
+                       "test_omega_E_invariance_holds_on_the_exact_vector_field",
+                       "test_metric_coordinates_give_the_M_bar_norm",
+                       "test_the_certificate_names_the_metric_that_decided",
+                       "test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot"},
+    "test_engine.py": {"test_local_cluster_engine",
+                       "test_certificate_is_identical_in_process_and_on_a_real_two_worker_cluster",
+                       "test_weighted_kappa2_is_identical_on_the_cluster",
+                       "test_campaign_is_identical_in_process_and_on_the_cluster",
+                       "test_the_wall_clock_cap_stops_tasks_on_the_workers"},
+    "test_export.py": {"test_check_compares_c_and_python", "test_check_fails_on_a_changed_step",
+                       "test_export_command_check_leaves_the_cwd_alone"},
+    "test_invariance.py": {"test_proved_mu_is_negative_on_the_boundary_and_tight"},
+    "test_joint_ranges.py": {"test_narrow_range_changes_the_constants"},
+    "test_kappa2.py": {"test_certified_dominates_fresh_points",
+                       "test_deterministic_across_thread_counts",
+                       "test_reduced_problem_numpy_fallback", "test_centred_form_fallback_is_sound",
+                       "test_broken_bound_is_caught"},
+    "test_notebooks.py": {"test_notebook_executes"},
+    "test_observer_start_and_validation.py": {
+        "test_validation_subsets_a_large_box_with_both_corners"},
+    "test_peak_gains.py": {"test_coupled_gains_bound_an_independent_quadrature"},
+    "test_report.py": {"test_a_fresh_certificate_follows_the_schema",
+                       "test_central_chart_with_simulated_points",
+                       "test_creates_missing_directories_and_overwrites", "test_engine_variants",
+                       "test_failed_validation_says_so_on_page_one",
+                       "test_full_form_and_other_model",
+                       "test_not_certified_lists_every_missing_constant",
+                       "test_not_certified_says_so_first", "test_not_realisable_status",
+                       "test_text_fields_are_escaped",
+                       "test_typst_error_is_one_line_and_writes_nothing"},
+    "test_report_browser.py": {"test_report_renders_in_chromium"},
+    "test_sharp.py": {"test_sharp_design_beats_theorem2_and_holds_in_simulation",
+                      "test_a_wrong_constant_is_caught_by_the_simulation",
+                      "test_invariance_of_omega_w_holds_pointwise_on_the_loop",
+                      "test_constants_read_back_from_the_json_give_the_same_design",
+                      "test_settling_time_holds_in_simulation"},
+    "test_theorems.py": {"test_theorem2_reference_budget_never_reaches_the_sharp_constants"},
+    "test_verify.py": {"test_verify_confirms_kappa2_and_the_chain",
+                       "test_partial_check_passes_and_says_so", "test_lowered_kappa2_is_refuted",
+                       "test_raised_mu_star_is_refuted", "test_a_removed_leaf_is_refuted",
+                       "test_cli_exit_codes", "test_wall_clock_cap_exits_3",
+                       "test_proof_file_round_trip"},
+}
+
+
 def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(LONG_FILES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: file order kept
+    for item in items:
+        if item.originalname in SLOW_TESTS.get(item.path.name, ()):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture

@@ -12,7 +12,6 @@ import sys
 import pytest
 
 from dob_design.cli import main
-from dob_design.problem_file import default_toml
 
 
 def run(args, capsys):
@@ -147,15 +146,8 @@ def _one_line(err: str) -> str:
 @pytest.mark.slow
 def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, capsys):
     cert, report = tmp_path / "cert.json", tmp_path / "report"
-    # the paper's example with a small cvodes step cap: the report's eps-mu chart simulates at
-    # the unrealisable mu of this design, where a run is stiff; capped, such a run is drawn as
-    # not validated instead of being integrated to the end (a work budget, not a time limit)
-    problem = tmp_path / "paper.toml"
-    problem.write_text(default_toml().replace(
-        "[settings]\n", "[settings]\nvalidation_max_steps = 2000\n", 1), encoding="utf-8")
-    code, out, err = run(["tune", "--problem", str(problem), "--eps", "1e-9", "--kappa2-boxes",
-                          "20000", "--samples", "2000", "--no-validate", "--json", str(cert),
-                          "--report", str(report)], capsys)
+    code, out, err = run(["tune", "--eps", "1e-9", "--kappa2-boxes", "20000", "--samples", "2000",
+                          "--no-validate", "--json", str(cert), "--report", str(report)], capsys)
     line = _one_line(err)
     assert code == 1 and line.startswith("dob-design: not realisable: ")
     # the mu* found is named, with the bandwidth it would need
