@@ -17,6 +17,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from dob_design.cli import main
+from dob_design.errors import InputError
 from dob_design.problem import paper_problem
 from dob_design.problem_file import (EXAMPLES, default_toml, describe, example_toml,
                                      is_paper_example, load_problem, problem_from_dict)
@@ -100,6 +101,37 @@ def test_init_offers_every_packaged_example():
     assert {e.value for e in ExampleName} == set(EXAMPLES)
     for name in EXAMPLES:
         assert problem_from_dict(tomllib.loads(example_toml(name))).name == name
+
+
+def test_the_declared_schema_describes_every_packaged_example():
+    """The schema is a valid JSON Schema, every packaged example follows it (jsonschema itself,
+    not the reader), its [settings] keys are the fields of Settings, and a key it does not
+    declare is refused in every fixed table, named with its key path."""
+    import jsonschema
+
+    from dob_design.problem_file import check_document, problem_file_schema
+
+    schema = problem_file_schema()
+    validator = jsonschema.validators.validator_for(schema)
+    validator.check_schema(schema)
+    for name in EXAMPLES:
+        doc = tomllib.loads(example_toml(name))
+        assert list(validator(schema).iter_errors(doc)) == [], name
+        check_document(doc)
+    assert set(schema["properties"]["settings"]["properties"]) == \
+        set(Settings.field_names()) | {"time_budget"}
+    doc = paper_doc()
+    tables = [(), ("controller",), ("initial",), ("model",), ("model", "parameters"),
+              ("model", "parameters", "a1"), ("reference", "joints", 0),
+              ("reference", "joints", 0, "sinusoids", 0), ("settings",)]
+    for path in tables:
+        bad = copy.deepcopy(doc)
+        _get(bad, path)["zz_unknown"] = 1.0
+        with pytest.raises(InputError) as info:
+            check_document(bad)
+        key = "".join(f"[{k}]" if isinstance(k, int) else f".{k}" for k in path)
+        assert info.value.field == (key + ".zz_unknown").lstrip("."), info.value.field
+        assert info.value.problem.startswith("unknown key"), info.value.problem
 
 
 def test_writer_round_trips_the_examples():
