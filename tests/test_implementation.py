@@ -327,15 +327,15 @@ def test_tune_implementation_options_are_checked_first(capsys, args, field):
 
 
 def test_tune_options_replace_the_stated_values():
-    from dob_design.cli import _implementation_options
+    from dob_design.cli.common import implementation_options
 
     p = paper_problem()
-    q = _implementation_options(p, 500.0, None, None, "10")
+    q = implementation_options(p, 500.0, None, None, "10")
     assert q.implementation.rate == 500.0
     np.testing.assert_array_equal(q.implementation.torque_limits, [10.0, 10.0])
     # the encoder's dq bound follows the new rate
     np.testing.assert_allclose(q.implementation.dq_error, 2 * math.pi / 2**20 * 500.0)
-    r = _implementation_options(p, None, "1e-5", "0.01,0.02", None)
+    r = implementation_options(p, None, "1e-5", "0.01,0.02", None)
     np.testing.assert_array_equal(r.implementation.dq_error, [0.01, 0.02])
     assert r.implementation.counts is None
 
@@ -347,14 +347,15 @@ def test_report_templates_show_the_implementation():
     from pathlib import Path
 
     from dob_design.implementation.analysis import implementation_section
-    from dob_design.report.render import _environments, report_view
+    from dob_design.report import report_view
+    from dob_design.report.render import template_environments
 
     data = json.loads((Path(__file__).parent / "data" / "example_certificate.json").read_text())
     p = paper_problem(eps=data["eps"])
     data["implementation"] = json.loads(json.dumps(implementation_section(
         p, data, torque_boxes=1000, torque_samples=1000, runs=0)))
     view = report_view(data)
-    html_env, typ_env = _environments()
+    html_env, typ_env = template_environments()
     for env, name in ((html_env, "report.html.j2"), (typ_env, "report.typ.j2")):
         text = env.get_template(name).render(v=view, figs={})
         plain = text.replace("\\", "")        # typst escapes punctuation with a backslash
