@@ -114,11 +114,38 @@ def _forked_call(i: int):
     return _timed_call(fn, items[i], left, cap)
 
 
+_HEAP_KEPT = False
+
+
+def keep_heap() -> None:
+    """Let glibc's malloc keep and reuse freed memory in this process.  The evaluators allocate
+    temporaries of megabytes per chunk, and a low trim / mmap threshold (the Dask nanny sets
+    ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers) maps and unmaps them on every call, which
+    doubled verify's CPU time in system time.  Only the allocator's thresholds change
+    (M_TRIM_THRESHOLD = -1, M_MMAP_THRESHOLD = -3 of malloc.h), once per process and only
+    where such a threshold was set in the environment; elsewhere than glibc nothing is done."""
+    global _HEAP_KEPT
+    if _HEAP_KEPT or "MALLOC_TRIM_THRESHOLD_" not in os.environ:
+        return
+    _HEAP_KEPT = True
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return
+    mallopt(-1, 512 << 20)
+    mallopt(-3, 256 << 20)
+
+
 def _timed_call(fn, arg, remaining_s=None, cap_s=None):
     """Run one task (under the time its run has left, when the run has a wall-clock cap); its
     result with the task's wall time and where it ran."""
     from .budget import wall_clock_cap
 
+    keep_heap()
     t0 = time.perf_counter()
     with wall_clock_cap(remaining_s, cap_s):
         out = fn(arg)

@@ -202,25 +202,6 @@ def refine(bound, L, H, target: float, width, max_extra: int, kind: str = "max")
 
 # -- the tasks ---------------------------------------------------------------------------------
 
-def _keep_heap():
-    """Let glibc's malloc keep and reuse freed memory in this process: the leaf evaluators
-    allocate temporaries of megabytes per chunk, and a low trim / mmap threshold (the Dask
-    nanny sets ``MALLOC_TRIM_THRESHOLD_=65536`` for its workers) maps and unmaps them on every
-    call, which doubled verify's CPU time in system time.  Only the allocator's thresholds
-    change (M_TRIM_THRESHOLD = -1, M_MMAP_THRESHOLD = -3 of malloc.h); elsewhere than glibc
-    nothing is done."""
-    import ctypes
-    import ctypes.util
-
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
-        return
-    mallopt(-1, 512 << 20)
-    mallopt(-3, 256 << 20)
-
-
 def _checker(task):
     """The evaluator of one constant (rebuilt once per process and content)."""
     from ..engine import problem_from_bytes, worker_cache
@@ -231,7 +212,6 @@ def _checker(task):
            json.dumps(meta, sort_keys=True))
 
     def build():
-        worker_cache(("verify", "heap"), _keep_heap)
         problem = problem_from_bytes(task["problem"])
         if meta["objective"] == "kappa2":
             from .kappa2 import Kappa2Checker
