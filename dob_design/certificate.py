@@ -32,6 +32,7 @@ from .settings import Settings
 from .theorems import TheoremResult
 from .theorems.base import Design
 from .theorems.energy import Energy
+from .theorems.direction import Direction
 from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
@@ -455,7 +456,7 @@ def _metric_choice(designs: dict, chosen: Design) -> dict | None:
 
 
 #: The theorems dob-design knows, by controller form (one module each in dob_design/theorems).
-THEOREMS = {"simplified": (Sharp(), Energy(), Theorem2()), "full": (Theorem1(),)}
+THEOREMS = {"simplified": (Sharp(), Direction(), Energy(), Theorem2()), "full": (Theorem1(),)}
 
 
 def _certify(problem, s: Settings, mu, validate_design, audit, progress, command, form,

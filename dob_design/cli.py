@@ -237,6 +237,7 @@ class FormName(str, Enum):
 
 class TheoremName(str, Enum):
     sharp = "sharp"
+    direction = "direction"
     energy = "energy"
     theorem2 = "theorem2"
     theorem1 = "theorem1"
