@@ -501,6 +501,13 @@ def tune(
             summary.add_row("settling time (sharp)", f"||q_r - q|| <= eps after "
                             f"{_fmt(st['T'])} s at mu = {_fmt(st['mu'])} "
                             f"({st['fraction']:g} mu*)")
+    direction = data["theorems"].get("direction") or {}
+    split = direction.get("split_at_mu_star")
+    if split is not None:
+        summary.add_row("eps at mu* (sharp, direction-aware)",
+                        f"{_fmt(direction['eps_at_mu_star'])} (sharp: "
+                        f"{_fmt(direction['eps_sharp_at_mu_star'])}; K = {_fmt(split['K'])}, "
+                        f"nu_inf = {_fmt(split['nu_inf'])})")
     if data["mu_query"] is not None:
         q = data["mu_query"]
         for name, eps_t in q["eps_guaranteed"].items():

@@ -135,7 +135,7 @@ class Direction(Sharp):
         for rho in self.grid(ev):
             r = ev._once(("second order", rho), lambda rho=rho: ev.timed(
                 "second order", so.bounds, rho, g.gamma1, g.gamma2, b, rtol=s.K_rtol,
-                max_boxes=max(500, s.K_work // 25)))
+                max_boxes=max(500, s.K_work // 20)))
             out.append({"rho": rho, **r})
         return out
 
