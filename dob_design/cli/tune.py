@@ -27,6 +27,7 @@ class FormName(str, Enum):
 
 class TheoremName(str, Enum):
     sharp = "sharp"
+    direction = "direction"
     energy = "energy"
     theorem2 = "theorem2"
     theorem1 = "theorem1"
@@ -280,6 +281,13 @@ def tune(
             summary.add_row("settling time (sharp)", f"||q_r - q|| <= eps after "
                             f"{fmt_cell(st['T'])} s at mu = {fmt_cell(st['mu'])} "
                             f"({st['fraction']:g} mu*)")
+    direction = data["theorems"].get("direction") or {}
+    split = direction.get("split_at_mu_star")
+    if split is not None:
+        summary.add_row("eps at mu* (sharp, direction-aware)",
+                        f"{fmt_cell(direction['eps_at_mu_star'])} (sharp: "
+                        f"{fmt_cell(direction['eps_sharp_at_mu_star'])}; K = {fmt_cell(split['K'])}, "
+                        f"nu_inf = {fmt_cell(split['nu_inf'])})")
     if data["mu_query"] is not None:
         q = data["mu_query"]
         for name, eps_t in q["eps_guaranteed"].items():
