@@ -294,6 +294,11 @@ def _not_rechecked(data: dict) -> list[dict]:
         used = (data.get("design") or {}).get("metric")
         out.append({"name": "theorems.energy", "reason": "the inertia-metric theorem's chain "
                     f"(mu* {energy['mu_star']:.6g}; the design uses the {used} metric)"})
+    direction = data["theorems"].get("direction")
+    if isinstance(direction, dict) and direction.get("eps_at_mu_star") is not None:
+        out.append({"name": "theorems.direction", "reason": "the direction-aware bound's "
+                    "second-order norms and its eps curve (eps at mu* "
+                    f"{direction['eps_at_mu_star']:.6g})"})
     if data.get("validation"):
         out.append({"name": "validation", "reason": "the sampled-data simulation runs "
                     "(evidence, not part of the proof)"})
