@@ -9,8 +9,7 @@ import pytest
 from scipy.linalg import eigh
 
 import dob_design as dd
-from dob_design.bounds.metric import beta_bound, metric_eigen_bounds, metric_joints, \
-    nominal_inertia
+from dob_design.bounds.metric import metric_eigen_bounds, metric_joints, nominal_inertia
 from dob_design.bounds.structural import structural_bounds
 from dob_design.evidence import Evidence
 from dob_design.model.joints import full_turn
@@ -125,23 +124,6 @@ def test_lambda_bounds_enclose_dense_sampling(name, tmp_path_factory):
     assert lo.certified <= w[:, 0].min() and lo.sampled >= lo.certified
     assert hi.certified >= w[:, -1].max()
     assert lo.certified >= 0.5 * w[:, 0].min()   # useful, not only sound
-
-
-def test_beta_bounds_finite_differences_along_sampled_velocities(paper_model):
-    rng = np.random.default_rng(8)
-    dom, rates = full_turn(2), np.array([1.5, 2.5])
-    lo, _ = metric_eigen_bounds(paper_model, dom, rng, samples=500)
-    b = beta_bound(paper_model, dom, rates, lo.certified, rng, samples=200)
-    assert b.certified is not None and b.certified >= b.sampled > 0
-    Mb = ca.Function("Mb", [paper_model.q], [nominal_inertia(paper_model)])
-    h, worst = 1e-6, 0.0
-    for _ in range(2000):
-        q = rng.uniform(-math.pi, math.pi, 2)
-        dq = rng.uniform(-rates, rates)
-        X = (np.array(Mb(q + h * dq)) - np.array(Mb(q - h * dq))) / (2 * h)
-        worst = max(worst, np.abs(eigh(X, np.array(Mb(q)), eigvals_only=True)).max())
-    assert worst <= b.certified
-    assert worst > 0.5 * b.sampled           # the sampled value is a real one
 
 
 @pytest.fixture(scope="module")

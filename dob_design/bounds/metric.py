@@ -20,11 +20,15 @@ or the angles the closed loop can reach):
   for every q in the box, lambda(I + [E]) by Rohn's vertex theorem for the symmetric interval
   matrix. The entrywise enclosure of M_bar itself would need boxes of the size
   lambda_min / ||dM_bar/dq||; E nearly vanishes at c, so boxes of a few tenths of a radian do.
-* beta >= ||M_bar^-1/2 M_bar' M_bar^-1/2||_2, M_bar' = sum_i dM_bar/dq_i dq_i, over Q and the
-  joint rates |dq_i| <= v_i (:func:`beta_bound`). The simple sound bound
-  max ||M_bar'||_2 / min lambda_min(M_bar): on each cell of a grid over Q, the Jacobian columns
-  D_i = dM_bar/dq_i are enclosed by their centred form, ||sum_i dq_i D_i||_2 <= || sum_i v_i
-  |D_i| ||_2 (entrywise magnitudes; the spectral norm is monotone on nonnegative matrices).
+* beta >= sup_x |x' M_bar' x| / x' M_bar x = ||M_bar^-1/2 M_bar' M_bar^-1/2||_2 (the rate of
+  the metric: (w/2) |eta~' M_bar' eta~| <= (w/2) beta ||eta~||_{M_bar}^2), M_bar' = sum_i
+  dM_bar/dq_i dq_i, over Q and the joint rates |dq_i| <= v_i (:func:`beta_bound`). Per box,
+  with the same K: x = K' z turns the ratio into |z' K M_bar' K' z| / z' K M_bar K' z <=
+  ||K M_bar' K'||_2 / lambda_min(K M_bar K'), the numerator from the affine forms of
+  dM_bar/dq_i at the vertices of the rate box (:meth:`NominalMetric.beta_upper`), the
+  denominator the lambda_min enclosure above; branch and bound over q. (Measured on the UR5
+  example at w = 1/64: 17.6 certified against 1.95 sampled on 16,122 boxes; the global
+  max ||M_bar'|| / min lambda_min(M_bar) was 64,262.)
 
 Floating-point linear algebra on enclosures (eigenvalues, singular values) is covered by the
 relative ``MARGIN`` of :mod:`~dob_design.bounds.interval`, as everywhere in the package.
@@ -39,11 +43,11 @@ import time
 import casadi as ca
 import numpy as np
 
-from ..rigorous.rounding import up
 from .arrays import _batched, _stack
-from .branch_and_bound import grid_boxes, maximize
+from .branch_and_bound import maximize
 from .constants import Bound, _initial_splits
-from .interval import MARGIN, CentredForm, IntervalFunction, _dn, _eig_lower, _up
+from .affine import box_form_inputs
+from .interval import MARGIN, IntervalFunction, _dn, _eig_lower, _up
 
 __all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
            "nominal_inertia", "cholesky_sx", "metric_qss"]
@@ -91,6 +95,24 @@ def _preconditioner_norms(K: np.ndarray) -> tuple:
     kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
     return k2, kinv2
 
+def _sym(A: np.ndarray) -> np.ndarray:
+    """(A + A') / 2 per stack: an enclosure of a symmetric matrix entry by entry stays one."""
+    return (A + A.transpose(0, 2, 1)) / 2
+
+
+def _rate_signs(d: int):
+    """Vertices of [-1, 1]^d up to a common sign (the norms below are even in dq)."""
+    for rest in itertools.product((-1.0, 1.0), repeat=max(0, d - 1)):
+        yield (1.0,) + rest
+
+
+def _norm_upper(S: np.ndarray) -> np.ndarray:
+    """||S||_2 of symmetric float matrices (N, n, n) rounded up (relative MARGIN)."""
+    S = _sym(S)
+    return (np.abs(np.linalg.eigvalsh(S)).max(axis=1) * (1 + MARGIN)
+            + MARGIN * np.abs(S).sum(axis=(1, 2)))
+
+
 class NominalMetric:
     """Preconditioned enclosures of M_bar(q) over boxes of the joints it depends on (module
     docstring). ``lo``, ``hi``: the domain of those joints; ``split``: which may be split."""
@@ -132,8 +154,8 @@ class NominalMetric:
                     self._aa = None
         return self._aa
 
-    def enclose_affine(self, L: np.ndarray, H: np.ndarray):
-        """As :meth:`enclose`, from the affine form of M_bar: M_bar(c + R eps) = M0 + sum_j
+    def enclose_affine(self, L: np.ndarray, H: np.ndarray, with_K: bool = False):
+        """As :meth:`enclose` (and the preconditioners K (N, n, n) with ``with_K``), from the affine form of M_bar: M_bar(c + R eps) = M0 + sum_j
         eps_j M_j + D with |D| <= Me entrywise, so K M_bar K' - I = E0 + sum_j eps_j A_j + K D K'
         with A_j = K M_j K' symmetric. lambda_min(I + E0 + sum_j eps_j A_j) is concave in eps,
         so its minimum over the eps box is at a vertex (all 2^d evaluated; lambda_max convex,
@@ -183,7 +205,7 @@ class NominalMetric:
                                                            for Aj in A))
         lmin = np.where(ok, lmin - enorm - scale, -np.inf)
         lmax = np.where(ok, lmax + enorm + scale, np.inf)
-        return (lmin, lmax) + _preconditioner_norms(K)
+        return (lmin, lmax) + _preconditioner_norms(K) + ((K,) if with_K else ())
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """M_bar at points X (d, N) -> (N, n, n)."""
@@ -259,6 +281,86 @@ class NominalMetric:
             out = _up(lmax * kinv2)
         return np.where(np.isnan(out), np.inf, out)
 
+    # -- the rate of the metric (beta) ---------------------------------------------------
+
+    def _rate_expr(self) -> ca.SX:
+        """vec of [dM_bar/dq_i for the joints M_bar reads], one column-major block each."""
+        Mb = nominal_inertia(self.model)
+        return ca.densify(ca.vertcat(*[ca.vec(ca.jacobian(ca.vec(Mb), self.model.q[i]))
+                                       for i in self.joints["depends"]]))
+
+    def _rate_affine(self):
+        """The affine evaluator of vec(dM_bar/dq) (generated C, numpy where it does not
+        compile; the common subexpressions merged by CasADi's ``cse``)."""
+        if not hasattr(self, "_raa"):
+            from .affine import AffineFunction
+
+            x = ca.vertcat(*[self.model.q[i] for i in self.joints["depends"]])
+            self._raa = AffineFunction(ca.Function("dMbar_aa", [x], [ca.cse(self._rate_expr())]))
+            x2 = ca.vertcat(*[self.model.q[i] for i in self.joints["depends"]])
+            self._rnum = _batched(ca.Function("dMbar", [x2], [self._rate_expr(), ca.vec(
+                nominal_inertia(self.model))]), {})
+        return self._raa
+
+    def _blocks(self, flat: np.ndarray) -> list:
+        """(n*n*d, N) -> d symmetrised stacks (N, n, n)."""
+        m = self.n * self.n
+        return [_sym(_stack(flat[i * m:(i + 1) * m], self.n)) for i in range(self.d)]
+
+    def beta_at(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """max |lambda(M_bar', M_bar)| at the points X (d, N), over the vertices of the rate
+        box |dq_i| <= v_i (the norm is convex in dq), in floating point (values attained)."""
+        self._rate_affine()
+        Dv, Mv = self._rnum(X)
+        Mb = _sym(_stack(Mv, self.n))
+        K = np.linalg.inv(np.linalg.cholesky(Mb))
+        A = [K @ D @ K.transpose(0, 2, 1) for D in self._blocks(Dv)]
+        best = np.zeros(X.shape[1])
+        for s in _rate_signs(self.d):
+            S = sum(si * vi * Ai for si, vi, Ai in zip(s, v, A))
+            best = np.maximum(best, np.abs(np.linalg.eigvalsh(_sym(S))).max(axis=1))
+        return best
+
+    def beta_upper(self, L: np.ndarray, H: np.ndarray, v: np.ndarray,
+                   lambda_min: float) -> np.ndarray:
+        """Per box of q (d, N) an upper bound of max |x' M_bar' x| / x' M_bar x over the box
+        and |dq_i| <= v_i. With K the preconditioner of :meth:`enclose_affine` and x = K' z,
+        the ratio is |z' K M_bar' K' z| / z' K M_bar K' z <= ||K M_bar' K'|| / lambda_min(K
+        M_bar K'), the denominator from :meth:`enclose_affine` (or lambda_min / ||K^-1||^2).
+        The affine form dM_bar/dq_i = D_i0 + sum_j eps_j D_ij + Delta_i, |Delta_i| <= De_i,
+        gives K M_bar' K' = sum_i dq_i (A_i0 + sum_j eps_j A_ij + K Delta_i K'), A = K D K', so
+        ||K M_bar' K'|| <= max over rate vertices of (||sum_i dq_i A_i0|| + sum_j ||sum_i dq_i
+        A_ij||) + ||sum_i v_i |K| De_i |K|'|| (a convex function of dq is largest at a vertex;
+        the spectral norm is monotone on nonnegative matrices), the float congruences covered
+        by gamma_(2n+2) |K| |X| |K|' in the last term."""
+        n, N = self.n, L.shape[1]
+        lmin, _, _, kinv2, K = self.enclose_affine(L, H, with_K=True)
+        with np.errstate(all="ignore"):
+            lam = np.maximum(lmin, _dn(lambda_min / kinv2))
+        C, R = box_form_inputs(L, H)
+        c, lin, e = self._rate_affine().forms(C, R)
+        Ka = np.abs(K)
+        g = (2 * n + 2) * 2.0**-53 * 1.01
+        KT, KaT = K.transpose(0, 2, 1), Ka.transpose(0, 2, 1)
+        A0 = [K @ X @ KT for X in self._blocks(c)]
+        Aj = [[K @ X @ KT for X in self._blocks(lin[:, j, :])] for j in range(self.d)]
+        rem = np.zeros((N, n, n))
+        for i, (X0, Xe) in enumerate(zip(self._blocks(c), self._blocks(e))):
+            Xa = np.abs(X0) * g + Xe + g * sum(np.abs(self._blocks(lin[:, j, :])[i])
+                                              for j in range(self.d))
+            rem += v[i] * (Ka @ Xa @ KaT)
+        with np.errstate(all="ignore"):
+            top = _up(np.linalg.eigvalsh(_sym(rem))[:, -1] * (1 + MARGIN) + 1e-300)
+            best = np.zeros(N)
+            for s in _rate_signs(self.d):
+                tot = _norm_upper(sum(si * vi * Ai for si, vi, Ai in zip(s, v, A0)))
+                for row in Aj:
+                    tot = tot + _norm_upper(sum(si * vi * Ai for si, vi, Ai in zip(s, v, row)))
+                best = np.maximum(best, tot)
+            num = _up((best + top) * (1 + (self.d + 2) * 2.0**-50))
+            out = np.where(lam > 0, _up(num / np.where(lam > 0, lam, 1.0)), np.inf)
+        return np.where(np.isfinite(out), out, np.inf)
+
     def samples(self, rng, count: int) -> np.ndarray:
         return rng.uniform(self.lo[:, None], self.hi[:, None], (self.d, count))
 
@@ -323,70 +425,49 @@ def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0
             if maximum else None)
 
 
-def beta_bound(model, domain, rates, lambda_min: float, rng, cells: int = 4096,
-               samples: int = 2000, joints: dict | None = None) -> Bound:
-    """beta >= max ||M_bar^-1/2 M_bar' M_bar^-1/2||_2 over the joint angles ``domain`` and the
-    joint rates |dq_i| <= ``rates[i]``, as max ||M_bar'||_2 / ``lambda_min`` (a certified lower
-    bound of lambda_min(M_bar) over the domain) on a grid of about ``cells`` cells (module
-    docstring). The sampled value: the generalized norm at seeded points and rates at the
-    corners of the rate box."""
+def beta_bound(model, domain, rates, lambda_min: float, rng, samples: int = 2000,
+               rtol: float = 10.0, max_boxes: int = 200_000, cell: float = 0.14,
+               joints: dict | None = None) -> Bound:
+    """beta >= sup |x' M_bar' x| / x' M_bar x = max |lambda(M_bar', M_bar)| over the joint
+    angles ``domain`` ((n, 2)) and the joint rates |dq_i| <= ``rates[i]``, M_bar' = sum_i
+    dM_bar/dq_i dq_i: the branch and bound over boxes of q of
+    :meth:`NominalMetric.beta_upper` (module docstring). ``lambda_min``: a certified lower bound
+    of lambda_min(M_bar) over the domain, a second lower bound of lambda_min(K M_bar K') per
+    box (lambda_min / ||K^-1||^2). The sampled value: the generalized eigenvalues at seeded
+    points, maximised over the vertices of the rate box."""
     start = time.perf_counter()
-    joints = metric_joints(model) if joints is None else joints
-    dep = joints["depends"]
-    n = model.n
-    domain = np.asarray(domain, dtype=float)
+    mf = NominalMetric(model, domain, joints)
     rates = np.asarray(rates, dtype=float)
-    Mb = nominal_inertia(model)
-    if not dep:
+    if mf.d == 0:
         return Bound("beta", "max", 0.0, 0.0, "M_bar constant", {})
-    x = ca.vertcat(*[model.q[i] for i in dep])
-    D = ca.horzcat(*[ca.vec(ca.jacobian(ca.vec(Mb), model.q[i])) for i in dep])
-    cf = CentredForm(ca.Function("dMbar_dq", [x], [ca.vec(ca.densify(D))]))
-    lo, hi = domain[dep, 0], domain[dep, 1]
-    labels = [("q", i) for i in dep]
-    split = _initial_splits(labels, cells, lo, hi)
-    L, H = grid_boxes(lo, hi, split)
-    best = 0.0
-    v = rates
-    for s0 in range(0, L.shape[1], 1024):
-        dl, dh = cf.box(L[:, s0:s0 + 1024], H[:, s0:s0 + 1024])
-        mag = np.maximum(np.abs(dl), np.abs(dh))  # (n*n*d, N)
-        N = mag.shape[1]
-        mag = mag.reshape(len(dep), n * n, N)
-        S = np.zeros((n * n, N))
-        for k, i in enumerate(dep):
-            S += v[i] * mag[k]
-        S = _stack(_up(S * (1 + (len(dep) + 2) * 2.0**-51)), n)
-        norms = np.linalg.eigvalsh((S + S.transpose(0, 2, 1)) / 2)
-        top = np.abs(norms).max(axis=1) * (1 + MARGIN)
-        if not np.all(np.isfinite(top)):
-            best = math.inf
-            break
-        best = max(best, float(top.max()))
-    certified = up(up(best) / lambda_min) if lambda_min > 0 and math.isfinite(best) else None
-    # sampled: ||M_bar^-1/2 X M_bar^-1/2|| = max |generalized eigenvalue of (X, M_bar)|
-    from scipy.linalg import eigh
-
-    Q = rng.uniform(domain[:, :1], domain[:, 1:], (n, samples))
-    dqs = np.where(rng.integers(0, 2, (n, samples)) == 1, rates[:, None], -rates[:, None])
-    Jf = ca.Function("dM", [model.q], [D, ca.vec(Mb)]).map(samples)
-    Dv, Mv = (np.array(a) for a in Jf(Q))
-    Dv = Dv.reshape(n * n, samples, len(dep)).transpose(1, 0, 2)
-    Mv = Mv.reshape(n * n, samples).T
-    worst, wpt = 0.0, None
-    for k in range(samples):
-        X = (Dv[k] @ dqs[dep, k]).reshape(n, n, order="F")
-        g = np.abs(eigh((X + X.T) / 2, Mv[k].reshape(n, n, order="F"), eigvals_only=True)).max()
-        if g > worst:
-            worst, wpt = float(g), {"q": Q[:, k].tolist(), "dq": dqs[:, k].tolist()}
-    method = (f"max ||M_bar'||_2 / min lambda_min(M_bar): centred forms of dM_bar/dq on "
-              f"{L.shape[1]} cells of ({', '.join(f'q{i + 1}' for i in dep)}), |dq_i| <= "
+    if not lambda_min > 0:
+        return Bound("beta", "max", 0.0, None, "", {},
+                     reason="lambda_min(M_bar) not positive")
+    v = rates[mf.joints["depends"]]
+    Xs = mf.samples(rng, samples)
+    vals = mf.beta_at(Xs, v)
+    k = int(np.argmax(vals))
+    # the enclosure of lambda_min(K M_bar K') is positive only on boxes of a tenth of a
+    # radian or so (UR5), so the search starts from cells of that width
+    grid = np.maximum(1, np.ceil((mf.hi - mf.lo) / cell - 1e-9)).astype(int)
+    res = maximize(lambda L, H: mf.beta_upper(L, H, v, lambda_min),
+                   lambda L, H: (mf.beta_at(0.5 * (L + H), v), 0.5 * (L + H)),
+                   mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes, initial_splits=grid,
+                   split=mf.split, incumbent=(float(vals[k]), Xs[:, k]))
+    sampled, pt = (float(res.best), res.best_point) if res.best > vals[k] else (
+        float(vals[k]), Xs[:, k])
+    certified = max(float(res.upper), sampled) if np.isfinite(res.upper) else None
+    method = (f"max over boxes of ({', '.join(f'q{i + 1}' for i in mf.joints['depends'])}) of "
+              "||K M_bar' K'|| / lambda_min(K M_bar K'), K = chol(M_bar(centre))^-1, affine "
+              "forms of dM_bar/dq (rate-box vertices) and of M_bar; |dq_i| <= "
               f"[{', '.join(f'{r:.4g}' for r in rates)}] rad/s")
-    return Bound("beta", "max", worst, certified, method, wpt or {},
-                 reason=None if certified is not None else "lambda_min(M_bar) not positive",
+    return Bound("beta", "max", sampled, certified, method, mf.point(pt),
+                 reason=None if certified is not None else "no box bounded",
                  time_s=time.perf_counter() - start,
-                 details={"norm_dMbar": best, "lambda_min": lambda_min,
-                          "rates": rates.tolist(), "cells": int(L.shape[1])})
+                 details={"boxes": res.boxes, "max_boxes": res.max_boxes,
+                          "converged": res.converged, "note": res.note(),
+                          "lambda_min": lambda_min, "rates": rates.tolist(),
+                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)]})
 
 
 def cholesky_sx(A: ca.SX) -> ca.SX:
