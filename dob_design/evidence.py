@@ -455,24 +455,33 @@ class Evidence:
             return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
         return self._once(("kappa2_E~", w, samples), make)
 
+    def energy_frame(self, w: float) -> dict:
+        """The constant frame of the inertia metric over Omega_E's joint angles
+        (:func:`~dob_design.bounds.metric_kappa2.metric_frame`)."""
+        from .bounds.metric_kappa2 import metric_frame
+
+        dom = self.energy_domain(w)[0]
+        return self._once(("energy frame", dom.tobytes()), lambda: self.timed(
+            "metric frame", metric_frame, self.problem.model, dom, self.rng("metric frame"),
+            samples=self.settings.matrix_samples // 10,
+            max_boxes=max(self.settings.kappa3_boxes, LAMBDA_MBAR_BOXES)))
+
     def _metric_kappa2(self, step: str, key: str, weight: float, level: float, samples: int,
                        rtol: float, max_boxes: int, starts: int, w: float) -> Bound:
         """The kappa2 branch and bound in the inertia metric: max ||d/dt eta*||_{M_bar} over
-        one period, {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box
-        (:func:`~dob_design.bounds.metric.metric_qss`, with c_MM = b_E), in-process."""
-        from .bounds.kappa2 import kappa2_bound
-        from .bounds.metric import metric_qss
+        one period, {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the
+        constant frame of :func:`~dob_design.bounds.metric_kappa2.metric_kappa2`,
+        in-process."""
+        from .bounds.metric_kappa2 import metric_kappa2
 
         s = self.settings
-        mq = self._once(("metric qss", weight), lambda: metric_qss(self.qss, weight))
         bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
-        b = self.timed(step, kappa2_bound, mq, self.lyapunov, level, self.period, bE,
-                       self.rng(key), samples=samples, starts=starts, rtol=rtol,
-                       max_boxes=max_boxes, parts=s.kappa2_parts, engine=None,
+        b = self.timed(step, metric_kappa2, self.qss, self.lyapunov, level, self.period, bE,
+                       self.energy_frame(w), self.rng(key), weight, samples=samples,
+                       starts=starts, rtol=rtol, max_boxes=max_boxes, parts=s.kappa2_parts,
                        part_boxes=s.kappa2_part_boxes)
         b.name = key
-        b.method = "in the inertia metric (y = L' eta~, L L' = M_bar(q)): " + b.method
         return consistent(b)
 
     def kappa2_E(self, w: float) -> Bound:
@@ -604,6 +613,8 @@ class Evidence:
                 "lambda_max_Mbar_q0": self._metric_at_q0()[1],
                 "beta_bound": self.energy_beta(w).to_json(),
                 "kappa2_E_bound": self.kappa2_E(w).to_json(),
+                "frame": {k: (v.to_json() if isinstance(v, Bound) else v)
+                          for k, v in self.energy_frame(w).items() if k not in ("A", "B")},
                 "c0": self.energy_c0(), "domain": dom.tolist(),
                 "rates": self.energy_rates(w).tolist(),
                 "K_E_levels": {k: b.to_json() for k, b in self._bounds.items()

@@ -195,26 +195,41 @@ def test_examples_are_listed():
     assert "panda" in EXAMPLES
 
 
-def test_metric_coordinates_give_the_M_bar_norm(paper_energy):
-    """||L' d/dt eta*(eta~ = L^-T y)|| of metric_qss equals sqrt(f' M_bar(q) f) of the
-    Euclidean d/dt eta* at eta~ = L^-T y, with L from numpy's Cholesky factor."""
-    from dob_design.bounds.metric import metric_qss
+def test_metric_frame_bounds_the_M_bar_norm(paper_energy):
+    """The constant frame of kappa2_E (bounds/metric_kappa2.py) against numpy at seeded points
+    of Omega_E: A' M_bar A within [g_min, g_max] (dense sampling of the joint angles), the
+    point y = A^-1 eta~ in the enlarged level set, ||f||_{M_bar} <= sqrt(g_max) / (1 - f)
+    ||B f|| for f = d/dt eta*, and the frame's quasi-steady state equal to B f(A y)."""
+    from dob_design.bounds.metric_kappa2 import metric_qss
 
-    problem, ev, _, _ = paper_energy
-    model, n = problem.model, problem.model.n
-    mq = metric_qss(ev.qss)
-    f_m, f_e = mq.function("eta_star_dot"), ev.qss.function("eta_star_dot")
+    problem, ev, _, c = paper_energy
+    model, n, w = problem.model, problem.model.n, c.w
+    fr = ev.energy_frame(w)
+    A, B, gmin, gmax = fr["A"], fr["B"], fr["g_min"].certified, fr["g_max"].certified
+    assert 0 < gmin <= fr["g_min"].sampled and fr["g_max"].sampled <= gmax and fr["f"] < 1e-12
+    dom = ev.energy_domain(w)[0]
     rng = np.random.default_rng(21)
+    Q = rng.uniform(dom[:, :1], dom[:, 1:], (n, 4000))
+    G = [A.T @ np.array(model.M(q, model.theta_nominal)) @ A for q in Q.T]
+    wv = np.linalg.eigvalsh(np.array(G))
+    assert gmin <= wv[:, 0].min() and wv[:, -1].max() <= gmax
+    mq = metric_qss(ev.qss, A, B, w * gmin)
+    f_m, f_e = mq.function("eta_star_dot"), ev.qss.function("eta_star_dot")
+    l_w, P = ev.energy_level(w), ev.lyapunov.P_e
     for _ in range(50):
-        t, e, y = rng.uniform(0, ev.period), rng.normal(size=2 * n), rng.normal(size=n)
-        th = rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])
+        t, th = rng.uniform(0, ev.period), rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])
+        e = rng.normal(size=2 * n)
+        e *= math.sqrt(rng.uniform(0, 1) * l_w / (e @ P @ e))
         q = problem.reference(t)[0] - e[:n]
         Mb = np.array(model.M(q, model.theta_nominal))
-        L = np.linalg.cholesky(Mb)
-        et = np.linalg.solve(L.T, y)
-        f = np.array(f_e(t, e, et, th)).ravel()
-        assert np.isclose(np.linalg.norm(np.array(f_m(t, e, y, th))), math.sqrt(f @ Mb @ f),
-                          rtol=1e-9)
+        eta = rng.normal(size=n)
+        eta *= math.sqrt(2 * (l_w - e @ P @ e) / w / (eta @ Mb @ eta))   # on the boundary
+        y = np.linalg.solve(A, eta)
+        assert e @ P @ e + w * gmin / 2 * (y @ y) <= l_w * (1 + 1e-9)
+        f = np.array(f_e(t, e, eta, th)).ravel()
+        fm = np.array(f_m(t, e, y, th)).ravel()
+        assert np.allclose(fm, B @ f, rtol=1e-9, atol=1e-9 * np.abs(B @ f).max())
+        assert math.sqrt(f @ Mb @ f) <= math.sqrt(gmax) / (1 - fr["f"]) * np.linalg.norm(fm)
 
 
 def test_the_certificate_names_the_metric_that_decided():

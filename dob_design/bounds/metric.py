@@ -50,7 +50,7 @@ from .affine import box_form_inputs
 from .interval import MARGIN, IntervalFunction, _dn, _eig_lower, _up
 
 __all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
-           "nominal_inertia", "cholesky_sx", "metric_qss"]
+           "nominal_inertia"]
 
 #: a joint whose derivative of M_bar stays below this, relative to ||M_bar||, at every seeded
 #: point is covered unsplit (a branching choice only: the enclosure covers its whole range)
@@ -117,8 +117,11 @@ class NominalMetric:
     """Preconditioned enclosures of M_bar(q) over boxes of the joints it depends on (module
     docstring). ``lo``, ``hi``: the domain of those joints; ``split``: which may be split."""
 
-    def __init__(self, model, domain, joints: dict | None = None):
+    def __init__(self, model, domain, joints: dict | None = None, transform=None):
         self.model, self.n = model, model.n
+        # G(q) = A' M_bar(q) A for a constant float matrix A (``transform``): the metric in
+        # the coordinates eta~ = A y (dob_design.bounds.metric_kappa2); None: M_bar itself
+        self.A = None if transform is None else np.array(transform, dtype=float)
         self.joints = metric_joints(model) if joints is None else joints
         dep = self.joints["depends"]
         domain = np.asarray(domain, dtype=float)
@@ -130,6 +133,8 @@ class NominalMetric:
         n = self.n
         x = ca.vertcat(*[model.q[i] for i in dep]) if dep else ca.SX.sym("unused", 1)
         Mb = nominal_inertia(model)
+        if self.A is not None:
+            Mb = ca.mtimes(ca.mtimes(ca.DM(self.A).T, Mb), ca.DM(self.A))
         self._Mb = _batched(ca.Function("Mbar", [x], [ca.vec(Mb)]), {})
         K = ca.SX.sym("K", n, n)
         E = ca.vec(ca.mtimes(ca.mtimes(K, Mb), K.T) - ca.DM.eye(n))
@@ -169,6 +174,15 @@ class NominalMetric:
         M0 = _stack(c, n)                                # (N, n, n)
         Mj = [_stack(lin[:, j, :], n) for j in range(d)]
         Me = _stack(e, n)
+        if self.A is not None:
+            # the forms of A' M_bar A: each part congruent by A, the float products covered
+            # by gamma_(2n+2) |A|' |X| |A| added to the remainder
+            A, Aa = self.A, np.abs(self.A)
+            ga = (2 * n + 2) * 2.0**-53 * 1.01
+            Me = Aa.T @ (Me + ga * (np.abs(M0) + sum(np.abs(X) for X in Mj))) @ Aa
+            Me = _up(Me * (1 + 2.0**-50 * (2 * n + d + 4)) + 1e-300)
+            M0 = A.T @ M0 @ A
+            Mj = [A.T @ X @ A for X in Mj]
         try:
             K = np.linalg.inv(np.linalg.cholesky((M0 + M0.transpose(0, 2, 1)) / 2))
         except np.linalg.LinAlgError:
@@ -415,11 +429,11 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
 
 def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0.05,
                         max_boxes: int = 200_000, joints: dict | None = None,
-                        maximum: bool = True):
+                        maximum: bool = True, transform=None):
     """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar) or None without
     ``maximum``) over the joint angles ``domain`` ((n, 2) [lo, hi] per joint), by the branch
-    and bound of the module docstring."""
-    mf = NominalMetric(model, domain, joints)
+    and bound of the module docstring; with ``transform`` A, of A' M_bar A."""
+    mf = NominalMetric(model, domain, joints, transform)
     return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes),
             _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes)
             if maximum else None)
@@ -468,58 +482,3 @@ def beta_bound(model, domain, rates, lambda_min: float, rng, samples: int = 2000
                           "converged": res.converged, "note": res.note(),
                           "lambda_min": lambda_min, "rates": rates.tolist(),
                           "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)]})
-
-
-def cholesky_sx(A: ca.SX) -> ca.SX:
-    """The lower Cholesky factor L of a symmetric positive definite SX matrix (L L' = A),
-    written out entry by entry (sqrt and divisions: defined wherever A > 0)."""
-    n = A.shape[0]
-    L = ca.SX.zeros(n, n)
-    for j in range(n):
-        s = A[j, j] - sum((L[j, k] ** 2 for k in range(j)), ca.SX(0))
-        L[j, j] = ca.sqrt(s)
-        for i in range(j + 1, n):
-            L[i, j] = (A[i, j] - sum((L[i, k] * L[j, k] for k in range(j)), ca.SX(0))) / L[j, j]
-    return L
-
-
-def _upper_inverse(U: ca.SX) -> ca.SX:
-    """The inverse of an upper triangular SX matrix by back substitution (a symbolic solve
-    would factor it again)."""
-    n = U.shape[0]
-    X = ca.SX.zeros(n, n)
-    for j in range(n):
-        X[j, j] = 1 / U[j, j]
-        for i in range(j - 1, -1, -1):
-            X[i, j] = -sum((U[i, k] * X[k, j] for k in range(i + 1, j + 1)), ca.SX(0)) / U[i, i]
-    return X
-
-
-def metric_qss(qss, weight: float = 1.0):
-    """The quasi-steady state in the coordinates of the inertia metric: y = L(q)' eta~ with
-    L L' = M_bar(q), q = q_r(t) - e1, so ||y|| = ||eta~||_{M_bar(q)}, and the output
-    L' d/dt eta*, whose norm is ||d/dt eta*||_{M_bar(q)}.
-
-    Returns a :class:`~dob_design.quasi_steady_state.QuasiSteadyState` whose symbol
-    ``eta_tilde`` stands for y: ``eta_star_dot`` = L' (g + H L^-T y), ``g`` = L' g (still affine
-    in theta: L depends on (t, e1) only), ``H`` = L' H L^-T and ``eta_star_closed`` = L' eta*
-    (its e2-Jacobian is L' D, D = d eta*/d e2, as L does not depend on e2). With
-    H = D (-M^-1 M_bar), L' H L^-T = (L' D)(-M^-1 L) and ||M^-1 L|| = ||M^-1 M_bar^1/2|| <= b_E,
-    so the kappa2 branch and bound of this object with c_MM = b_E over
-    {e' P_e e + (w/2) ||y||^2 <= l} bounds max ||d/dt eta*||_{M_bar} over Omega_E
-    (:func:`dob_design.bounds.kappa2.kappa2_bound`, in-process: an engine task rebuilds the
-    Euclidean quasi-steady state from the problem)."""
-    import dataclasses
-
-    problem = qss.problem
-    model, n = problem.model, problem.model.n
-    q = problem.reference.derivatives[0] - qss.e[:n]
-    Mb = ca.densify(model.M(q, ca.DM(model.theta_nominal)))
-    Lt = cholesky_sx(Mb).T
-    LinvT = _upper_inverse(Lt)
-    y = qss.eta_tilde
-    esd = ca.mtimes(Lt, ca.substitute(qss.eta_star_dot, y, ca.mtimes(LinvT, y)))
-    return dataclasses.replace(
-        qss, eta_star_dot=esd, g=ca.mtimes(Lt, qss.g), H=ca.mtimes(ca.mtimes(Lt, qss.H), LinvT),
-        eta_star_closed=ca.mtimes(Lt, qss.eta_star_closed), functions={},
-        fast_weight=float(weight))

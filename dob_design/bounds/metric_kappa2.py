@@ -1,0 +1,145 @@
+"""kappa2_E = max ||d/dt eta*||_{M_bar(q)} over Omega_E by the kappa2 branch and bound, in a
+constant frame of the inertia metric (docs/energy.md, step 2; dob_design/theorems/energy.py).
+
+The kappa2 branch and bound (:func:`dob_design.bounds.kappa2.kappa2_bound`) bounds ||d/dt eta*||
+over {e' P_e e + (weight/2) ||eta~||^2 <= l}, one period and the parameter box. The inertia
+metric needs ||.||_{M_bar(q)}, q = q_r(t) - e1, over {e' P_e e + (w/2) ||eta~||_{M_bar(q)}^2 <=
+l}. A symbolic Cholesky factor L(q) of M_bar(q) would make both Euclidean exactly, but its
+pivots (down to lambda_min(M_bar) ~ 0.002 against entries ~ 7 on the UR5) are enclosed positive
+only on tiny boxes of e1: on the 13-dimensional (t, e) domain the affine square roots stay
+undefined and the bound unbounded. A constant frame instead (:func:`metric_frame`): two float
+matrices A ~ L0^-T and B ~ L0', L0 the Cholesky factor of M_bar at the centre of the joint
+angles Omega_E reaches, and G(q) = A' M_bar(q) A with certified
+
+    g_min <= lambda_min(G(q)),  lambda_max(G(q)) <= g_max   over those joint angles
+
+(:func:`~dob_design.bounds.metric.metric_eigen_bounds` with ``transform=A``), and
+f >= ||B A - I||_2 < 1 (the float inverse). With eta~ = A y:
+
+* the set: ||eta~||_{M_bar}^2 = y' G y >= g_min ||y||^2, so Omega_E lies in
+  {e' P_e e + (w g_min / 2) ||y||^2 <= l};
+* the objective: ||x||_{M_bar} = ||M_bar^1/2 A (B A)^-1 B x|| <= sqrt(g_max) / (1 - f) ||B x||;
+* the structure: B d/dt eta* = B g + (B H A) y, and with H = D (-M^-1 M_bar) (D = d eta*/d e2),
+  B H A = (B D)(-M^-1 M_bar A) with ||M^-1 M_bar A|| <= ||M^-1 M_bar^1/2|| ||M_bar^1/2 A|| <=
+  b_E sqrt(g_max): the branch and bound of the quasi-steady state (B g, B H A, B eta*) over
+  that set with c_MM = b_E sqrt(g_max), times sqrt(g_max) / (1 - f), bounds kappa2_E.
+
+Everything stays a polynomial in the original expressions with constant matrices, defined on
+every box; the price is the factor sqrt(g_max / g_min) of the frame's distortion over the
+joint angles (sampled on the UR5 example at w = 1/64: G in [0.45, 2.03]).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from ..rigorous.rounding import down, up
+from .constants import Bound
+from .metric import NominalMetric, metric_eigen_bounds
+
+__all__ = ["metric_frame", "metric_qss", "metric_kappa2", "metric_kappa2_sampled"]
+
+
+def _inverse_defect(B: np.ndarray, A: np.ndarray) -> float:
+    """f >= ||B A - I||_2: the float product's deviation plus gamma_n |B| |A| (entrywise),
+    bounded by the Frobenius norm, rounded up."""
+    n = A.shape[0]
+    E = np.abs(B @ A - np.eye(n)) + (n + 2) * 2.0**-53 * 1.01 * (np.abs(B) @ np.abs(A))
+    return up(up(math.sqrt(up(float((E * E).sum())))) * (1 + 2.0**-50 * (n * n + 2)))
+
+
+def metric_frame(model, domain, rng, samples: int = 2000, max_boxes: int = 200_000,
+                 rtol: float = 0.5, joints: dict | None = None) -> dict:
+    """The constant frame of the module docstring over the joint angles ``domain`` ((n, 2)):
+    ``{"A", "B", "f", "g_min": Bound, "g_max": Bound, "centre"}``."""
+    start = time.perf_counter()
+    mf = NominalMetric(model, domain, joints)
+    c = 0.5 * (mf.lo + mf.hi)
+    L0 = np.linalg.cholesky(mf.values(c[:, None])[0])
+    B = L0.T.copy()
+    A = np.linalg.inv(B)
+    lo, hi = metric_eigen_bounds(model, domain, rng, samples=samples, rtol=rtol,
+                                 max_boxes=max_boxes, joints=mf.joints, transform=A)
+    lo.name, hi.name = "g_min", "g_max"
+    return {"A": A, "B": B, "f": _inverse_defect(B, A), "g_min": lo, "g_max": hi,
+            "centre": mf.point(c)["q"], "time_s": time.perf_counter() - start}
+
+
+def metric_qss(qss, A: np.ndarray, B: np.ndarray, weight: float):
+    """The quasi-steady state in the frame eta~ = A y, output B d/dt eta*: ``eta_star_dot`` =
+    B f(eta~ = A y), ``g`` = B g (still affine in theta), ``H`` = B H A, ``eta_star_closed`` =
+    B eta* (its e2-Jacobian B D), the level-set weight ``weight`` (w g_min for Omega_E). The
+    local bound of ||H|| through the factor H = D (-M^-1 M_bar) (``h_factor_proved``) does not
+    hold for B H A, so it is switched off: the branch and bound then uses ||B H A|| <= c_MM
+    ||B D|| with the c_MM of the module docstring."""
+    Ad, Bd = ca.DM(A), ca.DM(B)
+    y = qss.eta_tilde
+    esd = ca.mtimes(Bd, ca.substitute(qss.eta_star_dot, y, ca.mtimes(Ad, y)))
+    return dataclasses.replace(
+        qss, eta_star_dot=esd, g=ca.mtimes(Bd, qss.g), H=ca.mtimes(ca.mtimes(Bd, qss.H), Ad),
+        eta_star_closed=ca.mtimes(Bd, qss.eta_star_closed), functions={},
+        fast_weight=float(weight), h_factor_proved=False)
+
+
+def metric_kappa2_sampled(qss, P: np.ndarray, level: float, period: float, weight: float, rng,
+                          samples: int) -> tuple:
+    """max ||d/dt eta*||_{M_bar(q)} at seeded points of {e' P e + (weight/2)
+    ||eta~||_{M_bar(q)}^2 <= level} (values attained) and the point."""
+    from .kappa2 import level_set_samples
+
+    p, model = qss.problem, qss.problem.model
+    n = model.n
+    t, e, y, th = level_set_samples(rng, samples, float(period), P, level, weight,
+                                    model.theta_box[:, 0], model.theta_box[:, 1])
+    q = np.stack([p.reference(float(s))[0] for s in t], axis=1) - e[:n]
+    Mb = np.array(model.M.map(samples)(q, np.repeat(model.theta_nominal[:, None], samples, 1)))
+    Mb = Mb.reshape(n, samples, n).transpose(1, 0, 2)
+    Lc = np.linalg.cholesky(Mb)
+    # eta~ = L^-T y has ||eta~||_{M_bar} = ||y||: a point of the set
+    eta = np.linalg.solve(Lc.transpose(0, 2, 1), y.T[:, :, None])[:, :, 0].T
+    f = np.array(qss.function("eta_star_dot").map(samples)(t.reshape(1, -1), e, eta, th))
+    v = np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f))
+    k = int(np.argmax(v))
+    return float(v[k]), {"t": float(t[k]), "e": e[:, k].tolist(), "eta_tilde": eta[:, k].tolist(),
+                         "theta": th[:, k].tolist()}
+
+
+def metric_kappa2(qss, lyap, level: float, period, b_E: Bound, frame: dict, rng,
+                  weight: float, samples: int, **kw) -> Bound:
+    """kappa2_E >= max ||d/dt eta*||_{M_bar} over {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <=
+    level}, one period and the box (module docstring); ``kw`` go to
+    :func:`~dob_design.bounds.kappa2.kappa2_bound` (in-process: an engine task rebuilds the
+    Euclidean quasi-steady state from the problem). The sampled value is the objective itself
+    at seeded points of the set (:func:`metric_kappa2_sampled`)."""
+    from .kappa2 import kappa2_bound
+
+    start = time.perf_counter()
+    gmin, gmax, f = frame["g_min"].certified, frame["g_max"].certified, frame["f"]
+    sampled, pt = metric_kappa2_sampled(qss, lyap.P_e, level, period, weight, rng, samples)
+    base = dict(name="kappa2_E", kind="max", sampled=sampled, worst_case=pt)
+    if gmin is None or not gmin > 0 or gmax is None or not math.isfinite(gmax) or not f < 1:
+        return Bound(**base, certified=None, method="", reason=(
+            f"the metric frame: g_min = {gmin}, g_max = {gmax}, ||B A - I|| <= {f:.3g}"))
+    if b_E.certified is None:
+        return Bound(**base, certified=None, method="", reason="b_E not certified")
+    sg = up(math.sqrt(gmax))
+    cMM = Bound("b_E sqrt(g_max)", "max", b_E.sampled, up(b_E.certified * sg), "", {})
+    mq = metric_qss(qss, frame["A"], frame["B"], down(weight * gmin))
+    inner = kappa2_bound(mq, lyap, level, period, cMM, rng, samples=samples, engine=None, **kw)
+    scale = up(sg / down(1 - f))
+    certified = None if inner.certified is None else up(inner.certified * scale)
+    return Bound(**base, certified=certified,
+                 method=(f"in a constant frame of the inertia metric (eta~ = A y, A ~ "
+                         f"chol(M_bar(q_c))^-T; A' M_bar A in [{gmin:.4g}, {gmax:.4g}]): "
+                         f"sqrt(g_max) / (1 - ||BA - I||) x the kappa2 branch and bound of "
+                         f"||B d/dt eta*|| over the level set with weight w g_min: "
+                         + inner.method),
+                 reason=inner.reason, time_s=time.perf_counter() - start,
+                 details={**inner.details, "inner": {"sampled": inner.sampled,
+                                                     "certified": inner.certified},
+                          "frame_scale": scale, "g_min": gmin, "g_max": gmax, "f": f})
