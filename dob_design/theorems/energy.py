@@ -12,10 +12,11 @@ Gamma = gamma I, V_E = e' P_e e + (w/2) c^2 and Omega_E = {V_E <= l_w}, along (2
   kappa1_E = ||2 P_e [0; I]||_2 b_E and b_E >= max ||M^-1 M_bar^1/2||_2: with M >= s_minus M_bar,
   ||M^-1 M_bar^1/2|| <= ||M^-1/2|| ||M^-1/2 M_bar^1/2|| <= 1 / (s_minus sqrt(min lambda_min(M_bar)));
 * the drift: |w eta~' M_bar d/dt eta*| <= w c kappa2_E, kappa2_E >= max ||d/dt eta*||_{M_bar(q)}
-  over Omega_E, one period and the box: the kappa2 branch and bound in the coordinates
-  y = L(q)' eta~ (L L' = M_bar(q)), where Omega_E is {e' P_e e + (w/2) ||y||^2 <= l_w} and the
-  objective ||L' d/dt eta*|| (:func:`dob_design.bounds.metric.metric_qss`);
-* the moving metric: (w/2) |eta~' M_bar' eta~| <= (w/2) beta c^2
+  over Omega_E, one period and the box: the kappa2 branch and bound in a constant frame
+  eta~ = A y of the metric, A ~ chol(M_bar(q_c))^-T, with certified bounds g_min, g_max of
+  A' M_bar A over Omega_E's joint angles (:mod:`dob_design.bounds.metric_kappa2`);
+* the moving metric: (w/2) |eta~' M_bar' eta~| <= (w/2) beta c^2, beta >= sup |x' M_bar' x| /
+  x' M_bar x by branch and bound over q with per-box preconditioners
   (:func:`dob_design.bounds.metric.beta_bound`).
 
 So V_E' <= -a^2 + kappa1_E a c - w (kappa3_E / mu - beta/2) c^2 + w kappa2_E c with
