@@ -140,6 +140,17 @@ def c_source(ops, name, d, sz_w, n_out):
 
 _CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
            "-fno-unsafe-math-optimizations"]
+#: sources longer than this (characters) are compiled at -O0: measured on the UR5 example's
+#: kappa2 evaluator in the inertia metric (77,000 operations, 2.9 MB of C) on 2 loaded cores,
+#: -O0 builds in 77 s and evaluates 2.2 times faster than the numpy fallback, while -O1 and
+#: -O2 (also with -fno-inline) ran past 15 minutes and the build's time limit
+LARGE_SOURCE = 1_000_000
+
+
+def _flags(source: str) -> list:
+    return (["-O0", *_CFLAGS[1:]] if len(source) > LARGE_SOURCE else list(_CFLAGS))
+
+
 _LIBS: dict = {}
 #: what happened to each generated library, by tag: "compiled", "cached" or why none was
 #: built ("no C compiler", "compile failed: ...", "cache ... not private: ...")
@@ -204,7 +215,8 @@ def build_library(source: str, tag: str):
     if cc is None:
         BUILD_LOG[tag] = "no C compiler (DOB_DESIGN_NO_CC or none on PATH)"
         return None
-    key = hashlib.sha256("\0".join([source, cc, _compiler_version(cc), *_CFLAGS])
+    flags = _flags(source)
+    key = hashlib.sha256("\0".join([source, cc, _compiler_version(cc), *flags])
                          .encode()).hexdigest()[:32]
     if key in _LIBS:
         return _LIBS[key]
@@ -219,7 +231,7 @@ def build_library(source: str, tag: str):
                 with open(src, "w") as fh:
                     fh.write(source)
                 out = os.path.join(tmp, f"{tag}.so")
-                r = subprocess.run([cc, *_CFLAGS, src, "-o", out, "-lm"], capture_output=True,
+                r = subprocess.run([cc, *flags, src, "-o", out, "-lm"], capture_output=True,
                                    text=True, timeout=600)
                 if r.returncode != 0:
                     first = (r.stderr.strip().splitlines() or ["(no message)"])[0]
