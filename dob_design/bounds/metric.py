@@ -379,7 +379,8 @@ class NominalMetric:
         return rng.uniform(self.lo[:, None], self.hi[:, None], (self.d, count))
 
 
-def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bound:
+def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
+             cell: float | None = None) -> Bound:
     """min lambda_min (kind "min") or max lambda_max (kind "max") of M_bar over the domain."""
     start = time.perf_counter()
     sign = 1.0 if kind == "max" else -1.0
@@ -402,6 +403,8 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
         return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
 
     grid = _initial_splits(mf.labels, 4096, mf.lo, mf.hi)
+    if cell is not None:  # start from cells of this width (rad) at least
+        grid = np.maximum(grid, np.ceil((mf.hi - mf.lo) / cell - 1e-9)).astype(int)
     res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes,
                    initial_splits=grid, split=mf.split, incumbent=(sign * vals[k], Xs[:, k]))
     if res.best > sign * vals[k]:
@@ -429,13 +432,17 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes) -> Bo
 
 def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0.05,
                         max_boxes: int = 200_000, joints: dict | None = None,
-                        maximum: bool = True, transform=None):
+                        maximum: bool = True, transform=None, cell: float | None = 0.1):
     """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar) or None without
     ``maximum``) over the joint angles ``domain`` ((n, 2) [lo, hi] per joint), by the branch
-    and bound of the module docstring; with ``transform`` A, of A' M_bar A."""
+    and bound of the module docstring; with ``transform`` A, of A' M_bar A. The search starts
+    from cells at most ``cell`` rad wide (None: a grid of 4096 cells a full turn): the
+    preconditioned enclosure is useful only on boxes about that wide (UR5 example, Omega_E at
+    w = 1/64: 56,895 boxes and 17 s from 0.1 rad cells, 231,254 boxes and 54 s from the coarse
+    grid, 321,100 boxes from 0.07 rad cells)."""
     mf = NominalMetric(model, domain, joints, transform)
-    return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes),
-            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes)
+    return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes, cell),
+            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes, cell)
             if maximum else None)
 
 
