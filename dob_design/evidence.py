@@ -455,22 +455,50 @@ class Evidence:
             return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
         return self._once(("kappa2_E~", w, samples), make)
 
+    def energy_frame(self, w: float) -> dict:
+        """The constant frame of the inertia metric over Omega_E's joint angles
+        (:func:`~dob_design.bounds.metric_kappa2.metric_frame`)."""
+        from .bounds.metric_kappa2 import metric_frame
+
+        dom = self.energy_domain(w)[0]
+        return self._once(("energy frame", dom.tobytes()), lambda: self.timed(
+            "metric frame", metric_frame, self.problem.model, dom, self.rng("metric frame"),
+            samples=self.settings.matrix_samples // 10,
+            max_boxes=max(self.settings.kappa3_boxes, LAMBDA_MBAR_BOXES)))
+
     def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
         """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
         samples, rtol, max_boxes, starts)]: max ||d/dt eta*||_{M_bar} over one period,
-        {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box
-        (:func:`~dob_design.bounds.metric.metric_qss`, with c_MM = b_E), on this machine (a
-        local engine, else in-process: the metric problem cannot be rebuilt elsewhere)."""
-        from .bounds.metric import metric_qss
+        {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the constant frame
+        of :mod:`~dob_design.bounds.metric_kappa2`, on this machine (a local engine, else
+        in-process: the frame's problem cannot be rebuilt elsewhere)."""
+        from .bounds.metric_kappa2 import frame_bound, frame_problem, metric_kappa2_sampled
 
-        mq = self._once(("metric qss", weight), lambda: metric_qss(self.qss, weight))
+        start = time.perf_counter()
+        frame = self.energy_frame(w)
         bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
-        specs = [(key, self._kappa2_spec(key, mq, level, bE, samples, rtol, max_boxes, starts))
-                 for key, level, samples, rtol, max_boxes, starts in items]
-        engine = self.engine if self.engine is not None and self.engine.local else None
-        return self._kappa2_many(step, specs, engine, method="in the inertia metric "
-                                 "(y = L' eta~, L L' = M_bar(q)): ")
+        setup, reason = frame_problem(self.qss, frame, bE, weight)
+        specs, attained = [], []
+        for key, level, samples, rtol, max_boxes, starts in items:
+            spec = self._kappa2_spec(key, None if setup is None else setup[0], level,
+                                     None if setup is None else setup[1], samples, rtol,
+                                     max_boxes, starts)
+            attained.append(metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level,
+                                                  self.period, weight, spec["rng"], samples))
+            specs.append((key, spec))
+        inner = [None] * len(items)
+        if setup is not None:
+            engine = self.engine if self.engine is not None and self.engine.local else None
+            inner = self._kappa2_many(step, specs, engine)
+        each = (time.perf_counter() - start) / max(1, len(items))
+        out = []
+        for (key, _), b, (sampled, pt) in zip(specs, inner, attained):
+            k = frame_bound(b, frame, None if setup is None else setup[2], reason, sampled, pt,
+                            each if b is None else b.time_s)
+            k.name = key
+            out.append(consistent(k))
+        return out
 
     def kappa2_E(self, w: float) -> Bound:
         """kappa2_E >= max ||d/dt eta*||_{M_bar} over one period, Omega_E and the box."""
@@ -606,6 +634,8 @@ class Evidence:
                 "lambda_max_Mbar_q0": self._metric_at_q0()[1],
                 "beta_bound": self.energy_beta(w).to_json(),
                 "kappa2_E_bound": self.kappa2_E(w).to_json(),
+                "frame": {k: (v.to_json() if isinstance(v, Bound) else v)
+                          for k, v in self.energy_frame(w).items() if k not in ("A", "B")},
                 "c0": self.energy_c0(), "domain": dom.tolist(),
                 "rates": self.energy_rates(w).tolist(),
                 "K_E_levels": {k: b.to_json() for k, b in self._bounds.items()
