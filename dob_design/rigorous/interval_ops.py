@@ -547,8 +547,8 @@ _SPECIAL = (ca.OP_INPUT, ca.OP_OUTPUT, ca.OP_CONST, ca.OP_ASSIGN)
 
 #: op code -> name of its helper (one operand, two operands) and the codes handled inline
 UNARY, BINARY, SPECIAL = _UNARY, _BINARY, _SPECIAL
-#: absolute margin of libm results
-LIBM_ABS = _ABS
+#: relative and absolute margins of libm results
+LIBM_REL, LIBM_ABS = _REL, _ABS
 #: the helpers by name: the namespace the generated interval code runs in
 HELPERS = {name: obj for name, obj in globals().items()
            if name.startswith("_") and not name.startswith("__") and callable(obj)

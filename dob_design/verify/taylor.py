@@ -26,8 +26,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..bounds.interval import _ABS as LIBM_ABS, _REL as LIBM_REL
 from ..errors import SolverError
+from ..rigorous.interval_ops import LIBM_ABS, LIBM_REL
 from ..rigorous.rounding import down_array as dn, up_array as up, up_nonneg
 from ..rigorous.sx import decode
 
