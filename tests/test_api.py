@@ -132,7 +132,7 @@ def test_reprs_are_short_and_html_tables(cert):
 
 
 def test_theorem_objects_and_problem_loading(tmp_path):
-    assert {t.name for ts in dd.THEOREMS.values() for t in ts} == {"sharp", "energy",
+    assert {t.name for ts in dd.THEOREMS.values() for t in ts} == {"sharp", "direction", "energy",
                                                                    "theorem2", "theorem1"}
     assert all(isinstance(t, dd.Theorem) for ts in dd.THEOREMS.values() for t in ts)
     assert isinstance(dd.THEOREMS["simplified"][0], dd.Sharp)
