@@ -13,13 +13,13 @@ sys.path.insert(0, os.path.dirname(__file__))  # tests/reference_numpy.py
 #: suite runs a file per process at a time (--dist loadfile), handed out in collection order:
 #: starting with the longest keeps the two processes busy to the end instead of leaving one
 #: alone with the last long file. The order changes no result.
-LONG_FILES = ("test_report.py", "test_cli.py", "test_problem_file.py", "test_sharp.py",
-              "test_energy.py", "test_verify.py", "test_reproducibility.py",
+LONG_FILES = ("test_notebooks.py", "test_report.py", "test_cli.py", "test_problem_file.py",
+              "test_sharp.py", "test_energy.py", "test_verify.py", "test_reproducibility.py",
               "test_inertia_ratio.py", "test_kappa2.py", "test_engine.py", "test_theorems.py",
               "test_export.py", "test_report_browser.py", "test_api.py", "test_peak_gains.py",
               "test_theorem1.py", "test_invariance.py", "test_implementation.py",
               "test_observer_start_and_validation.py", "test_constants.py",
-              "test_joint_ranges.py", "test_notebooks.py")
+              "test_joint_ranges.py")
 
 
 #: Tests measured at more than about two seconds on 2 idle cores (--durations), or that need a
