@@ -86,13 +86,9 @@ def processes() -> int:
     if (not sys.platform.startswith("linux") or "fork" not in multiprocessing.get_all_start_methods()
             or multiprocessing.current_process().daemon):
         return 1
-    v = os.environ.get("DOB_DESIGN_PROCESSES")
-    if v:
-        try:
-            return max(1, int(v))
-        except ValueError:
-            pass
-    return max(1, min(4, os.cpu_count() or 1))
+    from .rigorous.compiled import count_from_env
+
+    return count_from_env("DOB_DESIGN_PROCESSES")
 
 
 # the tasks of the running fork map: (fn, items, remaining seconds, cap), read by the children

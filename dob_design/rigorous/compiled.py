@@ -268,15 +268,21 @@ _ptr = as_double_p
 _POOL = None
 
 
-def threads() -> int:
-    """Worker threads for per-box work: ``DOB_DESIGN_THREADS`` or min(4, cores)."""
-    v = os.environ.get("DOB_DESIGN_THREADS")
+def count_from_env(name: str) -> int:
+    """A worker count: the environment variable ``name`` if it holds an integer (at least 1),
+    else min(4, cores)."""
+    v = os.environ.get(name)
     if v:
         try:
             return max(1, int(v))
         except ValueError:
             pass
     return max(1, min(4, os.cpu_count() or 1))
+
+
+def threads() -> int:
+    """Worker threads for per-box work: ``DOB_DESIGN_THREADS`` or min(4, cores)."""
+    return count_from_env("DOB_DESIGN_THREADS")
 
 
 def pool():

@@ -1,29 +1,8 @@
 """The interval operations of :mod:`dob_design.rigorous.interval`: one function per CasADi
 operation, on arrays of lower and upper bounds, with outward rounding.
 
-Soundness model
----------------
-For every point ``x`` of an input box the returned interval contains
-
-* the exact real value of the expression, and
-* the value CasADi computes for it in IEEE double precision (same instruction sequence).
-
-This is achieved by outward rounding.  Results of ``+ - * /`` and ``sqrt`` (correctly rounded
-in IEEE arithmetic) are widened by a relative ``2**-51`` (2-4 ulps; plus the smallest subnormal
-for ``* / sqrt``), a bound on the rounding error that is several times cheaper to apply than
-:func:`numpy.nextafter`.  Results of libm functions (``sin``, ``exp``, ``pow``, ...) are widened
-by a relative ``4e-15`` (about 18 ulps) plus an absolute ``1e-300``; this assumes numpy's and
-CasADi's libm are accurate to a few ulps (measured: they differ by at most 5 ulps).  Sums and
-differences that are exactly zero stay zero (a rounded sum is zero only if it is exactly zero),
-so e.g. ``sqrt(x**2 + y**2)`` stays defined at the origin.  Extrema of ``sin``/``cos`` and poles
-of ``tan`` inside an interval are detected with a relative slack of ``1e-12``, so they are never
-missed, whatever the width of the interval.  Bounds always satisfy ``lo <= hi``, ``lo < +inf``
-and ``hi > -inf``; no NaN is ever produced.
-
-Points where an operation is undefined (division by an interval containing zero, a pole of
-``tan``, ``sqrt``/``log``/``asin``/... of an argument that leaves the domain, ``pow`` of a
-possibly negative base with a non-constant exponent) make the result ``[-inf, inf]``: the
-enclosure then certifies nothing, which is the safe answer for a certifier.
+Each operation keeps the soundness model of :mod:`dob_design.rigorous.interval` (outward
+rounding of every result, [-inf, inf] where an operation is undefined, never NaN).
 """
 
 from __future__ import annotations
