@@ -275,8 +275,10 @@ def verify(
     for col in ("link", "certificate", "recomputed", "verdict"):
         chain.add_column(col)
     for c in res.chain:
+        # a link checked as a whole (a matrix proof, a curve) has no single recomputed number
         chain.add_row(c["name"], fmt_cell(c["certificate"]) if not isinstance(c["certificate"], list)
-                      else ", ".join(fmt_cell(x) for x in c["certificate"]), fmt_cell(c["recomputed"]),
+                      else ", ".join(fmt_cell(x) for x in c["certificate"]),
+                      "-" if c["recomputed"] is None else fmt_cell(c["recomputed"]),
                       "confirmed" if c["confirmed"] else f"NOT CONFIRMED: {c['reason']}")
     console.print(chain)
     for c in res.skipped:

@@ -306,9 +306,12 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         mu_inv = sharp["mu_invariance"]
         young = _b(k3) / (_b(k1) ** 2 / (2 * _b(w)) + _b(w) * _b(k2w) ** 2 / (4 * _b(lam) * _b(lw))
                           + 1 / (4 * _b(lmax)))
-        ok_inv = mu_inv <= _lower(young) or _direct_invariance(k1, k3, k2w, w, lmin, lmax, lw,
-                                                               mu_inv)
-        out.append(_item("mu_inv (invariance of Omega_w)", mu_inv, _lower(young), ok_inv,
+        by_young = mu_inv <= _lower(young)
+        ok_inv = by_young or _direct_invariance(k1, k3, k2w, w, lmin, lmax, lw, mu_inv)
+        # the closed form when it suffices, else the direct test's verdict at mu_inv itself
+        out.append(_item("mu_inv (invariance of Omega_w)" if by_young else
+                         "mu_inv (invariance of Omega_w, direct test)", mu_inv,
+                         _lower(young) if by_young else (mu_inv if ok_inv else None), ok_inv,
                          "Omega_w is not proved invariant at mu_inv"))
         g1, mu_s = sharp["gamma1"], sharp["mu_star"]
         e_at = _eps_sharp(mu_s, k2w, k3, Ks, g1, b)
