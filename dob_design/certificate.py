@@ -431,7 +431,7 @@ def certify(problem: Problem, settings: Settings | None = None, mu: float | None
         return cert
 
 
-def _metric_choice(designs: dict, chosen: Design) -> dict | None:
+def metric_choice(designs: dict, chosen: Design) -> dict | None:
     """Which metric of the observer error decided the design (the Euclidean one of the sharp
     theorem and Theorem 2, or the inertia metric ||eta~||_{M_bar(q)}) and why; None when the
     inertia-metric theorem was not asked."""
@@ -515,7 +515,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                    f"limsup ||q_r - q|| <= eps = {problem.eps:g} for every plant in the box.")
     else:
         verdict = f"Not certified: {chosen.reason}."
-    metric = _metric_choice(designs, chosen)
+    metric = metric_choice(designs, chosen)
     if metric is not None:
         chosen.details.update(metric)
         verdict = f"{verdict} {metric['metric_reason']}"

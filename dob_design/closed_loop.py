@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .controller import LoopSymbols, _Outer
+from .controller import LoopSymbols, OuterController
 from .errors import InputError
 from .model import Manipulator
 from .signals import T_SYM, Signal, common_period
@@ -47,7 +47,7 @@ class ClosedLoop:
     """
 
     model: Manipulator
-    controller: _Outer
+    controller: OuterController
     reference: Signal
     disturbance: Signal
     x: ca.SX = field(repr=False)
@@ -57,7 +57,7 @@ class ClosedLoop:
     _cache: dict = field(default_factory=dict, repr=False)
 
     @classmethod
-    def build(cls, model: Manipulator, controller: _Outer, reference: Signal,
+    def build(cls, model: Manipulator, controller: OuterController, reference: Signal,
               disturbance: Signal) -> "ClosedLoop":
         n = model.n
         if reference.n != n or reference.order < 2:

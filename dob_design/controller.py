@@ -90,7 +90,7 @@ class ControlLaw:
 
 
 @dataclass(frozen=True)
-class _Outer:
+class OuterController:
     """Outer loop gains shared by every controller (symmetric positive definite)."""
 
     Kp: np.ndarray = field(default_factory=lambda: 2.0 * np.eye(2))
@@ -127,7 +127,7 @@ class _Outer:
 
 
 @dataclass(frozen=True)
-class ComputedTorque(_Outer):
+class ComputedTorque(OuterController):
     """Computed torque control (4) alone: tau = tau_r, no disturbance estimate."""
 
     name = "ctc"
@@ -139,7 +139,7 @@ class ComputedTorque(_Outer):
 
 
 @dataclass(frozen=True)
-class SimplifiedDOB(_Outer):
+class SimplifiedDOB(OuterController):
     """The simplified DOB (21)-(22), n integrators, Gamma_zeta = Gamma_chi = Gamma.
 
     ``xi' = -(1/mu) Gamma xi + (1/mu) Gamma (M_bar^-1 tau + (1/mu) Gamma dq)``,
@@ -180,7 +180,7 @@ class SimplifiedDOB(_Outer):
 
 
 @dataclass(frozen=True)
-class FullDOB(_Outer):
+class FullDOB(OuterController):
     """The full DOB (7), (10), (12), 2n integrators, state (zeta, chi).
 
     ``zeta' = -(1/mu) Gz (zeta - dq)``, ``zeta(0) = dq(0)``;
@@ -223,7 +223,7 @@ class FullDOB(_Outer):
 
 
 @dataclass(frozen=True)
-class ChenNDOB(_Outer):
+class ChenNDOB(OuterController):
     """Nonlinear disturbance observer of Chen et al. (2000), read with X^-1 = c I.
 
     ``z' = -L z + L (N_bar - tau - p(dq))``, ``d_hat = z + p(dq)``, ``L = c M_bar^-1``,
@@ -255,7 +255,7 @@ class ChenNDOB(_Outer):
 
 
 @dataclass(frozen=True)
-class OhnishiDOB(_Outer):
+class OhnishiDOB(OuterController):
     """Ohnishi's conventional per-joint DOB (Fig. 1) around a constant nominal inertia.
 
     Joint j is modelled as ``J_j ddq_j = tau_j + d_j`` with ``J = diag(M_bar(q = 0))``;

@@ -378,15 +378,15 @@ class Evidence:
             jr = level_set_in_joint_ranges(self.problem, self.lyapunov.P_e, self.energy_level(w))
             if not jr["ok"]:
                 return None, jr["reason"]
-            from .problem import _inverse_diagonal_upper, _reference_range
+            from .problem import inverse_diagonal_upper, reference_range
 
             dom = np.array(self.problem.joint_ranges, dtype=float)
-            qr = _reference_range(self.problem.reference)
+            qr = reference_range(self.problem.reference)
             if qr is None:
                 return dom, None
             # q = q_r - e1 with |e1_i| <= sqrt(l_w (P_e^-1)_ii) on Omega_E (rounded outward);
             # a joint range is kept where the reach is wider (periodic M: a full turn suffices)
-            diag = _inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
+            diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
             n = self.problem.model.n
             r = np.sqrt(self.energy_level(w) * diag[:n]) * (1 + 1e-12)
             lo, hi = qr[:, 0] - r, qr[:, 1] + r
@@ -399,13 +399,13 @@ class Evidence:
 
     def energy_rates(self, w: float) -> np.ndarray:
         """|dq_i| <= max |dq_r_i| + max |e2_i| on Omega_E (rounded up)."""
-        from .problem import _inverse_diagonal_upper
+        from .problem import inverse_diagonal_upper
 
         n = self.problem.model.n
         ref = np.zeros(n)
         for c in self.problem.reference.components:
             ref[c.joint] += abs(c.amplitude) * abs(c.omega)
-        diag = _inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))[n:]
+        diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))[n:]
         e2 = np.sqrt(self.energy_level(w) * diag)
         return (ref + e2) * (1 + 1e-12) + 1e-300
 

@@ -135,7 +135,7 @@ class Problem:
                                 self.disturbance if disturbance is None else disturbance)
 
 
-def _reference_range(signal: Signal) -> np.ndarray | None:
+def reference_range(signal: Signal) -> np.ndarray | None:
     """Per joint, [lo, hi] containing q_r(t) for every t: offset -+ the sum of the amplitudes of
     its sinusoids (rounded outward); None when the signal is not a sum of sinusoids."""
     if not signal.components and not signal.offset:
@@ -149,7 +149,7 @@ def _reference_range(signal: Signal) -> np.ndarray | None:
     return out
 
 
-def _inverse_diagonal_upper(P: np.ndarray) -> np.ndarray:
+def inverse_diagonal_upper(P: np.ndarray) -> np.ndarray:
     """Upper bounds of the diagonal of P^-1 for a symmetric positive definite P.
 
     With X ~ P^-1 from floating point and E = I - P X, ||E||_2 <= eta < 1 gives
@@ -209,14 +209,14 @@ def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> di
                      f"{FULL_TURN_MARGIN:g}])", "periodic": periodic}
     if full.all():
         return out
-    qr = _reference_range(problem.reference)
+    qr = reference_range(problem.reference)
     l = float(l)
     if qr is None or not (np.isfinite(l) and l >= 0):
         out["ok"] = False
         out["reason"] = ("the reference is not a sum of sinusoids, so its range is not bounded"
                          if qr is None else f"the level l = {l!r} is not a finite number")
         return out
-    diag = _inverse_diagonal_upper(np.asarray(P_e, dtype=float))[:n]
+    diag = inverse_diagonal_upper(np.asarray(P_e, dtype=float))[:n]
     for i in range(n):
         r = math.sqrt(l * diag[i]) * (1 + 1e-12) if np.isfinite(diag[i]) else math.inf
         lo = qr[i, 0] - r

@@ -146,7 +146,7 @@ def derive(problem: Problem) -> QuasiSteadyState:
     H = ca.jacobian(eta_star_dot, eta_tilde)
     B = -ca.solve(M, M_bar)
     proofs = _affine_proofs(e_dot, eta_star_dot, eta_tilde)
-    h_factor = _h_factor(law.tau, xi, x, e_dot[:n], eta_tilde)
+    h_factor = prove_h_factor(law.tau, xi, x, e_dot[:n], eta_tilde)
     if h_factor:
         proofs += (H_FACTOR_PROOF,)
     return QuasiSteadyState(problem=problem, t=T_SYM, e=e, eta=eta, eta_tilde=eta_tilde,
@@ -160,7 +160,7 @@ H_FACTOR_PROOF = ("H = (d eta*/d e2) (-M^-1 M_bar) by the chain rule (d tau/d et
                   "structurally)")
 
 
-def _h_factor(tau, w, x, e1_dot, fast) -> bool:
+def prove_h_factor(tau, w, x, e1_dot, fast) -> bool:
     """Whether ``H = D B`` (D = d eta*/d e2, B = -M^-1 M_bar) follows from the graph.
 
     ``H = (d eta*/d e) (d e'/d fast)`` (chain rule: eta* does not depend on the fast state)
@@ -230,7 +230,7 @@ class FullQuasiSteadyState:
     psi_star_dot: ca.SX = field(repr=False)
     functions: dict = field(repr=False, default_factory=dict)
     #: tau of the loop in (t, e, psi, theta), and the loop's symbols (M, M_bar, N, tau_d, ...):
-    #: the graph on which H = D B is proved (:func:`_h_factor`)
+    #: the graph on which H = D B is proved (:func:`prove_h_factor`)
     tau_psi: ca.SX = field(repr=False, default=None)
     loop: dict = field(repr=False, default_factory=dict)
 
@@ -269,7 +269,7 @@ class FullQuasiSteadyState:
         H = ca.jacobian(s_dot, w)
         e_dot = ca.substitute(self.e_dot, self.psi, sub)
         proofs = _affine_proofs(e_dot, s_dot, w, "psi2")
-        h_factor = _h_factor(ca.substitute(self.tau_psi, self.psi, sub), w, self.loop,
+        h_factor = prove_h_factor(ca.substitute(self.tau_psi, self.psi, sub), w, self.loop,
                              e_dot[:n], w)
         if h_factor:
             proofs += (H_FACTOR_PROOF,)

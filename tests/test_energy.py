@@ -233,22 +233,22 @@ def test_metric_frame_bounds_the_M_bar_norm(paper_energy):
 
 
 def test_the_certificate_names_the_metric_that_decided():
-    from dob_design.certificate import _metric_choice
+    from dob_design.certificate import metric_choice
     from dob_design.theorems.base import Design
 
     sharp = Design("sharp", "sharp", 0.78)
     energy = Design("energy", "inertia metric", 0.4)
-    out = _metric_choice({"sharp": sharp, "energy": energy}, sharp)
+    out = metric_choice({"sharp": sharp, "energy": energy}, sharp)
     assert out["metric"] == "euclidean" and "0.78" in out["metric_reason"]
     assert out["mu_star_inertia"] == 0.4
     energy = Design("energy", "inertia metric", None, reason="lambda_min(M_bar) not positive")
     sharp = Design("sharp", "sharp", None, reason="kappa3")
-    out = _metric_choice({"sharp": sharp, "energy": energy}, sharp)
+    out = metric_choice({"sharp": sharp, "energy": energy}, sharp)
     assert out["metric"] is None and "lambda_min(M_bar) not positive" in out["metric_reason"]
     energy = Design("energy", "inertia metric", 1e-3)
-    out = _metric_choice({"sharp": sharp, "energy": energy}, energy)
+    out = metric_choice({"sharp": sharp, "energy": energy}, energy)
     assert out["metric"] == "inertia" and "not certified" in out["metric_reason"]
-    assert _metric_choice({"sharp": sharp}, sharp) is None
+    assert metric_choice({"sharp": sharp}, sharp) is None
 
 
 def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():

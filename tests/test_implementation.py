@@ -184,7 +184,7 @@ def _independent_torque_samples(p, P, w, l_w, count, seed):
     """|tau_i| at seeded states of Omega_w from the controller law itself (the closed loop's
     outputs), the observer at eta = eta* + eta~ with ||eta~|| on the boundary, in the direction
     that increases |tau_i| (tau is affine in xi with coefficient M_bar)."""
-    from dob_design.implementation.analysis import _eta_star
+    from dob_design.implementation.analysis import eta_star_at
 
     m, n = p.model, p.model.n
     mu = 0.5
@@ -201,7 +201,7 @@ def _independent_torque_samples(p, P, w, l_w, count, seed):
         rho = math.sqrt(max(0.0, 2 * (l_w - e @ P @ e) / w))
         qr, dqr = p.reference(t)[:2]
         q, dq = qr - e[:n], dqr - e[n:]
-        eta = _eta_star(p, t, e, theta)
+        eta = eta_star_at(p, t, e, theta)
         x = np.concatenate([q, dq, p.gamma @ dq / mu + eta])
         tau0 = np.array(loop.outputs(t, x, theta)[2]).ravel()
         Mb = np.array(m.M(q, m.theta_nominal))

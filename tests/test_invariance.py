@@ -72,7 +72,7 @@ def test_boundary_ranges_are_rounded_outward_in_exact_arithmetic():
     the box bound must dominate f at exact rational points of the region."""
     from fractions import Fraction as F
 
-    from dob_design.bounds.invariance import _a_range, boundary_bound
+    from dob_design.bounds.invariance import a_range, boundary_bound
 
     rng = np.random.default_rng(3)
     cancelled = 0
@@ -85,11 +85,11 @@ def test_boundary_ranges_are_rounded_outward_in_exact_arithmetic():
         s_exact = F(d.l_w) - F(d.w) * F(c) ** 2 / 2
         if s_float > 0 >= s_exact:
             cancelled += 1
-        a_lo, a_hi = _a_range(d, c, c)
+        a_lo, a_hi = a_range(d, c, c)
         assert F(a_lo) ** 2 * F(d.lambda_max) <= max(s_exact, F(0))
         assert F(a_hi) ** 2 * F(d.lambda_min) >= s_exact
         c_lo = c * rng.uniform(0, 1)
-        lo2, hi2 = _a_range(d, c_lo, c)
+        lo2, hi2 = a_range(d, c_lo, c)
         s_hi = F(d.l_w) - F(d.w) * F(c_lo) ** 2 / 2
         assert F(hi2) ** 2 * F(d.lambda_min) >= s_hi
         mu = 10.0 ** rng.uniform(-4, 0)

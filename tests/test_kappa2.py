@@ -10,7 +10,7 @@ import pytest
 
 from dob_design.bounds import kappa2 as K2
 from dob_design.bounds import kappa2_problem as K2P
-from dob_design.bounds.arrays import _mapped
+from dob_design.bounds.arrays import map_stack
 from dob_design.bounds.constants import Bound
 from dob_design.errors import InputError
 from dob_design.rigorous.affine import box_form_inputs
@@ -152,7 +152,7 @@ def test_local_h_bound_dominates_points(prob):
         vert = rng.random(N) < 0.5
         th[:, vert] = np.where(corner, prob.theta_lo[:, None], prob.theta_hi[:, None])[:, vert]
         (Hm,) = prob.H_exact(np.concatenate([Y, th]))
-        Hn = np.linalg.norm(_mapped(Hm, prob.n, prob.n), ord=2, axis=(1, 2))
+        Hn = np.linalg.norm(map_stack(Hm, prob.n, prob.n), ord=2, axis=(1, 2))
         assert np.all(Hn <= KH)
         hmax = np.maximum(hmax, Hn)
     # and tight: c_MM ||D|| overestimates ||H|| about twofold at the maximiser

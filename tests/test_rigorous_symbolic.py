@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from dob_design.problem import paper_problem
-from dob_design.quasi_steady_state import _h_factor, derive, derive_full
+from dob_design.quasi_steady_state import prove_h_factor, derive, derive_full
 from dob_design.rigorous.symbolic import prove_affine
 
 x, y = ca.SX.sym("x", 2), ca.SX.sym("y", 2)
@@ -72,13 +72,13 @@ def test_the_full_dob_blocks_are_proved():
 
 
 def test_a_law_whose_torque_is_not_m_bar_in_the_state_is_not_factored(qss):
-    """_h_factor refuses tau = 2 M_bar xi (d tau/d xi != M_bar) and e1' depending on eta~."""
+    """prove_h_factor refuses tau = 2 M_bar xi (d tau/d xi != M_bar) and e1' depending on eta~."""
     n = 2
     w = ca.SX.sym("w", n)
     q = qss.problem.reference.derivatives[0] - qss.e[:n]
     model = qss.problem.model
     loop = {"M": model.M(q, qss.theta), "M_bar": model.M(q, ca.DM(model.theta_nominal)),
             "N": ca.SX.zeros(n), "tau_d": ca.SX.zeros(n)}
-    assert _h_factor(ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:], w)
-    assert not _h_factor(2 * ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:], w)
-    assert not _h_factor(ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:] + w, w)
+    assert prove_h_factor(ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:], w)
+    assert not prove_h_factor(2 * ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:], w)
+    assert not prove_h_factor(ca.mtimes(loop["M_bar"], w), w, loop, qss.e[n:] + w, w)

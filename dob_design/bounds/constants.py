@@ -32,7 +32,8 @@ from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .inertia_ratio import AffineInRatio, RatioSingularValues
 from ..rigorous.rounding import up_array
-from .interval import MARGIN, IntervalFunction, _eig_lower
+from .interval import MARGIN, IntervalFunction
+from .interval import eig_lower as _eig_lower
 
 __all__ = ["Bound", "consistent", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",

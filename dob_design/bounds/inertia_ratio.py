@@ -36,9 +36,11 @@ import casadi as ca
 import numpy as np
 
 from ..model.joints import joint_ranges as _joint_ranges
-from .arrays import _batched, _mapped, _stack, _vec
+from .arrays import batched, map_stack, unvec, vec_batch
 from ..rigorous.rounding import up_nonneg as _up_sum  # a float sum of k nonnegative products
-from .interval import MARGIN, CentredForm, _dn, _eig_lower, _up, _weyl_lower
+from ..rigorous.rounding import down_array as _dn, up_array as _up
+from .interval import MARGIN, CentredForm
+from .interval import eig_lower as _eig_lower, weyl_lower as _weyl_lower
 
 __all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues", "ModelMatrix"]
 
@@ -144,7 +146,7 @@ class RatioEnclosure:
         self.cols = B.shape[1]
         K = ca.SX.sym("K", n, n)
         X0 = ca.SX.sym("X0", n, self.cols)
-        self._pair_batched = _batched(ca.Function("A_B", [self.x], [A, B]), {})
+        self._pair_batched = batched(ca.Function("A_B", [self.x], [A, B]), {})
         z = ca.vertcat(self.x, ca.vec(K), ca.vec(X0))
         Y = ca.mtimes(K, B - ca.mtimes(A, X0))
         self._res_enc = CentredForm(ca.Function("preconditioned", [z], [ca.vertcat(
@@ -158,7 +160,7 @@ class RatioEnclosure:
     def _matrices(self, X: np.ndarray):
         """A and B at points X (d, N) -> arrays (N, n, n) and (N, n, cols)."""
         As, Bs = self._pair_batched(X)
-        return _mapped(As, self.n, self.n), _mapped(Bs, self.n, self.cols)
+        return map_stack(As, self.n, self.n), map_stack(Bs, self.n, self.cols)
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """A^-1 B at points X (d, N) -> (N, n, n) (floating point)."""
@@ -172,15 +174,15 @@ class RatioEnclosure:
         with np.errstate(all="ignore"):
             K = _inverse_cholesky(Ac)
             X0 = np.linalg.solve(Ac, Bc)
-        fixed = np.nan_to_num(np.concatenate([_vec(K), _vec(X0)]))
+        fixed = np.nan_to_num(np.concatenate([vec_batch(K), vec_batch(X0)]))
         ok = np.isfinite(X0).all(axis=(1, 2)) & np.isfinite(K).all(axis=(1, 2))
         return K, np.where(np.isfinite(X0), X0, 0.0), fixed, ok
 
     def _factor(self, elo, ehi, K, ok):
         """eps / (1 - eps) from the enclosure of E = K A K' - I (n*n, N), and ||K e_i||."""
         n = self.n
-        E_mid = _stack((elo + ehi) / 2, n)
-        E_rad = _up(_stack((ehi - elo) / 2, n))
+        E_mid = unvec((elo + ehi) / 2, n)
+        E_rad = _up(unvec((ehi - elo) / 2, n))
         eps = ((np.linalg.norm(E_mid, ord=2, axis=(1, 2))
                 + np.linalg.norm(E_rad, ord=2, axis=(1, 2))) * (1 + MARGIN))
         ok = ok & np.isfinite(eps) & (eps < 1.0)
@@ -205,7 +207,7 @@ class RatioEnclosure:
             rlo, rhi = self._res_enc.box(np.concatenate([L, fixed]), np.concatenate([H, fixed]))
             factor, k_cols, ok = self._factor(rlo[:k], rhi[:k], K, ok)
             mag = np.maximum(np.abs(rlo[k:]), np.abs(rhi[k:]))
-            Y, Z = _stack(mag[:m], n, self.cols), _stack(mag[m:], n, self.cols)
+            Y, Z = unvec(mag[:m], n, self.cols), unvec(mag[m:], n, self.cols)
             D = self._deviation(Z, Y, factor, k_cols, n)
         D = np.where(ok[:, None, None] & np.isfinite(D), D, np.inf)
         return X0, D
@@ -231,7 +233,7 @@ class RatioEnclosure:
             factor, k_cols, ok = self._factor(_dn(cl[:k] - spread), _up(ch[:k] + spread), K, ok)
 
             def centre(a, b):
-                return (_stack((a + b) / 2, n, self.cols), _up(_stack((b - a) / 2, n, self.cols)))
+                return (unvec((a + b) / 2, n, self.cols), _up(unvec((b - a) / 2, n, self.cols)))
 
             def jac(a, b):
                 J = lambda x: x.reshape(self.cols, n, d, N).transpose(3, 1, 0, 2)
@@ -266,7 +268,7 @@ class AffineInRatio:
             raise ValueError(f"{name}: the expression is not affine in R")
         self.rows, self.cols = expr.shape
         self.name = name
-        self._E = _batched(ca.Function(name, [ca.vec(Rs)], [ca.vec(expr)]), {})
+        self._E = batched(ca.Function(name, [ca.vec(Rs)], [ca.vec(expr)]), {})
         self._J = np.abs(np.array(ca.evalf(ca.jacobian(ca.vec(expr), ca.vec(Rs)))))
         self._Jk = int(max(1, (self._J > 0).sum(axis=1).max(initial=1)))
         self._E0 = np.abs(np.array(ca.evalf(ca.substitute(ca.vec(expr), ca.vec(Rs),
@@ -278,7 +280,7 @@ class AffineInRatio:
 
     def _apply(self, R: np.ndarray) -> np.ndarray:
         """E at matrices R (N, n, n) -> (N, rows, cols)."""
-        return _stack(self._E(_vec(R))[0], self.rows, self.cols)
+        return unvec(self._E(vec_batch(R))[0], self.rows, self.cols)
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """E(R(x)) at points X (d, N) -> (N, rows, cols)."""
@@ -290,7 +292,7 @@ class AffineInRatio:
         N = X0.shape[0]
         with np.errstate(all="ignore"):
             mid = self._apply(X0)
-            vecD, vecX = _vec(D).T, np.abs(_vec(X0).T)
+            vecD, vecX = vec_batch(D).T, np.abs(vec_batch(X0).T)
             rad = _up_sum(vecD @ self._J.T, self._Jk)
             # float error of E(X0): at most (k + 2) 2^-52 (|E(0)| + |dE/dR| |vec X0|)
             rad = rad + _up_sum((self._E0 + vecX @ self._J.T) * ((self._Jk + 3) * 2.0**-52),
@@ -473,7 +475,7 @@ class ModelMatrix:
         self.lo, self.hi = np.array(lo, float), np.array(hi, float)
         self.rows, self.cols = S.shape
         f = ca.Function("model_matrix", [x], [ca.vec(S)])
-        self._values = _batched(f, {})
+        self._values = batched(f, {})
         self._enc = CentredForm(f)
 
     def describe(self) -> str:
@@ -481,12 +483,12 @@ class ModelMatrix:
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """S at points X (d, N) -> (N, rows, cols) (floating point)."""
-        return _stack(self._values(X)[0], self.rows, self.cols)
+        return unvec(self._values(X)[0], self.rows, self.cols)
 
     def interval(self, L, H):
         """Lower and upper bounds of S over the boxes [L, H] (d, N), each (N, rows, cols)."""
         lo, hi = self._enc.box(L, H)
-        return _stack(lo, self.rows, self.cols), _stack(hi, self.rows, self.cols)
+        return unvec(lo, self.rows, self.cols), unvec(hi, self.rows, self.cols)
 
     def point(self, x: np.ndarray) -> dict:
         """A point of the domain as {"q": [...], "theta": [...]}, unused variables nominal/0."""

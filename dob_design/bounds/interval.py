@@ -7,9 +7,7 @@ from ..rigorous.interval import (MARGIN, SUPPORTED_OPS, CentredForm, Instruction
                                  IntervalFunction, decode, eig_lower, enclose, weyl_lower)
 from ..rigorous.interval_ops import HELPERS as _HELPERS
 
-# the names modules imported from here before the move
-_eig_lower, _weyl_lower = eig_lower, weyl_lower
-_dn, _up = _HELPERS["_dn"], _HELPERS["_up"]
+# the operations tests and the LMI's trigonometric enclosures call directly
 _sin, _cos = _HELPERS["_sin"], _HELPERS["_cos"]
 _mul, _mulc, _div, _divc = (_HELPERS[k] for k in ("_mul", "_mulc", "_div", "_divc"))
 

@@ -49,7 +49,7 @@ class InvarianceData:
         return up(math.sqrt(up(up(2 * self.l_w) / self.w)))
 
 
-def _a_range(d: InvarianceData, c_lo: float, c_hi: float) -> tuple[float, float]:
+def a_range(d: InvarianceData, c_lo: float, c_hi: float) -> tuple[float, float]:
     """Bounds of ||e|| on the boundary for ||eta~|| in [c_lo, c_hi]: e' P_e e = l_w - w c^2/2
     lies in [s_lo, s_hi], every operation rounded outward."""
     s_lo = max(0.0, down(d.l_w - up(0.5 * up(d.w * up(c_hi * c_hi)))))
@@ -61,7 +61,7 @@ def _a_range(d: InvarianceData, c_lo: float, c_hi: float) -> tuple[float, float]
 def boundary_bound(d: InvarianceData, mu: float, c_lo: float, c_hi: float) -> float:
     """An upper bound of f over the boundary points with ||eta~|| in [c_lo, c_hi] (0 <= c_lo),
     every operation rounded outward (:mod:`dob_design.rigorous.rounding`)."""
-    a_lo, a_hi = _a_range(d, c_lo, c_hi)
+    a_lo, a_hi = a_range(d, c_lo, c_hi)
     # max over a in [a_lo, a_hi] of -a^2 + m a, m = kappa1 c_hi (kappa1 a c <= m a, a >= 0): at
     # most m^2 / 4 anywhere; at an end when the vertex m / 2 lies provably outside the range
     m_up, m_dn = up(d.kappa1 * c_hi), down(d.kappa1 * c_hi)

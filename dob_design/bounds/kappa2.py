@@ -18,7 +18,7 @@ import numpy as np
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.compiled import BUILD_LOG
-from .arrays import _batched
+from .arrays import batched
 from .constants import Bound
 from .kappa2_parts import PartsJob, branch_and_bound_parts, run_parts, sub_domains
 from .kappa2_problem import Kappa2Problem, level_set_samples
@@ -224,5 +224,5 @@ def kappa2_sampled(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period:
     lo, hi = model.theta_box[:, 0], model.theta_box[:, 1]
     t, e, eta, theta = level_set_samples(rng, samples, float(period), lyap.P_e, l,
                                          float(qss.fast_weight), lo, hi)
-    (f,) = _batched(qss.function("eta_star_dot"), {})(t.reshape(1, -1), e, eta, theta)
+    (f,) = batched(qss.function("eta_star_dot"), {})(t.reshape(1, -1), e, eta, theta)
     return float(np.sqrt((f**2).sum(axis=0)).max())

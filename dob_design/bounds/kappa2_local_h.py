@@ -94,7 +94,7 @@ class LocalH:
             t_aa = AffineFunction(taug, use_c=True)
             if not t_aa.compiled:
                 return None
-            # H = D (-T^-1) proved on the expression graph (quasi_steady_state._h_factor)
+            # H = D (-T^-1) proved on the expression graph (quasi_steady_state.prove_h_factor)
             if not getattr(qss, "h_factor_proved", False):
                 return None
         except (InputError, RuntimeError):

@@ -23,7 +23,7 @@ from ..rigorous.interval import CentredForm, IntervalFunction
 from ..rigorous.rounding import NONNEG_ABS as _TA
 from ..rigorous.rounding import up_nonneg
 from ..signals import PERIOD_MARGIN
-from .arrays import _batched, _mapped, _stack
+from .arrays import batched, map_stack, unvec
 from .constants import MARGIN
 from .kappa2_kernel import _C_BOUND
 from .kappa2_local_h import LocalH
@@ -173,9 +173,9 @@ class Kappa2Problem:
         self.c_T = float(c_MM)  # ||T^-1|| = ||M^-1 M_bar|| (unscaled)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
-        self.g_exact = _batched(gaug, {})
-        self.H_exact = _batched(Hf, {})
-        self.f_exact = _batched(qss.function("eta_star_dot"), {})
+        self.g_exact = batched(gaug, {})
+        self.H_exact = batched(Hf, {})
+        self.f_exact = batched(qss.function("eta_star_dot"), {})
         self.V = model.box_vertices().T - model.theta_nominal[:, None]  # offsets, (p, nv)
         self.absV = np.abs(self.V)
         self.theta_nominal = model.theta_nominal
@@ -502,7 +502,7 @@ class Kappa2Problem:
         centre = dmid[:nn] + np.einsum("pkN,p->kN", DGm, self.theta_mid)
         spread = np.einsum("pkN,p->kN", np.abs(DGm), self.theta_rad) \
             + drad[:nn] + np.einsum("pkN,p->kN", DGr, np.abs(self.theta_mid) + self.theta_rad)
-        Dabs = _stack(np.abs(centre) + spread, n, n)
+        Dabs = unvec(np.abs(centre) + spread, n, n)
         ok = np.isfinite(Dabs).all(axis=(1, 2)) & np.isfinite(ub_g)
         ub_h = np.full(N, np.inf)
         ub_h[ok] = np.linalg.norm(Dabs[ok], ord=2, axis=(1, 2)) * self.c_MM
@@ -532,7 +532,7 @@ class Kappa2Problem:
         cols = np.arange(N)
         g = g_v[:, best_v, cols]
         (Hm,) = self.H_exact(np.concatenate([y, theta]))
-        Hm = _mapped(Hm, n, n)
+        Hm = map_stack(Hm, n, n)
         u = np.einsum("Nji,jN->iN", Hm, g)
         norm = np.sqrt((u**2).sum(axis=0))
         u = np.where(norm > 0, u / np.where(norm > 0, norm, 1.0), np.eye(n)[:, :1])
@@ -580,9 +580,9 @@ class Kappa2Problem:
         f, qss = self.f_sym
         y = ca.vertcat(qss.t, qss.e)
         J = ca.jacobian(qss.eta_star_dot, y)
-        Jf = _batched(ca.Function("sens", [qss.t, qss.e, qss.eta_tilde, qss.theta], [J]), {})
+        Jf = batched(ca.Function("sens", [qss.t, qss.e, qss.eta_tilde, qss.theta], [J]), {})
         (Jv,) = Jf(t.reshape(1, -1), e, eta, theta)
-        Jv = _mapped(Jv, self.n, 1 + 2 * self.n)
+        Jv = map_stack(Jv, self.n, 1 + 2 * self.n)
         return np.percentile(np.linalg.norm(Jv, axis=1), 90, axis=0) + 1e-12
 
     def worst_case(self, pt) -> dict:

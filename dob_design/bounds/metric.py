@@ -43,11 +43,13 @@ import time
 import casadi as ca
 import numpy as np
 
-from .arrays import _batched, _stack
+from .arrays import batched, unvec
 from .branch_and_bound import maximize
 from .constants import Bound, _initial_splits
 from .affine import box_form_inputs
-from .interval import MARGIN, IntervalFunction, _dn, _eig_lower, _up
+from ..rigorous.rounding import down_array as _dn, up_array as _up
+from .interval import MARGIN, IntervalFunction
+from .interval import eig_lower as _eig_lower
 
 __all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
            "nominal_inertia"]
@@ -135,7 +137,7 @@ class NominalMetric:
         Mb = nominal_inertia(model)
         if self.A is not None:
             Mb = ca.mtimes(ca.mtimes(ca.DM(self.A).T, Mb), ca.DM(self.A))
-        self._Mb = _batched(ca.Function("Mbar", [x], [ca.vec(Mb)]), {})
+        self._Mb = batched(ca.Function("Mbar", [x], [ca.vec(Mb)]), {})
         K = ca.SX.sym("K", n, n)
         E = ca.vec(ca.mtimes(ca.mtimes(K, Mb), K.T) - ca.DM.eye(n))
         J = ca.densify(ca.jacobian(E, x))
@@ -171,9 +173,9 @@ class NominalMetric:
         n, N, d = self.n, L.shape[1], self.d
         C, R = box_form_inputs(L, H)
         c, lin, e = self._affine().forms(C, R)          # (m, N), (m, d, N), (m, N)
-        M0 = _stack(c, n)                                # (N, n, n)
-        Mj = [_stack(lin[:, j, :], n) for j in range(d)]
-        Me = _stack(e, n)
+        M0 = unvec(c, n)                                # (N, n, n)
+        Mj = [unvec(lin[:, j, :], n) for j in range(d)]
+        Me = unvec(e, n)
         if self.A is not None:
             # the forms of A' M_bar A: each part congruent by A, the float products covered
             # by gamma_(2n+2) |A|' |X| |A| added to the remainder
@@ -223,7 +225,7 @@ class NominalMetric:
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """M_bar at points X (d, N) -> (N, n, n)."""
-        return _stack(self._Mb(X)[0], self.n)
+        return unvec(self._Mb(X)[0], self.n)
 
     def point(self, x) -> dict:
         q = np.zeros(self.n)
@@ -257,7 +259,7 @@ class NominalMetric:
             rad = _up(prod.sum(axis=0) * (1 + (self.d + 2) * 2.0**-51) + 1e-300)
             lo = np.maximum(_dn(el - rad), pl)
             hi = np.minimum(_up(eh + rad), ph)
-        lo3, hi3 = _stack(lo, n), _stack(hi, n)
+        lo3, hi3 = unvec(lo, n), unvec(hi, n)
         mid, rd = (lo3 + hi3) / 2, (hi3 - lo3) / 2
         with np.errstate(all="ignore"):
             rd = _up(np.maximum(hi3 - mid, mid - lo3))
@@ -312,21 +314,21 @@ class NominalMetric:
             x = ca.vertcat(*[self.model.q[i] for i in self.joints["depends"]])
             self._raa = AffineFunction(ca.Function("dMbar_aa", [x], [ca.cse(self._rate_expr())]))
             x2 = ca.vertcat(*[self.model.q[i] for i in self.joints["depends"]])
-            self._rnum = _batched(ca.Function("dMbar", [x2], [self._rate_expr(), ca.vec(
+            self._rnum = batched(ca.Function("dMbar", [x2], [self._rate_expr(), ca.vec(
                 nominal_inertia(self.model))]), {})
         return self._raa
 
     def _blocks(self, flat: np.ndarray) -> list:
         """(n*n*d, N) -> d symmetrised stacks (N, n, n)."""
         m = self.n * self.n
-        return [_sym(_stack(flat[i * m:(i + 1) * m], self.n)) for i in range(self.d)]
+        return [_sym(unvec(flat[i * m:(i + 1) * m], self.n)) for i in range(self.d)]
 
     def beta_at(self, X: np.ndarray, v: np.ndarray) -> np.ndarray:
         """max |lambda(M_bar', M_bar)| at the points X (d, N), over the vertices of the rate
         box |dq_i| <= v_i (the norm is convex in dq), in floating point (values attained)."""
         self._rate_affine()
         Dv, Mv = self._rnum(X)
-        Mb = _sym(_stack(Mv, self.n))
+        Mb = _sym(unvec(Mv, self.n))
         K = np.linalg.inv(np.linalg.cholesky(Mb))
         A = [K @ D @ K.transpose(0, 2, 1) for D in self._blocks(Dv)]
         best = np.zeros(X.shape[1])

@@ -38,7 +38,7 @@ def design_level_set(data: dict) -> tuple[float, float, str, str] | None:
     return None
 
 
-def _eta_star(problem, t: float, e: np.ndarray, theta: np.ndarray) -> np.ndarray:
+def eta_star_at(problem, t: float, e: np.ndarray, theta: np.ndarray) -> np.ndarray:
     """eta* = (M_bar^-1 M - I) v + M_bar^-1 (N - tau_d) (24)/(26) at time t, error e, plant
     theta."""
     m, n = problem.model, problem.model.n
@@ -84,7 +84,7 @@ def sampled_cases(problem, data: dict, runs: int, seed: int = 0) -> list[dict]:
             theta = vertices[rng.integers(len(vertices))]
             cases.append({"label": f"boundary start {k}", "theta": theta,
                           "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
-                          "eta0": _eta_star(problem, 0.0, e, theta) + eta_t})
+                          "eta0": eta_star_at(problem, 0.0, e, theta) + eta_t})
     return cases[:runs]
 
 

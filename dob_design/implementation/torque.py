@@ -69,7 +69,7 @@ class TorquePeakProblem:
 
     def __init__(self, problem, P_e, l_w: float, w: float, period: float,
                  metric: str = "euclidean"):
-        from ..problem import _inverse_diagonal_upper
+        from ..problem import inverse_diagonal_upper
 
         m = problem.model
         n, p = m.n, m.n_theta
@@ -96,7 +96,7 @@ class TorquePeakProblem:
                                                               quad)])
         self.aa = AffineFunction(self.f)
         # the domain: one period (widened), the box around the ellipse, the parameter box
-        r = np.sqrt(self.l_w * _inverse_diagonal_upper(self.P)) * (1 + 1e-12)
+        r = np.sqrt(self.l_w * inverse_diagonal_upper(self.P)) * (1 + 1e-12)
         self.lo = np.concatenate([[-1e-12 * period], -r, m.theta_box[:, 0]])
         self.hi = np.concatenate([[period * (1 + 1e-12)], r, m.theta_box[:, 1]])
         self.period = period

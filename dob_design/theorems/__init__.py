@@ -5,6 +5,6 @@
 * :mod:`.direction`: the sharp certificate's direction-aware bound (u = mu Gamma^-1 eta').
 """
 
-from .theorem2 import ROUNDING, TheoremResult, theorem2_design, theorem2_eps_for_mu
+from .theorem2 import TheoremResult, theorem2_design, theorem2_eps_for_mu
 
-__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING"]
+__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu"]

@@ -49,7 +49,7 @@ from ..bounds.invariance import InvarianceData, largest_proved, prove_decrease
 from .base import Design, Theorem
 from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, largest_mu,
                     rho_grid, rho_limit, settling_time)
-from .theorem2 import _down, _up
+from ..rigorous.rounding import down, up
 
 __all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS"]
 
@@ -79,7 +79,7 @@ class EnergyConstants:
 
     def rate(self, mu: float) -> float:
         """kappa3_E - mu beta / 2 (rounded down): mu times the observer's decay rate."""
-        return _down(self.kappa3 - _up(mu * self.beta / 2))
+        return down(self.kappa3 - up(mu * self.beta / 2))  # one rounding per operation
 
     def invariance_data(self, mu: float) -> InvarianceData:
         return InvarianceData(self.kappa1, self.rate(mu), self.kappa2, self.w, self.lambda_min,

@@ -13,7 +13,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..bounds.arrays import _batched
+from ..bounds.arrays import batched
 from ..bounds.constants import theorem1_matrix
 from .theorem2 import Theorem2, theorem2_design
 
@@ -69,7 +69,7 @@ def choose_alpha(fqss, lyap, kappa1, delta_e, psi1_0, psi2_0, period, rng, sampl
     th = lo[:, None] + (hi - lo)[:, None] * rng.random((lo.size, samples))
     corner = rng.random(samples) < 0.5
     th[:, corner] = np.where(rng.random((lo.size, corner.sum())) < 0.5, lo[:, None], hi[:, None])
-    f = _batched(fqss.psi_star_dot_function(), {})
+    f = batched(fqss.psi_star_dot_function(), {})
     t = rng.uniform(0, period or 0.0, samples)
     Lc = np.linalg.cholesky(np.linalg.inv(lyap.P_e))
     u = rng.normal(size=(2 * n, samples))
@@ -77,7 +77,7 @@ def choose_alpha(fqss, lyap, kappa1, delta_e, psi1_0, psi2_0, period, rng, sampl
     v = rng.normal(size=(n, samples))
     v /= np.linalg.norm(v, axis=0)
     share = np.where(rng.random(samples) < 0.3, 1.0, rng.random(samples))
-    Smap = _batched(Sf, {})
+    Smap = batched(Sf, {})
     best = None
     rows = []
     for alpha in grid:

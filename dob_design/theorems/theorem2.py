@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from ..rigorous import ball, lower, precision, upper
 from .base import Design, Theorem
 
-__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "ROUNDING", "Theorem2"]
+__all__ = ["TheoremResult", "theorem2_design", "theorem2_eps_for_mu", "Theorem2"]
 
 
 @dataclass(frozen=True)
@@ -27,19 +27,6 @@ class TheoremResult:
     mu_star: float | None
     eps_guaranteed: float
     reason: str | None = None
-
-
-#: Relative outward rounding of :func:`_up` / :func:`_down` (kept for callers that have not moved
-#: to ball arithmetic; Theorem 2's own chains below are evaluated in balls).
-ROUNDING = 1e-12
-
-
-def _down(x):
-    return x * (1 - ROUNDING) if x > 0 else x
-
-
-def _up(x):
-    return x * (1 + ROUNDING) if x > 0 else x
 
 
 def _eps_bars(kappa2, lam, lambda_min, l, eps):
