@@ -10,7 +10,8 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.dirname(__file__))  # tests/reference_numpy.py
 
 #: The test files that take longest (measured with --durations on 2 cores), longest first. The
-#: suite runs a file per process at a time (--dist loadfile), handed out in collection order:
+#: suite runs a file per process at a time (--dist loadfile), handed out in collection order
+#: (--no-loadscope-reorder: xdist would otherwise hand out the files with most tests first):
 #: starting with the longest keeps the two processes busy to the end instead of leaving one
 #: alone with the last long file. The order changes no result.
 LONG_FILES = ("test_notebooks.py", "test_report.py", "test_cli.py", "test_problem_file.py",
