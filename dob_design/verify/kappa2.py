@@ -45,6 +45,15 @@ __all__ = ["Kappa2Checker"]
 _SHARED: dict = {}
 
 
+def _tangent_points(Wc_hi, Whi):
+    """The points w0 at which the concave sqrt(W) is replaced by its tangent (any w0 > 0 gives
+    an upper bound; the best of these is kept): W at the centre clipped to [Whi / 16, Whi], and
+    Whi, Whi / 4."""
+    yield np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
+    yield Whi / 1.0
+    yield Whi / 4.0
+
+
 def _mul(al, ah, bl, bh):
     """Interval product, rounded outward (0 * inf, undefined, gives the whole line)."""
     with np.errstate(invalid="ignore"):
@@ -378,11 +387,7 @@ class Kappa2Checker:
         dfh = np.where(pos, np.minimum(up(q.max(axis=0)), lip), lip)
         best = None
         for K, cnd in ((Kv, cand), (np.broadcast_to(KH, Kv.shape), cand_h)):
-            for choice in range(3):
-                if choice == 0:
-                    w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
-                else:
-                    w0 = Whi / (1.0, 1.0, 4.0)[choice]
+            for w0 in _tangent_points(Wc_hi, Whi):
                 ok = w0 > 0
                 sq = np.sqrt(np.where(ok, w0, 1.0))
                 kap = up(K / dn(2.0 * dn(sq)))                                    # (nv, k)
@@ -453,11 +458,7 @@ class Kappa2Checker:
         Wlin = up(Wc_hi[None] + s)                                              # (2^d, k)
         top_h = Nrm.max(axis=0)                                                 # (2^d, k)
         best = np.full(k, np.inf)
-        for choice in range(3):
-            if choice == 0:
-                w0 = np.minimum(np.maximum(Wc_hi, Whi / 16), Whi)
-            else:
-                w0 = Whi / (1.0, 1.0, 4.0)[choice]
+        for w0 in _tangent_points(Wc_hi, Whi):
             ok = w0 > 0
             sq = np.sqrt(np.where(ok, w0, 1.0))
             half = up(0.5 * sq)
