@@ -60,6 +60,21 @@ def cluster(tmp_path_factory):
             p.wait(timeout=60)
 
 
+def _minute_task():
+    """A task that runs for a minute unless the run's wall-clock cap stops it: a closure, so
+    that Dask pickles it by value (a worker cannot import this test module)."""
+    def long_task(x):
+        import time as clock
+
+        from dob_design.budget import check_wall_clock
+        t0 = clock.perf_counter()
+        while clock.perf_counter() - t0 < 60.0:
+            check_wall_clock()
+            clock.sleep(0.01)
+        return "ran to the end"
+    return long_task
+
+
 def test_the_problem_travels_as_bytes_and_comes_back_the_same():
     p = dd.paper_problem(eps=0.2)
     q = problem_from_bytes(problem_to_bytes(p))
@@ -156,16 +171,7 @@ def test_the_wall_clock_cap_stops_tasks_on_the_workers(cluster):
     from dob_design.budget import wall_clock_cap
     from dob_design.errors import WallClockCapExceeded
 
-    def long_task(x):
-        import time as clock
-
-        from dob_design.budget import check_wall_clock
-        t0 = clock.perf_counter()
-        while clock.perf_counter() - t0 < 60.0:
-            check_wall_clock()
-            clock.sleep(0.01)
-        return "ran to the end"
-
+    long_task = _minute_task()
     t0 = time.perf_counter()
     with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
         with wall_clock_cap(1.0):
@@ -179,7 +185,7 @@ def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
     """The in-process engine on two forked processes: results in the order of the inputs, even
     for a closure (nothing is pickled on the way out), tasks recorded with the workers' pids,
     and a task that would run for a minute stopped in its fork by the run's cap."""
-    from dob_design.budget import check_wall_clock, wall_clock_cap
+    from dob_design.budget import wall_clock_cap
     from dob_design.errors import WallClockCapExceeded
 
     data = np.arange(5.0)
@@ -188,13 +194,7 @@ def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
     assert engine.map(lambda i: float(data[i] ** 2), range(5), group="t") == [0, 1, 4, 9, 16]
     assert all(t["pid"] != os.getpid() for t in engine.tasks)
 
-    def long_task(x):
-        t0 = time.perf_counter()
-        while time.perf_counter() - t0 < 60.0:
-            check_wall_clock()
-            time.sleep(0.01)
-        return "ran to the end"
-
+    long_task = _minute_task()
     t0 = time.perf_counter()
     with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
         with wall_clock_cap(1.0):

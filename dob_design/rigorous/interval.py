@@ -333,14 +333,14 @@ class CentredForm:
         self._grow = 1.0 + (kmax + 2) * 2.0**-52
         self._tiny = (kmax + 1) * _ABS
 
+    def _columns(self, a, b):
+        """Two float arrays as columns (n, N) of one shape (a vector is one column)."""
+        a, b = (np.asarray(x, dtype=float) for x in (a, b))
+        a, b = (x.reshape(self.n, 1) if x.ndim < 2 else x for x in (a, b))
+        return np.broadcast_arrays(a, b)
+
     def _point_box(self, c, r):
-        c = np.asarray(c, dtype=float)
-        r = np.asarray(r, dtype=float)
-        if c.ndim < 2:
-            c = c.reshape(self.n, 1)
-        if r.ndim < 2:
-            r = r.reshape(self.n, 1)
-        c, r = np.broadcast_arrays(c, r)
+        c, r = self._columns(c, r)
         if c.shape[0] != self.n:
             raise InputError("c/r", f"expected shape ({self.n}, N), got {c.shape}")
         if not (np.all(np.isfinite(c)) and np.all(r >= 0.0)):
@@ -380,13 +380,7 @@ class CentredForm:
         lo, hi : ndarray
             Shaped ``(m, N)``.
         """
-        lo = np.asarray(lo, dtype=float)
-        hi = np.asarray(hi, dtype=float)
-        if lo.ndim < 2:
-            lo = lo.reshape(self.n, 1)
-        if hi.ndim < 2:
-            hi = hi.reshape(self.n, 1)
-        lo, hi = np.broadcast_arrays(lo, hi)
+        lo, hi = self._columns(lo, hi)
         if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo <= hi)):
             raise InputError("lo/hi", "box bounds must be finite with lo <= hi")
         with np.errstate(all="ignore"):
