@@ -587,7 +587,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             cert.status, cert.certified = "failed validation", False
             cert.verdict = ("FAILED VALIDATION: a simulated run exceeds a certified bound ("
                             + "; ".join(broken) + "): the certificate is wrong.")
-    cert.partitions = {name: b.partition for name, b in ev._bounds.items()
+    cert.partitions = {name: b.partition for name, b in ev.bounds.items()
                        if b.partition is not None and b.certified is not None}
     ev.timings["total"] = sum(ev.timings.values())
     return cert

@@ -123,7 +123,7 @@ class Direction(Sharp):
     form = "simplified"
 
     def second_order(self, ev) -> SecondOrder:
-        return ev._once("second order", lambda: ev.timed(
+        return ev.once("second order", lambda: ev.timed(
             "second order", SecondOrder, ev.qss, ev.period))
 
     def rows(self, ev) -> list[dict]:
@@ -133,7 +133,7 @@ class Direction(Sharp):
         so = self.second_order(ev)
         out = []
         for rho in self.grid(ev):
-            r = ev._once(("second order", rho), lambda rho=rho: ev.timed(
+            r = ev.once(("second order", rho), lambda rho=rho: ev.timed(
                 "second order", so.bounds, rho, g.gamma1, g.gamma2, b, rtol=s.K_rtol,
                 max_boxes=max(500, s.K_work // 20)))
             out.append({"rho": rho, **r})

@@ -185,7 +185,7 @@ class Energy(Theorem):
                     r["chosen"] = True
                     return r["w"], rows
             return ranked[0]["w"], rows
-        return ev._once("energy weight", choose)
+        return ev.once("energy weight", choose)
 
     def constants(self, ev) -> EnergyConstants:
         return ev.energy_constants(self.weight(ev)[0])

@@ -311,7 +311,7 @@ class Sharp(Theorem):
     needs = ("delta_eta", "kappa1", "kappa3", "norm_Minv_Mbar")
 
     def weight(self, ev) -> tuple[float, list[dict]]:
-        return ev._once("sharp weight", lambda: choose_weight(ev))
+        return ev.once("sharp weight", lambda: choose_weight(ev))
 
     def grid(self, ev) -> tuple:
         return rho_grid(ev.problem.eps, ev.gains.gamma1, ev.get("norm_Minv_Mbar").certified)
@@ -320,7 +320,7 @@ class Sharp(Theorem):
         ly, g = ev.lyapunov, ev.gains
         w = self.weight(ev)[0]
         K = tuple((rho, ev.K(rho, w).certified) for rho in self.grid(ev))
-        return ev._once(("sharp constants", w, K), lambda: SharpConstants(
+        return ev.once(("sharp constants", w, K), lambda: SharpConstants(
             kappa1=ev.get("kappa1").certified, kappa3=ev.get("kappa3").certified,
             kappa2_w=ev.kappa2_w(w).certified, b=ev.get("norm_Minv_Mbar").certified,
             gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
