@@ -31,10 +31,10 @@ from .problem import Problem
 from .rigorous.symbolic import prove_affine
 from .signals import T_SYM
 
-__all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full"]
+__all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full", "loop_symbols"]
 
 
-def _loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX) -> tuple[LoopSymbols, dict]:
+def loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX) -> tuple[LoopSymbols, dict]:
     """Controller inputs written in the error coordinates: q = q_r - e1, dq = dq_r - e2."""
     model, n = problem.model, problem.model.n
     qr, dqr, ddqr = problem.reference.derivatives[:3]
@@ -117,7 +117,7 @@ def derive(problem: Problem) -> QuasiSteadyState:
     eta_tilde = ca.SX.sym("eta_tilde", n)
     mu = ca.SX.sym("mu")
     xi = ca.SX.sym("xi", n)
-    syms, x = _loop_symbols(problem, e, xi)
+    syms, x = loop_symbols(problem, e, xi)
     Gamma = problem.gamma
     law = SimplifiedDOB(Kp=problem.Kp, Kd=problem.Kd, mu=mu, gamma=Gamma).law(syms)
     ddq = ca.solve(x["M"], law.tau + x["tau_d"] - x["N"])
@@ -296,7 +296,7 @@ def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiS
     fast = ca.SX.sym("fast", 2 * n)  # (xi_f, chi)
     mu = ca.SX.sym("mu")
     zc = ca.SX.sym("zc", 2 * n)  # controller state (zeta, chi)
-    syms, x = _loop_symbols(problem, e, zc)
+    syms, x = loop_symbols(problem, e, zc)
     law = FullDOB(Kp=problem.Kp, Kd=problem.Kd, mu=mu, gamma_zeta=Gz, gamma_chi=Gc).law(syms)
     ddq = ca.solve(x["M"], law.tau + x["tau_d"] - x["N"])
     xi_f, chi = fast[:n], fast[n:]

@@ -41,7 +41,7 @@ def test_cache_is_private_and_keyed_by_content(cache):
 
 def test_flags_are_part_of_the_key(cache, monkeypatch):
     compiled.build_library(_source("f"), "dob_test_f")
-    monkeypatch.setattr(compiled, "_CFLAGS", compiled._CFLAGS + ["-DDOB_TEST_FLAG"])
+    monkeypatch.setattr(compiled, "CFLAGS", compiled.CFLAGS + ["-DDOB_TEST_FLAG"])
     compiled.build_library(_source("f"), "dob_test_f")
     assert len(os.listdir(cache)) == 2
 
@@ -70,7 +70,7 @@ def test_planted_library_with_open_mode_is_not_loaded(cache):
     compiled.build_library(_source("p"), "dob_test_p")
     (so,) = [cache / n for n in os.listdir(cache)]
     os.chmod(so, 0o777)
-    compiled._LIBS.clear()
+    compiled.LOADED.clear()
     assert compiled.build_library(_source("p"), "dob_test_p") is None
     assert "mode" in compiled.BUILD_LOG["dob_test_p"]
 

@@ -13,8 +13,7 @@ import dob_design as dd
 from dob_design.bounds.second_order import QUANTITIES, SecondOrder, s_rho_box
 from dob_design.quasi_steady_state import derive
 from dob_design.simulation import simulate
-from dob_design.theorems.direction import (DirectionConstants, _gamma_norms, eps_direction,
-                                           split_at)
+from dob_design.theorems.direction import DirectionConstants, eps_direction, split_at
 from dob_design.theorems.sharp import SharpConstants, eps_sharp
 
 import reference_numpy as ref
@@ -143,7 +142,9 @@ def _constants(second):
     for rho in sorted({k[0] for k in sc.K}):
         b = second.bounds(rho, sc.gamma1, sc.gamma2, sc.b, rtol=0.05, max_boxes=600)
         rows.append((rho, *(b[k]["certified"] for k in ("eta_star_dot", "Rdot", "J", "H"))))
-    return DirectionConstants(sc, tuple(rows), *_gamma_norms(GAMMA * np.eye(2)))
+    G = GAMMA * np.eye(2)  # ||Gamma||_2 and ||Gamma^-1||_2 (numpy; the package encloses them)
+    return DirectionConstants(sc, tuple(rows), float(np.linalg.norm(G, 2)),
+                              float(np.linalg.norm(np.linalg.inv(G), 2)))
 
 
 def test_direction_bound_is_monotone_below_sharp_and_above_simulation(second):

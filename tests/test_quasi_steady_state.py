@@ -27,11 +27,11 @@ def val(f, *args):
 def test_fast_dynamics_do_not_depend_on_mu(qss, rng):
     # F was obtained by cancelling 1/mu terms; rebuild mu * d/dt eta at other mu from the loop.
     from dob_design.controller import SimplifiedDOB
-    from dob_design.quasi_steady_state import _loop_symbols
+    from dob_design.quasi_steady_state import loop_symbols
 
     p = qss.problem
     xi = ca.SX.sym("xi", 2)
-    syms, x = _loop_symbols(p, qss.e, xi)
+    syms, x = loop_symbols(p, qss.e, xi)
     F = ca.Function("F", [qss.t, qss.e, qss.eta, qss.theta], [qss.F])
     for mu in (1e-3, 0.1, 7.0):
         law = SimplifiedDOB(Kp=p.Kp, Kd=p.Kd, mu=mu, gamma=p.gamma).law(syms)

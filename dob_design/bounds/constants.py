@@ -99,7 +99,7 @@ class Bound:
         return bound_html(self)
 
 
-def _initial_splits(labels, total: int = 4096, lo=None, hi=None) -> list[int]:
+def initial_splits(labels, total: int = 4096, lo=None, hi=None) -> list[int]:
     """A uniform starting grid of about ``total`` cells over the joint angles for a full turn
     each (the root box is too wide in q for interval arithmetic to say anything; the parameters
     enter affinely and are split by the branch and bound where needed). With the domain
@@ -183,7 +183,7 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
     k = int(np.argmin(vals))
     labels = [lb for lb, f in zip(mf.labels, free) if f]
     scale = np.append(_sensitivity(mf, Xs[:, np.argsort(vals)[:200]], free), 0.0)
-    grid = _initial_splits(labels, max(64, 4096 // nv), mf.lo[free], mf.hi[free]) + [nv]
+    grid = initial_splits(labels, max(64, 4096 // nv), mf.lo[free], mf.hi[free]) + [nv]
     res = maximize(lambda L, H: -lower(L, H),
                    lambda L, H: (lambda w, p: (-w, p))(*value_at((L + H) / 2)),
                    np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
@@ -216,7 +216,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
     certified by branch and bound with :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues`
     (needs M affine in theta); q over ``joint_ranges`` (a full turn per joint by default)."""
     start = time.perf_counter()
-    if not _affine_in_theta(model, model.M_expr):
+    if not affine_in_theta(model, model.M_expr):
         return Bound(name, "max", np.nan, None, "none", {},
                      reason="M is not affine in theta for this model")
     sv = RatioSingularValues(model, Q, joint_ranges)
@@ -239,7 +239,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
         C = (L + H) / 2
         return -sigma(C), C
 
-    grid = _initial_splits(sv.labels, 4096, sv.lo, sv.hi)
+    grid = initial_splits(sv.labels, 4096, sv.lo, sv.hi)
     res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
                    initial_splits=grid, incumbent=(-vals[k], Xs[:, k]), record=True)
     if -res.best < vals[k]:
@@ -265,7 +265,9 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
                             "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]})
 
 
-def _affine_in_theta(model, expr) -> bool:
+def affine_in_theta(model, expr) -> bool:
+    """Whether ``expr`` is affine in the model's parameters theta (its Jacobian in theta does
+    not depend on theta): then a bound over the parameter box is attained at its vertices."""
     return not ca.depends_on(ca.jacobian(ca.vec(expr), model.theta), model.theta)
 
 
@@ -312,7 +314,7 @@ def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, max_boxes
                        "kappa3_matrix", joint_ranges=qss.problem.joint_ranges)
     # With w = M^-1 M_bar x, S >= k I  <=>  sym(M M_bar^-1 Gamma) - k M M_bar^-2 M >= 0, which is
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
-    vertex = _affine_in_theta(model, model.M_expr)
+    vertex = affine_in_theta(model, model.M_expr)
     return matrix_min_eig_bound(
         "kappa3", mf, rng, samples, rtol, max_boxes, vertex_theta=vertex,
         method=" over q, at the vertices of the parameter box (concavity in theta)" if vertex
@@ -329,7 +331,7 @@ def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
     (:mod:`dob_design.rigorous.rounding`); ``sampled`` is the float evaluation.
     """
     start = time.perf_counter()
-    if not _affine_in_theta(model, expr):
+    if not affine_in_theta(model, expr):
         return Bound(name, "max", np.nan, None, "none", {},
                      reason=f"{what} is not affine in theta for this model")
     f = ca.Function(name, [model.theta], [ca.densify(expr)])

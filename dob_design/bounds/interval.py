@@ -5,11 +5,6 @@ stays for existing imports."""
 
 from ..rigorous.interval import (MARGIN, SUPPORTED_OPS, CentredForm, Instruction,
                                  IntervalFunction, decode, eig_lower, enclose, weyl_lower)
-from ..rigorous.interval_ops import HELPERS as _HELPERS
-
-# the operations tests and the LMI's trigonometric enclosures call directly
-_sin, _cos = _HELPERS["_sin"], _HELPERS["_cos"]
-_mul, _mulc, _div, _divc = (_HELPERS[k] for k in ("_mul", "_mulc", "_div", "_divc"))
 
 __all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN",
            "Instruction", "decode", "eig_lower", "weyl_lower"]

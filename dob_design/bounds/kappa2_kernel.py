@@ -1,6 +1,7 @@
 """C source of the kappa2 vertex-bound kernel (see :class:`dob_design.bounds.kappa2_problem.Kappa2Problem`)."""
 
-_C_BOUND = r"""
+#: C source of the vertex-bound kernel (compiled by :meth:`Kappa2Problem` on first use)
+C_BOUND = r"""
 #include <math.h>
 #include <string.h>
 #define MAXN 8
@@ -301,7 +302,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
 #: K_H >= sup ||H|| = sup ||D T^-1|| over a (t, e) box and the whole parameter box, with
 #: T = M_bar^-1 M = I + sum_j th_j T_j (th offsets from nominal) and D = D0 + sum_q th_q D_q, both
 #: given as affine forms over the (t, e) box (see :mod:`dob_design.bounds.kappa2_local_h` for the argument).
-_C_HBOUND = r"""
+C_HBOUND = r"""
 #include <math.h>
 #include <string.h>
 #define MAXN 8

@@ -26,7 +26,7 @@ from ..rigorous.compiled import DOUBLE_P as _dp
 from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
 from ..rigorous.compiled import build_library, split_runs
-from .kappa2_kernel import _C_HBOUND
+from .kappa2_kernel import C_HBOUND
 
 __all__ = ["LocalH", "unique_rows"]
 
@@ -99,7 +99,7 @@ class LocalH:
                 return None
         except (InputError, RuntimeError):
             return None
-        lib = build_library(_C_HBOUND, "k2_hbound")
+        lib = build_library(C_HBOUND, "k2_hbound")
         if lib is None:
             return None
         fn = lib.k2_hbound

@@ -25,7 +25,7 @@ from ..rigorous.rounding import up_nonneg
 from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .constants import MARGIN
-from .kappa2_kernel import _C_BOUND
+from .kappa2_kernel import C_BOUND
 from .kappa2_local_h import LocalH
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
@@ -200,7 +200,7 @@ class Kappa2Problem:
             self.D_enc = CentredForm(daug)
         self._bound_fn = None
         if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
-            lib = build_library(_C_BOUND, "k2_bound")
+            lib = build_library(C_BOUND, "k2_bound")
             if lib is not None and n <= 8 and 1 + 2 * n <= 12:
                 fn = lib.k2_vertex_bound
                 fn.restype = None

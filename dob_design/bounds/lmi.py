@@ -38,7 +38,8 @@ from flint import arb_mat
 
 from ..model.joints import joint_ranges as _joint_ranges
 from ..rigorous import ball, ball_matrix, is_positive_definite, precision
-from .interval import IntervalFunction, _cos, _sin
+from ..rigorous.interval_ops import HELPERS
+from .interval import IntervalFunction
 
 __all__ = ["assumption1_lmi", "multiaffine_inertia", "trig_form", "verify_vertex_lmi"]
 
@@ -106,7 +107,7 @@ def multiaffine_inertia(model, joint_ranges=None):
     ranges = _joint_ranges(joint_ranges, model.n)
     syms, lo, hi, names = [], [], [], []
     for j in range(model.n):
-        for sym, enc, label in ((c[j], _cos, "cos"), (s[j], _sin, "sin")):
+        for sym, enc, label in ((c[j], HELPERS["_cos"], "cos"), (s[j], HELPERS["_sin"], "sin")):
             if ca.depends_on(M, sym):
                 l, h = enc(ranges[j, :1], ranges[j, 1:])
                 syms.append(sym); lo.append(float(l[0])); hi.append(float(h[0]))
@@ -248,10 +249,10 @@ def _assumption1_vertex_lmi(form, solve, margin) -> dict:
 
 
 def _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes) -> dict:
-    from .constants import _affine_in_theta, matrix_min_eig_bound
+    from .constants import affine_in_theta, matrix_min_eig_bound
     from .inertia_ratio import ModelMatrix
 
-    vertex = _affine_in_theta(model, model.M_expr)
+    vertex = affine_in_theta(model, model.M_expr)
     where = (" over q, at the vertices of the parameter box (M affine in theta: lambda_min(M) "
              "concave, lambda_max(M) convex in theta)" if vertex else " over (q, theta)")
     method = "interval branch and bound" + where

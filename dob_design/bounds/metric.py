@@ -45,7 +45,7 @@ import numpy as np
 
 from .arrays import batched, unvec
 from .branch_and_bound import maximize
-from .constants import Bound, _initial_splits
+from .constants import Bound, initial_splits
 from .affine import box_form_inputs
 from ..rigorous.rounding import down_array as _dn, up_array as _up
 from .interval import MARGIN, IntervalFunction
@@ -404,7 +404,7 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
         c = 0.5 * (L + H)
         return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
 
-    grid = _initial_splits(mf.labels, 4096, mf.lo, mf.hi)
+    grid = initial_splits(mf.labels, 4096, mf.lo, mf.hi)
     if cell is not None:  # start from cells of this width (rad) at least
         grid = np.maximum(grid, np.ceil((mf.hi - mf.lo) / cell - 1e-9)).astype(int)
     res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes,

@@ -14,7 +14,9 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from .compiled import _dp, _ptr, build_library, c_source, pool, split_runs
+from .compiled import DOUBLE_P as _dp
+from .compiled import as_double_p as _ptr
+from .compiled import build_library, c_source, pool, split_runs
 from .rounding import NONNEG_ABS
 from .sx import decode
 

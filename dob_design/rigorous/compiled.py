@@ -139,7 +139,9 @@ def c_source(ops, name, d, sz_w, n_out):
     lines += ["  }", "}"]
     return "\n".join(lines) + "\n"
 
-_CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
+#: the compiler flags of every generated library (strict IEEE double arithmetic: no
+#: contraction to fused multiply-adds, no fast-math reassociation)
+CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
            "-fno-unsafe-math-optimizations"]
 #: sources longer than this (characters) are compiled at -O0: measured on the UR5 example's
 #: kappa2 evaluator in the inertia metric (77,000 operations, 2.9 MB of C) on 2 loaded cores,
@@ -150,9 +152,11 @@ LARGE_SOURCE = 1_000_000
 
 def flags_for(source: str) -> list:
     """The compiler flags for ``source`` (-O0 above LARGE_SOURCE characters)."""
-    return (["-O0", *_CFLAGS[1:]] if len(source) > LARGE_SOURCE else list(_CFLAGS))
+    return (["-O0", *CFLAGS[1:]] if len(source) > LARGE_SOURCE else list(CFLAGS))
 
-_LIBS: dict = {}
+#: the libraries loaded in this process, by key (source, compiler and flags), None where none
+#: could be built
+LOADED: dict = {}
 #: what happened to each generated library, by tag: "compiled", "cached" or why none was
 #: built ("no C compiler", "compile failed: ...", "cache ... not private: ...")
 BUILD_LOG: dict = {}
@@ -219,8 +223,8 @@ def build_library(source: str, tag: str):
     flags = flags_for(source)
     key = hashlib.sha256("\0".join([source, cc, _compiler_version(cc), *flags])
                          .encode()).hexdigest()[:32]
-    if key in _LIBS:
-        return _LIBS[key]
+    if key in LOADED:
+        return LOADED[key]
     lib = None
     try:
         base = cache_dir()
@@ -246,7 +250,7 @@ def build_library(source: str, tag: str):
     except (OSError, subprocess.SubprocessError) as err:
         BUILD_LOG[tag] = f"numpy fallback: {err}"
         lib = None
-    _LIBS[key] = lib
+    LOADED[key] = lib
     return lib
 
 
@@ -254,15 +258,11 @@ def build_library(source: str, tag: str):
 DOUBLE_P = ctypes.POINTER(ctypes.c_double)
 #: the ctypes type of an int array argument
 INT_P = ctypes.POINTER(ctypes.c_int)
-_dp = DOUBLE_P
 
 
 def as_double_p(a):
     """A contiguous float64 array as a kernel's double array argument."""
     return a.ctypes.data_as(DOUBLE_P)
-
-
-_ptr = as_double_p
 
 
 _POOL = None
