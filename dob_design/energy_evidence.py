@@ -21,12 +21,7 @@ from .bounds.constants import consistent
 from .lyapunov import level_set_l
 from .problem import level_set_in_joint_ranges
 
-__all__ = ["EnergyEvidence", "LAMBDA_MBAR_BOXES"]
-
-#: least work budget of the lambda_min(M_bar) branch and bound (the inertia metric; the UR5
-#: example needs about 200,000 boxes of its five joints)
-LAMBDA_MBAR_BOXES = 400_000
-
+__all__ = ["EnergyEvidence"]
 
 class EnergyEvidence:
     """The inertia-metric constants of an :class:`~dob_design.evidence.Evidence`, computed on
@@ -112,7 +107,7 @@ class EnergyEvidence:
         return self.once(("energy metric", dom.tobytes()), lambda: (consistent(self.timed(
             "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
             self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
-            max_boxes=max(self.settings.kappa3_boxes, LAMBDA_MBAR_BOXES), maximum=False,
+            max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes), maximum=False,
             rtol=0.5)[0]), None))
 
     def energy_beta(self, w: float) -> Bound:
@@ -157,7 +152,7 @@ class EnergyEvidence:
         return self.once(("energy frame", dom.tobytes()), lambda: self.timed(
             "metric frame", metric_frame, self.problem.model, dom, self.rng("metric frame"),
             samples=self.settings.matrix_samples // 10,
-            max_boxes=max(self.settings.kappa3_boxes, LAMBDA_MBAR_BOXES)))
+            max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes)))
 
     def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
         """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
@@ -200,7 +195,7 @@ class EnergyEvidence:
             s = self.settings
             self.bounds[key] = self._metric_kappa2(
                 "kappa2_E", [(key, self.energy_level(w), s.samples, s.kappa2_rtol,
-                              s.kappa2_boxes, 8)], w, w)[0]
+                              s.kappa2_boxes, s.kappa2_starts)], w, w)[0]
         return self.bounds[key]
 
     def K_E_level(self, rho: float, w: float) -> float:
@@ -223,7 +218,7 @@ class EnergyEvidence:
         if todo:
             s = self.settings
             items = [(key, self.K_E_level(rho, w), min(s.samples, s.K_samples), s.K_rtol,
-                      s.K_work, 2) for key, rho in todo]
+                      s.K_work, s.K_starts) for key, rho in todo]
             for (key, _), b in zip(todo, self._metric_kappa2("K_E(rho)", items, 1.0, w)):
                 self.bounds[key] = b
         return [self.bounds[key].certified for key in keys]
@@ -298,7 +293,8 @@ class EnergyEvidence:
                                    kappa2=self._kappa2_E_sampled(w, lmin, 2000), b=b,
                                    gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam,
                                    lambda_max=ly.lambda_max, lambda_min=ly.lambda_min,
-                                   l_w=self.energy_level(w, sampled=True))
+                                   l_w=self.energy_level(w, sampled=True),
+                                   direct_boxes=self.settings.direct_boxes)
 
         def make():
             from .rigorous.balls import spectral_norm_upper
@@ -311,7 +307,8 @@ class EnergyEvidence:
                                    beta=self.energy_beta(w).certified,
                                    kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,
                                    gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
-                                   lambda_min=ly.lambda_min, l_w=self.energy_level(w), K=K)
+                                   lambda_min=ly.lambda_min, l_w=self.energy_level(w), K=K,
+                                   direct_boxes=self.settings.direct_boxes)
         return self.once(("energy constants", w), make)
 
     def energy_record(self, w: float) -> dict:

@@ -106,7 +106,7 @@ class Evidence(EnergyEvidence):
         s = self.settings
         return self.once("a1", lambda: self.timed(
             "assumption 1", assumption1_lmi, self.problem.model,
-            joint_ranges=self.problem.joint_ranges, seed=s.seed))
+            joint_ranges=self.problem.joint_ranges, seed=s.seed, max_boxes=s.lmi_boxes))
 
     @property
     def gains(self):
@@ -204,7 +204,7 @@ class Evidence(EnergyEvidence):
         s = self.settings
         return self.kappa2_many(step, [(key, self.kappa2_spec(
             key, qss, level, self.get("norm_Minv_Mbar"), s.samples, s.kappa2_rtol, max_boxes,
-            8))], self.engine)[0]
+            s.kappa2_starts))], self.engine)[0]
 
     def kappa2_spec(self, key: str, qss, level: float, c_MM: Bound, samples: int, rtol: float,
                      max_boxes: int, starts: int) -> dict:
@@ -290,7 +290,7 @@ class Evidence(EnergyEvidence):
             else:
                 items = [(key, self.kappa2_spec(key, self.qss, self.K_level(rho, w), cmm,
                                                  min(s.samples, s.K_samples), s.K_rtol,
-                                                 s.K_work, 2)) for key, rho in todo]
+                                                 s.K_work, s.K_starts)) for key, rho in todo]
                 for (key, _), b in zip(items, self.kappa2_many("K(rho)", items, self.engine)):
                     self.bounds[key] = b
         return [self.bounds[key] for key in keys]

@@ -14,7 +14,13 @@ from dataclasses import dataclass
 
 from .errors import InputError
 
-__all__ = ["Settings"]
+__all__ = ["Settings", "SMALL"]
+
+#: the budgets of :meth:`Settings.small` (the paper's example: certified by the sharp theorem,
+#: mu* = 0.105 s at eps = 0.1, against 0.42 s with the defaults)
+SMALL = dict(samples=2000, matrix_samples=2000, kappa1_boxes=20_000, norm_boxes=20_000,
+             kappa3_boxes=20_000, kappa2_boxes=20_000, K_samples=1000, K_boxes=1000,
+             weight_samples=2000, random_plants=2, validation_runs=10)
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,18 @@ class Settings:
         Weight w of the sharp theorem's level set Omega_w = {e' P_e e + (w/2) ||eta~||^2 <= l_w};
         None: chosen on a grid of powers of two by the invariance test with kappa2_w sampled at
         ``weight_samples`` seeded points (then certified at the chosen w).
+    kappa2_starts, K_starts : int, int
+        Local-optimiser (IPOPT) starts that polish the attained value of each kappa2 and each
+        K(rho) branch and bound (the best sampled points).
+    direct_boxes : int
+        Work budget of the direct invariance test (the boundary branch and bound of the sharp
+        and inertia-metric theorems) at each mu it tries.
+    lmi_boxes : int
+        Work budget of the branch and bound behind Assumption 1 (bounds of M(q, theta)).
+    metric_boxes : int
+        Least work budget of lambda_min(M_bar) and of the inertia metric's frame over the joint
+        angles Omega_E reaches (at least ``kappa3_boxes``; the UR5 example needs about 200,000
+        boxes of its five joints).
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains (slabs of the period) each kappa2 and K(rho) branch and bound is cut into:
         the tasks an engine runs (:func:`~dob_design.bounds.kappa2_parts.run_parts`);
@@ -91,6 +109,11 @@ class Settings:
     K_samples: int = 5_000
     weight: float | None = None
     weight_samples: int = 20_000
+    kappa2_starts: int = 8
+    K_starts: int = 2
+    direct_boxes: int = 20_000
+    lmi_boxes: int = 400_000
+    metric_boxes: int = 400_000
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000
     sampled_runs: int = 2
@@ -108,7 +131,9 @@ class Settings:
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
                 "K_samples": 100, "boundary_starts": 0, "weight_samples": 100,
                 "kappa2_parts": 1, "kappa2_part_boxes": 1, "validation_runs": 0,
-                "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1}
+                "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1,
+                "kappa2_starts": 1, "K_starts": 1, "direct_boxes": 1, "lmi_boxes": 1,
+                "metric_boxes": 1}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
@@ -137,6 +162,14 @@ class Settings:
         if cap is not None and not (isinstance(cap, (int, float)) and cap > 0):
             raise InputError("wall_clock_cap_s", f"must be a positive number of seconds or "
                              f"None, got {cap!r}")
+
+    @classmethod
+    def small(cls, **changes) -> "Settings":
+        """The small preset: work budgets for a certificate of the paper's example in about
+        15 s of CPU (every constant still certified, with looser enclosures than the defaults
+        give), for examples, the notebooks' CI mode (``DOB_DESIGN_CI=1``) and tests;
+        ``changes`` override single fields (validated like the constructor)."""
+        return cls(**{**SMALL, **changes})
 
     def replace(self, **changes) -> "Settings":
         """A copy with some fields changed (validated like the constructor)."""

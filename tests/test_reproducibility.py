@@ -1,11 +1,10 @@
 """The certificate depends on the problem and its work budgets only, never on the machine's load
 or the number of threads.
 
-`dob-design tune` runs twice on the paper's example with a small work budget, once on an idle
-machine and once beside a CPU-burning process on every core; the two certificates must be
-identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
-``boxes_per_s``). The same holds in-process when the thread count of the compiled bounds
-(``DOB_DESIGN_THREADS``) changes.
+`dob-design tune` runs twice on the paper's example with a small work budget: once on an idle
+machine with one thread for the compiled bounds (``DOB_DESIGN_THREADS=1``), once beside a
+CPU-burning process with three; the two certificates must be identical except for what
+measures time (``timings``, ``created``, the ``*_s`` fields and ``boxes_per_s``).
 """
 
 import json
@@ -47,9 +46,11 @@ def _differences(a, b, path=""):
     return [] if a == b else [path or "(top level)"]
 
 
-def _tune(cwd):
-    """`python -m dob_design tune ...` in ``cwd``; the certificate it wrote."""
-    r = subprocess.run([sys.executable, "-m", "dob_design", *TUNE], cwd=cwd,
+def _tune(cwd, threads: int):
+    """`python -m dob_design tune ...` in ``cwd`` with ``threads`` threads for the compiled
+    bounds; the certificate it wrote."""
+    env = {**os.environ, "DOB_DESIGN_THREADS": str(threads)}
+    r = subprocess.run([sys.executable, "-m", "dob_design", *TUNE], cwd=cwd, env=env,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return json.loads((cwd / "cert.json").read_text())
@@ -64,18 +65,18 @@ def test_without_timing_keeps_the_settings():
 
 
 @pytest.mark.slow
-def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
+def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_count(tmp_path):
     idle_dir, busy_dir = tmp_path / "idle", tmp_path / "busy"
     idle_dir.mkdir()
     busy_dir.mkdir()
-    idle = _tune(idle_dir)
+    idle = _tune(idle_dir, threads=1)
     # one burner at the lowest priority: it loads the machine (every timing changes) without
     # taking the cores from the suite's other worker processes
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"],
                                 preexec_fn=lambda: os.nice(19))]
     try:
         time.sleep(0.2)  # let them start
-        busy = _tune(busy_dir)
+        busy = _tune(busy_dir, threads=3)
         assert all(p.poll() is None for p in burners), "a burner stopped early"
     finally:
         for p in burners:
@@ -92,15 +93,3 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine(tmp_path):
     assert set(idle["timings"]) == set(busy["timings"]) and "total" in idle["timings"]
     assert idle["timings"] != busy["timings"]
 
-
-@pytest.mark.slow
-def test_certify_does_not_depend_on_the_thread_count(fresh_certificate, monkeypatch):
-    from dob_design.rigorous import compiled
-    from make_example_certificate import example_certificate
-
-    other = 1 if compiled.threads() > 1 else 3  # the shared certificate used threads()
-    monkeypatch.setenv("DOB_DESIGN_THREADS", str(other))
-    assert compiled.threads() == other
-    again = example_certificate()
-    a, b = without_timing(fresh_certificate), without_timing(again)
-    assert a == b, _differences(a, b)[:20]

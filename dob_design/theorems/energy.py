@@ -50,6 +50,7 @@ from .base import Design, Theorem
 from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, largest_mu,
                     rho_grid, rho_limit, settling_time)
 from ..rigorous.rounding import down, up
+from ..settings import Settings
 
 __all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS"]
 
@@ -76,6 +77,7 @@ class EnergyConstants:
     lambda_min: float
     l_w: float
     K: tuple = ()
+    direct_boxes: int = Settings.direct_boxes  # the direct test's budget per mu
 
     def rate(self, mu: float) -> float:
         """kappa3_E - mu beta / 2 (rounded down): mu times the observer's decay rate."""
@@ -88,7 +90,7 @@ class EnergyConstants:
     @property
     def invariance(self) -> dict:
         if "_inv" not in self.__dict__:
-            object.__setattr__(self, "_inv", mu_direct_energy(self))
+            object.__setattr__(self, "_inv", mu_direct_energy(self, max_boxes=self.direct_boxes))
         return self.__dict__["_inv"]
 
     @property
@@ -102,7 +104,7 @@ class EnergyConstants:
         c = SharpConstants(kappa1=self.kappa1, kappa3=self.rate(mu), kappa2_w=self.kappa2,
                            b=self.b, gamma1=self.gamma1, gamma2=self.gamma2, w=self.w,
                            lam=self.lam, lambda_max=self.lambda_max, l_w=self.l_w, K=self.K,
-                           lambda_min=self.lambda_min)
+                           lambda_min=self.lambda_min, direct_boxes=self.direct_boxes)
         c.__dict__["invariance"] = {"mu": self.mu_inv}
         return c
 

@@ -48,6 +48,7 @@ from functools import cached_property
 from ..bounds.invariance import InvarianceData, mu_direct
 from .base import Design, Theorem
 from ..rigorous.balls import ball, lower, upper
+from ..settings import Settings
 
 __all__ = ["SharpConstants", "mu_invariance", "rho_limit", "eps_sharp", "mu_star_sharp",
            "largest_mu",
@@ -86,6 +87,7 @@ class SharpConstants:
     K: tuple
     lambda_min: float | None = None
     direct: bool = True
+    direct_boxes: int = Settings.direct_boxes  # the direct test's budget per mu
 
     @classmethod
     def from_certificate(cls, data: dict, attained: bool = False) -> "SharpConstants":
@@ -98,7 +100,8 @@ class SharpConstants:
                    gamma1=t["gamma1"], gamma2=t["gamma2"], w=t["w"], lam=data["lambda"],
                    lambda_max=data["lambda_max_P_e"], l_w=t["l_w"],
                    K=tuple((k["rho"], k[pick]) for k in t["K"]),
-                   lambda_min=data["lambda_min_P_e"])
+                   lambda_min=data["lambda_min_P_e"],
+                   direct_boxes=(data.get("reproducibility") or {}).get("direct_boxes", Settings.direct_boxes))
 
     @cached_property
     def invariance(self) -> dict:
@@ -111,7 +114,7 @@ class SharpConstants:
         if self.direct and self.lambda_min is not None and young is not None:
             r = mu_direct(InvarianceData(self.kappa1, self.kappa3, self.kappa2_w, self.w,
                                          self.lambda_min, self.lambda_max, self.l_w),
-                          mu_lo=young)
+                          mu_lo=young, max_boxes=self.direct_boxes)
             out.update(direct=r["mu"], direct_refuted=r["mu_refuted"], direct_boxes=r["boxes"])
             if r["mu"] is not None and r["mu"] > young:
                 out.update(decided="direct", mu=r["mu"])
@@ -296,7 +299,7 @@ def choose_weight(ev) -> tuple[float, list[dict]]:
         k2 = ev.kappa2_w_sampled(w)
         c = SharpConstants(kappa1=k1, kappa3=k3, kappa2_w=k2, b=1.0, gamma1=1.0, gamma2=1.0,
                            w=w, lam=ly.lam, lambda_max=ly.lambda_max, l_w=ev.l_w(w), K=(),
-                           lambda_min=ly.lambda_min)
+                           lambda_min=ly.lambda_min, direct_boxes=ev.settings.direct_boxes)
         rows.append({"w": w, "l_w": c.l_w, "kappa2_w_sampled": k2, "mu_inv": c.mu_inv})
     best = max(rows, key=lambda r: -1.0 if r["mu_inv"] is None else r["mu_inv"])
     return best["w"], rows
@@ -324,7 +327,8 @@ class Sharp(Theorem):
             kappa1=ev.get("kappa1").certified, kappa3=ev.get("kappa3").certified,
             kappa2_w=ev.kappa2_w(w).certified, b=ev.get("norm_Minv_Mbar").certified,
             gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
-            l_w=ev.l_w(w), K=K, lambda_min=ly.lambda_min))
+            l_w=ev.l_w(w), K=K, lambda_min=ly.lambda_min,
+            direct_boxes=ev.settings.direct_boxes))
 
     def missing(self, ev) -> list[str]:
         out = super().missing(ev)
