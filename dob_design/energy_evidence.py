@@ -119,7 +119,7 @@ class EnergyEvidence:
             "beta", beta_bound, self.problem.model, dom, self.energy_rates(w), lmin,
             self.rng("beta"))))
 
-    def _kappa2_E_sampled(self, w: float, lmin: float, samples: int) -> float:
+    def _kappa2_E_sampled(self, w: float, samples: int) -> float:
         """max ||d/dt eta*||_{M_bar(q)} at seeded points of Omega_E (values attained)."""
         from .bounds.kappa2 import level_set_samples
 
@@ -287,10 +287,10 @@ class EnergyEvidence:
         k3 = gamma / st["s_plus"] * (1 - 1e-12)
         W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
         if sampled:
-            lmin = self._energy_lmin_sampled()
             b = self.energy_b(w, sampled=True)
             return EnergyConstants(kappa1=W * b, kappa3=k3, beta=0.0,
-                                   kappa2=self._kappa2_E_sampled(w, lmin, 2000), b=b,
+                                   kappa2=self._kappa2_E_sampled(
+                                       w, self.settings.weight_samples // 10), b=b,
                                    gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam,
                                    lambda_max=ly.lambda_max, lambda_min=ly.lambda_min,
                                    l_w=self.energy_level(w, sampled=True),

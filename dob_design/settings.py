@@ -51,7 +51,8 @@ class Settings:
     weight, weight_samples : float or None, int
         Weight w of the sharp theorem's level set Omega_w = {e' P_e e + (w/2) ||eta~||^2 <= l_w};
         None: chosen on a grid of powers of two by the invariance test with kappa2_w sampled at
-        ``weight_samples`` seeded points (then certified at the chosen w).
+        ``weight_samples`` seeded points (then certified at the chosen w; the inertia-metric
+        theorem samples its kappa2_E at a tenth of them).
     kappa2_starts, K_starts : int, int
         Local-optimiser (IPOPT) starts that polish the attained value of each kappa2 and each
         K(rho) branch and bound (the best sampled points).

@@ -145,3 +145,19 @@ def test_theorem_objects_and_problem_loading(tmp_path):
     assert p.eps == ref.eps and np.array_equal(p.gamma, ref.gamma)
     with pytest.raises(InputError):
         dd.load_problem(tmp_path / "absent.toml")
+
+
+def test_the_small_preset_lowers_budgets_only_and_takes_overrides():
+    from dob_design.settings import SMALL
+
+    full, small = dd.Settings(), dd.Settings.small()
+    for name in dd.Settings.field_names():
+        if name in SMALL:  # a work budget, smaller than the default
+            assert name in dd.Settings.integer_fields() and getattr(small, name) < \
+                getattr(full, name if name != "K_boxes" else "K_work"), name
+        else:
+            assert getattr(small, name) == getattr(full, name), name
+    s = dd.Settings.small(seed=7, kappa2_boxes=5)
+    assert (s.seed, s.kappa2_boxes, s.samples) == (7, 5, SMALL["samples"])
+    with pytest.raises(InputError, match="samples"):
+        dd.Settings.small(samples=1)

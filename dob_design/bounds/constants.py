@@ -67,10 +67,6 @@ class Bound:
             return None
         return abs(self.certified - self.sampled) / abs(self.sampled)
 
-    @property
-    def is_certified(self) -> bool:
-        return self.certified is not None
-
     def to_json(self) -> dict:
         return {"kind": self.kind, "sampled": self.sampled, "certified": self.certified,
                 "method": self.method,

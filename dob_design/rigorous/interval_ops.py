@@ -25,8 +25,6 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = 0.5 * math.pi
 _PI_UP = float(np.nextafter(math.pi, math.inf))
-_E51 = 2.0**-51
-_TINY = 2.0**-1074  # smallest subnormal
 _REL = 4e-15  # relative margin for libm results (numpy vs. glibc differ by <= 5 ulps)
 _ABS = 1e-300  # absolute margin for libm results (subnormal range)
 _TRIG_REL = 1e-12  # relative slack when deciding whether an interval contains an extremum/pole
