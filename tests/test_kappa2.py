@@ -159,6 +159,45 @@ def test_local_h_bound_dominates_points(prob):
     assert np.median(KH / hmax) < 1.5
 
 
+def test_kernels_built_for_the_sizes_match_the_generic_build(prob):
+    """The vertex and ||H|| kernels built for the problem's sizes (compile-time constants) give
+    bit for bit the bounds and split scores of the generic build of the same source, and a
+    kernel called with other sizes bounds nothing (+inf, never a wrong bound)."""
+    from dob_design.bounds.kappa2_kernel import _C_BOUND, _C_HBOUND
+    from dob_design.rigorous.compiled import build_library
+
+    rng = np.random.default_rng(21)
+    t, e, _, _ = _fresh_points(prob, rng, 3000)
+    y = np.concatenate([t[None], e])
+    r = np.abs(rng.normal(size=y.shape)) * 10.0 ** rng.uniform(-4, -1.5, y.shape[1])
+    L = np.clip(y - r, prob.lo[:, None], prob.hi[:, None])
+    H = np.clip(y + r, prob.lo[:, None], prob.hi[:, None])
+    C, R = box_form_inputs(L, H)
+    df = prob.d_aa.raw(C, R)
+    wc, gw, whi = prob._geometry(L, H, C, R)
+    hb = prob.local_h
+    KH = hb.bound(C, R, df) * prob.radius_scale
+    ub, sc = prob._vertex_bound_c(C, R, KH, wc, gw, whi, dforms=df)
+    assert np.isfinite(ub).mean() > 0.9
+    vfn, hfn, tree = prob._bound_fn, hb.fn, prob._vtree
+    vgen = build_library(_C_BOUND, "k2_bound")
+    hgen = build_library(_C_HBOUND, "k2_hbound")
+    try:
+        hb.fn = hgen.k2_hbound
+        hb.fn.restype, hb.fn.argtypes = None, hfn.argtypes
+        assert np.array_equal(hb.bound(C, R, df) * prob.radius_scale, KH)
+        prob._bound_fn = vgen.k2_vertex_bound
+        prob._bound_fn.restype, prob._bound_fn.argtypes = None, vfn.argtypes
+        ub_g, sc_g = prob._vertex_bound_c(C, R, KH, wc, gw, whi, dforms=df)
+        assert np.array_equal(ub_g, ub) and np.array_equal(sc_g, sc)
+        # the specialised vertex kernel refuses a tree of another size
+        prob._bound_fn, prob._vtree = vfn, (tree[0][:-1],) + tree[1:]
+        ub_x, _ = prob._vertex_bound_c(C, R, KH, wc, gw, whi, dforms=df)
+        assert np.all(ub_x == np.inf)
+    finally:
+        prob._bound_fn, hb.fn, prob._vtree = vfn, hfn, tree
+
+
 def test_deterministic_across_thread_counts(setup, monkeypatch):
     """Same certified value with 1 and 2 threads (the threads only partition per-box work)."""
     _, qss, lyap = setup

@@ -1,5 +1,17 @@
 """C source of the kappa2 vertex-bound kernel (see :class:`dob_design.bounds.kappa2_problem.Kappa2Problem`)."""
 
+__all__ = ["specialised"]
+
+
+def specialised(source: str, **sizes: int) -> str:
+    """``source`` built for one problem's sizes: ``#define K2_<NAME> value`` for each of
+    ``sizes`` (the kernels then take them as compile-time constants, so the compiler unrolls
+    the short loops over joints, box dimensions and vertices; the floating-point operations
+    and their order are the same, hence the same bounds).  A kernel called with other sizes
+    returns +inf bounds (never a wrong one)."""
+    head = "".join(f"#define K2_{k.upper()} {int(v)}\n" for k, v in sorted(sizes.items()))
+    return '#pragma GCC optimize ("O3")\n' + head + source
+
 _C_BOUND = r"""
 #include <math.h>
 #include <string.h>
@@ -74,6 +86,19 @@ static double corner_max(int n, int d, const double *cv, const double *lv, const
    * a tangent point is abandoned as soon as one vertex shows that its bound cannot be below
      the best one so far (the bound only grows with more vertices and is then discarded). */
 #define MAXC (1L << MAXD)
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
+/* x[i] = sqrt(x[i]), i < nc (nc even): two at a time with SSE2 (IEEE sqrt is correctly
+   rounded, so the same values as sqrt(); without the errno test that keeps sqrt() scalar) */
+static inline void sqrt_all(double *x, long nc) {
+#ifdef __SSE2__
+  for (long i = 0; i + 2 <= nc; i += 2) _mm_storeu_pd(x + i, _mm_sqrt_pd(_mm_loadu_pd(x + i)));
+  if (nc & 1) x[nc - 1] = sqrt(x[nc - 1]);
+#else
+  for (long i = 0; i < nc; i++) x[i] = sqrt(x[i]);
+#endif
+}
 static void tree_rows(const double *f, int m0, int p, int d, int nnode, const int *par,
                       const int *lev, const double *X, const double *AX, int nv,
                       const int *leaf, int i, double *node, double *c, double *l, int lstride,
@@ -107,6 +132,15 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
                      const double *whi, double *ub, double *score,
                      int nnode, const int *par, const int *lev, const double *X,
                      const double *AX, const int *leaf) {
+#ifdef K2_N
+  /* built for one problem's sizes (compile-time constants: the same operations, unrolled);
+     other sizes bound nothing */
+  if (n != K2_N || p != K2_P || d != K2_D || nv != K2_NV || nnode != K2_NNODE) {
+    for (long k = 0; k < N; k++) { ub[k] = INFINITY; for (int j = 0; j < d; j++) score[k * d + j] = 0.0; }
+    return;
+  }
+  n = K2_N; p = K2_P; d = K2_D; nv = K2_NV; nnode = K2_NNODE;
+#endif
   int m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
   long nc = 1L << d;
   (void)V; (void)absV;
@@ -238,7 +272,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         if (vb <= best) continue;
       }
       if (HAVE[v] == 1) {
-        for (long gi = 0; gi < nc; gi++) sqv[gi] = sqrt(sqv[gi]);
+        sqrt_all(sqv, nc);
         HAVE[v] = 2;
       }
       double kap = KA[v], vmax;
@@ -369,6 +403,14 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
                const int *mpar, int nS, int nvS, const double *SC, const double *SV,
                const double *amax, double cT, double *KH, int nU, const double *UV,
                const int *VI) {
+#ifdef K2_N
+  if (n != K2_N || p != K2_P || d != K2_D || pm != K2_PM || nS != K2_NS || nvS != K2_NVS
+      || nU != K2_NU) {
+    for (long k = 0; k < N; k++) KH[k] = INFINITY;
+    return;
+  }
+  n = K2_N; p = K2_P; d = K2_D; pm = K2_PM; nS = K2_NS; nvS = K2_NVS; nU = K2_NU;
+#endif
   int NF = d + 2, nn = n * n;
   (void)SV;
   double *UD = malloc(sizeof(double) * (nU * nn + 1)), *UT = malloc(sizeof(double) * (nU * nn + 1));

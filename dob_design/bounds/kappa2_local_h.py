@@ -26,7 +26,7 @@ from ..rigorous.compiled import DOUBLE_P as _dp
 from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
 from ..rigorous.compiled import build_library, split_runs
-from .kappa2_kernel import _C_HBOUND
+from .kappa2_kernel import _C_HBOUND, specialised
 
 __all__ = ["LocalH", "unique_rows"]
 
@@ -99,14 +99,6 @@ class LocalH:
                 return None
         except (InputError, RuntimeError):
             return None
-        lib = build_library(_C_HBOUND, "k2_hbound")
-        if lib is None:
-            return None
-        fn = lib.k2_hbound
-        fn.restype = None
-        fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp, _dp, _ip]
-                       + [ctypes.c_int] * 2 + [_dp] * 3 + [ctypes.c_double, _dp]
-                       + [ctypes.c_int, _dp, _ip])
         # sub-box grid of the M-parameters; vertices of the other parameters D depends on
         others = [j for j in dpar if j not in mpar]
         if cap is None:
@@ -146,6 +138,16 @@ class LocalH:
                 uid[key] = len(UV)
                 UV.append(row)
             VI[i] = uid[key]
+        lib = build_library(specialised(_C_HBOUND, n=n, p=p, d=1 + 2 * n, pm=len(mpar),
+                                        ns=SVa.shape[0], nvs=SVa.shape[1], nu=len(UV)),
+                            "k2_hbound")
+        if lib is None:
+            return None
+        fn = lib.k2_hbound
+        fn.restype = None
+        fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp, _dp, _ip]
+                       + [ctypes.c_int] * 2 + [_dp] * 3 + [ctypes.c_double, _dp]
+                       + [ctypes.c_int, _dp, _ip])
         return cls(fn, t_aa, np.array(mpar, dtype=np.int32), np.ascontiguousarray(SC, dtype=float),
                    SVa, amax, m, np.ascontiguousarray(UV, dtype=float), VI, n, p, c_T)
 

@@ -25,7 +25,7 @@ from ..rigorous.rounding import up_nonneg
 from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .constants import MARGIN
-from .kappa2_kernel import _C_BOUND
+from .kappa2_kernel import _C_BOUND, specialised
 from .kappa2_local_h import LocalH
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
@@ -200,15 +200,18 @@ class Kappa2Problem:
             self.D_enc = CentredForm(daug)
         self._bound_fn = None
         if use_c and self.method == "affine" and self.g_aa.compiled and self.d_aa.compiled:
-            lib = build_library(_C_BOUND, "k2_bound")
-            if lib is not None and n <= 8 and 1 + 2 * n <= 12:
+            vtree = _vertex_tree(self.V)
+            lib = (build_library(specialised(_C_BOUND, n=n, p=self.p, d=1 + 2 * n,
+                                             nv=self.V.shape[1], nnode=vtree[0].size),
+                                 "k2_bound") if n <= 8 and 1 + 2 * n <= 12 else None)
+            if lib is not None:
                 fn = lib.k2_vertex_bound
                 fn.restype = None
                 fn.argtypes = ([ctypes.c_long] + [ctypes.c_int] * 4 + [_dp] * 5
                                + [ctypes.c_double] + [_dp] * 5
                                + [ctypes.c_int, _ip, _ip, _dp, _dp, _ip])
                 self._bound_fn = fn
-                self._vtree = _vertex_tree(self.V)
+                self._vtree = vtree
         self.numpy_only = False
         self.split_curvature = None
         self.local_h_ratio = None
