@@ -6,7 +6,9 @@ The budget is counted in boxes, never seconds: the certificate printed is the sa
 machine, only the times differ.
 
 Wall times depend on the load of the machine; the CPU seconds printed beside them (this
-process and the worker processes it waited for, from ``resource.getrusage``) much less so.
+process and the worker processes it waited for, from ``resource.getrusage``; per stage, the
+CPU seconds spent between its start and its end, the worker pools of a stage being joined
+before it ends) much less so: compare CPU seconds between versions on a loaded machine.
 
 Run: python benchmarks/tune_bench.py [kappa2_boxes, default 1000000 (the default setting)]
                                      [--json PATH: the certificate, to compare two versions]
@@ -26,6 +28,29 @@ def cpu_seconds() -> float:
     return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
 
 
+#: CPU seconds per stage of the certificate (filled by :func:`count_cpu`)
+STAGE_CPU: dict = {}
+
+
+def count_cpu():
+    """Record each stage's CPU seconds beside its wall time: wrap the method that times the
+    stages (``timed(name, fn, ...)``) of the evidence class."""
+    from dob_design import evidence
+
+    cls = getattr(evidence, "Evidence", None)
+    if not callable(getattr(cls, "timed", None)):  # timed elsewhere: wall times only
+        return
+    timed = cls.timed
+
+    def cpu_timed(self, name, fn, *args, **kw):
+        c0 = cpu_seconds()
+        try:
+            return timed(self, name, fn, *args, **kw)
+        finally:
+            STAGE_CPU[name] = STAGE_CPU.get(name, 0.0) + cpu_seconds() - c0
+    cls.timed = cpu_timed
+
+
 def main():
     args = sys.argv[1:]
     out = None
@@ -38,6 +63,7 @@ def main():
     from dob_design.problem import paper_problem
 
     t_import = time.perf_counter() - t0
+    count_cpu()
     boxes = int(float(args[0])) if args else Settings().kappa2_boxes
     # no wall-clock cap: a loaded machine must slow the benchmark down, not stop it (the cap
     # never changes what is certified)
@@ -50,8 +76,11 @@ def main():
     if out is not None:
         with open(out, "w") as fh:
             json.dump(cert.to_json(), fh, indent=1, default=str)
+    print(f"  {'stage':26s} {'wall s':>7s} {'CPU s':>7s}")
     for stage, sec in cert.timings.items():
-        print(f"  {stage:26s} {sec:7.2f} s")
+        cpu_s = STAGE_CPU.get(stage)
+        cpu_s = f"{cpu_s:7.2f}" if cpu_s is not None else f"{'-':>7s}"
+        print(f"  {stage:26s} {sec:7.2f} {cpu_s}")
     print(f"  {'constant':15s} {'sampled':>11s} {'certified':>11s} {'gap':>9s} {'boxes':>9s} "
           f"{'budget':>9s} {'time s':>7s} {'boxes/s':>9s}")
     for name, b in {**cert.constants, "norm_Minv_Mbar": cert.inertia_ratio}.items():
@@ -78,6 +107,8 @@ def main():
         per = n / max(1e-9, sum(b["branch_and_bound_s"] for b in bs))
         print(f"  {name:15s} {n:9d} boxes in {cert.timings[stage]:7.2f} s: {per:9.0f} boxes/s "
               f"per process, {n / max(1e-9, cert.timings[stage]):9.0f} boxes/s of the stage")
+    for group, g in data.get("computation", {}).get("groups", {}).items():
+        print(f"  engine group {group!r}: {g['tasks']} tasks, {g['time_s']:.2f} task s")
     print(f"  mu* = {cert.mu_star}, Gamma/mu* = {cert.bandwidth}")
     f = cert_fn(cert)
     rng = np.random.default_rng(0)
