@@ -248,19 +248,23 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         /* ss at the corners, in the Gray-code order of corner_max (HAVE 1); the corner norms
            sqrt(ss) only when needed (HAVE 2) */
         const double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD;
-        double u[MAXN], s[MAXD];
+        /* the steps 2 s_j l_ij are +-2 l_ij, exact: u[i] + tw or u[i] - tw is the same sum;
+           the max and the NaN test are taken on the way (the max of a set in any order) */
+        double u[MAXN], s[MAXD], tw[MAXD][MAXN];
         for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i * MAXD + j]; }
-        for (int j = 0; j < d; j++) s[j] = -1.0;
+        for (int j = 0; j < d; j++) { s[j] = -1.0; for (int i = 0; i < n; i++) tw[j][i] = 2.0 * lv[i * MAXD + j]; }
+        double mx = -INFINITY; int nan = 0;
         for (long gi = 0; gi < nc; gi++) {
           double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
           sqv[gi] = ss;
+          if (ss > mx) mx = ss;
+          nan |= !(ss == ss);
           if (gi + 1 == nc) break;
           int j = __builtin_ctzl((unsigned long)(gi + 1));
           s[j] = -s[j];
-          for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
+          if (s[j] > 0) { for (int i = 0; i < n; i++) u[i] += tw[j][i]; }
+          else { for (int i = 0; i < n; i++) u[i] -= tw[j][i]; }
         }
-        double mx = -INFINITY; int nan = 0;
-        for (long gi = 0; gi < nc; gi++) { if (sqv[gi] > mx) mx = sqv[gi]; nan |= !(sqv[gi] == sqv[gi]); }
         /* sqrt is correctly rounded, hence monotone: sqrt(max ss) = max sqrt(ss) */
         SQM[v] = nan ? INFINITY : sqrt(mx);
         HAVE[v] = 1;
