@@ -345,17 +345,23 @@ _C_HBOUND = r"""
 #define MAXN 8
 static const double RU = 1.0 + 0x1p-46, TA = 1e-300, E48 = 0x1p-48;
 static inline double ru(double x) { return x * RU + TA; }
-/* Cholesky of the symmetric n x n matrix A (row-major) into L; 0 if not positive */
-static int chol(const double *A, double *L, int n) {
+/* Cholesky of the symmetric n x n matrix A (row-major) into L; 0 if not positive (with
+   full 0, only that answer: the last diagonal entry, whose sqrt decides nothing, is left) */
+static int chol_to(const double *A, double *L, int n, int full) {
   for (int i = 0; i < n; i++)
     for (int j = 0; j <= i; j++) {
       double s = A[i * n + j];
       for (int k = 0; k < j; k++) s -= L[i * n + k] * L[j * n + k];
-      if (i == j) { if (!(s > 0)) return 0; L[i * n + i] = sqrt(s); }
+      if (i == j) {
+        if (!(s > 0)) return 0;
+        if (!full && i == n - 1) return 1;
+        L[i * n + i] = sqrt(s);
+      }
       else L[i * n + j] = s / L[j * n + j];
     }
   return 1;
 }
+static int chol(const double *A, double *L, int n) { return chol_to(A, L, n, 1); }
 /* smallest k (approximately) with k^2 G >= D' D, given A = D' D: n = 2 closed form, else
    ||D L^-T||_F */
 static double k_estimate_a(const double *D, const double *Ain, const double *G, int n) {
@@ -395,7 +401,7 @@ static int verify_a(const double *A, const double *Mg, const double *G, double e
   }
   double alpha = ru(0x1p-44 * (n + 1) * (tr + sqrt(mag2))) + 1e-280;
   for (int i = 0; i < n; i++) X[i * n + i] -= alpha;
-  return chol(X, L, n);
+  return chol_to(X, L, n, 0);
 }
 /* one vertex: D (row-major n x n), T (row-major), G = T' T0 + T0' T - T0' T0 (symmetrised), with
    the error bounds eD (Frobenius, of D) and eG (2-norm, of G) of their computation */
