@@ -1,6 +1,17 @@
 """C source of the kappa2 vertex-bound kernel (see :class:`dob_design.bounds.kappa2_problem.Kappa2Problem`)."""
 
-#: C source of the vertex-bound kernel (compiled by :meth:`Kappa2Problem` on first use)
+__all__ = ["specialised", "C_BOUND", "C_HBOUND"]
+
+
+def specialised(source: str, **sizes: int) -> str:
+    """``source`` built for one problem's sizes: ``#define K2_<NAME> value`` for each of
+    ``sizes`` (the kernels then take them as compile-time constants, so the compiler unrolls
+    the short loops over joints, box dimensions and vertices; the floating-point operations
+    and their order are the same, hence the same bounds).  A kernel called with other sizes
+    returns +inf bounds (never a wrong one)."""
+    head = "".join(f"#define K2_{k.upper()} {int(v)}\n" for k, v in sorted(sizes.items()))
+    return '#pragma GCC optimize ("O3")\n' + head + source
+
 C_BOUND = r"""
 #include <math.h>
 #include <string.h>
@@ -75,6 +86,19 @@ static double corner_max(int n, int d, const double *cv, const double *lv, const
    * a tangent point is abandoned as soon as one vertex shows that its bound cannot be below
      the best one so far (the bound only grows with more vertices and is then discarded). */
 #define MAXC (1L << MAXD)
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
+/* x[i] = sqrt(x[i]), i < nc (nc even): two at a time with SSE2 (IEEE sqrt is correctly
+   rounded, so the same values as sqrt(); without the errno test that keeps sqrt() scalar) */
+static inline void sqrt_all(double *x, long nc) {
+#ifdef __SSE2__
+  for (long i = 0; i + 2 <= nc; i += 2) _mm_storeu_pd(x + i, _mm_sqrt_pd(_mm_loadu_pd(x + i)));
+  if (nc & 1) x[nc - 1] = sqrt(x[nc - 1]);
+#else
+  for (long i = 0; i < nc; i++) x[i] = sqrt(x[i]);
+#endif
+}
 static void tree_rows(const double *f, int m0, int p, int d, int nnode, const int *par,
                       const int *lev, const double *X, const double *AX, int nv,
                       const int *leaf, int i, double *node, double *c, double *l, int lstride,
@@ -108,6 +132,15 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
                      const double *whi, double *ub, double *score,
                      int nnode, const int *par, const int *lev, const double *X,
                      const double *AX, const int *leaf) {
+#ifdef K2_N
+  /* built for one problem's sizes (compile-time constants: the same operations, unrolled);
+     other sizes bound nothing */
+  if (n != K2_N || p != K2_P || d != K2_D || nv != K2_NV || nnode != K2_NNODE) {
+    for (long k = 0; k < N; k++) { ub[k] = INFINITY; for (int j = 0; j < d; j++) score[k * d + j] = 0.0; }
+    return;
+  }
+  n = K2_N; p = K2_P; d = K2_D; nv = K2_NV; nnode = K2_NNODE;
+#endif
   int m = n * (p + 1), md = n * n * (p + 1), nn = n * n;
   long nc = 1L << d;
   (void)V; (void)absV;
@@ -215,19 +248,23 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         /* ss at the corners, in the Gray-code order of corner_max (HAVE 1); the corner norms
            sqrt(ss) only when needed (HAVE 2) */
         const double *cv = CV + v * MAXN, *lv = LV + v * MAXN * MAXD;
-        double u[MAXN], s[MAXD];
+        /* the steps 2 s_j l_ij are +-2 l_ij, exact: u[i] + tw or u[i] - tw is the same sum;
+           the max and the NaN test are taken on the way (the max of a set in any order) */
+        double u[MAXN], s[MAXD], tw[MAXD][MAXN];
         for (int i = 0; i < n; i++) { u[i] = cv[i]; for (int j = 0; j < d; j++) u[i] -= lv[i * MAXD + j]; }
-        for (int j = 0; j < d; j++) s[j] = -1.0;
+        for (int j = 0; j < d; j++) { s[j] = -1.0; for (int i = 0; i < n; i++) tw[j][i] = 2.0 * lv[i * MAXD + j]; }
+        double mx = -INFINITY; int nan = 0;
         for (long gi = 0; gi < nc; gi++) {
           double ss = 0; for (int i = 0; i < n; i++) ss += u[i] * u[i];
           sqv[gi] = ss;
+          if (ss > mx) mx = ss;
+          nan |= !(ss == ss);
           if (gi + 1 == nc) break;
           int j = __builtin_ctzl((unsigned long)(gi + 1));
           s[j] = -s[j];
-          for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
+          if (s[j] > 0) { for (int i = 0; i < n; i++) u[i] += tw[j][i]; }
+          else { for (int i = 0; i < n; i++) u[i] -= tw[j][i]; }
         }
-        double mx = -INFINITY; int nan = 0;
-        for (long gi = 0; gi < nc; gi++) { if (sqv[gi] > mx) mx = sqv[gi]; nan |= !(sqv[gi] == sqv[gi]); }
         /* sqrt is correctly rounded, hence monotone: sqrt(max ss) = max sqrt(ss) */
         SQM[v] = nan ? INFINITY : sqrt(mx);
         HAVE[v] = 1;
@@ -239,7 +276,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         if (vb <= best) continue;
       }
       if (HAVE[v] == 1) {
-        for (long gi = 0; gi < nc; gi++) sqv[gi] = sqrt(sqv[gi]);
+        sqrt_all(sqv, nc);
         HAVE[v] = 2;
       }
       double kap = KA[v], vmax;
@@ -308,17 +345,23 @@ C_HBOUND = r"""
 #define MAXN 8
 static const double RU = 1.0 + 0x1p-46, TA = 1e-300, E48 = 0x1p-48;
 static inline double ru(double x) { return x * RU + TA; }
-/* Cholesky of the symmetric n x n matrix A (row-major) into L; 0 if not positive */
-static int chol(const double *A, double *L, int n) {
+/* Cholesky of the symmetric n x n matrix A (row-major) into L; 0 if not positive (with
+   full 0, only that answer: the last diagonal entry, whose sqrt decides nothing, is left) */
+static int chol_to(const double *A, double *L, int n, int full) {
   for (int i = 0; i < n; i++)
     for (int j = 0; j <= i; j++) {
       double s = A[i * n + j];
       for (int k = 0; k < j; k++) s -= L[i * n + k] * L[j * n + k];
-      if (i == j) { if (!(s > 0)) return 0; L[i * n + i] = sqrt(s); }
+      if (i == j) {
+        if (!(s > 0)) return 0;
+        if (!full && i == n - 1) return 1;
+        L[i * n + i] = sqrt(s);
+      }
       else L[i * n + j] = s / L[j * n + j];
     }
   return 1;
 }
+static int chol(const double *A, double *L, int n) { return chol_to(A, L, n, 1); }
 /* smallest k (approximately) with k^2 G >= D' D, given A = D' D: n = 2 closed form, else
    ||D L^-T||_F */
 static double k_estimate_a(const double *D, const double *Ain, const double *G, int n) {
@@ -358,7 +401,7 @@ static int verify_a(const double *A, const double *Mg, const double *G, double e
   }
   double alpha = ru(0x1p-44 * (n + 1) * (tr + sqrt(mag2))) + 1e-280;
   for (int i = 0; i < n; i++) X[i * n + i] -= alpha;
-  return chol(X, L, n);
+  return chol_to(X, L, n, 0);
 }
 /* one vertex: D (row-major n x n), T (row-major), G = T' T0 + T0' T - T0' T0 (symmetrised), with
    the error bounds eD (Frobenius, of D) and eG (2-norm, of G) of their computation */
@@ -370,6 +413,14 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
                const int *mpar, int nS, int nvS, const double *SC, const double *SV,
                const double *amax, double cT, double *KH, int nU, const double *UV,
                const int *VI) {
+#ifdef K2_N
+  if (n != K2_N || p != K2_P || d != K2_D || pm != K2_PM || nS != K2_NS || nvS != K2_NVS
+      || nU != K2_NU) {
+    for (long k = 0; k < N; k++) KH[k] = INFINITY;
+    return;
+  }
+  n = K2_N; p = K2_P; d = K2_D; pm = K2_PM; nS = K2_NS; nvS = K2_NVS; nU = K2_NU;
+#endif
   int NF = d + 2, nn = n * n;
   (void)SV;
   double *UD = malloc(sizeof(double) * (nU * nn + 1)), *UT = malloc(sizeof(double) * (nU * nn + 1));
