@@ -27,6 +27,7 @@ from .arrays import batched, map_stack, unvec
 from .constants import MARGIN
 from .kappa2_kernel import _C_BOUND
 from .kappa2_local_h import LocalH
+from .kappa2_wide import WIDE_DIMS, wide_vertex_bound
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
 
@@ -210,6 +211,9 @@ class Kappa2Problem:
                 self._bound_fn = fn
                 self._vtree = _vertex_tree(self.V)
         self.numpy_only = False
+        #: the corner-free closed form of :mod:`~dob_design.bounds.kappa2_wide` instead of the
+        #: 2^d corners of the eps box (the default from WIDE_DIMS branching dimensions)
+        self.corner_free = 1 + 2 * n >= WIDE_DIMS
         self.split_curvature = None
         self.local_h_ratio = None
         self.grid_cells = None     # starting grid of the branch and bound (set by kappa2_bound)
@@ -312,7 +316,9 @@ class Kappa2Problem:
             Cf, Rf = C[:, idx], R[:, idx]
             numpy = numpy or self.numpy_only
             KH = np.full(idx.size, np.inf)
-            if self._bound_fn is not None and not numpy:
+            if self.corner_free:
+                ubf, scf = wide_vertex_bound(self, Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
+            elif self._bound_fn is not None and not numpy:
                 dforms = self.d_aa.raw(Cf, Rf)
                 if self.local_h is not None:
                     KH = np.minimum(KH, self.local_h.cached(self, L[:, idx], H[:, idx], Cf, Rf,

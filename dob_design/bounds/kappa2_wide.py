@@ -1,0 +1,129 @@
+"""The kappa2 box bound without the corners of the eps box, for many branching dimensions.
+
+:class:`~dob_design.bounds.kappa2_problem.Kappa2Problem` bounds, per (t, e) box and parameter
+vertex v, the convex function
+
+    phi(eps) = ||c + L eps|| + a . eps,   eps in [-1, 1]^d,  (a = kap gw, the tangent term)
+
+by its maximum over the 2^d corners of the box: exact, but 8,192 corners per box and vertex for
+the 13 dimensions of a 6-joint arm (t and e in R^12), beyond the C kernel (``MAXD`` 12) and, in
+numpy, gigabytes per batch.  Here phi is bounded in closed form instead, in O(n d) per box:
+
+* (triangle) phi <= ||c|| + sum_j ||L_j|| + sum_j |a_j|;
+* (AM-GM, any s > 0) ||x|| <= (||x||^2 + s^2) / (2 s) with x = c + L eps,
+  ||x||^2 = ||c||^2 + 2 c' L eps + ||L eps||^2, so
+
+      phi <= (||c||^2 + s^2 + Q + 2 sum_j |(L' c)_j + s a_j|) / (2 s),
+      Q >= max_eps ||L eps||^2 = min((sum_j ||L_j||)^2, sum_i (sum_j |L_ij|)^2),
+
+  tried at s = ||c|| (exact to first order in the box radius: the bound is ||c|| +
+  |L' c / ||c|| + a|_1 + Q / (2 ||c||), the corners' maximum plus a term of second order) and
+  at s = sqrt(||c||^2 + Q) (better when ||c|| is small against the box).
+
+The smallest of the three is kept.  Every float operation is on nonnegative operands except
+(L' c)_j + s a_j, whose absolute error is covered by 2^-44 (|c|' |L_j| + s |a_j|); the sums of
+nonnegative terms are rounded up with :func:`~dob_design.rigorous.rounding.up_nonneg`.  The
+loss against the corners is of second order in the box radius, so the branch and bound pays
+for it with more boxes, not with a looser limit (docs/energy.md, the 13-dimensional search).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..rigorous.rounding import up_nonneg
+
+__all__ = ["wide_vertex_bound", "convex_box_max", "WIDE_DIMS"]
+
+#: Branching dimensions from which the closed form replaces the corners (2^d corners per box
+#: and vertex: the C kernel stops at 12 dimensions).
+WIDE_DIMS = 13
+
+_SL = 2.0**-44
+
+
+def _ru(x):
+    return up_nonneg(x, 30)
+
+
+def convex_box_max(c: np.ndarray, L: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Upper bound of max over eps in [-1, 1]^d of ||c + L eps|| + a . eps (module docstring)
+    for stacks: c (n, ...), L (n, d, ...), a (d, ...) broadcast against L[0]; returns (...)."""
+    absL = np.abs(L)
+    colnorm = _ru(np.sqrt(_ru((L * L).sum(axis=0))))                     # (d, ...)
+    colsum = _ru(colnorm.sum(axis=0))
+    rows = _ru(absL.sum(axis=1))                                         # (n, ...)
+    Q = np.minimum(_ru(colsum * colsum), _ru((rows * rows).sum(axis=0)))
+    a2 = _ru((c * c).sum(axis=0))
+    alpha = _ru(np.sqrt(a2))
+    absa = np.abs(a)
+    tri = _ru(alpha + colsum + _ru(absa.sum(axis=0)))
+    Lc = np.einsum("i...,ij...->j...", c, L)                              # (d, ...)
+    Lc_err = np.einsum("i...,ij...->j...", np.abs(c), absL)
+    best = tri
+    for s in (np.sqrt(a2), np.sqrt(a2 + Q)):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lin = _ru(np.abs(Lc + s * a) + _SL * (Lc_err + s * absa)).sum(axis=0)
+            b = _ru(_ru(a2 + s * s + Q + 2.0 * _ru(lin)) / (2.0 * s)) * (1.0 + 2.0**-50)
+        best = np.where(s > 0, np.minimum(best, b), best)
+    return best
+
+
+def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
+    """The vertex bound of :meth:`Kappa2Problem._vertex_bound_numpy` (same affine forms of g
+    and D at the parameter vertices, same K_v, same tangent points w0 of rho = sqrt(w)) with
+    the corner maximum replaced by :func:`convex_box_max`: (ub (N,), split scores (d, N)).
+    The forms come from the generated C when it was built (else numpy)."""
+    from .kappa2_problem import _spectral_upper
+
+    n = prob.n
+    c, lin, e = prob.g_aa.forms(C, R)                      # (m, N), (m, d, N), (m, N)
+    dc, dlin, de = prob.d_aa.forms(C, R)
+    N, d = C.shape[1], C.shape[0]
+    ub = np.empty(N)
+    sc = np.zeros((d, N))
+    for a0 in range(0, N, chunk):
+        s = slice(a0, min(N, a0 + chunk))
+        k = s.stop - s.start
+        cv, lv, ev, _ = prob._at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
+        Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                         # (nv, k)
+        Dc, _, Dev, Dls = prob._at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
+        A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)         # (k, nv, n, n)
+        sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))              # (nv, k)
+        Kv = _ru(prob.c_MM * _ru(_spectral_upper(A).T + sp))               # (nv, k)
+        Kv = np.minimum(Kv, KH[s][None, :])
+        g = gw[:, s]                                                        # (d, k)
+        lwabs = np.abs(g).sum(axis=0)
+        ubs = np.full(k, np.inf)
+        scs = np.zeros((d, k))
+        cn = np.sqrt((cv**2).sum(axis=0)) + 1e-300                          # (nv, k)
+        dgs = np.einsum("ivk,ivjk->vjk", cv, lv) / cn[:, None, :]           # (nv, d, k)
+        ss = (lv**2).sum(axis=0)                                            # (nv, d, k)
+        lvT = lv.transpose(0, 2, 1, 3)                                      # (n, d, nv, k)
+        for fw in (None, 1.0, 0.25, 0.0625, 0.015625):
+            if fw is None:
+                w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
+            else:
+                w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
+            sq = np.sqrt(w0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
+            cst = np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
+            wslack = kap * 2.0**-42 * (np.abs(wc[s]) + lwabs)
+            vmax = convex_box_max(cv, lvT, kap[None] * g[:, None, :])        # (nv, k)
+            tot = vmax + Ev + kap * wc[s] + wslack + cst
+            best = tot.max(axis=0)
+            bv = tot.argmax(axis=0)
+            cols = np.arange(k)
+            scb = (np.abs(dgs[bv, :, cols] + kap[bv, cols][:, None] * g.T)
+                   + ss[bv, :, cols] / cn[bv, cols][:, None])               # (k, d)
+            out = _ru(best * (1.0 + 2.0**-40))
+            out[np.isnan(out)] = np.inf
+            better = out < ubs
+            ubs = np.where(better, out, ubs)
+            scs[:, better] = scb.T[:, better]
+        ub[s] = ubs
+        sc[:, s] = scs
+    ub = np.where(whi >= 0, ub, -np.inf)
+    sc[~np.isfinite(sc)] = 0.0
+    return ub, sc
