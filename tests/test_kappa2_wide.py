@@ -57,7 +57,7 @@ def _dense_max(prob, L, H, rng, per_box):
     """The largest exact ||d/dt eta*|| at seeded points of each box (t, e uniform in the box
     and on its corners, e scaled into the level set; eta~ aligned as in ``attained``; theta at
     parameter vertices), or -inf where the box holds no sampled feasible point."""
-    n, N = prob.n, L.shape[1]
+    N = L.shape[1]
     best = np.full(N, -np.inf)
     for k in range(per_box):
         u = rng.random(L.shape)

@@ -210,9 +210,24 @@ def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240):
     in 30 s, against 542 from [20, 4, ..., 4])."""
     t_cells = max(1, int(np.ceil(prob.period * cells_per_second)))
     m = 2 * prob.n
+    if t_cells * 2**m > total:
+        return [t_cells] + _halved_axes(prob, m, max(0, int(np.log2(total // t_cells))))
     per_axis = next((k for k in (4, 3) if t_cells * k**m <= total), 2)
     t_cells *= int(np.clip(total // (t_cells * per_axis**m), 1, 4))
     return [t_cells] + [per_axis] * m
+
+
+def _halved_axes(prob: Kappa2Problem, m: int, k: int) -> list[int]:
+    """Cells per error axis when not every axis can be halved within the grid's total (the
+    12 error axes of a 6-joint arm): the ``k`` axes with the largest second-order growth of
+    the box bound over their width (``split_curvature`` a_j (hi_j - lo_j)^2, measured by
+    :meth:`Kappa2Problem.calibrate_splits`; the widest axes without it) get 2 cells, the
+    others 1.  Steers the search only; every grid covers the domain."""
+    width = (prob.hi - prob.lo)[1:]
+    curv = prob.split_curvature
+    score = width**2 * (np.ones(m) if curv is None else np.asarray(curv)[1:] + 1e-300)
+    top = set(np.argsort(-score, kind="stable")[:min(k, m)].tolist())
+    return [2 if j in top else 1 for j in range(m)]
 
 
 def kappa2_sampled(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period: float,

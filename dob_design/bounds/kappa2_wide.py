@@ -109,14 +109,16 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
             with np.errstate(divide="ignore", invalid="ignore"):
                 kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
             cst = np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
-            wslack = kap * 2.0**-42 * (np.abs(wc[s]) + lwabs)
-            vmax = convex_box_max(cv, lvT, kap[None] * g[:, None, :])        # (nv, k)
-            tot = vmax + Ev + kap * wc[s] + wslack + cst
-            best = tot.max(axis=0)
-            bv = tot.argmax(axis=0)
-            cols = np.arange(k)
-            scb = (np.abs(dgs[bv, :, cols] + kap[bv, cols][:, None] * g.T)
-                   + ss[bv, :, cols] / cn[bv, cols][:, None])               # (k, d)
+            # an unbounded K_v (inf kap) gives nan through inf * 0: such a box's bound is inf
+            with np.errstate(invalid="ignore"):
+                wslack = kap * 2.0**-42 * (np.abs(wc[s]) + lwabs)
+                vmax = convex_box_max(cv, lvT, kap[None] * g[:, None, :])    # (nv, k)
+                tot = vmax + Ev + kap * wc[s] + wslack + cst
+                best = tot.max(axis=0)
+                bv = np.nan_to_num(tot, nan=np.inf).argmax(axis=0)
+                cols = np.arange(k)
+                scb = (np.abs(dgs[bv, :, cols] + kap[bv, cols][:, None] * g.T)
+                       + ss[bv, :, cols] / cn[bv, cols][:, None])           # (k, d)
             out = _ru(best * (1.0 + 2.0**-40))
             out[np.isnan(out)] = np.inf
             better = out < ubs
