@@ -130,3 +130,20 @@ def test_paper_arm_search_agrees_with_the_corners(paper, monkeypatch):
     assert wide.certified is not None, wide.reason
     assert wide.certified >= wide.sampled
     assert wide.certified <= 1.25 * corners.certified
+
+
+def test_starting_grid_of_a_six_joint_arm_halves_the_steepest_axes():
+    """A 6-joint arm over a 20 s period: 20 t cells, and 2 cells on the 9 error axes of
+    largest a_j (hi_j - lo_j)^2 (2^12 cells per t cell would be 81,920 boxes)."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(4)
+    width = rng.uniform(0.1, 1.0, 13)
+    curv = rng.uniform(0.0, 5.0, 13)
+    prob = SimpleNamespace(period=20.0, n=6, lo=-width / 2, hi=width / 2, split_curvature=curv)
+    grid = K2.initial_splits(prob)
+    assert grid[0] == 20 and int(np.prod(grid)) == 10240
+    growth = curv[1:] * width[1:] ** 2
+    halved = {j for j, g in enumerate(grid[1:]) if g == 2}
+    assert halved == set(np.argsort(-growth)[:9].tolist())
+    assert all(g in (1, 2) for g in grid[1:])
