@@ -147,3 +147,6 @@ def test_starting_grid_of_a_six_joint_arm_halves_the_steepest_axes():
     halved = {j for j, g in enumerate(grid[1:]) if g == 2}
     assert halved == set(np.argsort(-growth)[:9].tolist())
     assert all(g in (1, 2) for g in grid[1:])
+    # within a quarter of a small work budget: 2,000 boxes leave 500 cells, 4 axes halved
+    small = K2.initial_splits(prob, boxes=2000)
+    assert small[0] == 20 and int(np.prod(small)) == 320

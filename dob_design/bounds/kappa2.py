@@ -121,7 +121,7 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
         scale = prob.sensitivity(t[top], e[:, top], eta[:, top], theta[:, top])
     if _upper_hook is not None:
         upper = _upper_hook(upper)
-    grid = initial_splits(prob)
+    grid = initial_splits(prob, boxes=max_boxes)
     prob.grid_cells = np.array(grid, dtype=float)
     common = {"rtol": rtol, "batch": batch, "scale": scale, "attain_fraction": attain_fraction,
               "incumbent": (best_s, np.asarray(best_pt, dtype=float)), "grid": list(grid)}
@@ -201,17 +201,22 @@ def _finish(j: dict, res, part_info) -> Bound:
                  time_s=time_s, details=details, partition=partition)
 
 
-def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240):
+def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240,
+                   boxes: int | None = None):
     """Starting grid for kappa2 (the root box is far too wide for affine arithmetic to say
     anything): the period cut into one-second cells, each error axis into the most cells of
     4, 3, 2 that keep the grid within ``total`` cells, and the time cells then multiplied (up to
     4 times) while the grid stays within ``total``: [40, 4, 4, 4, 4] for the paper's arm,
     [80, 2, ..., 2] for a 3-link arm over a 20 s period (measured there: kappa2 certified 111
-    in 30 s, against 542 from [20, 4, ..., 4])."""
+    in 30 s, against 542 from [20, 4, ..., 4]). Where not every error axis can be halved
+    within ``total`` (a 6-joint arm), only the steepest are (:func:`_halved_axes`), within a
+    quarter of the work budget ``boxes`` when that is smaller: each starting cell costs a box
+    bound, milliseconds on such an arm."""
     t_cells = max(1, int(np.ceil(prob.period * cells_per_second)))
     m = 2 * prob.n
     if t_cells * 2**m > total:
-        return [t_cells] + _halved_axes(prob, m, max(0, int(np.log2(total // t_cells))))
+        room = total if boxes is None else max(t_cells, min(total, int(boxes) // 4))
+        return [t_cells] + _halved_axes(prob, m, max(0, int(np.log2(room // t_cells))))
     per_axis = next((k for k in (4, 3) if t_cells * k**m <= total), 2)
     t_cells *= int(np.clip(total // (t_cells * per_axis**m), 1, 4))
     return [t_cells] + [per_axis] * m
