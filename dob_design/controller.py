@@ -64,7 +64,9 @@ class LoopSymbols:
     """What a controller sees: measured state, its own state, reference and nominal model.
 
     ``M_bar`` and ``N_bar`` are SX expressions of the nominal model at the measured (q, dq);
-    ``M_bar_fn(q)`` evaluates the nominal inertia elsewhere (e.g. at q(0)).
+    ``M_bar_fn(q)`` evaluates the nominal inertia elsewhere (e.g. at q(0)); ``solve(X, b)`` is
+    X^-1 b as an expression (CasADi's by default; a preconditioned form of the same value for
+    the bounds, :func:`dob_design.quasi_steady_state.preconditioned_solve`).
     """
 
     t: ca.SX
@@ -77,6 +79,7 @@ class LoopSymbols:
     M_bar: ca.SX
     N_bar: ca.SX
     M_bar_fn: Callable
+    solve: Callable = ca.solve
 
 
 @dataclass(frozen=True)
@@ -167,7 +170,7 @@ class SimplifiedDOB(OuterController):
         G, mu = self.gamma, self.mu
         tau_r = self.tau_r(s)
         tau = ca.mtimes(s.M_bar, s.xc - ca.mtimes(G, s.dq) / mu) - s.N_bar + tau_r
-        xc_dot = (-ca.mtimes(G, s.xc) + ca.mtimes(G, ca.solve(s.M_bar, tau)
+        xc_dot = (-ca.mtimes(G, s.xc) + ca.mtimes(G, s.solve(s.M_bar, tau)
                                                   + ca.mtimes(G, s.dq) / mu)) / mu
         return ControlLaw(tau=tau, xc_dot=xc_dot, d_hat=tau_r - tau, tau_r=tau_r)
 
@@ -209,7 +212,7 @@ class FullDOB(OuterController):
         zeta_dot = -ca.mtimes(Gz, zeta - s.dq) / mu
         tau_r = self.tau_r(s)
         tau = -ca.mtimes(s.M_bar, zeta_dot - chi) - s.N_bar + tau_r
-        chi_dot = -ca.mtimes(Gc, chi - ca.solve(s.M_bar, tau)) / mu
+        chi_dot = -ca.mtimes(Gc, chi - s.solve(s.M_bar, tau)) / mu
         return ControlLaw(tau=tau, xc_dot=ca.vertcat(zeta_dot, chi_dot), d_hat=tau_r - tau,
                           tau_r=tau_r)
 
@@ -244,7 +247,7 @@ class ChenNDOB(OuterController):
         d_hat = z + p
         tau_r = self.tau_r(s)
         tau = tau_r - d_hat
-        z_dot = self.c * ca.solve(s.M_bar, -z + s.N_bar - tau - p)
+        z_dot = self.c * s.solve(s.M_bar, -z + s.N_bar - tau - p)
         return ControlLaw(tau=tau, xc_dot=z_dot, d_hat=d_hat, tau_r=tau_r)
 
     def initial_state(self, q0, dq0, M_bar0):

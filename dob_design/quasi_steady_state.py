@@ -31,10 +31,28 @@ from .problem import Problem
 from .rigorous.symbolic import prove_affine
 from .signals import T_SYM
 
-__all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full"]
+__all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full",
+           "preconditioned_solve"]
 
 
-def _loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX) -> tuple[LoopSymbols, dict]:
+def preconditioned_solve(A: np.ndarray):
+    """X^-1 b written as A (A' X A)^-1 A' b (the same value for any invertible float A).
+
+    CasADi writes the inverse of a symbolic n x n matrix by cofactors over its determinant.
+    For the inertia of a real arm (lambda_min(M) ~ 0.002 against entries ~ 7 on the UR5) the
+    enclosure of det(M) contains 0 on all but tiny boxes of the joint angles, and every bound
+    of an expression through M^-1 is then undefined; with A ~ chol(M_bar(q_c))^-T the matrix
+    A' X A is near the identity over the joint angles and its determinant stays enclosed away
+    from 0 on boxes of a useful size (dob_design/bounds/metric_kappa2.py)."""
+    Ad = ca.DM(np.asarray(A, dtype=float))
+
+    def solve(X, b):
+        return ca.mtimes(Ad, ca.solve(ca.mtimes(ca.mtimes(Ad.T, X), Ad), ca.mtimes(Ad.T, b)))
+    return solve
+
+
+def _loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX,
+                  solve=ca.solve) -> tuple[LoopSymbols, dict]:
     """Controller inputs written in the error coordinates: q = q_r - e1, dq = dq_r - e2."""
     model, n = problem.model, problem.model.n
     qr, dqr, ddqr = problem.reference.derivatives[:3]
@@ -42,7 +60,7 @@ def _loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX) -> tuple[LoopSymbols, d
     th_bar = ca.DM(model.theta_nominal)
     M_bar, N_bar = model.M(q, th_bar), model.N(q, dq, th_bar)
     syms = LoopSymbols(t=T_SYM, q=q, dq=dq, xc=xc, qr=qr, dqr=dqr, ddqr=ddqr, M_bar=M_bar,
-                       N_bar=N_bar, M_bar_fn=lambda qq: model.M(qq, th_bar))
+                       N_bar=N_bar, M_bar_fn=lambda qq: model.M(qq, th_bar), solve=solve)
     M, N = model.M(q, model.theta), model.N(q, dq, model.theta)
     v = ddqr + ca.mtimes(problem.Kp, e[:n]) + ca.mtimes(problem.Kd, e[n:])
     return syms, dict(q=q, dq=dq, M=M, N=N, M_bar=M_bar, N_bar=N_bar, v=v, ddqr=ddqr,
@@ -105,11 +123,13 @@ class QuasiSteadyState:
         return self.functions[name]
 
 
-def derive(problem: Problem) -> QuasiSteadyState:
+def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSteadyState:
     """Derive eta*, the error dynamics and d/dt eta* for the simplified DOB of ``problem``.
 
     The fast dynamics come from the controller implementation (:class:`SimplifiedDOB`) with a
     symbolic mu: ``mu d/dt eta = mu xi' - Gamma ddq`` with ``xi = eta + Gamma dq / mu``.
+    ``precondition`` (an invertible n x n float matrix A): every solve with M or M_bar written
+    as :func:`preconditioned_solve` (the same functions, other expressions).
     """
     model, n = problem.model, problem.model.n
     e = ca.SX.sym("e", 2 * n)
@@ -117,10 +137,11 @@ def derive(problem: Problem) -> QuasiSteadyState:
     eta_tilde = ca.SX.sym("eta_tilde", n)
     mu = ca.SX.sym("mu")
     xi = ca.SX.sym("xi", n)
-    syms, x = _loop_symbols(problem, e, xi)
+    solve = ca.solve if precondition is None else preconditioned_solve(precondition)
+    syms, x = _loop_symbols(problem, e, xi, solve)
     Gamma = problem.gamma
     law = SimplifiedDOB(Kp=problem.Kp, Kd=problem.Kd, mu=mu, gamma=Gamma).law(syms)
-    ddq = ca.solve(x["M"], law.tau + x["tau_d"] - x["N"])
+    ddq = solve(x["M"], law.tau + x["tau_d"] - x["N"])
     F_mu = mu * law.xc_dot - ca.mtimes(Gamma, ddq)
     F_mu = ca.substitute(F_mu, xi, eta + ca.mtimes(Gamma, x["dq"]) / mu)
     # F does not depend on mu (the 1/mu terms cancel); evaluate the cancelled form at mu = 1.
@@ -129,8 +150,8 @@ def derive(problem: Problem) -> QuasiSteadyState:
     b = ca.substitute(F, eta, ca.SX.zeros(n))
     eta_star = -ca.solve(A, b)
     M, M_bar, N = x["M"], x["M_bar"], x["N"]
-    eta_star_closed = (ca.mtimes(ca.solve(M_bar, M), x["v"]) - x["v"]
-                       + ca.solve(M_bar, N - x["tau_d"]))
+    eta_star_closed = (ca.mtimes(solve(M_bar, M), x["v"]) - x["v"]
+                       + solve(M_bar, N - x["tau_d"]))
     # Error dynamics along the loop with eta = eta* + eta_tilde (closed form, tested equal).
     ddq_loop = ca.substitute(ddq, xi, eta_star_closed + eta_tilde
                              + ca.mtimes(Gamma, x["dq"]) / mu)
@@ -144,7 +165,7 @@ def derive(problem: Problem) -> QuasiSteadyState:
                     + ca.mtimes(ca.jacobian(eta_star_closed, e), e_dot_split))
     g = ca.substitute(eta_star_dot, eta_tilde, ca.SX.zeros(n))
     H = ca.jacobian(eta_star_dot, eta_tilde)
-    B = -ca.solve(M, M_bar)
+    B = -solve(M, M_bar)
     proofs = _affine_proofs(e_dot, eta_star_dot, eta_tilde)
     h_factor = prove_h_factor(law.tau, xi, x, e_dot[:n], eta_tilde)
     if h_factor:

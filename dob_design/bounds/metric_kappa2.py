@@ -123,7 +123,12 @@ def frame_problem(qss, frame: dict, b_E: Bound, weight: float):
         return None, "b_E not certified"
     sg = up(math.sqrt(gmax))
     cMM = Bound("b_E sqrt(g_max)", "max", b_E.sampled, up(b_E.certified * sg), "", {})
-    mq = metric_qss(qss, frame["A"], frame["B"], down(weight * gmin))
+    # the same quasi-steady state with every solve with M, M_bar preconditioned by A (its
+    # cofactor inverse is enclosed on boxes of useful size only then: preconditioned_solve)
+    from ..quasi_steady_state import derive
+
+    pre = derive(qss.problem, precondition=frame["A"])
+    mq = metric_qss(pre, frame["A"], frame["B"], down(weight * gmin))
     return (mq, cMM, up(sg / down(1 - f))), None
 
 
