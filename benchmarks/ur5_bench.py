@@ -68,8 +68,8 @@ def main():
     design = data.get("design") or {}
     print(f"  design: {design.get('theorem')} mu* = {design.get('mu_star')} metric "
           f"{design.get('metric')}: {design.get('metric_reason')}")
-    energy = (data.get("designs") or {}).get("energy") or {}
-    det = energy.get("details") or {}
+    det = (data.get("theorems") or {}).get("energy") or {}
+    energy = det
     st = det.get("structural") or {}
     print(f"  inertia metric: mu* = {energy.get('mu_star')} ({energy.get('reason')}); w = "
           f"{det.get('w')}, mu_inv = {det.get('mu_invariance')}, s_minus {st.get('s_minus')} "
