@@ -27,7 +27,7 @@ from .arrays import batched, map_stack, unvec
 from .constants import MARGIN
 from .kappa2_kernel import _C_BOUND
 from .kappa2_local_h import LocalH
-from .kappa2_wide import WIDE_DIMS, wide_vertex_bound
+from .kappa2_wide import WIDE_DIMS, spectral_upper, wide_vertex_bound
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
 
@@ -61,18 +61,6 @@ def _vertex_tree(V: np.ndarray):
     return (np.array(par, dtype=np.int32), np.array(lev, dtype=np.int32), X,
             np.ascontiguousarray(np.abs(X)), leaf)
 
-
-
-def _spectral_upper(A: np.ndarray) -> np.ndarray:
-    """Upper bound of ||A||_2 for a stack (..., n, n): closed form for 2x2 (with a rounding
-    allowance), Frobenius norm otherwise."""
-    F2 = (A * A).sum(axis=(-2, -1))
-    if A.shape[-1] == 2 and A.shape[-2] == 2:
-        det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
-        disc = np.maximum(0.0, F2 * F2 - 4.0 * det * det) + 16 * 2.0**-53 * F2 * F2
-        s2 = np.minimum(F2, 0.5 * (F2 + np.sqrt(disc)))
-        return np.sqrt(s2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + _TA
-    return np.sqrt(F2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + _TA
 
 
 def feasible_e(e: np.ndarray, P: np.ndarray, l: float):
@@ -408,7 +396,7 @@ class Kappa2Problem:
         split_runs(lambda a, b: run((a, b)), N)
         return ub, sc.T
 
-    def _at_vertices(self, c, lin, e, m0):
+    def at_vertices(self, c, lin, e, m0):
         """Affine forms of an affine-in-theta quantity (blocks of m0 rows: value at nominal,
         then one block per parameter) at every parameter vertex: c (m0, nv, k),
         lin (m0, nv, d, k), e (m0, nv, k) (rounding of the combination included in e)."""
@@ -437,12 +425,12 @@ class Kappa2Problem:
         SL = 2.0**-42
         for a in range(0, N, chunk):
             s = slice(a, min(N, a + chunk))
-            cv, lv, ev, _ = self._at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
+            cv, lv, ev, _ = self.at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
             Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                      # (nv, k)
-            Dc, _, Dev, Dls = self._at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
+            Dc, _, Dev, Dls = self.at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
             A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)      # (k, nv, n, n)
             sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))           # (nv, k)
-            Kv = _ru(self.c_MM * _ru(_spectral_upper(A).T + sp))            # (nv, k)
+            Kv = _ru(self.c_MM * _ru(spectral_upper(A).T + sp))            # (nv, k)
             Kv = np.minimum(Kv, KH[s][None, :])
             ubs = np.full(best_shape := (min(N, a + chunk) - a,), np.inf)
             scs = np.zeros((d, best_shape[0]))

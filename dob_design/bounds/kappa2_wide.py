@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..rigorous.rounding import up_nonneg
+from ..rigorous.rounding import NONNEG_ABS, up_nonneg
 
-__all__ = ["wide_vertex_bound", "convex_box_max", "WIDE_DIMS"]
+__all__ = ["wide_vertex_bound", "convex_box_max", "spectral_upper", "WIDE_DIMS"]
 
 #: Branching dimensions from which the closed form replaces the corners (2^d corners per box
 #: and vertex: the C kernel stops at 12 dimensions).
@@ -44,6 +44,18 @@ _SL = 2.0**-44
 
 def _ru(x):
     return up_nonneg(x, 30)
+
+
+def spectral_upper(A: np.ndarray) -> np.ndarray:
+    """Upper bound of ||A||_2 for a stack (..., n, n): closed form for 2x2 (with a rounding
+    allowance), Frobenius norm otherwise."""
+    F2 = (A * A).sum(axis=(-2, -1))
+    if A.shape[-1] == 2 and A.shape[-2] == 2:
+        det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
+        disc = np.maximum(0.0, F2 * F2 - 4.0 * det * det) + 16 * 2.0**-53 * F2 * F2
+        s2 = np.minimum(F2, 0.5 * (F2 + np.sqrt(disc)))
+        return np.sqrt(s2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + NONNEG_ABS
+    return np.sqrt(F2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + NONNEG_ABS
 
 
 def convex_box_max(c: np.ndarray, L: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -70,12 +82,10 @@ def convex_box_max(c: np.ndarray, L: np.ndarray, a: np.ndarray) -> np.ndarray:
 
 
 def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
-    """The vertex bound of :meth:`Kappa2Problem._vertex_bound_numpy` (same affine forms of g
+    """The vertex bound of :meth:`~dob_design.bounds.kappa2_problem.Kappa2Problem._vertex_bound_numpy` (same affine forms of g
     and D at the parameter vertices, same K_v, same tangent points w0 of rho = sqrt(w)) with
     the corner maximum replaced by :func:`convex_box_max`: (ub (N,), split scores (d, N)).
     The forms come from the generated C when it was built (else numpy)."""
-    from .kappa2_problem import _spectral_upper
-
     n = prob.n
     c, lin, e = prob.g_aa.forms(C, R)                      # (m, N), (m, d, N), (m, N)
     dc, dlin, de = prob.d_aa.forms(C, R)
@@ -85,12 +95,12 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
     for a0 in range(0, N, chunk):
         s = slice(a0, min(N, a0 + chunk))
         k = s.stop - s.start
-        cv, lv, ev, _ = prob._at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
+        cv, lv, ev, _ = prob.at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
         Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                         # (nv, k)
-        Dc, _, Dev, Dls = prob._at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
+        Dc, _, Dev, Dls = prob.at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
         A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)         # (k, nv, n, n)
         sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))              # (nv, k)
-        Kv = _ru(prob.c_MM * _ru(_spectral_upper(A).T + sp))               # (nv, k)
+        Kv = _ru(prob.c_MM * _ru(spectral_upper(A).T + sp))               # (nv, k)
         Kv = np.minimum(Kv, KH[s][None, :])
         g = gw[:, s]                                                        # (d, k)
         lwabs = np.abs(g).sum(axis=0)

@@ -24,8 +24,11 @@ f >= ||B A - I||_2 < 1 (the float inverse). With eta~ = A y:
   b_E sqrt(g_max): the branch and bound of the quasi-steady state (B g, B H A, B eta*) over
   that set with c_MM = b_E sqrt(g_max), times sqrt(g_max) / (1 - f), bounds kappa2_E.
 
-Everything stays a polynomial in the original expressions with constant matrices, defined on
-every box; the price is the factor sqrt(g_max / g_min) of the frame's distortion over the
+The quasi-steady state of the frame is derived with every solve with M and M_bar written
+A (A' X A)^-1 A' b (:func:`~dob_design.quasi_steady_state.preconditioned_solve`): CasADi's
+cofactor inverse of the UR5's M is enclosed only on tiny boxes, that of A' M A ~ I on larger
+ones (docs/method.md, the 13-dimensional search). Everything stays a polynomial in the original
+expressions with constant matrices; the price is the factor sqrt(g_max / g_min) of the frame's distortion over the
 joint angles (sampled on the UR5 example at w = 1/64: G in [0.45, 2.03]).
 """
 
