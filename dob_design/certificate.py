@@ -589,5 +589,9 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                             + "; ".join(broken) + "): the certificate is wrong.")
     cert.partitions = {name: b.partition for name, b in ev._bounds.items()
                        if b.partition is not None and b.certified is not None}
+    for t in theorems:
+        # the direction-aware bound's second-order norms (when its design computed them)
+        if hasattr(t, "partitions") and designs[t.name].details.get("second_order"):
+            cert.partitions.update(t.partitions(ev))
     ev.timings["total"] = sum(ev.timings.values())
     return cert

@@ -330,3 +330,122 @@ def test_lowered_gamma1_is_refuted_and_the_rest_is_listed(cert_dir, tmp_path):
     assert "gamma1 (peak gain)" in res.failed and "gamma2 (peak gain)" not in res.failed
     names = {c["name"] for c in res.skipped}
     assert "design window, torque peaks, bandwidth" in names
+
+
+# -- the direction-aware bound -----------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def dir_cert(tmp_path_factory):
+    d = tmp_path_factory.mktemp("verify_direction")
+    cert = dd.certify(dd.paper_problem(eps=0.5), settings=SMALL, validate_design=False,
+                      theorem="direction", mu=1e-3)
+    assert cert.status == "certified", cert.verdict
+    data = cert.to_json()
+    assert data["mu_query"]["eps_guaranteed"]["direction"] < \
+        data["theorems"]["direction"]["K"][0]["certified"]      # the split term is in use
+    data["proof"] = cert.write_proof(d / "c.json")
+    (d / "c.json").write_text(json.dumps(data))
+    return d
+
+
+def _second_order_names(path):
+    data = json.loads(path.read_text())
+    return sorted(n for n in read_proof(data, path) if n.startswith("direction."))
+
+
+def _chain(data):
+    """The chain recomputed as if every stored constant were confirmed (the leaf checks are
+    the tests above and below): isolates the direction-aware chain's arithmetic."""
+    from dob_design.verify import _bound_entry
+    from dob_design.verify.chain import check_chain, load_problem
+
+    problem, P = load_problem(data)
+    names = set(data["proof"]["constants"]) | {"kappa1", "kappa2", "kappa3", "norm_Minv_Mbar"}
+    confirmed = {n: _bound_entry(data, n)["certified"] for n in names}
+    return {c["name"]: c for c in check_chain(data, confirmed, problem, P)}
+
+
+def test_verify_rechecks_the_direction_bound(dir_cert):
+    path = dir_cert / "c.json"
+    names = _second_order_names(path)
+    assert {n.split("(")[0] for n in names} == {"direction.eta_star_dot", "direction.Rdot",
+                                                "direction.J", "direction.H"}
+    res = verify(path, only=set(names))
+    assert [c.name for c in res.constants] == names
+    for c in res.constants:
+        assert c.confirmed and c.checked == c.leaves > 0 and c.bound <= c.certified, c.name
+    assert "theorems.direction" not in {s["name"] for s in res.skipped}
+    chain = _chain(json.loads(path.read_text()))
+    for name in ("||Gamma|| (direction)", "||Gamma^-1|| (direction)", "eps curve (direction)",
+                 "eps at mu* (direction)", "eps at mu = 0.001 (direction)",
+                 "mu* (direction): eps_direction(mu) <= eps for every mu <= mu*",
+                 "mu* (design: direction)"):
+        assert chain[name]["confirmed"], chain[name]
+    # the recomputed bound at mu = 1e-3 is the certificate's (to rounding), well below sharp's
+    q = chain["eps at mu = 0.001 (direction)"]
+    assert q["recomputed"] <= q["certificate"] <= q["recomputed"] * (1 + 1e-9)
+
+
+@pytest.mark.parametrize("edit, failed", [
+    (lambda d: d["mu_query"]["eps_guaranteed"].__setitem__(
+        "direction", d["mu_query"]["eps_guaranteed"]["direction"] * 0.99),
+     "eps at mu = 0.001 (direction)"),
+    (lambda d: d["theorems"]["direction"].__setitem__(
+        "gamma_inv_norm", d["theorems"]["direction"]["gamma_inv_norm"] * 0.99),
+     "||Gamma^-1|| (direction)"),
+    (lambda d: d["theorems"]["direction"].__setitem__(
+        "eps_at_mu_star", d["theorems"]["direction"]["eps_at_mu_star"] * 0.99),
+     "eps at mu* (direction)"),
+    (lambda d: [p.__setitem__("eps", p["eps"] * 0.99)
+                for p in d["theorems"]["direction"]["eps_curve"][:3]],
+     "eps curve (direction)"),
+])
+def test_a_lowered_direction_bound_is_refuted(dir_cert, edit, failed):
+    data = json.loads((dir_cert / "c.json").read_text())
+    assert _chain(data)[failed]["confirmed"]
+    edit(data)
+    assert not _chain(data)[failed]["confirmed"]
+
+
+@pytest.mark.parametrize("quantity", ["Rdot", "J", "H", "eta_star_dot"])
+def test_a_lowered_second_order_norm_is_refuted(dir_cert, tmp_path, quantity):
+    name = next(n for n in _second_order_names(dir_cert / "c.json")
+                if n.startswith(f"direction.{quantity}("))
+    rho = float(name.split("(")[1].rstrip(")"))
+
+    def edit(data, _):
+        row = next(r for r in data["theorems"]["direction"]["second_order"] if r["rho"] == rho)
+        row[quantity]["certified"] *= 0.99
+    res = verify(_copy(dir_cert, tmp_path, edit), only={name})
+    (c,) = res.constants
+    assert c.name in res.failed and "beyond the certified value" in c.reason
+
+
+def test_cli_refutes_a_lowered_direction_bound(dir_cert, tmp_path, capsys):
+    def edit(data, _):
+        data["mu_query"]["eps_guaranteed"]["direction"] *= 0.99
+    rc = main(["verify", str(_copy(dir_cert, tmp_path, edit)), "--fraction", "0.02"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "eps at mu = 0.001 (direction)" in err
+
+
+def test_second_order_checker_is_never_below_sampled_norms():
+    """The checker's bound of each norm over seeded boxes of S(rho) against the norms at seeded
+    points inside them (float evaluation of the same expressions)."""
+    from dob_design.bounds.second_order import QUANTITIES, SecondOrder, s_rho_box
+    from dob_design.quasi_steady_state import derive
+    from dob_design.verify.second_order import SecondOrderChecker
+
+    p = dd.paper_problem(eps=0.1)
+    so = SecondOrder(derive(p), 40.0, use_c=False)
+    lo, hi = s_rho_box(0.05, 0.55, 0.68, 2.43, 2, 40.0, so.theta_box)
+    rng = np.random.default_rng(5)
+    a = lo[:, None] + (hi - lo)[:, None] * rng.random((lo.size, 64))
+    b = np.minimum(a + (hi - lo)[:, None] * rng.random((lo.size, 64)) * 0.05, hi[:, None])
+    for q in QUANTITIES:
+        ub = SecondOrderChecker(p, q).bound(a, b)
+        for _ in range(20):
+            Z = a + (b - a) * rng.random(a.shape)
+            vals = np.linalg.norm(so.block(so.values(Z), q), axis=0)
+            assert np.all(ub >= vals), q
+        assert np.all(np.isfinite(ub))

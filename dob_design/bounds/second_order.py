@@ -152,18 +152,24 @@ class SecondOrder:
     def bound(self, name: str, lo: np.ndarray, hi: np.ndarray, rtol: float,
               max_boxes: int) -> dict:
         """The certified maximum of the norm of ``name`` over the box [lo, hi]:
-        {"certified", "sampled", "boxes", "converged", "gap", "worst_case"}; certified is
-        None when the bound is not finite."""
+        {"certified", "sampled", "boxes", "converged", "gap", "worst_case", "partition"};
+        certified is None when the bound is not finite.  ``partition`` is the search's split
+        tree (:func:`~dob_design.bounds.branch_and_bound.partition_record`, one sub-domain of
+        the starting grid ``grid`` of [lo, hi]) for ``dob-design verify``."""
         splits = np.ones(lo.size, dtype=int)
         if hi[0] > lo[0]:
             splits[0] = T_CELLS
         r = maximize(self._upper(name, lo, hi), self._attained(name), lo, hi, rtol=rtol,
-                     max_boxes=max_boxes, batch=256, initial_splits=splits)
+                     max_boxes=max_boxes, batch=256, initial_splits=splits, record=True)
         cert = float(r.upper) if math.isfinite(r.upper) else None
+        partition = {"objective": "second_order", "quantity": name, "lo": lo.copy(),
+                     "hi": hi.copy(), "grid": splits.tolist(),
+                     "parts": [{"cols": [0, int(np.prod(splits))], **r.partition}]}
         return {"certified": cert, "sampled": float(r.best), "boxes": int(r.boxes),
                 "converged": bool(r.converged), "gap": float(r.gap),
                 "worst_case": [float(x) for x in r.best_point],
-                "reason": None if cert is not None else "the affine bound is not finite"}
+                "reason": None if cert is not None else "the affine bound is not finite",
+                "partition": partition}
 
     def bounds(self, rho: float, gamma1: float, gamma2: float, b: float, rtol: float,
                max_boxes: int, rtol_second: float = 0.5) -> dict:
@@ -175,5 +181,8 @@ class SecondOrder:
         for name in QUANTITIES:
             tol = rtol if name == "eta_star_dot" else rtol_second
             out[name] = self.bound(name, lo, hi, tol, max_boxes)
+            out[name]["partition"].update(rho=float(rho), gamma1=float(gamma1),
+                                          gamma2=float(gamma2), b=float(b),
+                                          period=self.period)
         return out
 

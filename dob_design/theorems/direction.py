@@ -40,7 +40,12 @@ from ..rigorous.balls import ball, eigenvalue_bounds, lower, upper
 from .base import Design
 from .sharp import Sharp, SharpConstants, eps_sharp, largest_mu, rho_limit
 
-__all__ = ["DirectionConstants", "eps_direction", "split_at", "Direction"]
+__all__ = ["DirectionConstants", "eps_direction", "split_at", "Direction", "partition_name"]
+
+
+def partition_name(quantity: str, rho: float) -> str:
+    """The proof file's name of the bound of ``quantity`` over S(rho) (exact repr of rho)."""
+    return f"direction.{quantity}({float(rho)!r})"
 
 
 @dataclass(frozen=True)
@@ -138,6 +143,13 @@ class Direction(Sharp):
                 max_boxes=max(500, s.K_work // 20)))
             out.append({"rho": rho, **r})
         return out
+
+    def partitions(self, ev) -> dict:
+        """The split trees of the certified second-order bounds (:mod:`dob_design.proof`), by
+        :func:`partition_name` (computes the bounds when not yet done)."""
+        return {partition_name(k, r["rho"]): r[k]["partition"] for r in self.rows(ev)
+                for k in ("eta_star_dot", "Rdot", "J", "H")
+                if r[k]["certified"] is not None}
 
     def direction_constants(self, ev) -> DirectionConstants:
         sc = self.constants(ev)

@@ -12,12 +12,16 @@ on each leaf.  :func:`verify`
    and K(rho) by the Taylor forms and the local bound of ||H|| of
    :mod:`dob_design.verify.kappa2`, kappa1,
    ||M^-1 M_bar|| and kappa3 by ball arithmetic over the model's expression graph
-   (:mod:`dob_design.verify.matrix`); a leaf its enclosure cannot close is split further (a
+   (:mod:`dob_design.verify.matrix`), the direction-aware bound's second-order norms by the
+   Taylor forms of :mod:`dob_design.verify.second_order`; a leaf its enclosure cannot close is
+   split further (a
    work budget per leaf).  A constant is confirmed when every leaf's bound is at most the
    certified value;
 3. recomputes the chain of scalars to mu* (level sets, gamma1 and gamma2, invariance, K(rho)
    iteration, eps curve) in arb ball arithmetic from the confirmed constants
-   (:mod:`dob_design.verify.chain`) and compares it with the certificate;
+   (:mod:`dob_design.verify.chain`), and the direction-aware bound's (||Gamma||,
+   ||Gamma^-1||, its eps at mu*, at the queried mu and on its curve;
+   :mod:`dob_design.verify.direction`), and compares them with the certificate;
 4. lists what it does not re-check (the inertia-metric theorem, the simulations, the derived
    design quantities) in ``skipped``.
 
@@ -217,6 +221,10 @@ def _checker(task):
             from .kappa2 import Kappa2Checker
 
             return Kappa2Checker.for_partition(problem, task["P"], meta, task["seed"])
+        if meta["objective"] == "second_order":
+            from .second_order import SecondOrderChecker
+
+            return SecondOrderChecker(problem, meta["quantity"])
         from .matrix import MatrixChecker
 
         return MatrixChecker(problem, task["name"], meta, task["P"])
@@ -245,7 +253,7 @@ def _check_claims(name: str, claims, kind: str, objective: str, certified: float
     c = c[np.isfinite(c) | (c > 0)]  # -inf: the leaf is claimed infeasible
     if not c.size:
         return
-    if objective == "kappa2":
+    if objective in ("kappa2", "second_order"):
         limit, top = certified, float(c.max())
     elif objective == "min_eig":       # claims of the negated minimum
         limit, top = -certified, float(c.max())
@@ -264,7 +272,7 @@ def _objective_target(name: str, meta: dict, certified: float):
     leaf objective is sigma_min (min), certified = (1 / sigma_lo)(1 + MARGIN)."""
     from ..bounds.constants import MARGIN
 
-    if meta["objective"] == "kappa2":
+    if meta["objective"] in ("kappa2", "second_order"):
         return "max", certified
     if meta["objective"] == "min_eig":
         return "min", certified
@@ -275,7 +283,13 @@ def _bound_entry(data: dict, name: str):
     """The certificate's entry of constant ``name`` (a Bound's JSON)."""
     if name in ("kappa1", "kappa2", "kappa3", "norm_Minv_Mbar"):
         return data[name]
-    sharp = data["theorems"].get("sharp") or {}
+    if name.startswith("direction."):
+        quantity, rho = name[len("direction."):].rstrip(")").split("(")
+        for row in (data["theorems"].get("direction") or {}).get("second_order") or []:
+            if row["rho"] == float(rho):
+                return {"certified": row[quantity]["certified"], "kind": "max"}
+        return None
+    sharp = sharp_section(data)
     if name.startswith("kappa2_w"):
         return sharp.get("kappa2_w_bound")
     if name.startswith("K("):
@@ -286,6 +300,13 @@ def _bound_entry(data: dict, name: str):
     return None
 
 
+def sharp_section(data: dict) -> dict:
+    """The section holding the sharp certificate's constants (w, l_w, kappa2_w, K(rho)): the
+    sharp theorem's, else the direction-aware bound's (built on the same constants)."""
+    th = data["theorems"]
+    return th.get("sharp") or th.get("direction") or {}
+
+
 def _not_rechecked(data: dict) -> list[dict]:
     """What the certificate states beyond the chain verify re-checks (listed, never silent)."""
     out = []
@@ -294,11 +315,6 @@ def _not_rechecked(data: dict) -> list[dict]:
         used = (data.get("design") or {}).get("metric")
         out.append({"name": "theorems.energy", "reason": "the inertia-metric theorem's chain "
                     f"(mu* {energy['mu_star']:.6g}; the design uses the {used} metric)"})
-    direction = data["theorems"].get("direction")
-    if isinstance(direction, dict) and direction.get("eps_at_mu_star") is not None:
-        out.append({"name": "theorems.direction", "reason": "the direction-aware bound's "
-                    "second-order norms and its eps curve (eps at mu* "
-                    f"{direction['eps_at_mu_star']:.6g})"})
     if data.get("validation"):
         out.append({"name": "validation", "reason": "the sampled-data simulation runs "
                     "(evidence, not part of the proof)"})

@@ -69,9 +69,16 @@ def _pinv_diag(P) -> list:
 
 def check_domain(name: str, meta: dict, data: dict, problem, P) -> None:
     """Refuse (InputError naming what) a root box that does not hold the constant's domain."""
+    from . import sharp_section
+
     lo, hi = np.asarray(meta["lo"], float), np.asarray(meta["hi"], float)
+    if meta["objective"] == "second_order":
+        from .direction import check_second_order_domain
+
+        check_second_order_domain(name, meta, data, problem, lo, hi)
+        return
     if meta["objective"] == "kappa2":
-        sharp = data["theorems"].get("sharp") or {}
+        sharp = sharp_section(data)
         if name == "kappa2":
             want_l, want_w = data["level_set"]["l"], 1.0
         elif name.startswith("kappa2_w"):
@@ -164,12 +171,18 @@ def _direct_invariance(k1, k3, k2, w, lmin, lmax, lw, mu, max_boxes=200000) -> b
 
 
 def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
-    """An upper bound of eps_sharp(mu') for every 0 < mu' <= mu (balls): the K(rho) iteration
+    """An upper bound of eps_sharp(mu') for every 0 < mu' <= mu (balls): gamma1 b
+    :func:`rho_sharp`."""
+    return _b(g1) * _b(b) * rho_sharp(mu, k2w, k3, K)
+
+
+def rho_sharp(mu, k2w, k3, K) -> flint.arb:
+    """An upper bound of rho_inf(mu') for every 0 < mu' <= mu (balls): the K(rho) iteration
     from rho_1 = mu kappa2_w / kappa3 on the monotone envelope K_env(rho) = min(kappa2_w,
     min{K(r): grid r > rho}) (every grid value above rho bounds max ||d/dt eta*|| over S(rho),
     whose sets grow with rho).  The iteration is nondecreasing in mu and in rho, so its value
     at mu bounds it at every smaller mu."""
-    mu, k2w, k3, g1, b = map(_b, (mu, k2w, k3, g1, b))
+    mu, k2w, k3 = map(_b, (mu, k2w, k3))
     rho = A((mu * k2w / k3).upper())
     for _ in range(400):
         above = [_b(k) for r, k in K if r > rho.upper()]
@@ -181,7 +194,7 @@ def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
         if not nxt.upper() < rho.upper():
             break
         rho = A(nxt.upper())
-    return g1 * b * rho
+    return rho
 
 
 def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
@@ -273,8 +286,11 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         out.append(_item("mu* (theorem1)", data.get("mu_star"), None, False,
                          "verify re-checks the simplified DOB's theorems only"))
         return out
-    sharp = data["theorems"].get("sharp")
-    if sharp is not None and sharp.get("mu_star") is not None:
+    from . import sharp_section
+
+    own = data["theorems"].get("sharp")        # the sharp theorem's own mu* and eps curve
+    sharp = sharp_section(data)                # its constants (also the direction's section)
+    if sharp.get("w") is not None and sharp.get("mu_star") is not None:
         w, lw = sharp["w"], sharp["l_w"]
         k2w_name = next((n for n in confirmed if n.startswith("kappa2_w")), None)
         k2w = confirmed.get(k2w_name) if k2w_name is not None else (k2 if w == 1.0 else None)
@@ -300,7 +316,8 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         out.append(_item("l_w (Omega_w)", lw, _upper(lw_re), lw >= _upper(lw_re),
                          "l_w does not hold the initial set"))
         if missing:
-            out.append(_item("mu* (sharp)", sharp["mu_star"], None, False,
+            out.append(_item("mu* (sharp)" if own else "mu* (direction)", sharp["mu_star"],
+                             None, False,
                              f"rests on constants not confirmed: {', '.join(missing)}"))
             return out
         mu_inv = sharp["mu_invariance"]
@@ -313,25 +330,32 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
                          "mu_inv (invariance of Omega_w, direct test)", mu_inv,
                          _lower(young) if by_young else (mu_inv if ok_inv else None), ok_inv,
                          "Omega_w is not proved invariant at mu_inv"))
-        g1, mu_s = sharp["gamma1"], sharp["mu_star"]
-        e_at = _eps_sharp(mu_s, k2w, k3, Ks, g1, b)
-        out.append(_item("mu* (sharp): eps_sharp(mu) <= eps for every mu <= mu*", mu_s,
-                         _upper(e_at), ok_inv and mu_s <= mu_inv and _upper(e_at) <= eps,
-                         f"eps_sharp <= {_upper(e_at):.6g} up to mu*, above eps = {eps:g}, or "
-                         "mu* above mu_inv"))
-        bad = []
-        for pt in sharp.get("eps_curve") or []:
-            if pt["eps"] is None or pt["mu"] > mu_inv:
-                continue
-            e = _upper(_eps_sharp(pt["mu"], k2w, k3, Ks, g1, b))
-            if pt["eps"] < e * (1 - 1e-12):
-                bad.append(pt["mu"])
-        out.append(_item("eps curve (sharp)", len(sharp.get("eps_curve") or []), None,
-                         not bad, f"{len(bad)} points below the recomputed eps"))
+        g1 = sharp["gamma1"]
+        if own:
+            mu_s = own["mu_star"]
+            e_at = _eps_sharp(mu_s, k2w, k3, Ks, g1, b)
+            out.append(_item("mu* (sharp): eps_sharp(mu) <= eps for every mu <= mu*", mu_s,
+                             _upper(e_at), ok_inv and mu_s <= mu_inv and _upper(e_at) <= eps,
+                             f"eps_sharp <= {_upper(e_at):.6g} up to mu*, above eps = "
+                             f"{eps:g}, or mu* above mu_inv"))
+            bad = []
+            for pt in own.get("eps_curve") or []:
+                if pt["eps"] is None or pt["mu"] > mu_inv:
+                    continue
+                e = _upper(_eps_sharp(pt["mu"], k2w, k3, Ks, g1, b))
+                if pt["eps"] < e * (1 - 1e-12):
+                    bad.append(pt["mu"])
+            out.append(_item("eps curve (sharp)", len(own.get("eps_curve") or []), None,
+                             not bad, f"{len(bad)} points below the recomputed eps"))
+        if data["theorems"].get("direction"):
+            from .direction import check_direction
+
+            out += check_direction(data, confirmed, problem, dict(
+                k2w=k2w, k3=k3, K=Ks, gamma1=g1, b=b, mu_inv=mu_inv, ok_inv=ok_inv))
     if data.get("mu_star") is not None:
         name = data["design"]["theorem"]
         chosen = data["theorems"].get(name) or {}
-        checked = {"sharp", "theorem2"}
+        checked = {"sharp", "theorem2", "direction"}
         out.append(_item(f"mu* (design: {name})", data["mu_star"], chosen.get("mu_star"),
                          name in checked and data["mu_star"] == chosen.get("mu_star"),
                          f"the {name} theorem is not re-checked by verify" if name not in
@@ -345,7 +369,9 @@ def _peak_gains(data: dict, problem) -> dict:
     and a proved tail): the certificate's values must be at least the recomputed bounds."""
     from ..lyapunov import error_lyapunov, peak_gains
 
-    sharp = data["theorems"].get("sharp") or {}
+    from . import sharp_section
+
+    sharp = sharp_section(data)
     if sharp.get("gamma1") is None:
         return []
     g = peak_gains(error_lyapunov(problem.Kp, problem.Kd))

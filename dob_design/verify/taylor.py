@@ -11,8 +11,8 @@ sum |A_x| + e_x):
 * x +- y, k x, x / k: linear; x y = c_x c_y + c_x l_y + c_y l_x + (rest), |rest| <=
   |c_x| e_y + |c_y| e_x + r_x r_y; x^2: the square of the linear part lies in [0, r^2]
   (centred: c + r^2/2, +- r^2/2);
-* 1/y = 1/c - t/c^2 + t^2 / (c^2 y), |t^2 / (c^2 y)| <= r^2 / (c^2 (|c| - r)) (|c| > r, else
-  unbounded);
+* 1/y = 1/c - t/c^2 + t^2 / (c^2 y), 0 <= sign(c) t^2 / (c^2 y) <= r^2 / (c^2 (|c| - r))
+  (|c| > r, else unbounded): that one-sided remainder is centred;
 * sin, cos: Taylor to first order about c, the second derivative bounded by
   min(1, |f(c)| + r) on the box; libm results widened as in
   :mod:`dob_design.bounds.interval` (relative 4e-15 + 1e-300).
@@ -182,9 +182,12 @@ class TaylorFunction:
         s = dn(c2 * c2)
         ok = (m > 0) & (s > 0)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            c = 1.0 / c2
+            # t^2 / (c^2 y) has the sign of c on the box: its range [0, q] sign(c) is
+            # centred (c shifted by q/2, e gets q/2), which halves that remainder
+            h = 0.5 * up_nonneg((r2 * r2) / s / m, 3)
+            c = 1.0 / c2 + np.sign(c2) * h
             A = -A2 / (c2 * c2)
-            rest = e2 / s + (r2 * r2) / s / m
+            rest = e2 / s + h
             e = up_nonneg(rest + U2 * np.abs(c) + 2.0**-50 * _sabs(A), d + 12)
         c = np.where(ok, c, 0.0)
         A = np.where(ok, A, 0.0)
