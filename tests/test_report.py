@@ -381,6 +381,30 @@ def test_theorem_table_numbers_in_both_documents(rendered, example):
     assert "invariance of the level set" in first  # what limits the sharp mu*
 
 
+def test_direction_bound_beside_the_sharp_one(rendered, example):
+    """The direction-aware bound's own table (its norms, eps at mu* and at the queried mu, next
+    to the sharp bound's) in both documents, and its curve in the central chart in its colour."""
+    from dob_design.report.charts import THEOREM_COLORS
+
+    d = example["theorems"]["direction"]
+    q = example["mu_query"]["eps_guaranteed"]
+    assert q["direction"] < q["sharp"]      # the fixture shows the bound at work
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    numbers = [fmt(d[k]) for k in ("gamma_norm", "gamma_inv_norm", "eps_at_mu_star")]
+    numbers += [fmt(q["direction"]), fmt(q["sharp"])]
+    numbers += [fmt(r[k]["certified"]) for r in d["second_order"]
+                for k in ("Rdot", "J", "H", "eta_star_dot") if r[k]["certified"] is not None]
+    for number in numbers:
+        assert number in pdf, number
+        assert number in html, number
+    assert "The direction-aware bound" in html and "The direction-aware bound" in pdf
+    fig = eps_mu_chart(example)
+    lines = {ln.get_label(): ln.get_color() for ln in fig.axes[0].get_lines()}
+    label = next(k for k in lines if d["title"] in k)
+    assert lines[label] == THEOREM_COLORS["direction"]
+
+
 def test_failed_validation_says_so_on_page_one(cert, tmp_path):
     cert, row = _failed_validation(cert)
     paths = render_report(cert, tmp_path / "fv")

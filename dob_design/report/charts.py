@@ -20,8 +20,9 @@ EPS = "#a23b2c"
 MUTED = "#8a96a3"
 FIGSIZE = (7.0, 2.6)
 #: One colour per theorem, the same in every chart.
-THEOREM_COLORS = {"sharp": "#2b5d8a", "theorem2": "#c4661f", "theorem1": "#5f8a3a"}
-OTHER_COLORS = ("#7b4f9d", "#2a9d8f", "#8c564b")
+THEOREM_COLORS = {"sharp": "#2b5d8a", "direction": "#2a9d8f", "theorem2": "#c4661f",
+                  "theorem1": "#5f8a3a"}
+OTHER_COLORS = ("#7b4f9d", "#8c564b", "#b5838d")
 SIMULATED = "#1f2a33"
 UNREALISABLE = "#c9d0d6"
 

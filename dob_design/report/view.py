@@ -141,6 +141,36 @@ def _sharp_view(cert: dict) -> dict | None:
                   for k in (t.get("K") or [])]}
 
 
+#: The second-order norms of the direction-aware bound, as the report names them.
+SECOND_ORDER_NAMES = (("eta_star_dot", "\u2016d\u03b7*/dt\u2016"), ("Rdot", "\u2016R\u2032\u2016_F"),
+                      ("J", "\u2016J\u2016"), ("H", "\u2016H\u2016_F"))
+
+
+def _direction_view(cert: dict) -> dict | None:
+    """The direction-aware bound (docs/method.md section 6): a certified bound on the sharp
+    certificate's invariant set, beside the sharp one; its second-order norms per rho."""
+    t = cert["theorems"].get("direction")
+    if t is None or "gamma_norm" not in t:
+        return None
+    query = (cert["mu_query"] or {})
+    rows = []
+    for r in t.get("second_order") or []:
+        rows.append({"rho": r["rho"], "cells": [
+            {"sampled": (r.get(k) or {}).get("sampled"),
+             "certified": (r.get(k) or {}).get("certified")} for k, _ in SECOND_ORDER_NAMES]})
+    split = t.get("split_at_mu_star") or {}
+    return {"title": t["title"], "mu_star": t["mu_star"],
+            "eps_at_mu_star": t.get("eps_at_mu_star"),
+            "eps_sharp_at_mu_star": t.get("eps_sharp_at_mu_star"),
+            "gamma_norm": t.get("gamma_norm"), "gamma_inv_norm": t.get("gamma_inv_norm"),
+            "nu_inf": split.get("nu_inf"), "u_inf": split.get("u_inf"),
+            "query_mu": query.get("mu"),
+            "query_eps": (query.get("eps_guaranteed") or {}).get("direction"),
+            "query_eps_sharp": (query.get("eps_guaranteed") or {}).get("sharp"),
+            "names": [n for _, n in SECOND_ORDER_NAMES], "rows": rows,
+            "note": t.get("settling_time_note")}
+
+
 def constant_rows(cert: dict) -> list[dict]:
     """Every constant of a certificate, in the one order the report and the CLI print them:
     kappa1, ||M^-1 M_bar|| (it enters kappa2 through d/dt eta*), kappa2, kappa3, delta_eta,
@@ -255,6 +285,7 @@ def report_view(cert: dict) -> dict:
         "theorems": theorem_rows,
         "paper_theorem": paper,
         "sharp": _sharp_view(cert),
+        "direction": _direction_view(cert),
         "max_bandwidth": max_bandwidth,
         "broken": broken,
         "query_validation": query_validation,
