@@ -180,3 +180,44 @@ def test_no_bound_where_the_nu_dynamics_are_not_proved_contracting(second):
     mu = 1e-3
     assert split_at(mu, big) is None
     assert eps_direction(mu, big) == eps_sharp(mu, c.sharp)
+
+
+def test_three_link_example_gets_a_direction_section_verify_confirms(tmp_path):
+    """End to end on the planar 3-link example (``init --example planar-3link``) with small
+    budgets: the direction-aware section is produced (mu*, its eps at mu* below the sharp
+    certificate's, a bound at a queried mu below mu*), every second-order norm it certifies is
+    confirmed leaf by leaf by ``verify``'s own evaluator, and a norm it could not bound says
+    why."""
+    from dob_design.problem_file import load_problem
+    from dob_design.problem_file.reader import example_toml
+    from dob_design.verify import verify
+
+    path = tmp_path / "planar-3link.toml"
+    path.write_text(example_toml("planar-3link"))
+    problem = load_problem(path)
+    s = dd.Settings(samples=300, matrix_samples=300, kappa2_boxes=5000, K_boxes=300,
+                    K_samples=300, kappa1_rtol=0.05, norm_rtol=0.05, kappa1_boxes=12_000,
+                    norm_boxes=12_000, kappa3_boxes=8000, validation_runs=0, random_plants=1,
+                    boundary_starts=0, weight=0.125, max_bandwidth=1e9)
+    cert = dd.certify(problem, settings=s, validate_design=False, theorem="direction",
+                      mu=5e-6)
+    data = cert.to_json()
+    d = data["theorems"]["direction"]
+    assert d["mu_star"] is not None and d["mu_star"] > 5e-6, d["reason"]
+    assert d["eps_at_mu_star"] <= d["eps_sharp_at_mu_star"] <= problem.eps
+    q = data["mu_query"]["eps_guaranteed"]["direction"]
+    assert q is not None and q < d["eps_at_mu_star"]
+    rows = d["second_order"]
+    assert rows[0]["H"]["certified"] is not None
+    for r in rows:
+        for k in ("eta_star_dot", "Rdot", "J", "H"):
+            e = r[k]
+            assert (e["certified"] is None) == (e["reason"] is not None)
+            assert e["certified"] is None or e["certified"] >= e["sampled"]
+    data["proof"] = cert.write_proof(tmp_path / "c.json")
+    (tmp_path / "c.json").write_text(json.dumps(data))
+    names = {n for n in data["proof"]["constants"] if n.startswith("direction.")}
+    assert len(names) == sum(r[k]["certified"] is not None for r in rows
+                             for k in ("eta_star_dot", "Rdot", "J", "H"))
+    res = verify(tmp_path / "c.json", problem_path=path, only=names)
+    assert len(res.constants) == len(names) and all(c.confirmed for c in res.constants)

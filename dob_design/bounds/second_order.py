@@ -102,7 +102,10 @@ class SecondOrder:
         self.sizes = [o.numel() for o in outs]
         self.offsets = np.cumsum([0] + self.sizes)
         self.function = ca.Function("second_order", [z], [ca.vertcat(*outs)])
-        self.affine = AffineFunction(self.function, use_c=use_c)
+        # one evaluator per quantity: each branch and bound evaluates only its own output
+        self.parts = {k: ca.Function(f"second_order_{k}", [z], [o])
+                      for k, o in zip(QUANTITIES, outs)}
+        self.affine = {k: AffineFunction(f, use_c=use_c) for k, f in self.parts.items()}
         self._maps: dict = {}
 
     def values(self, Z: np.ndarray) -> np.ndarray:
@@ -119,23 +122,25 @@ class SecondOrder:
     def _upper(self, name: str, lo: np.ndarray, hi: np.ndarray):
         k = QUANTITIES.index(name)
         width0 = np.where(hi > lo, hi - lo, np.inf)[:, None]
-        a, b = self.offsets[k], self.offsets[k + 1]
+        m = self.sizes[k]
+        affine = self.affine[name]
 
         def upper(L, H):
             C, R = box_form_inputs(L, H)
-            c, lin, err = self.affine.forms(C, R)
-            c, lin, err = c[a:b], lin[a:b], err[a:b]
+            c, lin, err = affine.forms(C, R)
             d = lin.shape[1]
             # nonnegative sums of d + 2, then 2 (b - a), terms, and one sqrt: up_nonneg
             mag = up_nonneg(np.abs(c) + np.abs(lin).sum(axis=1) + err, d + 2)
-            sq = up_nonneg((mag * mag).sum(axis=0), 2 * (b - a))
+            sq = up_nonneg((mag * mag).sum(axis=0), 2 * m)
             out = up_nonneg(np.sqrt(sq), 1)
             # split where the linear part of the forms weighs most in the norm (halving a
             # dimension halves its column of lin); not part of the bound
             # and, for the remainder, where the box is widest relative to the domain
             rel = (H - L) / width0
             rel = rel / np.maximum(rel.sum(axis=0), 1e-300)
-            score = np.einsum("kn,kdn->dn", mag, np.abs(lin)) + (mag * err).sum(axis=0) * rel
+            with np.errstate(invalid="ignore", over="ignore"):   # inf * 0 where unbounded
+                score = (np.einsum("kn,kdn->dn", mag, np.abs(lin))
+                         + (mag * err).sum(axis=0) * rel)
             return np.where(np.isfinite(out), out, np.inf), np.where(np.isfinite(score), score,
                                                                       0.0)
 
@@ -144,7 +149,10 @@ class SecondOrder:
     def _attained(self, name: str):
         def attained(L, H):
             Z = 0.5 * (L + H)
-            V = self.block(self.values(Z), name)
+            key = (name, Z.shape[1])
+            if key not in self._maps:
+                self._maps[key] = self.parts[name].map(Z.shape[1])
+            V = np.array(self._maps[key](Z))
             return np.linalg.norm(V, axis=0), Z
 
         return attained
