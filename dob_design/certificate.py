@@ -38,7 +38,7 @@ from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
 from .engine import Engine
 from .falsify import SIMULATION_FLOOR, campaign, level_set_point
-from .validation import validate
+from .validation import simulated_limit, validate
 
 __all__ = ["Certificate", "Status", "certify", "SCHEMA", "SIMULATION_FLOOR"]
 
@@ -360,6 +360,28 @@ def _boundary_starts(ev, mu: float, count: int, weighted=()) -> list[dict]:
     return out
 
 
+def _simulated_limit(ev, mu_star: float, worst, weighted, t_final, engine) -> dict:
+    """The simulated limit of the loop above mu* (:func:`~dob_design.validation.
+    simulated_limit`): at every mu the same seeded runs, half from states on the boundary of
+    the level sets (each with a box vertex), the rest the worst-case plants of the bounds and
+    the actual plant from the problem's start."""
+    problem, s = ev.problem, ev.settings
+    n_start = (s.limit_runs + 1) // 2
+    plants = ([("actual", problem.model.theta_actual)] + list(worst))[:s.limit_runs - n_start]
+
+    def cases_at(mu):
+        loop = problem.closed_loop(problem.controller("dob", mu=mu))
+        out = [(label, np.asarray(theta, dtype=float), loop, problem.q0, problem.dq0)
+               for label, theta in plants]
+        out += [(st["label"], np.asarray(st["theta"], dtype=float),
+                 problem.closed_loop(st["controller"]), st["q0"], st["dq0"])
+                for st in _boundary_starts(ev, mu, s.limit_runs - len(out), weighted)]
+        return out
+
+    return simulated_limit(problem, mu_star, cases_at, s.limit_steps, t_final,
+                           max_steps=s.validation_max_steps, engine=engine)
+
+
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
@@ -574,6 +596,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
 
         if certified:
             cert.validation = run(chosen.mu_star)
+            if form == "simplified" and s.limit_steps and s.limit_runs and not conditions:
+                cert.validation["simulated_limit"] = ev.timed(
+                    "simulated limit", _simulated_limit, ev, chosen.mu_star, worst,
+                    _weighted_sets(designs), cert.validation["t_final"], engine)
         if mu is not None:
             if cert.validation is None:
                 cert.validation = run(mu)

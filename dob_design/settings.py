@@ -69,6 +69,11 @@ class Settings:
     validation_max_steps : int
         cvodes step cap of one validation run; a run that needs more is reported as not
         validated, never waited on.
+    limit_steps, limit_runs : int
+        The simulated limit of the loop beside the certified mu* (simplified DOB, with the
+        validation; :func:`~dob_design.validation.simulated_limit`): bisection steps on
+        simulation and runs per mu (seeded worst-case plants and starts on the boundary of the
+        level set); 0 steps or runs: not computed.  Evidence, never certified.
     wall_clock_cap_s : float or None
         Wall-clock safety cap of the whole run [s]; hitting it ends the run without a
         certificate.
@@ -101,6 +106,8 @@ class Settings:
     boundary_starts: int = 8
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
+    limit_steps: int = 5
+    limit_runs: int = 4
     wall_clock_cap_s: float | None = 600.0
 
     def __post_init__(self):
@@ -108,7 +115,8 @@ class Settings:
                 "norm_boxes": 1, "kappa3_boxes": 1, "kappa2_boxes": 1, "random_plants": 0,
                 "K_samples": 100, "boundary_starts": 0, "weight_samples": 100,
                 "kappa2_parts": 1, "kappa2_part_boxes": 1, "validation_runs": 0,
-                "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1}
+                "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1,
+                "limit_steps": 0, "limit_runs": 0}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:

@@ -9,6 +9,7 @@ over the second half of the run) is compared with eps.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -18,10 +19,13 @@ from .errors import SolverError
 from .problem import Problem
 from .simulation import simulate
 
-__all__ = ["validate", "VALIDATION_VERTICES"]
+__all__ = ["validate", "simulated_limit", "VALIDATION_VERTICES", "LIMIT_GROWTH"]
 
 #: Box vertices simulated at most (a larger box is represented by a seeded subset).
 VALIDATION_VERTICES = 64
+#: The simulated limit's search: mu grows by this factor from mu* until a run misses eps, at
+#: most LIMIT_GROWTH[1] times, before the bisection.
+LIMIT_GROWTH = (4.0, 5)
 
 
 def validate(problem: Problem, mu: float, seed: int = 0, random_plants: int = 16,
@@ -125,3 +129,66 @@ def _run_case(task):
     except SolverError as exc:
         return None, str(exc), None, None
     return r.summary(), None, r.error_norm, r.t
+
+
+def simulated_limit(problem: Problem, mu0: float, cases_at, steps: int, t_final: float,
+                    max_steps: int | None = 200_000, engine=None) -> dict:
+    """The simulated limit of the loop: the largest mu at which every run of ``cases_at(mu)``
+    meets eps (steady-state error <= eps), bracketed by bisection on simulation.  Evidence
+    only, never certified: a falsifier of the certificate's mu* (which it must not undercut).
+
+    From ``mu0`` (the certified mu*) mu grows by ``LIMIT_GROWTH[0]`` until a run misses eps or
+    fails (at most ``LIMIT_GROWTH[1]`` times), then ``steps`` geometric bisections shrink the
+    bracket [mu_lo, mu_hi]: every run meets eps at mu_lo, one misses it at mu_hi.
+    ``cases_at(mu)`` gives the runs at mu as :func:`validate`'s cases (label, theta, loop, q0,
+    dq0): the same plants and starts at every mu (seeded).  A run that fails (cvodes error or
+    more than ``max_steps`` steps) counts as missing eps.
+
+    Returns a JSON-ready dict: ``mu_simulated`` (= mu_lo, None when the loop misses eps at mu0
+    already), ``mu_lo``, ``mu_hi`` (None when no run missed eps within the growth),
+    ``bracketed``, ``runs`` (per mu), ``evaluations`` (mu, meets, worst error, failed runs),
+    ``label`` "simulated".
+    """
+    start = time.perf_counter()
+    evals = []
+
+    def meets(mu):
+        cases = cases_at(mu)
+        tasks = [(case, t_final, max_steps) for case in cases]
+        if engine is not None and engine.local:
+            res = engine.map(_run_case, tasks, group="simulated limit",
+                             labels=[f"{c[0]} at mu {mu:.4g}" for c in cases])
+        else:
+            res = [_run_case(t) for t in tasks]
+        errs = [r[0]["steady_state_error"] for r in res if r[1] is None]
+        failed = sum(r[1] is not None for r in res)
+        worst = max(errs) if errs else None
+        ok = failed == 0 and worst is not None and worst <= problem.eps
+        evals.append({"mu": float(mu), "meets_eps": bool(ok), "worst_steady_state_error": worst,
+                      "failed_runs": int(failed)})
+        return ok, len(cases)
+
+    ok, runs = meets(mu0)
+    lo, hi = (float(mu0), None) if ok else (None, float(mu0))
+    if ok:
+        grow, times = LIMIT_GROWTH
+        for _ in range(times):
+            trial = lo * grow
+            if meets(trial)[0]:
+                lo = trial
+            else:
+                hi = trial
+                break
+        if hi is not None:
+            for _ in range(steps):
+                mid = math.sqrt(lo * hi)
+                if meets(mid)[0]:
+                    lo = mid
+                else:
+                    hi = mid
+    return {"label": "simulated", "mu_simulated": lo, "mu_lo": lo, "mu_hi": hi,
+            "bracketed": lo is not None and hi is not None, "runs": runs, "steps": steps,
+            "eps": problem.eps, "t_final": t_final, "evaluations": evals,
+            "note": "largest mu at which every simulated run meets eps (bisection on "
+                    "simulation, seeded worst-case plants and starts): evidence, not certified",
+            "time_s": time.perf_counter() - start}

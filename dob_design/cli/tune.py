@@ -309,6 +309,10 @@ def tune(
                             f"{fmt_cell(v['certified'])}: "
                             + (f"{v['ratio']:.3g} x the simulated error" if v["holds"]
                                else "BELOW THE SIMULATED ERROR: failed certificate"))
+    lim = (data["validation"] or {}).get("simulated_limit")
+    if lim is not None:
+        summary.add_row("simulated limit of the loop (simulated, not certified)",
+                        _limit_text(lim, data["mu_star"]))
     summary.add_row("wall time", f"{data['timings']['total']:.1f} s")
     console.print(summary)
     console.print(_theorems_table(data))
@@ -392,3 +396,13 @@ def _print_implementation(imp: dict) -> None:
                   markup=False, highlight=False)
 
 
+def _limit_text(lim: dict, mu_star) -> str:
+    """The simulated limit of the loop in one line (evidence beside the certified mu*)."""
+    if lim["mu_simulated"] is None:
+        return (f"the loop misses eps in simulation at mu* = {fmt_cell(lim['mu_hi'])}: the "
+                "certificate is falsified")
+    where = (f"between {fmt_cell(lim['mu_lo'])} and {fmt_cell(lim['mu_hi'])}" if lim["bracketed"]
+             else f"above {fmt_cell(lim['mu_lo'])} (no run missed eps)")
+    ratio = f"; {lim['mu_lo'] / mu_star:.3g} x the certified mu*" if mu_star else ""
+    return (f"mu {where} ({lim['runs']} seeded worst-case runs per mu, {lim['steps']} bisection "
+            f"steps){ratio}")
