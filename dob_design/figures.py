@@ -8,6 +8,8 @@ drawn); :func:`eps_mu_simulation` supplies its simulated points.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .problem import Problem, paper_problem
@@ -148,7 +150,10 @@ def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
     gammas = np.logspace(1, 3.5, 60) if gammas is None else np.asarray(gammas)
     bandwidths = np.logspace(0, 9.5, 24) if bandwidths is None else np.asarray(bandwidths)
     errs, _ = bandwidth_sweep(problem, bandwidths)
-    mus = np.logspace(-9, 0, 120)
+    lim = ((cert.get("validation") or {}).get("simulated_limit") or {}).get("mu_simulated")
+    # mu up to 1 s, or up to the simulated limit of the loop at Gamma_0 when it lies above
+    top = 0.0 if not (lim and lim > 0) else max(0.0, math.ceil(math.log10(lim)) + 0.5)
+    mus = np.logspace(-9, top, 120 + int(12 * top))
     G, MU = np.meshgrid(gammas, mus)
     err = np.exp(np.interp(np.log(G / MU), np.log(bandwidths), np.log(errs)))
     fig, ax = plt.subplots(figsize=(7, 4.4), constrained_layout=True)
@@ -185,6 +190,22 @@ def gamma_mu_figure(problem: Problem, cert: dict, gammas=None, bandwidths=None):
     if not drawn and cert.get("mu_star") is not None:
         ax.plot(gammas, cert["mu_star"] * gammas / gamma0, "-", color=THEOREM_COLORS["sharp"],
                 lw=2, label=r"certified $\mu^*(\Gamma)$")
+    # the simulated limit of the loop (bisection on simulation at Gamma_0): the loop depends
+    # on Gamma/mu only, so it scales like the certified lines; evidence, never certified
+    if lim is not None and lim > 0:
+        from .report.charts import SIMULATED
+
+        ax.plot(gammas, lim * gammas / gamma0, "-.", color=SIMULATED, lw=1.6,
+                path_effects=[patheffects.withStroke(linewidth=3.5, foreground="white")],
+                label=rf"simulated limit of the loop, $\mu$ = {fmt(lim)} s at $\Gamma$ = "
+                      f"{fmt(gamma0)} (bisection on simulation, not certified)")
+        ax.plot([gamma0], [lim], "o", color=SIMULATED, ms=5.5, markerfacecolor="white")
+        mu_d = cert.get("mu_star")
+        if mu_d:
+            ax.annotate("", xy=(gamma0, lim), xytext=(gamma0, mu_d),
+                        arrowprops=dict(arrowstyle="<->", color=SIMULATED, lw=0.9))
+            ax.text(gamma0 * 1.12, math.sqrt(lim * mu_d), f"{lim / mu_d:.3g}\u00d7",
+                    fontsize=8, va="center", color=SIMULATED, path_effects=outline)
     bw = (cert.get("reproducibility") or {}).get("max_bandwidth")
     if bw:
         ax.fill_between(gammas, mus[0], np.clip(gammas / bw, mus[0], mus[-1]),

@@ -106,8 +106,8 @@ class Settings:
     boundary_starts: int = 8
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
-    limit_steps: int = 5
-    limit_runs: int = 4
+    limit_steps: int = 6
+    limit_runs: int = 8
     wall_clock_cap_s: float | None = 600.0
 
     def __post_init__(self):

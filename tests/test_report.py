@@ -491,6 +491,36 @@ def test_gamma_mu_legend_lists_only_drawn_lines(example):
     assert any("everywhere on this chart" in t.get_text() for t in ax.texts)
 
 
+def test_simulated_limit_beside_the_certified_mu_star(example, rendered):
+    """The validation's simulated limit of the loop: a dash-dotted line on the Gamma-mu chart
+    (through mu_lo at the problem's Gamma, scaled like the certified lines) and on the eps-mu
+    chart, and a row of the validation table, each labelled simulated, never certified."""
+    import numpy as np
+
+    from dob_design import paper_problem
+    from dob_design.figures import gamma_mu_figure
+
+    lim = example["validation"]["simulated_limit"]
+    assert lim["label"] == "simulated" and lim["mu_lo"] >= example["mu_star"]
+    fig = gamma_mu_figure(paper_problem(eps=example["eps"]), example,
+                          bandwidths=[1e-1, 1e2, 1e4, 1e6, 1e8])
+    ax = fig.axes[0]
+    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("simulated limit"))
+    assert "not certified" in line.get_label() and fmt(lim["mu_lo"]) in line.get_label()
+    x, y = line.get_data()
+    g0 = example["gamma"][0][0]
+    assert abs(np.interp(np.log(g0), np.log(x), np.log(y)) - np.log(lim["mu_lo"])) < 1e-9
+    assert ax.get_ylim()[1] >= lim["mu_lo"]            # on the chart, not above it
+    fig2 = eps_mu_chart(example)
+    labels = [ln.get_label() for ln in fig2.axes[0].get_lines()]
+    assert any(t.startswith("simulated limit") and "not certified" in t for t in labels)
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    for doc in (html, pdf):
+        assert "simulated limit of the loop" in doc
+        assert fmt(lim["mu_lo"]) in doc and fmt(lim["mu_hi"]) in doc
+
+
 def test_eps_mu_grid_and_simulation(example):
     from dob_design import paper_problem
     from dob_design.figures import eps_mu_grid, eps_mu_simulation

@@ -67,7 +67,8 @@ from dob_design.bounds import Bound  # noqa: E402
 from dob_design.evidence import Evidence  # noqa: E402
 
 SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=40_000, K_boxes=10_000,
-                    K_samples=3000, random_plants=2, validation_runs=10)
+                    K_samples=3000, random_plants=2, validation_runs=10, limit_steps=3,
+                    limit_runs=2)
 
 
 @pytest.fixture(scope="module")
@@ -99,6 +100,47 @@ def test_sharp_design_beats_theorem2_and_holds_in_simulation(small_certificate):
     at_1e3 = {v["theorem"]: v for v in data["mu_query"]["validation"]["against_certificates"]}
     assert at_1e3["sharp"]["ratio"] < 30  # within a small factor of reality
     assert data["mu_query"]["eps_guaranteed"]["sharp"] < 1e-3 * data["mu_query"]["eps_guaranteed"]["theorem2"]
+
+
+def test_simulated_limit_lies_above_mu_star_and_brackets_the_loop(small_certificate):
+    """The simulated limit of the loop (evidence, never certified) falsifies nothing: it lies
+    above the certified mu*.  Its bracket is re-checked by independent simulations: the same
+    bisection on two plants from the problem's start, then those plants simulated again at
+    both ends (every run meets eps at mu_lo, one misses it at mu_hi)."""
+    from dob_design.simulation import simulate
+    from dob_design.validation import simulated_limit
+
+    data = small_certificate.to_json()
+    lim = data["validation"]["simulated_limit"]
+    assert lim["label"] == "simulated" and lim["bracketed"]
+    assert data["mu_star"] <= lim["mu_lo"] < lim["mu_hi"]
+    by_mu = {e["mu"]: e for e in lim["evaluations"]}
+    assert by_mu[lim["mu_lo"]]["meets_eps"] and not by_mu[lim["mu_hi"]]["meets_eps"]
+    assert len(lim["evaluations"]) <= 1 + 5 + lim["steps"] and lim["runs"] == 2
+    # the bisection itself, on two plants of the box from the problem's start
+    problem = small_certificate.problem
+    plants = [("actual", problem.model.theta_actual),
+              ("upper corner", problem.model.theta_box[:, 1])]
+
+    def cases_at(mu):
+        loop = problem.closed_loop(problem.controller("dob", mu=mu))
+        return [(label, th, loop, problem.q0, problem.dq0) for label, th in plants]
+
+    own = simulated_limit(problem, data["mu_star"], cases_at, steps=2, t_final=40.0)
+    assert own["bracketed"] and data["mu_star"] <= own["mu_lo"] < own["mu_hi"]
+
+    def worst(mu):
+        loop = problem.closed_loop(problem.controller("dob", mu=mu))
+        return max(simulate(loop, t_final=40.0, plant=th, rtol=1e-8, atol=1e-10,
+                            dt=0.01).summary()["steady_state_error"] for _, th in plants)
+
+    assert worst(own["mu_lo"]) <= problem.eps < worst(own["mu_hi"])
+    # the tune summary's line says where the limit lies and that it is simulated
+    from dob_design.cli.tune import _limit_text
+    from dob_design.report.format import fmt
+
+    text = _limit_text(lim, data["mu_star"])
+    assert fmt(lim["mu_lo"]) in text and fmt(lim["mu_hi"]) in text and "x the certified" in text
 
 
 def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):

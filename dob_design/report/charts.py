@@ -194,6 +194,13 @@ def eps_mu_chart(cert: dict, simulated=None, ax=None):
         ax.axvline(mu_mark, color=color, linestyle="--", linewidth=1.1,
                    label=f"{text} \u03bc* = {_fmt(mu_mark)} s ({_title(cert, design)})")
         xs.append(mu_mark)
+    lim = ((cert.get("validation") or {}).get("simulated_limit") or {}).get("mu_simulated")
+    if _positive(lim):
+        # evidence beside the certified mu*: the loop meets eps in simulation up to here
+        ax.axvline(lim, color=SIMULATED, linestyle="-.", linewidth=1.1,
+                   label=f"simulated limit of the loop: \u03bc = {_fmt(lim)} s (bisection on "
+                         "simulation, not certified)")
+        xs.append(lim)
     q = cert.get("mu_query")
     if q and _positive(q.get("mu")):
         for k, (name, value) in enumerate((q.get("eps_guaranteed") or {}).items()):

@@ -52,7 +52,11 @@ FIGURE_CAPTIONS = {
     "gamma_mu": "The \u0393\u2013\u03bc design chart. For a scalar \u0393 = \u03b3I the simplified loop "
                 "(23) depends on \u03b3/\u03bc only, so a certified \u03bc* is a certified "
                 "bandwidth \u03b3/\u03bc* in rad/s; each theorem certifies the region below its "
-                "line. Grey scale: simulated steady-state error on the actual plant.",
+                "line. Grey scale: simulated steady-state error on the actual plant. Dash-dotted "
+                "(when the validation computed it): the simulated limit of the loop, the largest "
+                "\u03bc at which every seeded worst-case run meets \u03b5 (bisection on "
+                "simulation at the problem's \u0393, scaled like the certified lines; evidence, "
+                "not certified), with its distance to the certified \u03bc*.",
     "eps_mu": "Certified \u03b5 against \u03bc: the ultimate bound of \u2016q_r \u2212 q\u2016 that "
               "each theorem guarantees for every plant in the box (no curve where it guarantees "
               "nothing), the worst simulated steady-state error over the box at a grid of \u03bc "

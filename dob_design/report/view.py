@@ -119,7 +119,11 @@ def _validation_view(cert: dict, validation: dict | None) -> dict | None:
     view = {k: validation.get(k) for k in
             ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run", "failed_runs",
              "t_final", "verdict")}
-    view.update(runs_shown=shown, runs_hidden=hidden,
+    lim = validation.get("simulated_limit")
+    if lim is not None:
+        mu_star = cert["mu_star"] if cert["mu_star"] is not None else validation["mu"]
+        lim = dict(lim, ratio=(lim["mu_lo"] / mu_star if lim["mu_lo"] and mu_star else None))
+    view.update(simulated_limit=lim, runs_shown=shown, runs_hidden=hidden,
                 has_envelope=bool(validation["envelope"]["t"]),
                 vertices=validation.get("vertices"),
                 comparisons=_comparisons(cert, validation))
