@@ -37,8 +37,8 @@ from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
 from .engine import Engine
-from .falsify import SIMULATION_FLOOR, campaign, level_set_point
-from .validation import simulated_limit, validate
+from .falsify import SIMULATION_FLOOR, campaign
+from .validation import boundary_starts, loop_limit, validate
 
 __all__ = ["Certificate", "Status", "certify", "SCHEMA", "SIMULATION_FLOOR"]
 
@@ -339,49 +339,6 @@ def _weighted_sets(designs: dict) -> list:
     return out
 
 
-def _boundary_starts(ev, mu: float, count: int, weighted=()) -> list[dict]:
-    """Seeded initial states on the boundary of Omega_l (V = e' P_e e + ||eta~||^2 / 2 = l),
-    scaled into the ``weighted`` level sets too, each with a parameter-box vertex: the observer
-    starts at eta(0) = eta*(0) + eta~(0)."""
-    problem, n = ev.problem, ev.problem.model.n
-    rng = ev.rng("boundary starts")
-    P, l = ev.lyapunov.P_e, ev.l
-    eta_star = ev.qss.function("eta_star_closed")
-    vertices = problem.model.box_vertices()
-    qr = problem.reference(0.0)
-    out = []
-    for k in range(count):
-        e, eta_t = level_set_point(rng.normal(size=3 * n), P, l, weighted=weighted)
-        theta = vertices[rng.integers(len(vertices))]
-        eta0 = np.array(eta_star(0.0, e, np.zeros(n), theta)).ravel() + eta_t
-        out.append({"label": f"boundary start {k}", "theta": theta,
-                    "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
-                    "controller": problem.controller("dob", mu=mu, eta0=eta0)})
-    return out
-
-
-def _simulated_limit(ev, mu_star: float, worst, weighted, t_final, engine) -> dict:
-    """The simulated limit of the loop above mu* (:func:`~dob_design.validation.
-    simulated_limit`): at every mu the same seeded runs, half from states on the boundary of
-    the level sets (each with a box vertex), the rest the worst-case plants of the bounds and
-    the actual plant from the problem's start."""
-    problem, s = ev.problem, ev.settings
-    n_start = (s.limit_runs + 1) // 2
-    plants = ([("actual", problem.model.theta_actual)] + list(worst))[:s.limit_runs - n_start]
-
-    def cases_at(mu):
-        loop = problem.closed_loop(problem.controller("dob", mu=mu))
-        out = [(label, np.asarray(theta, dtype=float), loop, problem.q0, problem.dq0)
-               for label, theta in plants]
-        out += [(st["label"], np.asarray(st["theta"], dtype=float),
-                 problem.closed_loop(st["controller"]), st["q0"], st["dq0"])
-                for st in _boundary_starts(ev, mu, s.limit_runs - len(out), weighted)]
-        return out
-
-    return simulated_limit(problem, mu_star, cases_at, s.limit_steps, t_final,
-                           max_steps=s.validation_max_steps, engine=engine)
-
-
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
@@ -578,7 +535,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=cert.alpha["gamma_zeta"],
                                        gamma_chi=cert.alpha["gamma_chi"]))
-            starts = (_boundary_starts(ev, mu_val, s.boundary_starts, _weighted_sets(designs))
+            starts = (boundary_starts(ev, mu_val, s.boundary_starts, _weighted_sets(designs))
                       if form == "simplified" else [])
             out = ev.timed("validation", validate, problem, mu_val, seed=s.seed,
                         random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
@@ -598,7 +555,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             cert.validation = run(chosen.mu_star)
             if form == "simplified" and s.limit_steps and s.limit_runs and not conditions:
                 cert.validation["simulated_limit"] = ev.timed(
-                    "simulated limit", _simulated_limit, ev, chosen.mu_star, worst,
+                    "simulated limit", loop_limit, ev, chosen.mu_star, worst,
                     _weighted_sets(designs), cert.validation["t_final"], engine)
         if mu is not None:
             if cert.validation is None:

@@ -16,10 +16,12 @@ import numpy as np
 
 from .budget import check_wall_clock
 from .errors import SolverError
+from .falsify import level_set_point
 from .problem import Problem
 from .simulation import simulate
 
-__all__ = ["validate", "simulated_limit", "VALIDATION_VERTICES", "LIMIT_GROWTH"]
+__all__ = ["validate", "simulated_limit", "loop_limit", "boundary_starts",
+           "VALIDATION_VERTICES", "LIMIT_GROWTH"]
 
 #: Box vertices simulated at most (a larger box is represented by a seeded subset).
 VALIDATION_VERTICES = 64
@@ -192,3 +194,46 @@ def simulated_limit(problem: Problem, mu0: float, cases_at, steps: int, t_final:
             "note": "largest mu at which every simulated run meets eps (bisection on "
                     "simulation, seeded worst-case plants and starts): evidence, not certified",
             "time_s": time.perf_counter() - start}
+
+
+def boundary_starts(ev, mu: float, count: int, weighted=()) -> list[dict]:
+    """Seeded initial states on the boundary of Omega_l (V = e' P_e e + ||eta~||^2 / 2 = l),
+    scaled into the ``weighted`` level sets too, each with a parameter-box vertex: the observer
+    starts at eta(0) = eta*(0) + eta~(0)."""
+    problem, n = ev.problem, ev.problem.model.n
+    rng = ev.rng("boundary starts")
+    P, l = ev.lyapunov.P_e, ev.l
+    eta_star = ev.qss.function("eta_star_closed")
+    vertices = problem.model.box_vertices()
+    qr = problem.reference(0.0)
+    out = []
+    for k in range(count):
+        e, eta_t = level_set_point(rng.normal(size=3 * n), P, l, weighted=weighted)
+        theta = vertices[rng.integers(len(vertices))]
+        eta0 = np.array(eta_star(0.0, e, np.zeros(n), theta)).ravel() + eta_t
+        out.append({"label": f"boundary start {k}", "theta": theta,
+                    "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
+                    "controller": problem.controller("dob", mu=mu, eta0=eta0)})
+    return out
+
+
+def loop_limit(ev, mu_star: float, worst, weighted, t_final, engine) -> dict:
+    """The simulated limit of the loop above mu* (:func:`simulated_limit`) for the evidence
+    ``ev`` of a certification: at every mu the same seeded runs, half from states on the
+    boundary of the level sets (:func:`boundary_starts`, each with a box vertex), the rest the
+    worst-case plants of the bounds ``worst`` and the actual plant from the problem's start."""
+    problem, s = ev.problem, ev.settings
+    n_start = (s.limit_runs + 1) // 2
+    plants = ([("actual", problem.model.theta_actual)] + list(worst))[:s.limit_runs - n_start]
+
+    def cases_at(mu):
+        loop = problem.closed_loop(problem.controller("dob", mu=mu))
+        out = [(label, np.asarray(theta, dtype=float), loop, problem.q0, problem.dq0)
+               for label, theta in plants]
+        out += [(st["label"], np.asarray(st["theta"], dtype=float),
+                 problem.closed_loop(st["controller"]), st["q0"], st["dq0"])
+                for st in boundary_starts(ev, mu, s.limit_runs - len(out), weighted)]
+        return out
+
+    return simulated_limit(problem, mu_star, cases_at, s.limit_steps, t_final,
+                           max_steps=s.validation_max_steps, engine=engine)
