@@ -341,8 +341,13 @@ def dir_cert(tmp_path_factory):
                       theorem="direction", mu=1e-3)
     assert cert.status == "certified", cert.verdict
     data = cert.to_json()
-    assert data["mu_query"]["eps_guaranteed"]["direction"] < \
-        data["theorems"]["direction"]["K"][0]["certified"]      # the split term is in use
+    # the split term is in use at mu = 1e-3: well below the sharp certificate's bound there
+    from dob_design.verify.chain import _eps_sharp
+
+    t = data["theorems"]["direction"]
+    sharp = _eps_sharp(1e-3, t["kappa2_w"], data["kappa3"]["certified"],
+                       [(k["rho"], k["certified"]) for k in t["K"]], t["gamma1"], t["b"])
+    assert data["mu_query"]["eps_guaranteed"]["direction"] < float(sharp.upper()) / 2
     data["proof"] = cert.write_proof(d / "c.json")
     (d / "c.json").write_text(json.dumps(data))
     return d
