@@ -23,7 +23,7 @@ OUT = Path(__file__).resolve().parent / "data" / "example_certificate.json"
 EPS = 0.2
 MU_QUERY = 1e-3
 SETTINGS = dict(seed=0, samples=2000, matrix_samples=2000, kappa2_boxes=50_000,
-                random_plants=2, validation_runs=20)
+                random_plants=2, validation_runs=20, limit_steps=4, limit_runs=4)
 COMMAND = "python tests/make_example_certificate.py"
 #: The implementation section (the paper's arm at 1 kHz, its encoders and limits): small budgets.
 IMPLEMENTATION = dict(runs=2, torque_boxes=20_000, torque_samples=20_000, t_final=10.0)
