@@ -37,8 +37,8 @@ from .theorems.sharp import Sharp
 from .theorems.theorem1 import Theorem1
 from .theorems.theorem2 import Theorem2
 from .engine import Engine
-from .falsify import SIMULATION_FLOOR, campaign, level_set_point
-from .validation import validate
+from .falsify import SIMULATION_FLOOR, campaign
+from .validation import boundary_starts, loop_limit, validate
 
 __all__ = ["Certificate", "Status", "certify", "SCHEMA", "SIMULATION_FLOOR"]
 
@@ -339,27 +339,6 @@ def _weighted_sets(designs: dict) -> list:
     return out
 
 
-def _boundary_starts(ev, mu: float, count: int, weighted=()) -> list[dict]:
-    """Seeded initial states on the boundary of Omega_l (V = e' P_e e + ||eta~||^2 / 2 = l),
-    scaled into the ``weighted`` level sets too, each with a parameter-box vertex: the observer
-    starts at eta(0) = eta*(0) + eta~(0)."""
-    problem, n = ev.problem, ev.problem.model.n
-    rng = ev.rng("boundary starts")
-    P, l = ev.lyapunov.P_e, ev.l
-    eta_star = ev.qss.function("eta_star_closed")
-    vertices = problem.model.box_vertices()
-    qr = problem.reference(0.0)
-    out = []
-    for k in range(count):
-        e, eta_t = level_set_point(rng.normal(size=3 * n), P, l, weighted=weighted)
-        theta = vertices[rng.integers(len(vertices))]
-        eta0 = np.array(eta_star(0.0, e, np.zeros(n), theta)).ravel() + eta_t
-        out.append({"label": f"boundary start {k}", "theta": theta,
-                    "q0": qr[0] - e[:n], "dq0": qr[1] - e[n:],
-                    "controller": problem.controller("dob", mu=mu, eta0=eta0)})
-    return out
-
-
 def certify(problem: Problem, settings: Settings | None = None, mu: float | None = None,
             validate_design: bool = True, audit: bool | None = None, progress=None,
             command: str | None = None, form: str = "simplified", gamma_zeta=None,
@@ -556,7 +535,7 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
             ctrl = (problem.controller("dob", mu=mu_val) if form == "simplified" else
                     problem.controller("dob-full", mu=mu_val, gamma_zeta=cert.alpha["gamma_zeta"],
                                        gamma_chi=cert.alpha["gamma_chi"]))
-            starts = (_boundary_starts(ev, mu_val, s.boundary_starts, _weighted_sets(designs))
+            starts = (boundary_starts(ev, mu_val, s.boundary_starts, _weighted_sets(designs))
                       if form == "simplified" else [])
             out = ev.timed("validation", validate, problem, mu_val, seed=s.seed,
                         random_plants=s.random_plants, controller=ctrl, extra_plants=worst,
@@ -574,6 +553,10 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
 
         if certified:
             cert.validation = run(chosen.mu_star)
+            if form == "simplified" and s.limit_steps and s.limit_runs and not conditions:
+                cert.validation["simulated_limit"] = ev.timed(
+                    "simulated limit", loop_limit, ev, chosen.mu_star, worst,
+                    _weighted_sets(designs), cert.validation["t_final"], engine)
         if mu is not None:
             if cert.validation is None:
                 cert.validation = run(mu)
@@ -589,5 +572,9 @@ def _certify(problem, s: Settings, mu, validate_design, audit, progress, command
                             + "; ".join(broken) + "): the certificate is wrong.")
     cert.partitions = {name: b.partition for name, b in ev.bounds.items()
                        if b.partition is not None and b.certified is not None}
+    for t in theorems:
+        # the direction-aware bound's second-order norms (when its design computed them)
+        if hasattr(t, "partitions") and designs[t.name].details.get("second_order"):
+            cert.partitions.update(t.partitions(ev))
     ev.timings["total"] = sum(ev.timings.values())
     return cert

@@ -20,7 +20,8 @@ __all__ = ["Settings", "SMALL"]
 #: mu* = 0.105 s at eps = 0.1, against 0.42 s with the defaults)
 SMALL = dict(samples=2000, matrix_samples=2000, kappa1_boxes=20_000, norm_boxes=20_000,
              kappa3_boxes=20_000, kappa2_boxes=20_000, K_samples=1000, K_boxes=1000,
-             weight_samples=2000, random_plants=2, validation_runs=10)
+             weight_samples=2000, random_plants=2, validation_runs=10, limit_steps=3,
+             limit_runs=2)
 
 
 @dataclass(frozen=True)
@@ -88,6 +89,11 @@ class Settings:
     validation_max_steps : int
         cvodes step cap of one validation run; a run that needs more is reported as not
         validated, never waited on.
+    limit_steps, limit_runs : int
+        The simulated limit of the loop beside the certified mu* (simplified DOB, with the
+        validation; :func:`~dob_design.validation.simulated_limit`): bisection steps on
+        simulation and runs per mu (seeded worst-case plants and starts on the boundary of the
+        level set); 0 steps or runs: not computed.  Evidence, never certified.
     wall_clock_cap_s : float or None
         Wall-clock safety cap of the whole run [s]; hitting it ends the run without a
         certificate.
@@ -125,6 +131,8 @@ class Settings:
     boundary_starts: int = 8
     max_bandwidth: float = 1e7
     validation_max_steps: int = 200_000
+    limit_steps: int = 6
+    limit_runs: int = 8
     wall_clock_cap_s: float | None = 600.0
 
     def __post_init__(self):
@@ -134,7 +142,7 @@ class Settings:
                 "kappa2_parts": 1, "kappa2_part_boxes": 1, "validation_runs": 0,
                 "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1,
                 "kappa2_starts": 1, "K_starts": 1, "direct_boxes": 1, "lmi_boxes": 1,
-                "metric_boxes": 1}
+                "metric_boxes": 1, "limit_steps": 0, "limit_runs": 0}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:

@@ -381,6 +381,30 @@ def test_theorem_table_numbers_in_both_documents(rendered, example):
     assert "invariance of the level set" in first  # what limits the sharp mu*
 
 
+def test_direction_bound_beside_the_sharp_one(rendered, example):
+    """The direction-aware bound's own table (its norms, eps at mu* and at the queried mu, next
+    to the sharp bound's) in both documents, and its curve in the central chart in its colour."""
+    from dob_design.report.charts import THEOREM_COLORS
+
+    d = example["theorems"]["direction"]
+    q = example["mu_query"]["eps_guaranteed"]
+    assert q["direction"] < q["sharp"]      # the fixture shows the bound at work
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    numbers = [fmt(d[k]) for k in ("gamma_norm", "gamma_inv_norm", "eps_at_mu_star")]
+    numbers += [fmt(q["direction"]), fmt(q["sharp"])]
+    numbers += [fmt(r[k]["certified"]) for r in d["second_order"]
+                for k in ("Rdot", "J", "H", "eta_star_dot") if r[k]["certified"] is not None]
+    for number in numbers:
+        assert number in pdf, number
+        assert number in html, number
+    assert "The direction-aware bound" in html and "The direction-aware bound" in pdf
+    fig = eps_mu_chart(example)
+    lines = {ln.get_label(): ln.get_color() for ln in fig.axes[0].get_lines()}
+    label = next(k for k in lines if d["title"] in k)
+    assert lines[label] == THEOREM_COLORS["direction"]
+
+
 def test_failed_validation_says_so_on_page_one(cert, tmp_path):
     cert, row = _failed_validation(cert)
     paths = render_report(cert, tmp_path / "fv")
@@ -465,6 +489,36 @@ def test_gamma_mu_legend_lists_only_drawn_lines(example):
     # the error never reaches eps on this grid: no contour line is listed, a note says so
     assert not any("simulated error =" in t.get_text() for t in ax.get_legend().get_texts())
     assert any("everywhere on this chart" in t.get_text() for t in ax.texts)
+
+
+def test_simulated_limit_beside_the_certified_mu_star(example, rendered):
+    """The validation's simulated limit of the loop: a dash-dotted line on the Gamma-mu chart
+    (through mu_lo at the problem's Gamma, scaled like the certified lines) and on the eps-mu
+    chart, and a row of the validation table, each labelled simulated, never certified."""
+    import numpy as np
+
+    from dob_design import paper_problem
+    from dob_design.figures import gamma_mu_figure
+
+    lim = example["validation"]["simulated_limit"]
+    assert lim["label"] == "simulated" and lim["mu_lo"] >= example["mu_star"]
+    fig = gamma_mu_figure(paper_problem(eps=example["eps"]), example,
+                          bandwidths=[1e-1, 1e2, 1e4, 1e6, 1e8])
+    ax = fig.axes[0]
+    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("simulated limit"))
+    assert "not certified" in line.get_label() and fmt(lim["mu_lo"]) in line.get_label()
+    x, y = line.get_data()
+    g0 = example["gamma"][0][0]
+    assert abs(np.interp(np.log(g0), np.log(x), np.log(y)) - np.log(lim["mu_lo"])) < 1e-9
+    assert ax.get_ylim()[1] >= lim["mu_lo"]            # on the chart, not above it
+    fig2 = eps_mu_chart(example)
+    labels = [ln.get_label() for ln in fig2.axes[0].get_lines()]
+    assert any(t.startswith("simulated limit") and "not certified" in t for t in labels)
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    for doc in (html, pdf):
+        assert "simulated limit of the loop" in doc
+        assert fmt(lim["mu_lo"]) in doc and fmt(lim["mu_hi"]) in doc
 
 
 def test_eps_mu_grid_and_simulation(example):

@@ -102,7 +102,10 @@ class SecondOrder:
         self.sizes = [o.numel() for o in outs]
         self.offsets = np.cumsum([0] + self.sizes)
         self.function = ca.Function("second_order", [z], [ca.vertcat(*outs)])
-        self.affine = AffineFunction(self.function, use_c=use_c)
+        # one evaluator per quantity: each branch and bound evaluates only its own output
+        self.parts = {k: ca.Function(f"second_order_{k}", [z], [o])
+                      for k, o in zip(QUANTITIES, outs)}
+        self.affine = {k: AffineFunction(f, use_c=use_c) for k, f in self.parts.items()}
         self._maps: dict = {}
 
     def values(self, Z: np.ndarray) -> np.ndarray:
@@ -119,23 +122,25 @@ class SecondOrder:
     def _upper(self, name: str, lo: np.ndarray, hi: np.ndarray):
         k = QUANTITIES.index(name)
         width0 = np.where(hi > lo, hi - lo, np.inf)[:, None]
-        a, b = self.offsets[k], self.offsets[k + 1]
+        m = self.sizes[k]
+        affine = self.affine[name]
 
         def upper(L, H):
             C, R = box_form_inputs(L, H)
-            c, lin, err = self.affine.forms(C, R)
-            c, lin, err = c[a:b], lin[a:b], err[a:b]
+            c, lin, err = affine.forms(C, R)
             d = lin.shape[1]
             # nonnegative sums of d + 2, then 2 (b - a), terms, and one sqrt: up_nonneg
             mag = up_nonneg(np.abs(c) + np.abs(lin).sum(axis=1) + err, d + 2)
-            sq = up_nonneg((mag * mag).sum(axis=0), 2 * (b - a))
+            sq = up_nonneg((mag * mag).sum(axis=0), 2 * m)
             out = up_nonneg(np.sqrt(sq), 1)
             # split where the linear part of the forms weighs most in the norm (halving a
             # dimension halves its column of lin); not part of the bound
             # and, for the remainder, where the box is widest relative to the domain
             rel = (H - L) / width0
             rel = rel / np.maximum(rel.sum(axis=0), 1e-300)
-            score = np.einsum("kn,kdn->dn", mag, np.abs(lin)) + (mag * err).sum(axis=0) * rel
+            with np.errstate(invalid="ignore", over="ignore"):   # inf * 0 where unbounded
+                score = (np.einsum("kn,kdn->dn", mag, np.abs(lin))
+                         + (mag * err).sum(axis=0) * rel)
             return np.where(np.isfinite(out), out, np.inf), np.where(np.isfinite(score), score,
                                                                       0.0)
 
@@ -144,7 +149,10 @@ class SecondOrder:
     def _attained(self, name: str):
         def attained(L, H):
             Z = 0.5 * (L + H)
-            V = self.block(self.values(Z), name)
+            key = (name, Z.shape[1])
+            if key not in self._maps:
+                self._maps[key] = self.parts[name].map(Z.shape[1])
+            V = np.array(self._maps[key](Z))
             return np.linalg.norm(V, axis=0), Z
 
         return attained
@@ -152,18 +160,24 @@ class SecondOrder:
     def bound(self, name: str, lo: np.ndarray, hi: np.ndarray, rtol: float,
               max_boxes: int) -> dict:
         """The certified maximum of the norm of ``name`` over the box [lo, hi]:
-        {"certified", "sampled", "boxes", "converged", "gap", "worst_case"}; certified is
-        None when the bound is not finite."""
+        {"certified", "sampled", "boxes", "converged", "gap", "worst_case", "partition"};
+        certified is None when the bound is not finite.  ``partition`` is the search's split
+        tree (:func:`~dob_design.bounds.branch_and_bound.partition_record`, one sub-domain of
+        the starting grid ``grid`` of [lo, hi]) for ``dob-design verify``."""
         splits = np.ones(lo.size, dtype=int)
         if hi[0] > lo[0]:
             splits[0] = T_CELLS
         r = maximize(self._upper(name, lo, hi), self._attained(name), lo, hi, rtol=rtol,
-                     max_boxes=max_boxes, batch=256, initial_splits=splits)
+                     max_boxes=max_boxes, batch=256, initial_splits=splits, record=True)
         cert = float(r.upper) if math.isfinite(r.upper) else None
+        partition = {"objective": "second_order", "quantity": name, "lo": lo.copy(),
+                     "hi": hi.copy(), "grid": splits.tolist(),
+                     "parts": [{"cols": [0, int(np.prod(splits))], **r.partition}]}
         return {"certified": cert, "sampled": float(r.best), "boxes": int(r.boxes),
                 "converged": bool(r.converged), "gap": float(r.gap),
                 "worst_case": [float(x) for x in r.best_point],
-                "reason": None if cert is not None else "the affine bound is not finite"}
+                "reason": None if cert is not None else "the affine bound is not finite",
+                "partition": partition}
 
     def bounds(self, rho: float, gamma1: float, gamma2: float, b: float, rtol: float,
                max_boxes: int, rtol_second: float = 0.5) -> dict:
@@ -175,5 +189,8 @@ class SecondOrder:
         for name in QUANTITIES:
             tol = rtol if name == "eta_star_dot" else rtol_second
             out[name] = self.bound(name, lo, hi, tol, max_boxes)
+            out[name]["partition"].update(rho=float(rho), gamma1=float(gamma1),
+                                          gamma2=float(gamma2), b=float(b),
+                                          period=self.period)
         return out
 

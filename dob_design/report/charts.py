@@ -20,8 +20,9 @@ EPS = "#a23b2c"
 MUTED = "#8a96a3"
 FIGSIZE = (7.0, 2.6)
 #: One colour per theorem, the same in every chart.
-THEOREM_COLORS = {"sharp": "#2b5d8a", "theorem2": "#c4661f", "theorem1": "#5f8a3a"}
-OTHER_COLORS = ("#7b4f9d", "#2a9d8f", "#8c564b")
+THEOREM_COLORS = {"sharp": "#2b5d8a", "direction": "#2a9d8f", "theorem2": "#c4661f",
+                  "theorem1": "#5f8a3a"}
+OTHER_COLORS = ("#7b4f9d", "#8c564b", "#b5838d")
 SIMULATED = "#1f2a33"
 UNREALISABLE = "#c9d0d6"
 
@@ -193,6 +194,13 @@ def eps_mu_chart(cert: dict, simulated=None, ax=None):
         ax.axvline(mu_mark, color=color, linestyle="--", linewidth=1.1,
                    label=f"{text} \u03bc* = {_fmt(mu_mark)} s ({_title(cert, design)})")
         xs.append(mu_mark)
+    lim = ((cert.get("validation") or {}).get("simulated_limit") or {}).get("mu_simulated")
+    if _positive(lim):
+        # evidence beside the certified mu*: the loop meets eps in simulation up to here
+        ax.axvline(lim, color=SIMULATED, linestyle="-.", linewidth=1.1,
+                   label=f"simulated limit of the loop: \u03bc = {_fmt(lim)} s (bisection on "
+                         "simulation, not certified)")
+        xs.append(lim)
     q = cert.get("mu_query")
     if q and _positive(q.get("mu")):
         for k, (name, value) in enumerate((q.get("eps_guaranteed") or {}).items()):

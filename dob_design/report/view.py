@@ -119,7 +119,11 @@ def _validation_view(cert: dict, validation: dict | None) -> dict | None:
     view = {k: validation.get(k) for k in
             ("mu", "runs", "max_steady_state_error", "within_eps", "worst_run", "failed_runs",
              "t_final", "verdict")}
-    view.update(runs_shown=shown, runs_hidden=hidden,
+    lim = validation.get("simulated_limit")
+    if lim is not None:
+        mu_star = cert["mu_star"] if cert["mu_star"] is not None else validation["mu"]
+        lim = dict(lim, ratio=(lim["mu_lo"] / mu_star if lim["mu_lo"] and mu_star else None))
+    view.update(simulated_limit=lim, runs_shown=shown, runs_hidden=hidden,
                 has_envelope=bool(validation["envelope"]["t"]),
                 vertices=validation.get("vertices"),
                 comparisons=_comparisons(cert, validation))
@@ -139,6 +143,36 @@ def _sharp_view(cert: dict) -> dict | None:
             "K": [{"rho": k.get("rho"), "sampled": k.get("sampled"),
                    "certified": k.get("certified"), "l_rho": k.get("l_rho")}
                   for k in (t.get("K") or [])]}
+
+
+#: The second-order norms of the direction-aware bound, as the report names them.
+SECOND_ORDER_NAMES = (("eta_star_dot", "\u2016d\u03b7*/dt\u2016"), ("Rdot", "\u2016R\u2032\u2016_F"),
+                      ("J", "\u2016J\u2016"), ("H", "\u2016H\u2016_F"))
+
+
+def _direction_view(cert: dict) -> dict | None:
+    """The direction-aware bound (docs/method.md section 6): a certified bound on the sharp
+    certificate's invariant set, beside the sharp one; its second-order norms per rho."""
+    t = cert["theorems"].get("direction")
+    if t is None or "gamma_norm" not in t:
+        return None
+    query = (cert["mu_query"] or {})
+    rows = []
+    for r in t.get("second_order") or []:
+        rows.append({"rho": r["rho"], "cells": [
+            {"sampled": (r.get(k) or {}).get("sampled"),
+             "certified": (r.get(k) or {}).get("certified")} for k, _ in SECOND_ORDER_NAMES]})
+    split = t.get("split_at_mu_star") or {}
+    return {"title": t["title"], "mu_star": t["mu_star"],
+            "eps_at_mu_star": t.get("eps_at_mu_star"),
+            "eps_sharp_at_mu_star": t.get("eps_sharp_at_mu_star"),
+            "gamma_norm": t.get("gamma_norm"), "gamma_inv_norm": t.get("gamma_inv_norm"),
+            "nu_inf": split.get("nu_inf"), "u_inf": split.get("u_inf"),
+            "query_mu": query.get("mu"),
+            "query_eps": (query.get("eps_guaranteed") or {}).get("direction"),
+            "query_eps_sharp": (query.get("eps_guaranteed") or {}).get("sharp"),
+            "names": [n for _, n in SECOND_ORDER_NAMES], "rows": rows,
+            "note": t.get("settling_time_note")}
 
 
 def constant_rows(cert: dict) -> list[dict]:
@@ -255,6 +289,7 @@ def report_view(cert: dict) -> dict:
         "theorems": theorem_rows,
         "paper_theorem": paper,
         "sharp": _sharp_view(cert),
+        "direction": _direction_view(cert),
         "max_bandwidth": max_bandwidth,
         "broken": broken,
         "query_validation": query_validation,
