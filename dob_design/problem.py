@@ -153,21 +153,23 @@ def inverse_diagonal_upper(P: np.ndarray) -> np.ndarray:
     """Upper bounds of the diagonal of P^-1 for a symmetric positive definite P.
 
     With X ~ P^-1 from floating point and E = I - P X, ||E||_2 <= eta < 1 gives
-    P^-1 = X (I - E)^-1, so |P^-1 - X|_ii <= ||X||_2 eta / (1 - eta); eta bounds the float
-    residual plus the rounding of forming it (gamma_{n+1} |P| |X|).
+    P^-1 = X (I - E)^-1, so |P^-1 - X|_ii <= ||X||_2 eta / (1 - eta); E and the norms are
+    enclosed in midpoint-radius arithmetic (:mod:`dob_design.rigorous.midrad`), every scalar
+    step rounded up; inf where eta < 1/2 is not proved.
     """
+    from .rigorous import midrad
+    from .rigorous.rounding import down, up, up_array
+
     m = P.shape[0]
     X = np.linalg.inv(P)
     X = (X + X.T) / 2
-    E = np.eye(m) - P @ X
-    u = 2.0**-53
-    gamma = (m + 2) * u / (1 - (m + 2) * u)
-    eta = (np.sqrt((E * E).sum()) + gamma * np.sqrt(((np.abs(P) @ np.abs(X)) ** 2).sum())
-           + 1e-300) * (1 + 1e-12)
+    E = midrad.sub(midrad.exact(np.eye(m)), midrad.matmul(midrad.exact(P), midrad.exact(X)))
+    eta = float(midrad.spectral_norm_upper_batch(E))
     if not eta < 0.5:
         return np.full(m, np.inf)
-    extra = np.sqrt((X * X).sum()) * eta / (1 - eta) * (1 + 1e-12)
-    return (np.diag(X) + extra) * (1 + 1e-12)
+    extra = up(up(float(midrad.spectral_norm_upper_batch(midrad.exact(X))) * eta)
+               / down(1 - eta))
+    return up_array(np.diag(X) + extra)
 
 
 def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> dict:

@@ -31,13 +31,14 @@ from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from .branch_and_bound import maximize
 from .inertia_ratio import AffineInRatio, RatioSingularValues
-from ..rigorous.rounding import up_array
-from .interval import MARGIN, IntervalFunction
+from ..rigorous import midrad
+from ..rigorous.rounding import down, down_array, up, up_array
+from .interval import IntervalFunction
 from .interval import eig_lower as _eig_lower
 
 __all__ = ["Bound", "consistent", "kappa1_bound", "kappa3_bound", "inertia_ratio_norm_bound",
            "delta_eta_bound", "vertex_norm_bound", "theorem1_kappa3_bound", "theorem1_matrix", "matrix_min_eig_bound",
-           "inverse_norm_bound", "MARGIN"]
+           "inverse_norm_bound", "inverse_norm_from_sigma", "sigma_target"]
 
 
 @dataclass(repr=False)
@@ -168,7 +169,7 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
         ok = np.isfinite(lo).all(axis=(1, 2)) & np.isfinite(hi).all(axis=(1, 2))
         lb = np.full(ok.size, -np.inf)
         if ok.any():
-            lb[ok] = _eig_lower((lo[ok] + hi[ok]) / 2, (hi[ok] - lo[ok]) / 2)
+            lb[ok] = _eig_lower(*midrad.from_bounds(lo[ok], hi[ok]))
         return lb
 
     def _with_free(L, H):  # the upper corner of the free variables, the same vertex as L
@@ -210,11 +211,26 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
                  partition=partition)
 
 
+def inverse_norm_from_sigma(sigma_lo: float, scale: float = 1.0) -> float:
+    """``scale / sigma_lo`` rounded up: the certified inverse norm from a proved lower bound of
+    sigma_min (``scale``: a proved upper bound of ``||W Q||``, 1 for ``||R||``)."""
+    return up(scale / sigma_lo)
+
+
+def sigma_target(certified: float, scale: float = 1.0) -> float:
+    """The sigma_min every leaf must reach for the inverse norm ``certified``: ``scale /
+    certified`` rounded down (the inverse of :func:`inverse_norm_from_sigma`)."""
+    return down(scale / certified)
+
+
 def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
-                       what: str, joint_ranges=None) -> Bound:
-    """max over (q, theta) of ||N^-1||_2 = 1 / min sigma_min(N), N = M_bar^-1 M Q, sampled and
-    certified by branch and bound with :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues`
-    (needs M affine in theta); q over ``joint_ranges`` (a full turn per joint by default)."""
+                       what: str, joint_ranges=None, scale: float = 1.0) -> Bound:
+    """max over (q, theta) of ``scale ||N^-1||_2 = scale / min sigma_min(N)``, N = M_bar^-1 M Q,
+    sampled and certified by branch and bound with
+    :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues` (needs M affine in theta);
+    q over ``joint_ranges`` (a full turn per joint by default).  ``scale`` is a proved upper
+    bound of ``||W Q||`` when the constant is ``||W T^-1|| <= ||W Q|| ||(T Q)^-1||`` (kappa1),
+    1 for ``||T^-1||``."""
     start = time.perf_counter()
     if not _affine_in_theta(model, model.M_expr):
         return Bound(name, "max", np.nan, None, "none", {},
@@ -233,7 +249,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
         w = (H - L) * sens[:, None]
         best = max(float(vals[k]), 1e-12)
         scores = np.where(is_q[:, None], w, w**2 / (2 * best))
-        return -np.sqrt(np.maximum(lb, 0.0)) * (1 - MARGIN), scores
+        return -down_array(np.sqrt(np.maximum(lb, 0.0))), scores
 
     def attained(L, H):
         C = (L + H) / 2
@@ -249,7 +265,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
     s_lo = min(-res.upper, s_min)
     certified, reason = None, None
     if s_lo > 0:
-        certified = (1.0 / s_lo) * (1 + MARGIN)
+        certified = inverse_norm_from_sigma(s_lo, scale)
     else:
         reason = f"no positive lower bound of sigma_min({what}) within the work budget"
     return Bound(name, "max", 1.0 / s_min, certified,
@@ -262,6 +278,7 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
                  partition={"objective": "inverse_norm", "lo": sv.lo, "hi": sv.hi,
                             "grid": list(grid), "labels": [list(lb) for lb in sv.labels],
                             "Q": np.asarray(Q, dtype=float), "theta_offsets": True,
+                            "scale": float(scale),
                             "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]})
 
 
@@ -281,13 +298,20 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
                  max_boxes=1_000_000) -> Bound:
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar].
 
-    With W = 2 P_e[:, n:] = U S V' (thin SVD; W has full column rank since P_e > 0) and
-    T = M_bar^-1 M: ||W M^-1 M_bar|| = ||W T^-1|| = 1 / sigma_min(T V S^-1).
+    With W = 2 P_e[:, n:] ~ U S V' (float thin SVD; W has full column rank since P_e > 0),
+    Q = V S^-1 (the float matrix) and T = M_bar^-1 M: ``||W M^-1 M_bar|| = ||W T^-1|| <=
+    ||W Q|| / sigma_min(T Q)`` (T Q nonsingular makes Q so; ``W T^-1 = (W Q)(T Q)^-1``), with
+    ``||W Q||`` (about 1) bounded in midpoint-radius arithmetic.
     """
     model, n = qss.problem.model, qss.problem.model.n
-    _, S, Vt = np.linalg.svd(2 * lyap.P_e[:, n:], full_matrices=False)
-    return inverse_norm_bound("kappa1", model, Vt.T / S[None, :], rng, samples, rtol,
-                              max_boxes, "M_bar^-1 M V S^-1", qss.problem.joint_ranges)
+    W = 2 * lyap.P_e[:, n:]  # exact (a power-of-two scaling)
+    _, S, Vt = np.linalg.svd(W, full_matrices=False)
+    Q = Vt.T / S[None, :]
+    scale = float(midrad.spectral_norm_upper_batch(midrad.matmul(midrad.exact(W),
+                                                                 midrad.exact(Q))))
+    return inverse_norm_bound("kappa1", model, Q, rng, samples, rtol,
+                              max_boxes, "M_bar^-1 M V S^-1", qss.problem.joint_ranges,
+                              scale=scale)
 
 
 def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, max_boxes=1_000_000,

@@ -25,7 +25,10 @@ eps comes from the interval matrix E = [mid +- rad]: ||E|| <= ||mid|| + ||rad||.
 Neumann series in |C A - I| this needs only A(x) within a factor of two of A(c) in the Loewner
 order, however ill-conditioned A is. Float steps that feed a bound are rounded up: a sum of k
 nonnegative products is multiplied by 1 + (k + 2) 2^-51 (its relative rounding error is at most
-k 2^-53), plus 1e-300; the spectral norms (numpy SVD) by the relative ``MARGIN``.
+k 2^-53), plus 1e-300; the spectral norm of E is bounded in midpoint-radius arithmetic
+(:func:`~dob_design.rigorous.midrad.spectral_norm_upper_batch`), the eigenvalue bounds of
+the interval matrices likewise (:func:`~dob_design.rigorous.interval.weyl_lower`,
+:func:`~dob_design.rigorous.interval.eig_lower`).
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ from ..model.joints import joint_ranges as _joint_ranges
 from .arrays import batched, map_stack, unvec, vec_batch
 from ..rigorous.rounding import up_nonneg as _up_sum  # a float sum of k nonnegative products
 from ..rigorous.rounding import down_array as _dn, up_array as _up
-from .interval import MARGIN, CentredForm
+from ..rigorous import midrad
+from .interval import CentredForm
 from .interval import eig_lower as _eig_lower, weyl_lower as _weyl_lower
 
 __all__ = ["RatioEnclosure", "AffineInRatio", "RatioSingularValues", "ModelMatrix"]
@@ -181,10 +185,7 @@ class RatioEnclosure:
     def _factor(self, elo, ehi, K, ok):
         """eps / (1 - eps) from the enclosure of E = K A K' - I (n*n, N), and ||K e_i||."""
         n = self.n
-        E_mid = unvec((elo + ehi) / 2, n)
-        E_rad = _up(unvec((ehi - elo) / 2, n))
-        eps = ((np.linalg.norm(E_mid, ord=2, axis=(1, 2))
-                + np.linalg.norm(E_rad, ord=2, axis=(1, 2))) * (1 + MARGIN))
+        eps = midrad.spectral_norm_upper_batch(midrad.from_bounds(unvec(elo, n), unvec(ehi, n)))
         ok = ok & np.isfinite(eps) & (eps < 1.0)
         factor = np.where(ok, _up_sum(eps, 1) / _dn(1.0 - np.where(ok, eps, 0.0)), np.inf)
         k_cols = _up_sum(np.sqrt(_up_sum((K**2).sum(axis=1), n)), 1)     # (N, n): ||K e_i||

@@ -3,13 +3,14 @@
 interval matrices) and :mod:`dob_design.rigorous.interval_ops` (the operations); this name
 stays for existing imports."""
 
-from ..rigorous.interval import (MARGIN, SUPPORTED_OPS, CentredForm, Instruction,
+from ..rigorous.interval import (SUPPORTED_OPS, CentredForm, Instruction,
                                  IntervalFunction, decode, eig_lower, enclose, weyl_lower)
 from ..rigorous.interval_ops import HELPERS as _HELPERS
+from ..rigorous.interval_ops import MARGIN  # noqa: F401 (transitional)
 
 # the operations tests and the LMI's trigonometric enclosures call directly
 _sin, _cos = _HELPERS["_sin"], _HELPERS["_cos"]
 _mul, _mulc, _div, _divc = (_HELPERS[k] for k in ("_mul", "_mulc", "_div", "_divc"))
 
-__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN",
+__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS",
            "Instruction", "decode", "eig_lower", "weyl_lower"]

@@ -20,11 +20,14 @@ from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
 from ..rigorous.compiled import build_library, split_runs
 from ..rigorous.interval import CentredForm, IntervalFunction
+from ..problem import inverse_diagonal_upper
+from ..rigorous import midrad
+from ..rigorous.midrad import from_bounds
 from ..rigorous.rounding import NONNEG_ABS as _TA
+from ..rigorous.rounding import up_array as _up
 from ..rigorous.rounding import up_nonneg
 from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
-from .constants import MARGIN
 from .kappa2_kernel import _C_BOUND
 from .kappa2_local_h import LocalH
 
@@ -179,11 +182,10 @@ class Kappa2Problem:
         self.V = model.box_vertices().T - model.theta_nominal[:, None]  # offsets, (p, nv)
         self.absV = np.abs(self.V)
         self.theta_nominal = model.theta_nominal
-        Pinv = np.linalg.inv(self.P)
-        # the root box holds the ellipsoid e' P e <= l (|e_i| <= sqrt(l (P^-1)_ii), rounded out
-        # with room for the error of the computed inverse) and one period of t, widened by the
-        # stated margin of signals.PERIOD_MARGIN
-        ebox = np.sqrt(l * np.diag(Pinv)) * (1 + 1e-9)
+        # the root box holds the ellipsoid e' P e <= l (|e_i| <= sqrt(l (P^-1)_ii), the
+        # diagonal of P^-1 bounded above, every step rounded up) and one period of t, widened
+        # by the stated margin of signals.PERIOD_MARGIN
+        ebox = _up(np.sqrt(_up(l * inverse_diagonal_upper(self.P))))
         self.lo = np.concatenate([[0.0], -ebox])
         self.hi = np.concatenate([[period * (1 + PERIOD_MARGIN)], ebox])
         self.f_sym = (qss.function("eta_star_dot"), qss)
@@ -323,8 +325,8 @@ class Kappa2Problem:
                 ubf, scf = self._vertex_bound_numpy(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
             ub[idx] = ubf
             sc[:, idx] = scf
+        # both vertex bounds round every step outward (kappa2_kernel, _vertex_bound_numpy)
         ub = np.where(np.isnan(ub), np.inf, ub)
-        ub = np.where(ub > 0, ub * (1 + MARGIN), ub)
         if scores and self.split_curvature is not None:
             sc = 0.5 * sc + 0.75 * self.split_curvature[:, None] * R**2
         return (ub, sc) if scores else ub
@@ -479,34 +481,45 @@ class Kappa2Problem:
         return ub, sc
 
     def upper_centred(self, L, H):
-        """The centred-form bound (fallback): ||g|| + c_MM || |D| || rho, decoupled."""
+        """The centred-form bound (fallback): ||g|| + c_MM || |D| || rho, decoupled, every
+        float step rounded outward (the spectral norm of |D| in midpoint-radius arithmetic)."""
         n, p = self.n, self.p
         N = L.shape[1]
         (qlo, _), = self.quad_enc([L[1:]], [H[1:]])
         qlo = qlo.ravel()
         feasible = qlo <= self.l
-        rho = np.sqrt(2 * np.maximum(0.0, self.l - qlo))
-        glo, ghi = self.g_enc.box(L, H)
-        mid, rad = (glo + ghi) / 2, (ghi - glo) / 2
-        mid0, rad0 = mid[:n], rad[:n]
-        midG = mid[n:].reshape(p, n, N).transpose(1, 0, 2)
-        radG = rad[n:].reshape(p, n, N).transpose(1, 0, 2)
-        m_v = mid0[:, None, :] + np.einsum("ipN,pv->ivN", midG, self.V)
-        r_v = rad0[:, None, :] + np.einsum("ipN,pv->ivN", radG, np.abs(self.V))
-        ub_g = (np.sqrt((m_v**2).sum(axis=0)) + np.sqrt((r_v**2).sum(axis=0))).max(axis=0)
-        dlo, dhi = self.D_enc.box(L, H)
-        dmid, drad = (dlo + dhi) / 2, (dhi - dlo) / 2
-        nn = n * n
-        DGm = dmid[nn:].reshape(p, nn, N)
-        DGr = drad[nn:].reshape(p, nn, N)
-        centre = dmid[:nn] + np.einsum("pkN,p->kN", DGm, self.theta_mid)
-        spread = np.einsum("pkN,p->kN", np.abs(DGm), self.theta_rad) \
-            + drad[:nn] + np.einsum("pkN,p->kN", DGr, np.abs(self.theta_mid) + self.theta_rad)
-        Dabs = unvec(np.abs(centre) + spread, n, n)
-        ok = np.isfinite(Dabs).all(axis=(1, 2)) & np.isfinite(ub_g)
-        ub_h = np.full(N, np.inf)
-        ub_h[ok] = np.linalg.norm(Dabs[ok], ord=2, axis=(1, 2)) * self.c_MM
-        ub = (ub_g + ub_h * rho) * (1 + MARGIN)
+        with np.errstate(all="ignore"):
+            rho = _up(np.sqrt(_up(2 * _up(np.maximum(0.0, self.l - qlo)))))
+            mid, rad = from_bounds(*self.g_enc.box(L, H))
+            mid0, rad0 = mid[:n], rad[:n]
+            midG = mid[n:].reshape(p, n, N).transpose(1, 0, 2)
+            radG = rad[n:].reshape(p, n, N).transpose(1, 0, 2)
+            aV = np.abs(self.V)
+            m_v = mid0[:, None, :] + np.einsum("ipN,pv->ivN", midG, self.V)
+            # the float error of m_v (p products and p additions) joins its radius
+            flt = (np.abs(mid0)[:, None, :] + np.einsum("ipN,pv->ivN", np.abs(midG), aV)) \
+                * ((2 * p + 2) * 2.0**-52)
+            r_v = up_nonneg(rad0[:, None, :] + np.einsum("ipN,pv->ivN", radG, aV) + flt, 2 * p + 3)
+            ub_g = _up(up_nonneg(np.sqrt(up_nonneg((m_v**2).sum(axis=0), n + 1)), 1)
+                       + up_nonneg(np.sqrt(up_nonneg((r_v**2).sum(axis=0), n + 1)), 1)).max(axis=0)
+            dmid, drad = from_bounds(*self.D_enc.box(L, H))
+            nn = n * n
+            DGm = dmid[nn:].reshape(p, nn, N)
+            DGr = drad[nn:].reshape(p, nn, N)
+            tm, tr = from_bounds(self.theta_lo - self.theta_nominal,
+                                 self.theta_hi - self.theta_nominal)
+            # the rounding of the subtractions of the nominal values (u |.| at each end)
+            tr = _up(_up(tr * (1 + 2.0**-52)) + _up(np.abs(tm) * 2.0**-52))
+            centre = dmid[:nn] + np.einsum("pkN,p->kN", DGm, tm)
+            spread = np.einsum("pkN,p->kN", np.abs(DGm), tr) \
+                + drad[:nn] + np.einsum("pkN,p->kN", DGr, np.abs(tm) + tr) \
+                + (np.abs(dmid[:nn]) + np.einsum("pkN,p->kN", np.abs(DGm), np.abs(tm))) \
+                * ((2 * p + 2) * 2.0**-52)
+            Dabs = unvec(up_nonneg(np.abs(centre) + spread, 3 * p + 4), n, n)
+            ok = np.isfinite(Dabs).all(axis=(1, 2)) & np.isfinite(ub_g)
+            ub_h = np.full(N, np.inf)
+            ub_h[ok] = _up(midrad.spectral_norm_upper_batch(midrad.exact(Dabs[ok])) * self.c_MM)
+            ub = _up(ub_g + _up(ub_h * rho))
         ub[~ok] = np.inf
         ub[~feasible] = -np.inf
         return ub

@@ -30,8 +30,9 @@ or the angles the closed loop can reach):
   example at w = 1/64: 17.6 certified against 1.95 sampled on 16,122 boxes; the global
   max ||M_bar'|| / min lambda_min(M_bar) was 64,262.)
 
-Floating-point linear algebra on enclosures (eigenvalues, singular values) is covered by the
-relative ``MARGIN`` of :mod:`~dob_design.bounds.interval`, as everywhere in the package.
+Eigenvalues, singular values and spectral norms of the enclosures are proved in
+midpoint-radius arithmetic (:mod:`dob_design.rigorous.midrad`: congruence with the float
+eigenvectors or singular vectors and Gershgorin's test, Weyl's theorem for the radius).
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ from .branch_and_bound import maximize
 from .constants import Bound, _initial_splits
 from .affine import box_form_inputs
 from ..rigorous.rounding import down_array as _dn, up_array as _up
-from .interval import MARGIN, IntervalFunction
+from ..rigorous import midrad
+from .interval import IntervalFunction
 from .interval import eig_lower as _eig_lower
 
 __all__ = ["metric_joints", "NominalMetric", "metric_eigen_bounds", "beta_bound",
@@ -88,14 +90,16 @@ def metric_joints(model, samples: int = 64, seed: int = 0) -> dict:
 
 
 def _preconditioner_norms(K: np.ndarray) -> tuple:
-    """Upper bounds of ||K||^2 and ||K^-1||^2 per preconditioner K (N, n, n) from the singular
-    values (relative MARGIN; inf where K is not proved invertible)."""
-    s = np.linalg.svd(K, compute_uv=False)
-    smax = s[:, 0] * (1 + MARGIN)
-    smin = s[:, -1] - MARGIN * s[:, 0]
+    """Upper bounds of ||K||^2 and ||K^-1||^2 per preconditioner K (N, n, n), proved in
+    midpoint-radius arithmetic (inf where K is not proved invertible)."""
+    smax = midrad.spectral_norm_upper_batch(midrad.exact(K))
+    smin = midrad.sigma_min_lower_batch(midrad.exact(K))
     k2 = _up(smax * smax)
-    kinv2 = np.where(smin > 0, _up(1.0 / np.where(smin > 0, smin, 1.0) ** 2), np.inf)
+    with np.errstate(all="ignore"):
+        s2 = _dn(smin * smin)
+        kinv2 = np.where(s2 > 0, _up(1.0 / np.where(s2 > 0, s2, 1.0)), np.inf)
     return k2, kinv2
+
 
 def _sym(A: np.ndarray) -> np.ndarray:
     """(A + A') / 2 per stack: an enclosure of a symmetric matrix entry by entry stays one."""
@@ -108,11 +112,16 @@ def _rate_signs(d: int):
         yield (1.0,) + rest
 
 
-def _norm_upper(S: np.ndarray) -> np.ndarray:
-    """||S||_2 of symmetric float matrices (N, n, n) rounded up (relative MARGIN)."""
-    S = _sym(S)
-    return (np.abs(np.linalg.eigvalsh(S)).max(axis=1) * (1 + MARGIN)
-            + MARGIN * np.abs(S).sum(axis=(1, 2)))
+def _combination_norm_upper(coeffs, mats) -> np.ndarray:
+    """||sum_i c_i A_i||_2 of symmetric float matrices A_i (N, n, n) rounded up: the float sum
+    with its rounding (at most gamma_(2k) sum |c_i| |A_i| for k terms) as a radius, the
+    spectral norm max(-lambda_min, lambda_max) of that interval matrix proved by
+    :func:`~dob_design.rigorous.midrad.eig_bounds_batch`."""
+    S = sum(c * A for c, A in zip(coeffs, mats))
+    mag = sum(abs(c) * np.abs(A) for c, A in zip(coeffs, mats))
+    rad = _up(mag * (2 * len(mats) + 2) * 2.0**-52)
+    lo, hi = midrad.eig_bounds_batch((S, rad))
+    return np.maximum(-lo, hi)
 
 
 class NominalMetric:
@@ -205,22 +214,25 @@ class NominalMetric:
             Aj, ej = congr(X)
             A.append((Aj + Aj.transpose(0, 2, 1)) / 2)
             err = err + ej
-        err = (err + err.transpose(0, 2, 1)) / 2
-        enorm = np.linalg.eigvalsh(err)[:, -1] * (1 + MARGIN) + 1e-300
+        # err: float sums of nonnegative terms, at most 2n + d + 6 roundings deep
+        err = _up(err * (1 + (2 * n + d + 8) * 2.0**-52))
         I0 = np.eye(n)[None] + (E0 + E0.transpose(0, 2, 1)) / 2
+        # the matrices at the vertices of the eps box, each I0 + sum_j s_j A_j formed in
+        # floating point: that rounding, the subtraction of I and the symmetrisations (each at
+        # most u |.|) are covered by (2d + 8) u (I + |I0| + sum |A_j|), err added to it
+        mag = 1.0 + np.abs(I0) + sum(np.abs(Aj) for Aj in A)
+        rad = _up(err + _up(mag * (d + 4) * 2.0**-52))
         lmin = np.full(N, np.inf)
         lmax = np.full(N, -np.inf)
         for signs in itertools.product((-1.0, 1.0), repeat=d):
             S = I0.copy()
             for sj, Aj in zip(signs, A):
                 S += sj * Aj
-            w = np.linalg.eigvalsh(S)
-            lmin = np.minimum(lmin, w[:, 0])
-            lmax = np.maximum(lmax, w[:, -1])
-        scale = MARGIN * (np.abs(I0).sum(axis=(1, 2)) + sum(np.abs(Aj).sum(axis=(1, 2))
-                                                           for Aj in A))
-        lmin = np.where(ok, lmin - enorm - scale, -np.inf)
-        lmax = np.where(ok, lmax + enorm + scale, np.inf)
+            lo, hi = midrad.eig_bounds_batch((S, rad))
+            lmin = np.minimum(lmin, lo)
+            lmax = np.maximum(lmax, hi)
+        lmin = np.where(ok & ~np.isnan(lmin), lmin, -np.inf)
+        lmax = np.where(ok & ~np.isnan(lmax), lmax, np.inf)
         return (lmin, lmax) + _preconditioner_norms(K) + ((K,) if with_K else ())
 
     def values(self, X: np.ndarray) -> np.ndarray:
@@ -268,8 +280,10 @@ class NominalMetric:
         lmin = np.full(N, -np.inf)
         lmax = np.full(N, np.inf)
         if fin.any():
-            lmin[fin] = _eig_lower(eye + mid[fin], rd[fin])
-            lmax[fin] = -_eig_lower(-(eye + mid[fin]), rd[fin])
+            M = eye + mid[fin]  # rounded: u |M| joins the radius
+            rM = _up(rd[fin] + _up(np.abs(M) * 2.0**-53))
+            lmin[fin] = _eig_lower(M, rM)
+            lmax[fin] = -_eig_lower(-M, rM)
         return (lmin, lmax) + _preconditioner_norms(K)
 
     def _enclosures(self, L, H) -> list:
@@ -366,12 +380,15 @@ class NominalMetric:
                                               for j in range(self.d))
             rem += v[i] * (Ka @ Xa @ KaT)
         with np.errstate(all="ignore"):
-            top = _up(np.linalg.eigvalsh(_sym(rem))[:, -1] * (1 + MARGIN) + 1e-300)
+            # rem: float sums of nonnegative terms, at most 3n + d + 6 roundings deep
+            rem = _up(rem * (1 + (3 * n + self.d + 8) * 2.0**-52))
+            top = midrad.lambda_max_upper_batch(midrad.exact(rem))
             best = np.zeros(N)
             for s in _rate_signs(self.d):
-                tot = _norm_upper(sum(si * vi * Ai for si, vi, Ai in zip(s, v, A0)))
+                c = [si * vi for si, vi in zip(s, v)]
+                tot = _combination_norm_upper(c, A0)
                 for row in Aj:
-                    tot = tot + _norm_upper(sum(si * vi * Ai for si, vi, Ai in zip(s, v, row)))
+                    tot = _up(tot + _combination_norm_upper(c, row))
                 best = np.maximum(best, tot)
             num = _up((best + top) * (1 + (self.d + 2) * 2.0**-50))
             out = np.where(lam > 0, _up(num / np.where(lam > 0, lam, 1.0)), np.inf)

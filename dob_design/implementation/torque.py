@@ -31,7 +31,8 @@ import numpy as np
 from ..bounds.affine import AffineFunction, box_form_inputs
 from ..bounds.branch_and_bound import maximize
 from ..errors import InputError
-from ..rigorous.rounding import down_array, up, up_array
+from ..rigorous import midrad
+from ..rigorous.rounding import down, down_array, up, up_array
 from ..signals import T_SYM
 
 __all__ = ["torque_peak", "TorquePeakProblem", "noise_feedthrough"]
@@ -96,7 +97,7 @@ class TorquePeakProblem:
                                                               quad)])
         self.aa = AffineFunction(self.f)
         # the domain: one period (widened), the box around the ellipse, the parameter box
-        r = np.sqrt(self.l_w * inverse_diagonal_upper(self.P)) * (1 + 1e-12)
+        r = up_array(np.sqrt(up_array(self.l_w * inverse_diagonal_upper(self.P))))
         self.lo = np.concatenate([[-1e-12 * period], -r, m.theta_box[:, 0]])
         self.hi = np.concatenate([[period * (1 + 1e-12)], r, m.theta_box[:, 1]])
         self.period = period
@@ -108,11 +109,15 @@ class TorquePeakProblem:
         u = 2.0**-53
         k = 4 * n + 4
         self._gk = k * u / (1 - k * u)
-        eta = (np.linalg.norm(E, "fro") + self._gk * np.linalg.norm(
-            np.abs(self.P) @ np.abs(self.X), "fro")) * (1 + 1e-12)
+        # eta >= ||I - P X||_F: the float E plus its rounding, gamma_k |P| |X| (the product
+        # |P| |X| and the Frobenius norms bounded in midpoint-radius arithmetic)
+        PX = midrad.matmul(midrad.exact(np.abs(self.P)), midrad.exact(np.abs(self.X)))
+        gPX = up(self._gk * float(midrad.frobenius_upper_batch(PX)))
+        eta = up(float(midrad.frobenius_upper_batch(midrad.exact(E))) + gPX)
         if not eta < 0.5:
             raise InputError("P_e", "the Lyapunov matrix is too ill-conditioned to invert")
-        self._extra = np.linalg.norm(self.X, 2) * (1 + 1e-12) * eta / (1 - eta) * (1 + 1e-12)
+        nX = float(midrad.spectral_norm_upper_batch(midrad.exact(self.X)))
+        self._extra = up(up(nX * eta) / down(1 - eta))
         self._absX = np.abs(self.X)
 
     # -- values at points -------------------------------------------------------------------

@@ -50,6 +50,7 @@ import math
 
 import numpy as np
 
+from ..rigorous import midrad
 from ..rigorous.rounding import up
 
 __all__ = ["design_window", "discrete_linearisation", "DISCRETISATION", "RULE"]
@@ -108,7 +109,7 @@ def design_window(data: dict, rate: float | None) -> dict:
         x1 = up(up(T * g) * b)             # T gamma b: the largest pole offset at mu = 1
         mu_stab, mu_min = up(x1 / 2), x1
     else:
-        a = up(up(float(np.linalg.norm(gamma, 2)) * (1 + 1e-12)) * b)
+        a = up(float(midrad.spectral_norm_upper_batch(midrad.exact(gamma))) * b)
         x1 = up(up(T * a) * a)
         mu_stab, mu_min = up(x1 / up(2 * k3)), up(x1 / k3)
     out.update(mu_stab=mu_stab, mu_min=mu_min)

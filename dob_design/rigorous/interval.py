@@ -45,7 +45,8 @@ import numpy as np
 
 from ..errors import InputError
 from .interval_ops import BINARY as _BINARY
-from .interval_ops import HELPERS, MARGIN
+from . import midrad
+from .interval_ops import HELPERS
 from .interval_ops import LIBM_ABS as _ABS
 from .interval_ops import SPECIAL as _SPECIAL
 from .interval_ops import UNARY as _UNARY
@@ -54,7 +55,7 @@ from .rounding import up_array as _up
 from .sx import OP_NAMES as _OP_NAMES
 from .sx import Instruction, decode  # noqa: F401 (re-exported)
 
-__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN",
+__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS",
            "Instruction", "decode", "eig_lower", "weyl_lower"]
 
 _INF = math.inf
@@ -432,17 +433,9 @@ class CentredForm:
 
 # ----------------------------------------------------------------------------------------------
 # Symmetric interval matrices [mid - rad, mid + rad], stacked (N, n, n): lower bounds of
-# lambda_min over every symmetric matrix in them (float errors covered by MARGIN).
+# lambda_min over every symmetric matrix in them, proved in midpoint-radius arithmetic
+# (dob_design.rigorous.midrad).
 # ----------------------------------------------------------------------------------------------
-
-
-def _symmetric(mid, rad):
-    """Symmetrised midpoint and radius (an enclosure of the symmetric matrices in the interval
-    matrix), zeroed where an entry is not finite; ``bad`` flags those."""
-    bad = ~(np.isfinite(mid).all(axis=(1, 2)) & np.isfinite(rad).all(axis=(1, 2)))
-    mid = np.where(bad[:, None, None], 0.0, (mid + mid.transpose(0, 2, 1)) / 2)
-    rad = np.where(bad[:, None, None], 0.0, np.maximum(rad, rad.transpose(0, 2, 1)))
-    return bad, mid, rad
 
 
 def _rohn_signs(n):
@@ -450,22 +443,23 @@ def _rohn_signs(n):
 
 
 def eig_lower(mid, rad):
-    """Rohn: the symmetric interval matrix [mid - rad, mid + rad] has all eigenvalues >=
-    min over z in {+-1}^n of lambda_min(mid - diag(z) rad diag(z)); -inf where an entry is not
+    """Rohn: the symmetric matrices of [mid - rad, mid + rad] have all eigenvalues >=
+    min over z in {+-1}^n of lambda_min(mid_s - diag(z) rad_s diag(z)) (mid_s, rad_s: the
+    enclosure of the symmetric part, :func:`~dob_design.rigorous.midrad.symmetric_part`);
+    each vertex matrix is formed in floating point with its rounding as a radius and bounded by
+    :func:`~dob_design.rigorous.midrad.lambda_min_lower_batch`.  -inf where an entry is not
     finite (nothing proved)."""
-    bad, mid, rad = _symmetric(mid, rad)
+    mid, rad = midrad.symmetric_part((mid, rad))
     b = np.full(mid.shape[0], np.inf)
     for z in _rohn_signs(mid.shape[1]):
-        b = np.minimum(b, np.linalg.eigvalsh(mid - (z[:, None] * z[None, :]) * rad)[:, 0])
-    b = b - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + np.abs(rad).sum(axis=(1, 2)))
-    return np.where(bad, -np.inf, b)
+        vm = mid - (z[:, None] * z[None, :]) * rad  # the products by +-1 are exact
+        b = np.minimum(b, midrad.lambda_min_lower_batch((vm, _up(np.abs(vm) * 2.0**-53)),
+                                                         symmetric=True))
+    return np.where(np.isnan(b), -np.inf, b)
 
 
 def weyl_lower(mid, rad):
-    """lambda_min over the symmetric interval matrix [mid +- rad] >= lambda_min(mid) - ||rad||_2,
-    ||rad||_2 <= sqrt(||rad||_1 ||rad||_inf); float errors covered by the relative MARGIN; -inf
-    where an entry is not finite."""
-    bad, mid, rad = _symmetric(mid, rad)
-    r = np.sqrt(rad.sum(axis=1).max(axis=1) * rad.sum(axis=2).max(axis=1)) * (1 + MARGIN)
-    b = np.linalg.eigvalsh(mid)[:, 0] - r - MARGIN * (np.abs(mid).sum(axis=(1, 2)) + r)
-    return np.where(bad, -np.inf, b)
+    """lambda_min over the symmetric matrices of [mid +- rad] >= lambda_min(mid_s) -
+    ||rad_s||_2 (:func:`~dob_design.rigorous.midrad.lambda_min_lower_batch`); -inf where an
+    entry is not finite."""
+    return midrad.lambda_min_lower_batch((mid, rad))

@@ -14,7 +14,11 @@ faster than ball arithmetic one matrix at a time) with their rounding errors bou
 
 :func:`spectral_norm_upper_batch` bounds ``||X||_2`` over every matrix of each interval matrix
 by a congruence with the float right singular vectors and a Gershgorin test in this
-arithmetic.  Balls (:mod:`~dob_design.rigorous.balls`) enter by :func:`from_ball_matrix`.
+arithmetic; :func:`eig_bounds_batch` (and :func:`lambda_min_lower_batch`,
+:func:`lambda_max_upper_batch`, :func:`sigma_min_lower_batch`) bounds the extreme eigenvalues
+of symmetric interval matrices by the same congruence with the float eigenvectors, Weyl's
+theorem for the radius.  These are the package's only route from a float eigenvalue, singular
+value or spectral norm to a certified number.  Balls (:mod:`~dob_design.rigorous.balls`) enter by :func:`from_ball_matrix`.
 """
 
 from __future__ import annotations
@@ -24,8 +28,9 @@ import numpy as np
 from .balls import ball, ball_matrix, upper
 from .rounding import TINY, down_array, up_array
 
-__all__ = ["exact", "from_ball_matrix", "matmul", "add", "sub", "scale",
-           "spectral_norm_upper_batch", "frobenius_upper_batch"]
+__all__ = ["exact", "from_ball_matrix", "from_bounds", "symmetric_part", "matmul", "add", "sub",
+           "scale", "spectral_norm_upper_batch", "frobenius_upper_batch", "eig_bounds_batch",
+           "lambda_min_lower_batch", "lambda_max_upper_batch", "sigma_min_lower_batch"]
 
 U = 2.0**-53
 
@@ -65,8 +70,13 @@ def matmul(A, B):
     aA, aB = np.abs(Am), np.abs(Bm)
     # |X Y - Am Bm| <= |Am| Br + Ar (|Bm| + Br), plus the rounding of Am @ Bm; the float sum Z
     # of these nonnegative terms is formed with at most k + 4 roundings, each of which loses
-    # at most a factor (1 - u): the exact value is at most Z (1 + gamma_{k+4})
-    Z = aA @ Br + Ar @ (aB + Br) + (aA @ aB) * _gamma(k)
+    # at most a factor (1 - u): the exact value is at most Z (1 + gamma_{k+4}).  A term of an
+    # all-zero radius is exactly zero and is left out (the same Z, fewer products)
+    Z = (aA @ aB) * _gamma(k)
+    if Br.any():
+        Z = aA @ Br + Z
+    if Ar.any():
+        Z = Ar @ (aB + Br) + Z
     Cr = up_array(up_array(Z * (1 + _gamma(k + 5))) + (k + 1) * TINY)
     return Cm, Cr
 
@@ -93,12 +103,12 @@ def scale(c, A):
 
 
 def _sum_up(X, axis):
-    """Upper bound of the exact sum of nonnegative floats along ``axis``."""
-    X = np.moveaxis(np.asarray(X, dtype=float), axis, -1)
-    s = np.zeros(X.shape[:-1])
-    for j in range(X.shape[-1]):
-        s = up_array(s + X[..., j])
-    return s
+    """Upper bound of the exact sum of nonnegative floats along ``axis``: a float sum of k
+    nonnegative terms, in any order, loses at most a factor ``(1 - u)^(k - 1)`` (additions are
+    exact in the subnormal range), so ``fl(sum) (1 + gamma_k)`` rounded up covers it."""
+    X = np.asarray(X, dtype=float)
+    k = X.shape[axis]
+    return up_array(X.sum(axis=axis) * (1 + _gamma(max(k, 1))))
 
 
 def frobenius_upper_batch(A) -> np.ndarray:
@@ -110,40 +120,188 @@ def frobenius_upper_batch(A) -> np.ndarray:
     return np.where(np.isfinite(out), out, np.inf)
 
 
+def _gershgorin_pd(S) -> np.ndarray:
+    """True where Gershgorin's theorem proves every matrix of the interval matrices
+    ``S = (mid, rad)`` (..., q, q) positive definite (each diagonal entry, lowered by its
+    radius, above the row sum of the off-diagonal magnitudes, every step rounded outward).
+    A symmetric positive definite test needs the symmetric part only; here S is symmetric up
+    to its radius, and the test bounds every row of it, so it holds for the matrix and for its
+    symmetric part alike."""
+    Sm, Sr = S
+    q = Sm.shape[-1]
+    diag_lo = down_array(np.diagonal(Sm, axis1=-2, axis2=-1) - np.diagonal(Sr, axis1=-2, axis2=-1))
+    off = up_array(np.abs(Sm) + Sr)
+    idx = np.arange(q)
+    off[..., idx, idx] = 0.0
+    rows = _sum_up(off, -1)
+    return (down_array(diag_lo - rows) > 0).all(axis=-1)
+
+
+def _finite(Ym, Yr):
+    """The finite flags of a stack and the stack with non-finite matrices zeroed."""
+    finite = np.isfinite(Ym).all(axis=(-1, -2)) & np.isfinite(Yr).all(axis=(-1, -2))
+    return (finite, np.where(finite[..., None, None], Ym, 0.0),
+            np.where(finite[..., None, None], Yr, 0.0))
+
+
 def spectral_norm_upper_batch(A, pad: float = 2.0**-40) -> np.ndarray:
     """Upper bounds of ``||X||_2`` over the matrices X of each interval matrix of a stack
     ``A = (mid, rad)`` of shape (..., p, q).
 
-    ``||X||_2 <= ||mid||_2 + ||rad||_F``.  For ``||mid||_2``: with ``mid = U S V'`` (float SVD)
+    ``||X||_2 <= ||mid||_2 + ||rad||_2``.  For ``||mid||_2``: with ``mid = U S V'`` (float SVD)
     and ``s = S_max^2 (1 + pad)``, the matrix ``s V'V - (mid V)'(mid V)`` is enclosed in this
     arithmetic; if Gershgorin's test proves it positive definite then V is nonsingular and, by
     congruence, ``s I - mid' mid`` is positive definite, so ``||mid||_2 < sqrt(s)``.  Where the
-    test fails the Frobenius norm is used (sound, looser).
+    test fails the Frobenius norm is used (sound, looser).  ``||rad||_2`` (rad >= 0) is at most
+    ``sqrt(||rad||_1 ||rad||_inf)`` (:func:`_radius_norm_upper`); inf where an entry is not
+    finite.
     """
     Ym, Yr = (np.asarray(a, dtype=float) for a in A)
     if Ym.shape[-2] < Ym.shape[-1]:
         Ym, Yr = np.swapaxes(Ym, -1, -2), np.swapaxes(Yr, -1, -2)
-    finite = np.isfinite(Ym).all(axis=(-1, -2)) & np.isfinite(Yr).all(axis=(-1, -2))
-    Ym = np.where(finite[..., None, None], Ym, 0.0)
-    Yr = np.where(finite[..., None, None], Yr, 0.0)
-    q = Ym.shape[-1]
+    finite, Ym, Yr = _finite(Ym, Yr)
     _, S, Vt = np.linalg.svd(Ym)
     V = np.swapaxes(Vt, -1, -2)
     s = np.maximum(S[..., 0] ** 2 * (1 + pad), 2.0**-1000)
     W = matmul(exact(Ym), exact(V))
     G = matmul((np.swapaxes(W[0], -1, -2), np.swapaxes(W[1], -1, -2)), W)
     VV = matmul(exact(Vt), exact(V))
-    Sm, Sr = sub(scale(s, VV), G)
-    diag_lo = down_array(np.diagonal(Sm, axis1=-2, axis2=-1) - np.diagonal(Sr, axis1=-2, axis2=-1))
-    off = up_array(np.abs(Sm) + Sr)
-    idx = np.arange(q)
-    off[..., idx, idx] = 0.0
-    rows = _sum_up(off, -1)
-    proved = (down_array(diag_lo - rows) > 0).all(axis=-1)
+    proved = _gershgorin_pd(sub(scale(s, VV), G))
     two = up_array(np.sqrt(up_array(s)))
     frob = up_array(np.sqrt(_sum_up(_sum_up(up_array(Ym * Ym), -1), -1)))
     bound = np.where(proved, np.minimum(two, frob), frob)
-    rad = _sum_up(_sum_up(Yr, -1), -1)  # ||rad||_F <= sum of the entries
-    out = up_array(bound + rad)
+    out = up_array(bound + _radius_norm_upper(Yr))
     return np.where(finite, out, np.inf)
 
+
+def _radius_norm_upper(R) -> np.ndarray:
+    """An upper bound of ``||R||_2`` for nonnegative R (..., p, q): ``sqrt(||R||_1 ||R||_inf)``
+    (Hoelder), the maximum row sum where R is symmetric, rounded up; 0 for R = 0."""
+    rows = _sum_up(R, -1).max(axis=-1, initial=0.0)
+    cols = _sum_up(R, -2).max(axis=-1, initial=0.0)
+    return np.where(rows == cols, rows, up_array(np.sqrt(up_array(rows * cols))))
+
+
+def symmetric_part(A):
+    """Enclosure ``(mid, rad)``, mid exactly symmetric, of the symmetric matrices of the stack
+    ``A``: for X = X' with ``|X - mid| <= rad``, ``|X - (mid + mid')/2| <= (rad + rad')/2``,
+    the rounding of the float ``(mid + mid')/2`` (at most ``u |.|``, or exact) added."""
+    Am, Ar = (np.asarray(a, dtype=float) for a in A)
+    Sm = (Am + np.swapaxes(Am, -1, -2)) * 0.5  # fl(a + b) = fl(b + a): exactly symmetric
+    Sr = up_array(up_array((Ar + np.swapaxes(Ar, -1, -2)) * 0.5) + up_array(np.abs(Sm) * U))
+    return Sm, Sr
+
+
+def from_bounds(lo, hi):
+    """``(mid, rad)`` enclosing the entrywise intervals [lo, hi] (the float midpoint, the
+    larger distance to an end rounded up); NaN or inf where an end is not finite."""
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        mid = np.clip(0.5 * lo + 0.5 * hi, lo, hi)
+        rad = up_array(np.maximum(hi - mid, mid - lo))
+    return mid, rad
+
+
+def _gershgorin_ends(M):
+    """Gershgorin's enclosure [lo, hi] of the eigenvalues of exact symmetric float matrices."""
+    n = M.shape[-1]
+    off = np.abs(M)
+    idx = np.arange(n)
+    off[..., idx, idx] = 0.0
+    rows = _sum_up(off, -1)
+    d = np.diagonal(M, axis1=-2, axis2=-1)
+    return down_array(d - rows).min(axis=-1), up_array(d + rows).max(axis=-1)
+
+
+def _eig_ends_2x2(Sm):
+    """The eigenvalues of exact symmetric 2 x 2 float matrices, (a + d)/2 -+ sqrt(((a - d)/2)^2
+    + b^2), enclosed with every operation rounded outward."""
+    a, b, d = Sm[:, 0, 0], Sm[:, 1, 0], Sm[:, 1, 1]
+    c = a + d
+    m_lo, m_hi = down_array(down_array(c) * 0.5), up_array(up_array(c) * 0.5)
+    h = up_array(up_array(np.abs(a - d)) * 0.5)
+    r = up_array(np.sqrt(up_array(up_array(h * h) + up_array(b * b))))
+    return down_array(m_lo - r), up_array(m_hi + r)
+
+
+def _eig_ends_congruence(Sm, pads, ends):
+    """The congruence proof of :func:`eig_bounds_batch` for exact symmetric float matrices
+    (N, n, n), Gershgorin's disks where it fails or is not asked for."""
+    w, V = np.linalg.eigh(Sm)
+    V = np.ascontiguousarray(V)  # (eigh's are strided: matmul is several times slower on them)
+    Vt = np.ascontiguousarray(np.swapaxes(V, -1, -2))
+    G = matmul(exact(Vt), matmul(exact(Sm), exact(V)))
+    VV = matmul(exact(Vt), exact(V))
+    size = np.maximum(np.abs(w).max(axis=-1, initial=0.0), 2.0**-1000)
+    lo, hi = _gershgorin_ends(Sm)
+    todo_lo = np.full(lo.shape, bool(ends[0]))
+    todo_hi = np.full(hi.shape, bool(ends[1]))
+    for pad in pads:
+        if todo_lo.any():
+            s = w[:, 0] - pad * size
+            ok = todo_lo & _gershgorin_pd(sub(G, scale(s, VV)))
+            lo = np.where(ok, np.maximum(lo, s), lo)
+            todo_lo &= ~ok
+        if todo_hi.any():
+            t = w[:, -1] + pad * size
+            ok = todo_hi & _gershgorin_pd(sub(scale(t, VV), G))
+            hi = np.where(ok, np.minimum(hi, t), hi)
+            todo_hi &= ~ok
+    return lo, hi
+
+
+def eig_bounds_batch(A, pads=(2.0**-40, 2.0**-24), ends=(True, True), symmetric=False):
+    """A lower bound of lambda_min and an upper bound of lambda_max over the symmetric
+    matrices X of each interval matrix of a stack ``A = (mid, rad)`` (..., n, n).
+
+    By Weyl, ``lambda(X)`` is within ``||X - mid_s||_2 <= ||rad_s||_2`` of ``lambda(mid_s)``
+    (:func:`symmetric_part`, skipped with ``symmetric`` where mid and rad are already exactly
+    symmetric; ``||.||_2`` is monotone on ``|.|``, :func:`_radius_norm_upper`).  For the exact
+    float matrix ``mid_s``: n = 1, 2 in closed form rounded outward; otherwise with float
+    eigenvectors V (``eigh``) and eigenvalues w, and the shifts ``s = w_min - pad max|w|``,
+    ``t = w_max + pad max|w|``, the matrices ``V' mid_s V - s V'V`` and ``t V'V - V' mid_s V``
+    are enclosed in this arithmetic; where Gershgorin's test proves one positive definite, V is
+    nonsingular and, by congruence, ``mid_s - s I`` (``t I - mid_s``) is positive definite, so
+    ``lambda_min(mid_s) > s`` (``lambda_max(mid_s) < t``).  Each pad is tried in turn; where
+    none proves it, Gershgorin's disks of ``mid_s`` give the (sound, looser) bound.  ``ends``:
+    which of the two bounds to prove (the other is then Gershgorin's).  ``(-inf, inf)`` where
+    an entry is not finite.  The loss against the float eigenvalues is about
+    ``2^-40 max |w|`` (a few ulps for n <= 2) plus ``||rad_s||_2``.
+    """
+    Sm, Sr = ((np.asarray(a, dtype=float) for a in A) if symmetric else symmetric_part(A))
+    finite, Sm, Sr = _finite(Sm, Sr)
+    shape, n = Sm.shape[:-2], Sm.shape[-1]
+    Sm = Sm.reshape((-1, n, n))
+    if n == 1:
+        lo = hi = Sm[:, 0, 0]
+    elif n == 2:
+        lo, hi = _eig_ends_2x2(Sm)
+    else:
+        lo, hi = _eig_ends_congruence(Sm, pads, ends)
+    r = _radius_norm_upper(Sr).reshape(-1)
+    lo = down_array(lo - r).reshape(shape)
+    hi = up_array(hi + r).reshape(shape)
+    return np.where(finite, lo, -np.inf), np.where(finite, hi, np.inf)
+
+
+def lambda_min_lower_batch(A, symmetric: bool = False) -> np.ndarray:
+    """Lower bounds of lambda_min over the symmetric matrices of each interval matrix of a
+    stack (:func:`eig_bounds_batch`)."""
+    return eig_bounds_batch(A, ends=(True, False), symmetric=symmetric)[0]
+
+
+def lambda_max_upper_batch(A, symmetric: bool = False) -> np.ndarray:
+    """Upper bounds of lambda_max over the symmetric matrices of each interval matrix of a
+    stack (:func:`eig_bounds_batch`)."""
+    return eig_bounds_batch(A, ends=(False, True), symmetric=symmetric)[1]
+
+
+def sigma_min_lower_batch(A) -> np.ndarray:
+    """Lower bounds of the smallest singular value over the matrices X of each interval matrix
+    of a stack (..., p, q), p >= q: ``sigma_min(X)^2 = lambda_min(X'X)``, X'X enclosed by
+    :func:`matmul`; 0 where nothing positive is proved."""
+    Am, Ar = (np.asarray(a, dtype=float) for a in A)
+    G = matmul((np.swapaxes(Am, -1, -2), np.swapaxes(Ar, -1, -2)), (Am, Ar))
+    lo = lambda_min_lower_batch(G)
+    with np.errstate(invalid="ignore"):
+        return np.where(lo > 0, down_array(np.sqrt(np.where(lo > 0, lo, 0.0))), 0.0)

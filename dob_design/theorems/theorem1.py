@@ -105,7 +105,7 @@ def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, max_
     import time
 
     from ..bounds import Bound, kappa2_bound
-    from ..bounds.constants import MARGIN
+    from ..rigorous import ball, precision, upper
 
     start = time.perf_counter()
     parts = [kappa2_bound(fqss.block(alpha, k), lyap, l, period, c_MM, rng, samples=samples,
@@ -125,8 +125,9 @@ def theorem1_kappa2_bound(fqss, alpha, lyap, l, period, c_MM, rng, samples, max_
     certified = None
     reason = None
     if all(b.certified is not None for b in parts):
-        certified = float(np.sqrt(parts[0].certified**2 + alpha**2 * parts[1].certified**2)
-                          * (1 + MARGIN))
+        with precision():
+            certified = upper((ball(parts[0].certified) ** 2
+                               + ball(alpha) ** 2 * ball(parts[1].certified) ** 2).sqrt())
     else:
         reason = "; ".join(f"block {k + 1}: {b.reason}" for k, b in enumerate(parts)
                            if b.certified is None)

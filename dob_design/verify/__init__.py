@@ -236,10 +236,11 @@ def _leaf_task(task) -> dict:
             "time_s": time.perf_counter() - t0, "identity": getattr(chk, "identity", None)}
 
 
-def _check_claims(name: str, claims, kind: str, objective: str, certified: float) -> None:
+def _check_claims(name: str, claims, kind: str, objective: str, certified: float,
+                  scale: float = 1.0) -> None:
     """The proof must be consistent with the certificate: every leaf's claimed bound (the
     search's upper bound of its objective; float32 rounded up) at most the certified value."""
-    from ..bounds.constants import MARGIN
+    from ..bounds.constants import sigma_target
 
     c = np.asarray(claims, dtype=np.float64)
     c = c[np.isfinite(c) | (c > 0)]  # -inf: the leaf is claimed infeasible
@@ -249,8 +250,8 @@ def _check_claims(name: str, claims, kind: str, objective: str, certified: float
         limit, top = certified, float(c.max())
     elif objective == "min_eig":       # claims of the negated minimum
         limit, top = -certified, float(c.max())
-    else:                              # claims -sigma_lo (1 - MARGIN); certified (1/sigma)(1+MARGIN)
-        limit, top = -(1 + MARGIN) / certified * (1 - MARGIN), float(c.max())
+    else:                              # claims -sigma_lo; certified scale / sigma rounded up
+        limit, top = -sigma_target(certified, scale), float(c.max())
     room = 2.0**-22 * abs(limit) + 1e-300   # float32 rounding of the claims
     if top > limit + room:
         bad = int((c > limit + room).sum())
@@ -258,17 +259,28 @@ def _check_claims(name: str, claims, kind: str, objective: str, certified: float
                          f"(the largest {abs(top):.6g})")
 
 
-def _objective_target(name: str, meta: dict, certified: float):
+def _inverse_scale(name: str, meta: dict, P, n: int) -> float:
+    """The factor of an inverse norm, proved here in ball arithmetic: ``||W Q||`` for kappa1
+    (``||W T^-1|| <= ||W Q|| / sigma_min(T Q)``, W = 2 P_e[:, n:]), 1 for ||M^-1 M_bar||."""
+    if meta.get("objective") != "inverse_norm" or name != "kappa1":
+        return 1.0
+    from ..rigorous.balls import ball_matrix, spectral_norm_upper
+
+    W = 2 * np.asarray(P, dtype=float)[:, n:]
+    return spectral_norm_upper(ball_matrix(W) * ball_matrix(np.asarray(meta["Q"], dtype=float)))
+
+
+def _objective_target(name: str, meta: dict, certified: float, scale: float = 1.0):
     """(kind, target on the leaf objective) of a constant: the objective is the constant
-    itself for kappa2 (max) and kappa3 (min); 1 / sigma_min for the inverse norms, whose
-    leaf objective is sigma_min (min), certified = (1 / sigma_lo)(1 + MARGIN)."""
-    from ..bounds.constants import MARGIN
+    itself for kappa2 (max) and kappa3 (min); scale / sigma_min for the inverse norms, whose
+    leaf objective is sigma_min (min), certified = scale / sigma_lo rounded up."""
+    from ..bounds.constants import sigma_target
 
     if meta["objective"] == "kappa2":
         return "max", certified
     if meta["objective"] == "min_eig":
         return "min", certified
-    return "min", (1 + MARGIN) / certified
+    return "min", sigma_target(certified, scale)
 
 
 def _bound_entry(data: dict, name: str):
@@ -362,7 +374,8 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
                                                "states no certified value for it"))
             continue
         certified = float(entry["certified"])
-        kind, target = _objective_target(name, meta, certified)
+        scale = _inverse_scale(name, meta, P, problem.model.n)
+        kind, target = _objective_target(name, meta, certified, scale)
         chk = ConstantCheck(name, certified, entry["kind"])
         out.constants.append(chk)
         if progress:
@@ -379,7 +392,7 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
                 cover[a:b] += 1
                 L, H = replay(L0[:, a:b], H0[:, a:b], part)
                 chk.leaves += L.shape[1]
-                _check_claims(name, part["claims"], kind, meta["objective"], certified)
+                _check_claims(name, part["claims"], kind, meta["objective"], certified, scale)
                 if fraction < 1:
                     sel = rng.random(L.shape[1]) < fraction
                     L, H = L[:, sel], H[:, sel]
@@ -407,9 +420,9 @@ def verify(cert_path: Path, problem_path: Path | None = None, engine=None, fract
         bounds = [r["bound"] for r in res if r["n"]]
         reached = (max(bounds) if kind == "max" else min(bounds)) if bounds else None
         if reached is not None and meta["objective"] == "inverse_norm":
-            from ..bounds.constants import MARGIN
+            from ..bounds.constants import inverse_norm_from_sigma
 
-            reached = (1 + MARGIN) / reached if reached > 0 else math.inf
+            reached = inverse_norm_from_sigma(reached, scale) if reached > 0 else math.inf
         chk.bound = reached
         ident = next((r["identity"] for r in res if r.get("identity")), None)
         if left:
