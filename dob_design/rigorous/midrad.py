@@ -160,6 +160,12 @@ def spectral_norm_upper_batch(A, pad: float = 2.0**-40) -> np.ndarray:
     if Ym.shape[-2] < Ym.shape[-1]:
         Ym, Yr = np.swapaxes(Ym, -1, -2), np.swapaxes(Yr, -1, -2)
     finite, Ym, Yr = _finite(Ym, Yr)
+    with np.errstate(all="ignore"):  # an overflow gives an infinite bound
+        out = _spectral_norm_finite(Ym, Yr, pad)
+    return np.where(finite & ~np.isnan(out), out, np.inf)
+
+
+def _spectral_norm_finite(Ym, Yr, pad):
     _, S, Vt = np.linalg.svd(Ym)
     V = np.swapaxes(Vt, -1, -2)
     s = np.maximum(S[..., 0] ** 2 * (1 + pad), 2.0**-1000)
@@ -170,8 +176,7 @@ def spectral_norm_upper_batch(A, pad: float = 2.0**-40) -> np.ndarray:
     two = up_array(np.sqrt(up_array(s)))
     frob = up_array(np.sqrt(_sum_up(_sum_up(up_array(Ym * Ym), -1), -1)))
     bound = np.where(proved, np.minimum(two, frob), frob)
-    out = up_array(bound + _radius_norm_upper(Yr))
-    return np.where(finite, out, np.inf)
+    return up_array(bound + _radius_norm_upper(Yr))
 
 
 def _radius_norm_upper(R) -> np.ndarray:
@@ -268,20 +273,22 @@ def eig_bounds_batch(A, pads=(2.0**-40, 2.0**-24), ends=(True, True), symmetric=
     an entry is not finite.  The loss against the float eigenvalues is about
     ``2^-40 max |w|`` (a few ulps for n <= 2) plus ``||rad_s||_2``.
     """
-    Sm, Sr = ((np.asarray(a, dtype=float) for a in A) if symmetric else symmetric_part(A))
-    finite, Sm, Sr = _finite(Sm, Sr)
-    shape, n = Sm.shape[:-2], Sm.shape[-1]
-    Sm = Sm.reshape((-1, n, n))
-    if n == 1:
-        lo = hi = Sm[:, 0, 0]
-    elif n == 2:
-        lo, hi = _eig_ends_2x2(Sm)
-    else:
-        lo, hi = _eig_ends_congruence(Sm, pads, ends)
-    r = _radius_norm_upper(Sr).reshape(-1)
-    lo = down_array(lo - r).reshape(shape)
-    hi = up_array(hi + r).reshape(shape)
-    return np.where(finite, lo, -np.inf), np.where(finite, hi, np.inf)
+    with np.errstate(all="ignore"):  # an overflow gives an infinite bound, NaN one unbounded
+        Sm, Sr = ((np.asarray(a, dtype=float) for a in A) if symmetric else symmetric_part(A))
+        finite, Sm, Sr = _finite(Sm, Sr)
+        shape, n = Sm.shape[:-2], Sm.shape[-1]
+        Sm = Sm.reshape((-1, n, n))
+        if n == 1:
+            lo = hi = Sm[:, 0, 0]
+        elif n == 2:
+            lo, hi = _eig_ends_2x2(Sm)
+        else:
+            lo, hi = _eig_ends_congruence(Sm, pads, ends)
+        r = _radius_norm_upper(Sr).reshape(-1)
+        lo = down_array(lo - r).reshape(shape)
+        hi = up_array(hi + r).reshape(shape)
+    return (np.where(finite & ~np.isnan(lo), lo, -np.inf),
+            np.where(finite & ~np.isnan(hi), hi, np.inf))
 
 
 def lambda_min_lower_batch(A, symmetric: bool = False) -> np.ndarray:
@@ -301,7 +308,8 @@ def sigma_min_lower_batch(A) -> np.ndarray:
     of a stack (..., p, q), p >= q: ``sigma_min(X)^2 = lambda_min(X'X)``, X'X enclosed by
     :func:`matmul`; 0 where nothing positive is proved."""
     Am, Ar = (np.asarray(a, dtype=float) for a in A)
-    G = matmul((np.swapaxes(Am, -1, -2), np.swapaxes(Ar, -1, -2)), (Am, Ar))
+    with np.errstate(all="ignore"):
+        G = matmul((np.swapaxes(Am, -1, -2), np.swapaxes(Ar, -1, -2)), (Am, Ar))
     lo = lambda_min_lower_batch(G)
     with np.errstate(invalid="ignore"):
         return np.where(lo > 0, down_array(np.sqrt(np.where(lo > 0, lo, 0.0))), 0.0)
