@@ -185,7 +185,8 @@ class RatioEnclosure:
     def _factor(self, elo, ehi, K, ok):
         """eps / (1 - eps) from the enclosure of E = K A K' - I (n*n, N), and ||K e_i||."""
         n = self.n
-        eps = midrad.spectral_norm_upper_batch(midrad.from_bounds(unvec(elo, n), unvec(ehi, n)))
+        eps = midrad.spectral_norm_upper_batch(midrad.from_bounds(unvec(elo, n), unvec(ehi, n)),
+                                               radius="proved")
         ok = ok & np.isfinite(eps) & (eps < 1.0)
         factor = np.where(ok, _up_sum(eps, 1) / _dn(1.0 - np.where(ok, eps, 0.0)), np.inf)
         k_cols = _up_sum(np.sqrt(_up_sum((K**2).sum(axis=1), n)), 1)     # (N, n): ||K e_i||

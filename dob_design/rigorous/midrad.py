@@ -144,7 +144,7 @@ def _finite(Ym, Yr):
             np.where(finite[..., None, None], Yr, 0.0))
 
 
-def spectral_norm_upper_batch(A, pad: float = 2.0**-40) -> np.ndarray:
+def spectral_norm_upper_batch(A, pad: float = 2.0**-40, radius: str = "holder") -> np.ndarray:
     """Upper bounds of ``||X||_2`` over the matrices X of each interval matrix of a stack
     ``A = (mid, rad)`` of shape (..., p, q).
 
@@ -153,21 +153,28 @@ def spectral_norm_upper_batch(A, pad: float = 2.0**-40) -> np.ndarray:
     arithmetic; if Gershgorin's test proves it positive definite then V is nonsingular and, by
     congruence, ``s I - mid' mid`` is positive definite, so ``||mid||_2 < sqrt(s)``.  Where the
     test fails the Frobenius norm is used (sound, looser).  ``||rad||_2`` (rad >= 0) is at most
-    ``sqrt(||rad||_1 ||rad||_inf)`` (:func:`_radius_norm_upper`); inf where an entry is not
-    finite.
+    ``sqrt(||rad||_1 ||rad||_inf)`` (:func:`_radius_norm_upper`), or with ``radius="proved"``
+    the smaller of that and rad's own norm proved the same way as mid's (one more SVD, for
+    enclosures whose radius dominates); inf where an entry is not finite.
     """
     Ym, Yr = (np.asarray(a, dtype=float) for a in A)
     if Ym.shape[-2] < Ym.shape[-1]:
         Ym, Yr = np.swapaxes(Ym, -1, -2), np.swapaxes(Yr, -1, -2)
     finite, Ym, Yr = _finite(Ym, Yr)
     with np.errstate(all="ignore"):  # an overflow gives an infinite bound
-        out = _spectral_norm_finite(Ym, Yr, pad)
+        if radius == "proved":
+            both = _exact_norm_upper(np.concatenate([Ym[None], Yr[None]]), pad)
+            out = up_array(both[0] + np.minimum(both[1], _radius_norm_upper(Yr)))
+        else:
+            out = up_array(_exact_norm_upper(Ym, pad) + _radius_norm_upper(Yr))
     return np.where(finite & ~np.isnan(out), out, np.inf)
 
 
-def _spectral_norm_finite(Ym, Yr, pad):
+def _exact_norm_upper(Ym, pad):
+    """Upper bounds of ``||Ym||_2`` of finite float matrices (p >= q) by the congruence of
+    :func:`spectral_norm_upper_batch`, the Frobenius norm where it fails."""
     _, S, Vt = np.linalg.svd(Ym)
-    V = np.swapaxes(Vt, -1, -2)
+    V = np.ascontiguousarray(np.swapaxes(Vt, -1, -2))  # (matmul is slow on strided stacks)
     s = np.maximum(S[..., 0] ** 2 * (1 + pad), 2.0**-1000)
     W = matmul(exact(Ym), exact(V))
     G = matmul((np.swapaxes(W[0], -1, -2), np.swapaxes(W[1], -1, -2)), W)
@@ -175,8 +182,7 @@ def _spectral_norm_finite(Ym, Yr, pad):
     proved = _gershgorin_pd(sub(scale(s, VV), G))
     two = up_array(np.sqrt(up_array(s)))
     frob = up_array(np.sqrt(_sum_up(_sum_up(up_array(Ym * Ym), -1), -1)))
-    bound = np.where(proved, np.minimum(two, frob), frob)
-    return up_array(bound + _radius_norm_upper(Yr))
+    return np.where(proved, np.minimum(two, frob), frob)
 
 
 def _radius_norm_upper(R) -> np.ndarray:

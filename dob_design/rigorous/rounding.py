@@ -55,7 +55,7 @@ def _widen(x, sign, tiny):
     x, normal range), and ``tiny`` covers the underflow range (a sum there is exact).  Infinities
     stay infinite (no ``inf - inf``), NaN stays NaN; one fresh array, five ufunc calls."""
     x = np.asarray(x, dtype=float)
-    a = x * _P51
+    a = np.asarray(x * _P51)  # (a 0-d product is a numpy scalar, not a writable array)
     b = x * _M51
     if sign > 0:
         np.maximum(a, b, out=a)
