@@ -184,8 +184,11 @@ class Kappa2Problem:
         self.theta_nominal = model.theta_nominal
         # the root box holds the ellipsoid e' P e <= l (|e_i| <= sqrt(l (P^-1)_ii), the
         # diagonal of P^-1 bounded above, every step rounded up) and one period of t, widened
-        # by the stated margin of signals.PERIOD_MARGIN
-        ebox = _up(np.sqrt(_up(l * inverse_diagonal_upper(self.P))))
+        # by the stated margin of signals.PERIOD_MARGIN.  Any box holding the proved one will
+        # do: the float estimate widened by 1e-9 is kept where it does (the starting grid of
+        # earlier certificates, on which the branch and bound's path depends)
+        ebox = np.maximum(_up(np.sqrt(_up(l * inverse_diagonal_upper(self.P)))),
+                          np.sqrt(l * np.diag(np.linalg.inv(self.P))) * (1 + 1e-9))
         self.lo = np.concatenate([[0.0], -ebox])
         self.hi = np.concatenate([[period * (1 + PERIOD_MARGIN)], ebox])
         self.f_sym = (qss.function("eta_star_dot"), qss)
