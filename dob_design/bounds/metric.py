@@ -31,8 +31,9 @@ or the angles the closed loop can reach):
   max ||M_bar'|| / min lambda_min(M_bar) was 64,262.)
 
 Eigenvalues, singular values and spectral norms of the enclosures are proved in
-midpoint-radius arithmetic (:mod:`dob_design.rigorous.midrad`: congruence with the float
-eigenvectors or singular vectors and Gershgorin's test, Weyl's theorem for the radius).
+midpoint-radius arithmetic (:mod:`dob_design.rigorous.midrad`: a shift beyond the float
+eigenvalue and the enclosed residual of a Cholesky factor, a congruence with the float
+singular vectors and Gershgorin's test, Weyl's theorem for the radius).
 """
 
 from __future__ import annotations

@@ -16,8 +16,8 @@ faster than ball arithmetic one matrix at a time) with their rounding errors bou
 by a congruence with the float right singular vectors and a Gershgorin test in this
 arithmetic; :func:`eig_bounds_batch` (and :func:`lambda_min_lower_batch`,
 :func:`lambda_max_upper_batch`, :func:`sigma_min_lower_batch`) bounds the extreme eigenvalues
-of symmetric interval matrices by the same congruence with the float eigenvectors, Weyl's
-theorem for the radius.  These are the package's only route from a float eigenvalue, singular
+of symmetric interval matrices from a shift below the float eigenvalue and the enclosed
+residual of a float Cholesky factor, Weyl's theorem for the radius.  These are the package's only route from a float eigenvalue, singular
 value or spectral norm to a certified number.  Balls (:mod:`~dob_design.rigorous.balls`) enter by :func:`from_ball_matrix`.
 """
 
@@ -235,49 +235,85 @@ def _eig_ends_2x2(Sm):
     return down_array(m_lo - r), up_array(m_hi + r)
 
 
-def _eig_ends_congruence(Sm, pads, ends):
-    """The congruence proof of :func:`eig_bounds_batch` for exact symmetric float matrices
-    (N, n, n), Gershgorin's disks where it fails or is not asked for."""
-    w, V = np.linalg.eigh(Sm)
-    V = np.ascontiguousarray(V)  # (eigh's are strided: matmul is several times slower on them)
-    Vt = np.ascontiguousarray(np.swapaxes(V, -1, -2))
-    G = matmul(exact(Vt), matmul(exact(Sm), exact(V)))
-    VV = matmul(exact(Vt), exact(V))
+def _cholesky_batch(B):
+    """Float Cholesky factors R (upper, B ~ R'R) of a stack (N, n, n), vectorised over the
+    stack; NaN or inf where the factorization breaks down (any R serves the proof below)."""
+    N, n, _ = B.shape
+    R = np.zeros_like(B)
+    for j in range(n):
+        rj = R[:, :j, j]
+        rjj = np.sqrt(B[:, j, j] - np.einsum("nk,nk->n", rj, rj))
+        R[:, j, j] = rjj
+        if j + 1 < n:
+            R[:, j, j + 1:] = ((B[:, j, j + 1:] - np.einsum("nk,nkm->nm", rj, R[:, :j, j + 1:]))
+                               / rjj[:, None])
+    return R
+
+
+def _shift_lower(Sm, s):
+    """Lower bounds of lambda_min(Sm) from the shifts s: for the exact symmetric float matrices
+    Sm and floats s (N,), ``lambda_min(Sm) >= s - ||E||_2`` with ``E = (Sm - s I) - R'R`` for
+    any R (x'(Sm - s I)x = |R x|^2 + x'E x >= -||E||_2 |x|^2), R the float Cholesky factor of
+    fl(Sm - s I), E enclosed in this arithmetic and ``||E||_2`` (E symmetric) bounded by its
+    largest absolute row sum.  NaN where the factor is not finite."""
+    n = Sm.shape[-1]
+    idx = np.arange(n)
+    Bm = Sm.copy()
+    Bm[:, idx, idx] -= s[:, None]
+    Br = np.zeros_like(Bm)
+    Br[:, idx, idx] = up_array(np.abs(Bm[:, idx, idx]) * U)  # the rounding of the shift
+    R = _cholesky_batch(Bm)
+    ok = np.isfinite(R).all(axis=(-1, -2))
+    R = np.where(ok[:, None, None], R, 0.0)
+    Cm, Cr = matmul(exact(np.ascontiguousarray(np.swapaxes(R, -1, -2))), exact(R))
+    # |E| <= |fl(Bm - Cm)| (1 + u) + Br + Cr entrywise; the row sums of these nonnegative
+    # terms are formed with at most n + 3 roundings
+    T = np.abs(Bm - Cm) * (1 + 2 * U) + Br + Cr
+    enorm = up_array(T.sum(axis=-1) * (1 + _gamma(n + 4))).max(axis=-1)
+    return np.where(ok, down_array(s - enorm), np.nan)
+
+
+def _eig_ends_cholesky(Sm, pads, ends):
+    """The proofs of :func:`eig_bounds_batch` for exact symmetric float matrices (N, n, n):
+    shifts below (above) the float extreme eigenvalues, :func:`_shift_lower` of Sm (of -Sm),
+    Gershgorin's disks where they fail or are not asked for."""
+    w = np.linalg.eigvalsh(Sm)
     size = np.maximum(np.abs(w).max(axis=-1, initial=0.0), 2.0**-1000)
     lo, hi = _gershgorin_ends(Sm)
-    todo_lo = np.full(lo.shape, bool(ends[0]))
-    todo_hi = np.full(hi.shape, bool(ends[1]))
-    for pad in pads:
-        if todo_lo.any():
-            s = w[:, 0] - pad * size
-            ok = todo_lo & _gershgorin_pd(sub(G, scale(s, VV)))
-            lo = np.where(ok, np.maximum(lo, s), lo)
-            todo_lo &= ~ok
-        if todo_hi.any():
-            t = w[:, -1] + pad * size
-            ok = todo_hi & _gershgorin_pd(sub(scale(t, VV), G))
-            hi = np.where(ok, np.minimum(hi, t), hi)
-            todo_hi &= ~ok
+    for end, sign, col in ((0, 1.0, 0), (1, -1.0, -1)):
+        if not ends[end]:
+            continue
+        todo = np.ones(lo.shape, bool)
+        for pad in pads:
+            k = np.flatnonzero(todo)
+            if not k.size:
+                break
+            b = _shift_lower(sign * Sm[k], sign * w[k, col] - pad * size[k])
+            good = ~np.isnan(b)
+            if end == 0:
+                lo[k[good]] = np.maximum(lo[k[good]], b[good])
+            else:
+                hi[k[good]] = np.minimum(hi[k[good]], -b[good])
+            todo[k[good]] = False
     return lo, hi
 
 
-def eig_bounds_batch(A, pads=(2.0**-40, 2.0**-24), ends=(True, True), symmetric=False):
+def eig_bounds_batch(A, pads=(2.0**-42, 2.0**-24), ends=(True, True), symmetric=False):
     """A lower bound of lambda_min and an upper bound of lambda_max over the symmetric
     matrices X of each interval matrix of a stack ``A = (mid, rad)`` (..., n, n).
 
     By Weyl, ``lambda(X)`` is within ``||X - mid_s||_2 <= ||rad_s||_2`` of ``lambda(mid_s)``
     (:func:`symmetric_part`, skipped with ``symmetric`` where mid and rad are already exactly
     symmetric; ``||.||_2`` is monotone on ``|.|``, :func:`_radius_norm_upper`).  For the exact
-    float matrix ``mid_s``: n = 1, 2 in closed form rounded outward; otherwise with float
-    eigenvectors V (``eigh``) and eigenvalues w, and the shifts ``s = w_min - pad max|w|``,
-    ``t = w_max + pad max|w|``, the matrices ``V' mid_s V - s V'V`` and ``t V'V - V' mid_s V``
-    are enclosed in this arithmetic; where Gershgorin's test proves one positive definite, V is
-    nonsingular and, by congruence, ``mid_s - s I`` (``t I - mid_s``) is positive definite, so
-    ``lambda_min(mid_s) > s`` (``lambda_max(mid_s) < t``).  Each pad is tried in turn; where
-    none proves it, Gershgorin's disks of ``mid_s`` give the (sound, looser) bound.  ``ends``:
-    which of the two bounds to prove (the other is then Gershgorin's).  ``(-inf, inf)`` where
-    an entry is not finite.  The loss against the float eigenvalues is about
-    ``2^-40 max |w|`` (a few ulps for n <= 2) plus ``||rad_s||_2``.
+    float matrix ``mid_s``: n = 1, 2 in closed form rounded outward; otherwise with the float
+    eigenvalues w (``eigvalsh``) and the shift ``s = w_min - pad max|w|``, any float factor R
+    gives ``lambda_min(mid_s) >= s - ||(mid_s - s I) - R'R||_2`` (:func:`_shift_lower`; R is
+    the float Cholesky factor, the residual enclosed in this arithmetic), and likewise for
+    ``-mid_s`` at the top.  Each pad is tried in turn; where the factor breaks down for all,
+    Gershgorin's disks of ``mid_s`` give the (sound, looser) bound.  ``ends``: which of the two
+    bounds to prove (the other is then Gershgorin's).  ``(-inf, inf)`` where an entry is not
+    finite.  The loss against the float eigenvalues is about ``2^-42 max |w|`` (a few ulps for
+    n <= 2) plus ``||rad_s||_2``.
     """
     with np.errstate(all="ignore"):  # an overflow gives an infinite bound, NaN one unbounded
         Sm, Sr = ((np.asarray(a, dtype=float) for a in A) if symmetric else symmetric_part(A))
@@ -289,7 +325,7 @@ def eig_bounds_batch(A, pads=(2.0**-40, 2.0**-24), ends=(True, True), symmetric=
         elif n == 2:
             lo, hi = _eig_ends_2x2(Sm)
         else:
-            lo, hi = _eig_ends_congruence(Sm, pads, ends)
+            lo, hi = _eig_ends_cholesky(Sm, pads, ends)
         r = _radius_norm_upper(Sr).reshape(-1)
         lo = down_array(lo - r).reshape(shape)
         hi = up_array(hi + r).reshape(shape)
