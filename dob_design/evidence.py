@@ -25,6 +25,7 @@ from .errors import InputError
 from .lyapunov import error_lyapunov, level_set_l, peak_gains
 from .problem import Problem, level_set_in_joint_ranges
 from .quasi_steady_state import derive, derive_full
+from .rigorous.rounding import down as _down, up as _up
 from .settings import Settings
 from .theorems.theorem1 import (choose_alpha, condition18, initial_psi_bounds,
                                 theorem1_kappa2_bound)
@@ -596,7 +597,7 @@ class Evidence:
         if not st["certified"]:
             return None
         gamma = float(self.problem.gamma[0, 0])
-        k3 = gamma / st["s_plus"] * (1 - 1e-12)
+        k3 = _down(gamma / st["s_plus"])  # one correctly rounded division
         W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
         if sampled:
             lmin = self._energy_lmin_sampled()
@@ -614,7 +615,7 @@ class Evidence:
             b = self.energy_b(w)
             grid = rho_grid(self.problem.eps, g.gamma1, b)
             K = tuple((r, k) for r, k in zip(grid, self.K_E_all(grid, w)) if k is not None)
-            return EnergyConstants(kappa1=Wc * b * (1 + 1e-12), kappa3=k3,
+            return EnergyConstants(kappa1=_up(Wc * b), kappa3=k3,
                                    beta=self.energy_beta(w).certified,
                                    kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,
                                    gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,

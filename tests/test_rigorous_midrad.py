@@ -176,6 +176,12 @@ def test_adversarial_matrices_give_sound_bounds(rng):
             assert np.isfinite(a) and np.isfinite(b)
             assert a <= w[0] and b >= w[-1]
     assert lo[0] >= -1e-11 and lo[1] >= 3.0 - 1e-11  # the proof held where it should
+    # a shift above lambda_min: the Cholesky factor breaks down, Gershgorin's disks remain
+    lo_g, _ = midrad.eig_bounds_batch(midrad.exact(X[:2]), pads=(-0.25,))
+    gersh = [min(X[k][i, i] - np.abs(X[k][i]).sum() + abs(X[k][i, i]) for i in range(4))
+             for k in range(2)]
+    for k in range(2):
+        assert lo_g[k] <= _eigs(X[k])[0] and lo_g[k] == pytest.approx(gersh[k], rel=1e-12)
     bad = np.stack([np.diag([np.inf, 1.0]), np.diag([np.nan, 1.0]), np.eye(2)])
     lo, hi = midrad.eig_bounds_batch(midrad.exact(bad))
     assert lo[:2].tolist() == [-np.inf, -np.inf] and hi[:2].tolist() == [np.inf, np.inf]

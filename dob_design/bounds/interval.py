@@ -6,7 +6,6 @@ stays for existing imports."""
 from ..rigorous.interval import (SUPPORTED_OPS, CentredForm, Instruction,
                                  IntervalFunction, decode, eig_lower, enclose, weyl_lower)
 from ..rigorous.interval_ops import HELPERS as _HELPERS
-from ..rigorous.interval_ops import MARGIN  # noqa: F401 (transitional)
 
 # the operations tests and the LMI's trigonometric enclosures call directly
 _sin, _cos = _HELPERS["_sin"], _HELPERS["_cos"]

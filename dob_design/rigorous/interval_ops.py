@@ -17,7 +17,7 @@ from .rounding import down_array as _dn
 from .rounding import up_add_array as _up0
 from .rounding import up_array as _up
 
-__all__ = ["HELPERS", "UNARY", "BINARY", "SPECIAL", "MARGIN", "LIBM_ABS"]
+__all__ = ["HELPERS", "UNARY", "BINARY", "SPECIAL", "LIBM_ABS"]
 
 _INF = math.inf
 _MAXF = float(np.finfo(float).max)
@@ -30,10 +30,6 @@ _TINY = 2.0**-1074  # smallest subnormal
 _REL = 4e-15  # relative margin for libm results (numpy vs. glibc differ by <= 5 ulps)
 _ABS = 1e-300  # absolute margin for libm results (subnormal range)
 _TRIG_REL = 1e-12  # relative slack when deciding whether an interval contains an extremum/pole
-
-#: Relative safety margin applied to every certified number computed from enclosures by numpy
-#: linear algebra (eigenvalues, spectral norms), for its floating-point error.
-MARGIN = 1e-10
 
 _where = np.where
 _fmin = np.fmin
