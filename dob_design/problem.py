@@ -161,7 +161,10 @@ def inverse_diagonal_upper(P: np.ndarray) -> np.ndarray:
     from .rigorous.rounding import down, up, up_array
 
     m = P.shape[0]
-    X = np.linalg.inv(P)
+    try:
+        X = np.linalg.inv(P)
+    except np.linalg.LinAlgError:  # singular in floating point: nothing proved
+        return np.full(m, np.inf)
     X = (X + X.T) / 2
     E = midrad.sub(midrad.exact(np.eye(m)), midrad.matmul(midrad.exact(P), midrad.exact(X)))
     eta = float(midrad.spectral_norm_upper_batch(E))

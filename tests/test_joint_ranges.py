@@ -165,3 +165,22 @@ def test_every_level_set_of_the_sharp_theorem_is_checked(paper):
     assert ev.joint_checks["Omega_l"]["ok"] and not ev.joint_checks["Omega_w (w = 4)"]["ok"]
     d = Sharp().design(ev, narrowed.eps)
     assert d.mu_star is None and "Omega_w" in d.reason
+
+
+def test_inverse_diagonal_upper_bounds_the_exact_inverse(rng):
+    """Against Arb's inverse of the float matrix: an upper bound, within 1e-10 relative (the loss
+    is about cond(P) n u); a numerically singular matrix gives inf."""
+    from flint import arb_mat
+
+    from dob_design.problem import inverse_diagonal_upper
+    from dob_design.rigorous import precision
+
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T + 0.1 * np.eye(6)
+    b = inverse_diagonal_upper(P)
+    with precision():
+        exact = arb_mat(P.tolist()).inv()
+    for i in range(6):
+        assert b[i] >= float(exact[i, i].upper()) and b[i] <= float(exact[i, i].mid()) * (1 + 1e-10)
+    for S in (np.ones((3, 3)), np.array([[1.0, 1.0], [1.0, 1.0 + 2.0**-52]])):
+        assert np.isinf(inverse_diagonal_upper(S)).all()
