@@ -215,14 +215,18 @@ class NominalMetric:
             Aj, ej = congr(X)
             A.append((Aj + Aj.transpose(0, 2, 1)) / 2)
             err = err + ej
-        # err: float sums of nonnegative terms, at most 2n + d + 6 roundings deep
+        # err (the remainders and the float congruences, |Delta| <= err entrywise for the
+        # symmetric difference Delta): float sums of nonnegative terms, at most 2n + d + 6
+        # roundings deep; by Weyl the eigenvalues move by at most ||Delta||_2 <=
+        # lambda_max((err + err') / 2), proved once for all vertices
         err = _up(err * (1 + (2 * n + d + 8) * 2.0**-52))
+        enorm = midrad.lambda_max_upper_batch(midrad.exact(err))
         I0 = np.eye(n)[None] + (E0 + E0.transpose(0, 2, 1)) / 2
         # the matrices at the vertices of the eps box, each I0 + sum_j s_j A_j formed in
         # floating point: that rounding, the subtraction of I and the symmetrisations (each at
-        # most u |.|) are covered by (2d + 8) u (I + |I0| + sum |A_j|), err added to it
+        # most u |.|) are covered by (2d + 8) u (1 + |I0| + sum |A_j|)
         mag = 1.0 + np.abs(I0) + sum(np.abs(Aj) for Aj in A)
-        rad = _up(err + _up(mag * (d + 4) * 2.0**-52))
+        rad = _up(mag * (d + 4) * 2.0**-52)
         lmin = np.full(N, np.inf)
         lmax = np.full(N, -np.inf)
         for signs in itertools.product((-1.0, 1.0), repeat=d):
@@ -232,6 +236,8 @@ class NominalMetric:
             lo, hi = midrad.eig_bounds_batch((S, rad))
             lmin = np.minimum(lmin, lo)
             lmax = np.maximum(lmax, hi)
+        with np.errstate(invalid="ignore"):
+            lmin, lmax = _dn(lmin - enorm), _up(lmax + enorm)
         lmin = np.where(ok & ~np.isnan(lmin), lmin, -np.inf)
         lmax = np.where(ok & ~np.isnan(lmax), lmax, np.inf)
         return (lmin, lmax) + _preconditioner_norms(K) + ((K,) if with_K else ())
