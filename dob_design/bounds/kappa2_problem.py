@@ -266,9 +266,13 @@ class Kappa2Problem:
         m = P.shape[0]
         ok = np.ones(L.shape[1], bool)
         if not hasattr(self, "_lam_sub"):
-            self._lam_sub = np.array([
-                max(0.0, np.linalg.eigvalsh(np.delete(np.delete(P, i, 0), i, 1))[0]
-                    * (1 - 1e-9) - 1e-12 * np.abs(P).max()) for i in range(m)])
+            # lambda_min(P_{-i,-i}) bounded below in midpoint-radius arithmetic; the former
+            # float estimate lowered by 1e-9 is kept where it lies below the proved bound (the
+            # contraction's former path; any lower bound is valid)
+            minors = np.stack([np.delete(np.delete(P, i, 0), i, 1) for i in range(m)])
+            est = np.linalg.eigvalsh(minors)[:, 0] * (1 - 1e-9) - 1e-12 * np.abs(P).max()
+            proved = midrad.lambda_min_lower_batch(midrad.exact(minors))
+            self._lam_sub = np.maximum(np.minimum(proved, est), 0.0)
         with np.errstate(invalid="ignore"):
             for _ in range(passes):
                 for i in range(m):
