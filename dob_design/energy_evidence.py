@@ -20,6 +20,7 @@ from .bounds import Bound
 from .bounds.constants import consistent
 from .lyapunov import level_set_l
 from .problem import level_set_in_joint_ranges
+from .rigorous.rounding import down as _down, up as _up
 
 __all__ = ["EnergyEvidence"]
 
@@ -284,7 +285,7 @@ class EnergyEvidence:
         if not st["certified"]:
             return None
         gamma = float(self.problem.gamma[0, 0])
-        k3 = gamma / st["s_plus"] * (1 - 1e-12)
+        k3 = _down(gamma / st["s_plus"])  # one correctly rounded division
         W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
         if sampled:
             b = self.energy_b(w, sampled=True)
@@ -303,7 +304,7 @@ class EnergyEvidence:
             b = self.energy_b(w)
             grid = rho_grid(self.problem.eps, g.gamma1, b)
             K = tuple((r, k) for r, k in zip(grid, self.K_E_all(grid, w)) if k is not None)
-            return EnergyConstants(kappa1=Wc * b * (1 + 1e-12), kappa3=k3,
+            return EnergyConstants(kappa1=_up(Wc * b), kappa3=k3,
                                    beta=self.energy_beta(w).certified,
                                    kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,
                                    gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,

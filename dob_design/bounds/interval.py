@@ -3,8 +3,8 @@
 interval matrices) and :mod:`dob_design.rigorous.interval_ops` (the operations); this name
 stays for existing imports."""
 
-from ..rigorous.interval import (MARGIN, SUPPORTED_OPS, CentredForm, Instruction,
+from ..rigorous.interval import (SUPPORTED_OPS, CentredForm, Instruction,
                                  IntervalFunction, decode, eig_lower, enclose, weyl_lower)
 
-__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS", "MARGIN",
+__all__ = ["IntervalFunction", "CentredForm", "enclose", "SUPPORTED_OPS",
            "Instruction", "decode", "eig_lower", "weyl_lower"]
