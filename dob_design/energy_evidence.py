@@ -18,9 +18,9 @@ import numpy as np
 
 from .bounds import Bound
 from .bounds.constants import consistent
-from .lyapunov import level_set_l
+from .lyapunov import level_set_l, rho_level_l
 from .problem import level_set_in_joint_ranges
-from .rigorous.rounding import down as _down, up as _up
+from .rigorous.rounding import down as _down, down_array, up as _up, up_array
 
 __all__ = ["EnergyEvidence"]
 
@@ -54,7 +54,7 @@ class EnergyEvidence:
         lam = self._metric_at_q0()[0 if sampled else 1]
         d = self.get("delta_eta")
         d = d.sampled if sampled else self.value_of(d)
-        return math.sqrt(lam) * d * (1 + 1e-12)
+        return _up(_up(math.sqrt(lam)) * d)
 
     def energy_level(self, w: float, sampled: bool = False) -> float:
         """l_w of Omega_E = {e' P_e e + (w/2) ||eta~||_{M_bar}^2 <= l_w}."""
@@ -77,9 +77,8 @@ class EnergyEvidence:
             # a joint range is kept where the reach is wider (periodic M: a full turn suffices)
             diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
             n = self.problem.model.n
-            r = np.sqrt(self.energy_level(w) * diag[:n]) * (1 + 1e-12)
-            lo, hi = qr[:, 0] - r, qr[:, 1] + r
-            lo, hi = lo - np.abs(lo) * 2.0**-51, hi + np.abs(hi) * 2.0**-51
+            r = up_array(np.sqrt(up_array(self.energy_level(w) * diag[:n])))
+            lo, hi = down_array(qr[:, 0] - r), up_array(qr[:, 1] + r)
             ok = np.isfinite(lo) & np.isfinite(hi)
             dom[ok, 0] = np.maximum(dom[ok, 0], lo[ok])
             dom[ok, 1] = np.minimum(dom[ok, 1], hi[ok])
@@ -93,10 +92,10 @@ class EnergyEvidence:
         n = self.problem.model.n
         ref = np.zeros(n)
         for c in self.problem.reference.components:
-            ref[c.joint] += abs(c.amplitude) * abs(c.omega)
+            ref[c.joint] = _up(ref[c.joint] + _up(abs(c.amplitude) * abs(c.omega)))
         diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))[n:]
-        e2 = np.sqrt(self.energy_level(w) * diag)
-        return (ref + e2) * (1 + 1e-12) + 1e-300
+        e2 = up_array(np.sqrt(up_array(self.energy_level(w) * diag)))
+        return up_array(ref + e2) + 1e-300
 
     def energy_metric(self, w: float):
         """(Bound lambda_min(M_bar), None) over the domain of Omega_E, to within half the
@@ -205,8 +204,7 @@ class EnergyEvidence:
         ||eta~||_{M_bar} <= rho."""
         g, ly = self.gains, self.lyapunov
         b = self.energy_b(w)
-        e_part = ly.lambda_max * (g.gamma1**2 + g.gamma2**2) * b**2 * rho**2
-        return (min(self.energy_level(w), e_part) + 0.5 * rho**2) * (1 + 1e-12)
+        return rho_level_l(ly, g, b, rho, self.energy_level(w))
 
     def K_E(self, rho: float, w: float) -> float | None:
         """K_E(rho) >= max ||d/dt eta*||_{M_bar} over S_E(rho) (certified; None if not)."""
@@ -229,7 +227,7 @@ class EnergyEvidence:
         st = self.structural
         s_minus = st["s_minus_sampled"] if sampled else st["s_minus"]
         lmin = self._energy_lmin_sampled() if sampled else self.energy_metric(w)[0].certified
-        return 1.0 / (s_minus * math.sqrt(lmin)) * (1 + 1e-12)
+        return _up(1.0 / _down(s_minus * _down(math.sqrt(lmin))))
 
     def _energy_lmin_sampled(self):
         """Sampled extremes of the eigenvalues of M_bar over the joint ranges (weight choice)."""

@@ -23,9 +23,10 @@ from .bounds.kappa2 import kappa2_bounds, kappa2_sampled
 from .bounds.lmi import assumption1_lmi
 from .energy_evidence import EnergyEvidence
 from .errors import InputError
-from .lyapunov import error_lyapunov, level_set_l, peak_gains
+from .lyapunov import error_lyapunov, level_set_l, peak_gains, rho_level_l
 from .problem import Problem, level_set_in_joint_ranges
 from .quasi_steady_state import derive, derive_full
+from .rigorous.rounding import up as _up, up_sum
 from .settings import Settings
 from .theorems.theorem1 import (choose_alpha, condition18, initial_psi_bounds,
                                 theorem1_kappa2_bound)
@@ -264,11 +265,8 @@ class Evidence(EnergyEvidence):
         <= rho^2 / 2; for w >= 1, V <= V_w <= l_w as well."""
         g, b = self.gains, self.get("norm_Minv_Mbar").certified
         l_w = self.l_w(w)
-        e_part = self.lyapunov.lambda_max * (g.gamma1**2 + g.gamma2**2) * b**2 * rho**2
-        lr = min(l_w, e_part) + 0.5 * rho**2
-        if w >= 1.0:
-            lr = min(lr, l_w)
-        return lr * (1 + 1e-12)
+        lr = rho_level_l(self.lyapunov, g, b, rho, l_w)
+        return min(lr, l_w) if w >= 1.0 else lr
 
     def K(self, rho: float, w: float = 1.0) -> Bound:
         """K(rho) >= max ||d/dt eta*|| over S(rho), the kappa2 branch and bound over
@@ -322,8 +320,9 @@ class Evidence(EnergyEvidence):
             d_eta = self.value_of(self.get("delta_eta"))
             if self.form == "full":
                 c1 = self.value_of(self.get("delta_psi1"))
-                return (self.lyapunov.lambda_max * self.delta_e**2 + 0.5 * c1**2
-                        + 0.5 * self.alpha * d_eta**2) * (1 + 1e-12)
+                return up_sum([_up(self.lyapunov.lambda_max * _up(self.delta_e * self.delta_e)),
+                               _up(0.5 * _up(c1 * c1)),
+                               _up(_up(0.5 * self.alpha) * _up(d_eta * d_eta))])
             return level_set_l(self.lyapunov, self.delta_e, d_eta)
         return self.once("l", make)
 

@@ -19,7 +19,8 @@ from .rigorous import (EigenBounds, ball, ball_matrix, eigenvalue_bounds, is_pos
 from .rigorous import midrad
 from .rigorous.rounding import up_array
 
-__all__ = ["ErrorLyapunov", "error_lyapunov", "level_set_l", "PeakGains", "peak_gains"]
+__all__ = ["ErrorLyapunov", "error_lyapunov", "level_set_l", "rho_level_l", "PeakGains",
+           "peak_gains"]
 
 
 @dataclass(frozen=True)
@@ -97,6 +98,17 @@ def level_set_l(lyap: ErrorLyapunov, delta_e: float, delta_eta: float, w: float 
     with precision():
         return upper(ball(lyap.lambda_max) * ball(delta_e) ** 2
                      + ball(w) * ball(delta_eta) ** 2 / 2)
+
+
+def rho_level_l(lyap: ErrorLyapunov, gains: "PeakGains", b: float, rho: float,
+                l_w: float) -> float:
+    """A level holding S(rho) = {||e1|| <= gamma1 b rho, ||e2|| <= gamma2 b rho, ||eta~|| <=
+    rho} within Omega_w: ``min(l_w, lambda_max(P_e) (gamma1^2 + gamma2^2) b^2 rho^2) + rho^2/2``
+    (an upper bound, ball arithmetic)."""
+    with precision():
+        e_part = upper(ball(lyap.lambda_max) * (ball(gains.gamma1) ** 2 + ball(gains.gamma2) ** 2)
+                       * ball(b) ** 2 * ball(rho) ** 2)
+        return upper(ball(min(l_w, e_part)) + ball(rho) ** 2 / 2)
 
 
 @dataclass(frozen=True)

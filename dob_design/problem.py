@@ -14,7 +14,7 @@ from .closed_loop import PAPER_DQ0, PAPER_Q0, ClosedLoop
 from .controller import make_controller, spd_matrix
 from .errors import InputError
 from .implementation.spec import Implementation
-from .rigorous.rounding import up_sum as _sum_up
+from .rigorous.rounding import down, up, up_sum as _sum_up
 from .model import Manipulator, paper_two_link
 from .model.joints import FULL_TURN_MARGIN, is_full_turn, is_periodic, joint_ranges as _joint_ranges
 from .signals import Signal, commensurate, disturbance as disturbance_by_name, paper_reference
@@ -223,10 +223,8 @@ def level_set_in_joint_ranges(problem: Problem, P_e: np.ndarray, l: float) -> di
         return out
     diag = inverse_diagonal_upper(np.asarray(P_e, dtype=float))[:n]
     for i in range(n):
-        r = math.sqrt(l * diag[i]) * (1 + 1e-12) if np.isfinite(diag[i]) else math.inf
-        lo = qr[i, 0] - r
-        hi = qr[i, 1] + r
-        lo, hi = lo - abs(lo) * 2.0**-51, hi + abs(hi) * 2.0**-51
+        r = up(math.sqrt(up(l * diag[i]))) if np.isfinite(diag[i]) else math.inf
+        lo, hi = down(qr[i, 0] - r), up(qr[i, 1] + r)
         rows[i].update(q_r=qr[i].tolist(), r=float(r), reach=[float(lo), float(hi)])
         if full[i]:
             continue

@@ -16,14 +16,16 @@ import flint
 import numpy as np
 
 from ..errors import InputError
+from .scalars import ball as _b
+from .scalars import eigen_balls as _eigen_balls
+from .scalars import item as _item
+from .scalars import lower as _lower
+from .scalars import rho_sharp
+from .scalars import upper as _upper
 
 __all__ = ["load_problem", "check_domain", "check_chain"]
 
 A = flint.arb
-
-
-def _b(x) -> flint.arb:
-    return A(float(x))
 
 
 def load_problem(data: dict, problem_path=None):
@@ -121,19 +123,6 @@ def check_domain(name: str, meta: dict, data: dict, problem, P) -> None:
 
 # -- the chain ---------------------------------------------------------------------------------
 
-def _item(name, cert, recomputed, ok, reason=None) -> dict:
-    return {"name": name, "certificate": cert, "recomputed": recomputed, "confirmed": bool(ok),
-            "reason": None if ok else reason}
-
-
-def _upper(x: flint.arb) -> float:
-    return float(x.upper())
-
-
-def _lower(x: flint.arb) -> float:
-    return float(x.lower())
-
-
 def _direct_invariance(k1, k3, k2, w, lmin, lmax, lw, mu, max_boxes=200000) -> bool:
     """V_w' < 0 on the boundary of Omega_w at mu (bisection over c = ||eta~|| in balls)."""
     k1, k3, k2, w, lmin, lmax, lw, mu = map(_b, (k1, k3, k2, w, lmin, lmax, lw, mu))
@@ -176,27 +165,6 @@ def _eps_sharp(mu, k2w, k3, K, g1, b) -> flint.arb:
     return _b(g1) * _b(b) * rho_sharp(mu, k2w, k3, K)
 
 
-def rho_sharp(mu, k2w, k3, K) -> flint.arb:
-    """An upper bound of rho_inf(mu') for every 0 < mu' <= mu (balls): the K(rho) iteration
-    from rho_1 = mu kappa2_w / kappa3 on the monotone envelope K_env(rho) = min(kappa2_w,
-    min{K(r): grid r > rho}) (every grid value above rho bounds max ||d/dt eta*|| over S(rho),
-    whose sets grow with rho).  The iteration is nondecreasing in mu and in rho, so its value
-    at mu bounds it at every smaller mu."""
-    mu, k2w, k3 = map(_b, (mu, k2w, k3))
-    rho = A((mu * k2w / k3).upper())
-    for _ in range(400):
-        above = [_b(k) for r, k in K if r > rho.upper()]
-        kk = k2w
-        for k in above:
-            if k < kk:
-                kk = k
-        nxt = mu * kk / k3
-        if not nxt.upper() < rho.upper():
-            break
-        rho = A(nxt.upper())
-    return rho
-
-
 def check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
     """Every link from the confirmed constants to mu* and the eps curve (module docstring),
     in balls of 212 bits (so that a certified float rounded outward by one ulp is still
@@ -221,13 +189,6 @@ def _reference_at_zero(problem) -> list:
                                                             ref.derivatives[1]))])
     (vals,) = BallFunction(f)([[A(0)]])
     return vals
-
-
-def _eigen_balls(P):
-    """Balls of the smallest and largest eigenvalue of the symmetric P (arb; repeated eigenvalues allowed)."""
-    M = flint.acb_mat([[flint.acb(float(x)) for x in row] for row in P])
-    ev = sorted((e.real for e in M.eig(multiple=True)), key=lambda x: float(x.mid()))
-    return ev[0], ev[-1]
 
 
 def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
@@ -306,7 +267,7 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
                 Ks.append((k["rho"], confirmed[name]))
             lr = _b(lmax) * (_b(sharp["gamma1"]) ** 2 + _b(sharp["gamma2"]) ** 2) * \
                 _b(b or 0) ** 2 * _b(k["rho"]) ** 2
-            lr = min(_upper(lr), lw) + _upper(_b(k["rho"]) ** 2 / 2)
+            lr = _upper(_b(min(_upper(lr), lw)) + _b(k["rho"]) ** 2 / 2)
             if w >= 1:
                 lr = min(lr, lw)
             if not k["l_rho"] >= lr:

@@ -8,7 +8,7 @@ eigenvalues in arb, :func:`eps_direction_ball` recomputes
     eps_dir(mu) = min(gamma1 b rho_inf, gamma1 mu ||Gamma^-1|| (K + nu_inf)),
     nu_inf = (||Gamma|| ||R'|| rho_inf + mu ||J||) / (kappa3 - mu ||H||),
 
-with rho_inf the sharp iteration (:func:`dob_design.verify.chain.rho_sharp`) and each norm the
+with rho_inf the sharp iteration (:func:`dob_design.verify.scalars.rho_sharp`) and each norm the
 smallest confirmed bound over the grid values above rho_inf (S(r) grows with r, and the state is
 eventually in S(r) for every r > rho_inf).  Every input is nondecreasing in mu, so the value at
 mu* bounds the curve below it.  :func:`check_direction` compares the certificate's mu*, eps at
@@ -22,7 +22,11 @@ import flint
 import numpy as np
 
 from ..errors import InputError
-from .chain import _b, _eigen_balls, _item, _upper, rho_sharp
+from .scalars import ball as _b
+from .scalars import eigen_balls as _eigen_balls
+from .scalars import item as _item
+from .scalars import rho_sharp
+from .scalars import upper as _upper
 
 __all__ = ["check_direction", "check_second_order_domain", "eps_direction_ball",
            "gamma_norms_ball"]
