@@ -23,7 +23,8 @@ static inline double ru(double x) { return x * RU + TA; }
    rounding allowance, Frobenius norm otherwise */
 static double spec_up(const double *A, int n) {
   double F2 = 0; for (int i = 0; i < n * n; i++) F2 += A[i] * A[i];
-  if (n == 2) {
+  /* (above 2^-400 so that F2 * F2 and the allowance do not underflow) */
+  if (n == 2 && F2 > 0x1p-400) {
     double det = A[0] * A[3] - A[1] * A[2];
     double disc = fmax(0.0, F2 * F2 - 4.0 * det * det) + 16 * 0x1p-53 * F2 * F2;
     double s2 = fmin(F2, 0.5 * (F2 + sqrt(disc)));
@@ -54,6 +55,18 @@ static void at_vertex(const double *f, int m0, int p, int d, int nv, int v, cons
    K_v = min(KH, cMM * sup_box ||D_v||).  Vertices are visited from the most promising one
    (largest value at eps = 0) and skipped when a triangle-inequality bound cannot beat the best. */
 #include <stdlib.h>
+/* The corners are visited in Gray-code order, u = c + L s updated by one step +-2 l_j per
+   corner.  A running sum of k steps errs by up to k u (|c_i| + sum_j |l_ij|) (u = 2^-53, each
+   partial sum bounded by that magnitude), and 2^d steps at d = 12 would exceed the slack SL of
+   e_v (2^-42 (mag + |c| + |l|_1) >= 2^12 u (|c| + |l|_1), which also covers the combination
+   over the parameters).  Every RS corners u and lw are therefore formed afresh from c, the
+   signs s (+-1, exact products) and L: no chain is longer than d + RS - 1 <= 75 additions. */
+#define RS 64
+static inline void resync(int n, int d, const double *s, const double *cv, const double *lv,
+                          const double *g, double *u, double *lw) {
+  if (lw) { double w = 0; for (int j = 0; j < d; j++) w += s[j] * g[j]; *lw = w; }
+  if (u) for (int i = 0; i < n; i++) { double a = cv[i]; for (int j = 0; j < d; j++) a += s[j] * lv[i * MAXD + j]; u[i] = a; }
+}
 #define NW 5
 static const double WF[NW] = {0.0, 1.0, 0.25, 0.0625, 0.015625};
 static double corner_max(int n, int d, const double *cv, const double *lv, const double *g,
@@ -72,6 +85,7 @@ static double corner_max(int n, int d, const double *cv, const double *lv, const
     s[j] = -s[j];
     for (int i = 0; i < n; i++) u[i] += 2.0 * s[j] * lv[i * MAXD + j];
     lw += 2.0 * s[j] * g[j];
+    if (((gi + 1) & (RS - 1)) == 0) resync(n, d, s, cv, lv, g, u, &lw);
   }
   return vmax;
 }
@@ -218,6 +232,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
         int j = __builtin_ctzl((unsigned long)(gi + 1));
         s[j] = -s[j];
         lw += 2.0 * s[j] * g[j];
+        if (((gi + 1) & (RS - 1)) == 0) resync(n, d, s, NULL, NULL, g, NULL, &lw);
       }
       double mx = -INFINITY; int nan = 0;
       for (long gi = 0; gi < nc; gi++) { if (LWC[gi] > mx) mx = LWC[gi]; nan |= !(LWC[gi] == LWC[gi]); }
@@ -226,6 +241,8 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
     for (int iw = 0; iw < nw; iw++) {
     /* tangent points of sqrt: any w0 > 0 gives a valid bound, the smallest is kept */
     double w0 = iw == 0 ? fmin(fmax(wc[k], whi[k] / 16.0), whi[k]) : whi[k] * WF[iw];
+    /* a tangent point that underflowed to 0 while rho may be positive: w0 = whi instead */
+    if (!(w0 > 0) && whi[k] > 0) w0 = whi[k];
     double sq = sqrt(w0);
     int first = -1; double firstval = -INFINITY;
     for (int v = 0; v < nv; v++) {
@@ -264,6 +281,7 @@ void k2_vertex_bound(long N, int n, int p, int d, int nv, const double *forms,
           s[j] = -s[j];
           if (s[j] > 0) { for (int i = 0; i < n; i++) u[i] += tw[j][i]; }
           else { for (int i = 0; i < n; i++) u[i] -= tw[j][i]; }
+          if (((gi + 1) & (RS - 1)) == 0) resync(n, d, s, cv, lv, NULL, u, NULL);
         }
         /* sqrt is correctly rounded, hence monotone: sqrt(max ss) = max sqrt(ss) */
         SQM[v] = nan ? INFINITY : sqrt(mx);
