@@ -25,7 +25,8 @@ from ..rigorous import midrad
 from ..rigorous.midrad import from_bounds
 from ..rigorous.rounding import NONNEG_ABS as _TA
 from ..rigorous.rounding import up_array as _up
-from ..rigorous.rounding import up_nonneg
+from ..rigorous.rounding import down_add_array, down_array, up_add_array, up_nonneg
+from ..rigorous.rounding import TINY, up_array
 from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .kappa2_kernel import C_BOUND, specialised
@@ -64,6 +65,36 @@ def _vertex_tree(V: np.ndarray):
     return (np.array(par, dtype=np.int32), np.array(lev, dtype=np.int32), X,
             np.ascontiguousarray(np.abs(X)), leaf)
 
+
+
+def _outer_roots(tlo, thi, m2, lam, pii, l):
+    """Proved bounds (xm, xp) of the outer roots of :meth:`Kappa2Problem.contract`:
+    xm <= (-b_hi - sqrt(b_hi^2 + cc)) / P_ii and xp >= (-b_lo + sqrt(b_lo^2 + cc)) / P_ii with
+    cc >= P_ii (l - r_lo), from the float terms tlo, thi (rows: P_ik times the box ends, each
+    within half an ulp of its exact value) and m2 (the float sum of the squared migs).
+
+    A sum of k floats errs by at most (k - 1) 2^-53 times the sum of their magnitudes (Higham,
+    recursive or pairwise), covered by k 2^-53 of the magnitudes rounded up; both roots are
+    monotone in b (xp decreasing, xm decreasing), so b_lo rounded down and b_hi rounded up
+    bound them; r_lo is rounded down, hence cc up.
+    """
+    k = max(tlo.shape[0], 1)
+    g = (k + 1) * 2.0**-53
+    bl = down_add_array(down_array(tlo).sum(axis=0)
+                        - up_array(up_nonneg(np.abs(tlo).sum(axis=0), k) * g))
+    bh = up_add_array(up_array(thi).sum(axis=0)
+                      + up_array(up_nonneg(np.abs(thi).sum(axis=0), k) * g))
+    # m2: nonnegative terms, so the float sum is at most (1 + u)^k-times too large (each
+    # square within half an ulp, or 2^-1075 where it underflows): m2 (1 - 2 g) rounded down,
+    # less k 2^-1074, is below the exact sum
+    r = down_array(lam * down_array(m2 * (1.0 - 2.0 * g)))
+    r = down_add_array(r - up_array(lam * (k * TINY)))
+    cc = np.maximum(up_array(pii * up_add_array(l - r)), 0.0)
+    sp = up_array(np.sqrt(up_add_array(up_array(bl * bl) + cc)))
+    sm = up_array(np.sqrt(up_add_array(up_array(bh * bh) + cc)))
+    xp = up_array(up_add_array(sp - bl) / pii)
+    xm = down_array(down_add_array(-bh - sm) / pii)
+    return xm, xp
 
 
 def feasible_e(e: np.ndarray, P: np.ndarray, l: float):
@@ -242,7 +273,8 @@ class Kappa2Problem:
         wc = wc + 2.0**-44 * np.abs(gw).sum(axis=0)
         whi = 2 * (l - qlo)
         whi = whi + np.abs(whi) * 2.0**-50
-        whi = np.where(qlo <= l, np.maximum(whi, 0.0), -1.0)
+        # an undefined qlo proves nothing: such a box stays (whi = inf)
+        whi = np.where(qlo <= l, np.maximum(whi, 0.0), np.where(np.isnan(qlo), np.inf, -1.0))
         return wc, gw, whi
 
     def contract(self, L, H, passes=2):
@@ -274,10 +306,13 @@ class Kappa2Problem:
                     lo, hi = L[1:], H[1:]
                     others = [k for k in range(m) if k != i]
                     Pi = P[i, others][:, None]
-                    blo = np.where(Pi >= 0, Pi * lo[others], Pi * hi[others]).sum(axis=0)
-                    bhi = np.where(Pi >= 0, Pi * hi[others], Pi * lo[others]).sum(axis=0)
+                    tlo = np.where(Pi >= 0, Pi * lo[others], Pi * hi[others])
+                    thi = np.where(Pi >= 0, Pi * hi[others], Pi * lo[others])
+                    blo = tlo.sum(axis=0)
+                    bhi = thi.sum(axis=0)
                     mig = np.maximum(np.maximum(lo[others], -hi[others]), 0.0)
-                    rlo = self._lam_sub[i] * (mig**2).sum(axis=0) * (1 - 1e-12)
+                    m2 = (mig**2).sum(axis=0)
+                    rlo = self._lam_sub[i] * m2 * (1 - 1e-12)
                     cc = P[i, i] * (l - rlo)
                     # with l >= r_lo the two outer roots bracket 0 and bound every feasible x
                     # (x >= 0: x b_lo <= x b;  x <= 0: x b_hi <= x b); otherwise no contraction
@@ -288,8 +323,11 @@ class Kappa2Problem:
                     xp = (-blo + sp) / P[i, i]
                     xm = (-bhi - sm) / P[i, i]
                     slack = 1e-12 * (np.abs(blo) + np.abs(bhi) + sp + sm + 1.0) / P[i, i]
-                    xp = xp + slack
-                    xm = xm - slack
+                    # the roots proved by directed rounding; the former float roots widened by
+                    # 1e-12 are kept where they lie outside (the contraction's former path)
+                    pxm, pxp = _outer_roots(tlo, thi, m2, self._lam_sub[i], P[i, i], l)
+                    xp = np.maximum(xp + slack, pxp)
+                    xm = np.minimum(xm - slack, pxm)
                     L[1 + i] = np.where(good, np.maximum(L[1 + i], xm), L[1 + i])
                     H[1 + i] = np.where(good, np.minimum(H[1 + i], xp), H[1 + i])
                     bad = L[1 + i] > H[1 + i]
@@ -451,6 +489,8 @@ class Kappa2Problem:
                     w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
                 else:
                     w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
+                # a tangent point that underflowed to 0 while rho may be positive: whi instead
+                w0 = np.where((w0 > 0) | ~(whi[s] > 0), w0, whi[s])
                 sq = np.sqrt(w0)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)

@@ -51,11 +51,18 @@ def spectral_upper(A: np.ndarray) -> np.ndarray:
     allowance), Frobenius norm otherwise."""
     F2 = (A * A).sum(axis=(-2, -1))
     if A.shape[-1] == 2 and A.shape[-2] == 2:
+        # the allowance 16 u F2^2 covers the rounding of F2^2 - 4 det^2 (about 15 u F^2 in
+        # all, |det| <= F / 2); the closed form only for F2 in (2^-400, 2^400), where F2^2 and
+        # the allowance neither underflow (an underflowed disc would give F2 / 2, not F2) nor
+        # overflow
         det = A[..., 0, 0] * A[..., 1, 1] - A[..., 0, 1] * A[..., 1, 0]
-        disc = np.maximum(0.0, F2 * F2 - 4.0 * det * det) + 16 * 2.0**-53 * F2 * F2
-        s2 = np.minimum(F2, 0.5 * (F2 + np.sqrt(disc)))
-        return np.sqrt(s2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + NONNEG_ABS
-    return np.sqrt(F2 * (1 + 2.0**-46)) * (1 + 2.0**-46) + NONNEG_ABS
+        with np.errstate(over="ignore", invalid="ignore"):
+            disc = np.maximum(0.0, F2 * F2 - 4.0 * det * det) + 16 * 2.0**-53 * F2 * F2
+            s2 = np.where((F2 > 2.0**-400) & (F2 < 2.0**400),
+                          np.minimum(F2, 0.5 * (F2 + np.sqrt(disc))), F2)
+        F2 = s2
+    # the absolute term under the root covers squares that underflowed (n^2 2^-1075 at most)
+    return np.sqrt(F2 * (1 + 2.0**-46) + NONNEG_ABS) * (1 + 2.0**-46) + NONNEG_ABS
 
 
 def convex_box_max(c: np.ndarray, L: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -115,6 +122,8 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
                 w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
             else:
                 w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
+            # a tangent point that underflowed to 0 while rho may be positive: whi instead
+            w0 = np.where((w0 > 0) | ~(whi[s] > 0), w0, whi[s])
             sq = np.sqrt(w0)
             with np.errstate(divide="ignore", invalid="ignore"):
                 kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
