@@ -3,12 +3,14 @@ seeded and adversarial inputs: the contraction's outer roots, the 2x2 spectral-n
 corner-free convex maximum and its undefined inputs."""
 
 import itertools
+from fractions import Fraction
 
 import mpmath
 import numpy as np
 import pytest
 
-from dob_design.bounds.kappa2_problem import Kappa2Problem, _outer_roots
+from dob_design.bounds.kappa2_problem import Kappa2Problem
+from dob_design.bounds.kappa2_steps import inv_sqrt_up, mul_up, offset_box, outer_roots
 from dob_design.bounds.kappa2_wide import convex_box_max, spectral_upper
 
 mpmath.mp.prec = 200
@@ -78,7 +80,7 @@ def test_outer_roots_enclose_the_exact_roots():
         mig = np.abs(rng.normal(size=(k, 1)))
         m2 = (mig**2).sum(axis=0)
         lam, pii, l = float(rng.uniform(0.1, 2)), float(rng.uniform(0.1, 3)), float(rng.uniform(0.5, 4))
-        xm, xp = _outer_roots(tlo, thi, m2, lam, pii, l)
+        xm, xp = outer_roots(tlo, thi, m2, lam, pii, l)
         bl = mpmath.fsum(MP(float(t)) for t in tlo[:, 0])
         bh = mpmath.fsum(MP(float(t)) for t in thi[:, 0])
         rl = MP(lam) * mpmath.fsum(MP(float(x)) ** 2 for x in mig[:, 0])
@@ -87,6 +89,31 @@ def test_outer_roots_enclose_the_exact_roots():
             continue
         assert MP(float(xp[0])) >= (-bl + mpmath.sqrt(bl * bl + cc)) / MP(pii)
         assert MP(float(xm[0])) <= (-bh - mpmath.sqrt(bh * bh + cc)) / MP(pii)
+
+
+def test_scale_and_product_rounded_up_exactly():
+    rng = np.random.default_rng(2)
+    ws = [1.0, 2.0, 3.0, 4.0, 0.37, 1e-5, 1e5] + list(10.0 ** rng.uniform(-6, 6, 200))
+    for w in ws:
+        x = inv_sqrt_up(float(w))
+        assert Fraction(x) ** 2 * Fraction(float(w)) >= 1
+    assert inv_sqrt_up(1.0) == 1.0 and inv_sqrt_up(4.0) == 0.5
+    for a, b in 10.0 ** rng.uniform(-5, 5, (200, 2)):
+        assert Fraction(mul_up(a, b)) >= Fraction(a) * Fraction(b)
+    assert mul_up(2.1680553156051325, 1.0) == 2.1680553156051325
+
+
+def test_offset_box_contains_the_exact_offsets():
+    rng = np.random.default_rng(4)
+    nom = rng.normal(size=300) * 10.0 ** rng.uniform(-3, 3, 300)
+    lo = nom - np.abs(rng.normal(size=300)) * 10.0 ** rng.uniform(-9, 1, 300)
+    hi = nom + np.abs(rng.normal(size=300)) * 10.0 ** rng.uniform(-9, 1, 300)
+    vlo, vhi = offset_box(lo, hi, nom)
+    for j in range(300):
+        assert Fraction(float(vlo[j])) <= Fraction(float(lo[j])) - Fraction(float(nom[j]))
+        assert Fraction(float(vhi[j])) >= Fraction(float(hi[j])) - Fraction(float(nom[j]))
+    # exact differences stay as they are
+    assert np.array_equal(offset_box(np.array([0.5]), np.array([1.5]), np.array([1.0]))[0], [-0.5])
 
 
 def _exact_spec(A):

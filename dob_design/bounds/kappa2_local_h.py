@@ -27,6 +27,7 @@ from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
 from ..rigorous.compiled import build_library, split_runs
 from .kappa2_kernel import C_HBOUND, specialised
+from .kappa2_steps import offset_box
 
 __all__ = ["LocalH", "unique_rows"]
 
@@ -107,8 +108,9 @@ class LocalH:
         m = 1
         while m < 4 and (m + 1) ** len(mpar) * 2 ** len(mpar) * nv_o <= cap:
             m += 1
-        vlo = model.theta_box[:, 0] - model.theta_nominal
-        vhi = model.theta_box[:, 1] - model.theta_nominal
+        # the offsets of the parameter box, rounded outward where the float differences do
+        # not contain the exact ones (the vertex inequalities prove the sub-boxes they span)
+        vlo, vhi = offset_box(model.theta_box[:, 0], model.theta_box[:, 1], model.theta_nominal)
         edges = [np.linspace(vlo[j], vhi[j], m + 1) for j in mpar]
         edges = [np.concatenate([[vlo[j]], ed[1:-1], [vhi[j]]]) for j, ed in zip(mpar, edges)]
         SC, SV = [], []

@@ -25,12 +25,12 @@ from ..rigorous import midrad
 from ..rigorous.midrad import from_bounds
 from ..rigorous.rounding import NONNEG_ABS as _TA
 from ..rigorous.rounding import up_array as _up
-from ..rigorous.rounding import down_add_array, down_array, up_add_array, up_nonneg
-from ..rigorous.rounding import TINY, up_array
+from ..rigorous.rounding import up_nonneg
 from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .kappa2_kernel import C_BOUND, specialised
 from .kappa2_local_h import LocalH
+from .kappa2_steps import inv_sqrt_up, mul_up, outer_roots
 from .kappa2_wide import WIDE_DIMS, spectral_upper, wide_vertex_bound
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
@@ -65,36 +65,6 @@ def _vertex_tree(V: np.ndarray):
     return (np.array(par, dtype=np.int32), np.array(lev, dtype=np.int32), X,
             np.ascontiguousarray(np.abs(X)), leaf)
 
-
-
-def _outer_roots(tlo, thi, m2, lam, pii, l):
-    """Proved bounds (xm, xp) of the outer roots of :meth:`Kappa2Problem.contract`:
-    xm <= (-b_hi - sqrt(b_hi^2 + cc)) / P_ii and xp >= (-b_lo + sqrt(b_lo^2 + cc)) / P_ii with
-    cc >= P_ii (l - r_lo), from the float terms tlo, thi (rows: P_ik times the box ends, each
-    within half an ulp of its exact value) and m2 (the float sum of the squared migs).
-
-    A sum of k floats errs by at most (k - 1) 2^-53 times the sum of their magnitudes (Higham,
-    recursive or pairwise), covered by k 2^-53 of the magnitudes rounded up; both roots are
-    monotone in b (xp decreasing, xm decreasing), so b_lo rounded down and b_hi rounded up
-    bound them; r_lo is rounded down, hence cc up.
-    """
-    k = max(tlo.shape[0], 1)
-    g = (k + 1) * 2.0**-53
-    bl = down_add_array(down_array(tlo).sum(axis=0)
-                        - up_array(up_nonneg(np.abs(tlo).sum(axis=0), k) * g))
-    bh = up_add_array(up_array(thi).sum(axis=0)
-                      + up_array(up_nonneg(np.abs(thi).sum(axis=0), k) * g))
-    # m2: nonnegative terms, so the float sum is at most (1 + u)^k-times too large (each
-    # square within half an ulp, or 2^-1075 where it underflows): m2 (1 - 2 g) rounded down,
-    # less k 2^-1074, is below the exact sum
-    r = down_array(lam * down_array(m2 * (1.0 - 2.0 * g)))
-    r = down_add_array(r - up_array(lam * (k * TINY)))
-    cc = np.maximum(up_array(pii * up_add_array(l - r)), 0.0)
-    sp = up_array(np.sqrt(up_add_array(up_array(bl * bl) + cc)))
-    sm = up_array(np.sqrt(up_add_array(up_array(bh * bh) + cc)))
-    xp = up_array(up_add_array(sp - bl) / pii)
-    xm = down_array(down_add_array(-bh - sm) / pii)
-    return xm, xp
 
 
 def feasible_e(e: np.ndarray, P: np.ndarray, l: float):
@@ -192,7 +162,10 @@ class Kappa2Problem:
         # bounds on ||H|| are scaled by 1 / sqrt(weight) (weight 1 for Theorem 2).
         self.weight = float(getattr(qss, "fast_weight", 1.0))
         self.radius_scale = 1.0 / np.sqrt(self.weight)
-        self.c_MM = float(c_MM) * self.radius_scale
+        #: radius_scale and c_MM rounded up where their floats lie below the exact values
+        #: (checked exactly; weight 1 keeps them as they are)
+        self.radius_up = inv_sqrt_up(self.weight)
+        self.c_MM = mul_up(float(c_MM), self.radius_up)
         self.c_T = float(c_MM)  # ||T^-1|| = ||M^-1 M_bar|| (unscaled)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
@@ -263,14 +236,18 @@ class Kappa2Problem:
         qc = np.einsum("iN,iN->N", ec, Pe)
         mag = np.einsum("iN,ij,jN->N", np.abs(ec), self.Pabs, np.abs(ec))
         gq = 2 * np.abs(Pe) * er  # |grad q| R
+        # the float P C errs by at most m 2^-53 (|P| |C|) per row (any order of the sums), not
+        # by a multiple of |P C| itself: its share in grad q . R and grad w . R, covered by
+        # 2^-44 (|P| |C|) . R (m up to 500)
+        pmr = (self.Pabs @ np.abs(ec) * er).sum(axis=0)
         # convex q: q(C + d) >= q(C) + grad q . d  (tangent plane)
-        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l) - _TA
+        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l + 2 * pmr) - _TA
         qlo = np.maximum(np.maximum(qlo_i.ravel(), qlo_t), 0.0)
         wc = 2 * (l - qc)
         wc = wc + 2.0**-44 * (l + mag) * 2 + _TA
         gw = np.zeros((1 + 2 * self.n, N))
         gw[1:] = -4 * Pe * er
-        wc = wc + 2.0**-44 * np.abs(gw).sum(axis=0)
+        wc = wc + 2.0**-44 * (np.abs(gw).sum(axis=0) + 4 * pmr)
         whi = 2 * (l - qlo)
         whi = whi + np.abs(whi) * 2.0**-50
         # an undefined qlo proves nothing: such a box stays (whi = inf)
@@ -325,7 +302,7 @@ class Kappa2Problem:
                     slack = 1e-12 * (np.abs(blo) + np.abs(bhi) + sp + sm + 1.0) / P[i, i]
                     # the roots proved by directed rounding; the former float roots widened by
                     # 1e-12 are kept where they lie outside (the contraction's former path)
-                    pxm, pxp = _outer_roots(tlo, thi, m2, self._lam_sub[i], P[i, i], l)
+                    pxm, pxp = outer_roots(tlo, thi, m2, self._lam_sub[i], P[i, i], l)
                     xp = np.maximum(xp + slack, pxp)
                     xm = np.minimum(xm - slack, pxm)
                     L[1 + i] = np.where(good, np.maximum(L[1 + i], xm), L[1 + i])
@@ -359,8 +336,10 @@ class Kappa2Problem:
             elif self._bound_fn is not None and not numpy:
                 dforms = self.d_aa.raw(Cf, Rf)
                 if self.local_h is not None:
-                    KH = np.minimum(KH, self.local_h.cached(self, L[:, idx], H[:, idx], Cf, Rf,
-                                                            dforms) * self.radius_scale)
+                    kh = self.local_h.cached(self, L[:, idx], H[:, idx], Cf, Rf, dforms)
+                    # (exact for radius_up = 1, else rounded up: a product of two bounds)
+                    kh = kh if self.radius_up == 1.0 else _up(kh * self.radius_up)
+                    KH = np.minimum(KH, kh)
                 ubf, scf = self._vertex_bound_c(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx],
                                                 dforms=dforms)
             else:
