@@ -173,3 +173,43 @@ def test_convex_box_max_undefined_inputs_bound_nothing():
     c[1, 3] = np.inf
     ub = convex_box_max(c, L, a)
     assert not np.isfinite(ub).any() and not (ub == -np.inf).any()
+
+
+def test_box_geometry_bounds_the_exact_quadratic_form():
+    """qlo <= e' P e and w(C + R eps) <= wc + gw . eps at seeded points of boxes whose centre
+    makes P C cancel (ill-conditioned P), against exact rational evaluation."""
+    import casadi as ca
+
+    from dob_design.rigorous.interval import IntervalFunction
+
+    rng = np.random.default_rng(9)
+    n = 2
+    m = 2 * n
+    prob = object.__new__(Kappa2Problem)
+    prob.n, prob.l = n, 0.9
+    prob.P = _spd(rng, m, 1e6)
+    prob.Pabs = np.abs(prob.P)
+    ee = ca.SX.sym("e", m)
+    prob.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(prob.P, ee, ee)]))
+    w, U = np.linalg.eigh(prob.P)
+    N = 40
+    C = np.zeros((1 + m, N))
+    C[1:] = U[:, :1] * rng.uniform(0.1, 0.9, N) * np.sqrt(prob.l / w[0])  # P C small: cancels
+    C[1:, N // 2:] = rng.normal(size=(m, N - N // 2)) * 0.01
+    R = np.zeros((1 + m, N))
+    R[1:] = 10.0 ** rng.uniform(-9, -1, (m, N))
+    L, H = C - R, C + R
+    wc, gw, whi = prob._geometry(L, H, C, R)
+    Pf = [[Fraction(float(x)) for x in row] for row in prob.P]
+    for k in range(N):
+        for _ in range(8):
+            eps = rng.choice([-1.0, 1.0], size=m) if _ < 4 else rng.uniform(-1, 1, m)
+            y = [Fraction(float(C[1 + i, k])) + Fraction(float(R[1 + i, k])) * Fraction(float(eps[i]))
+                 for i in range(m)]
+            q = sum(Pf[i][j] * y[i] * y[j] for i in range(m) for j in range(m))
+            wex = 2 * (Fraction(prob.l) - q)
+            lin = Fraction(float(wc[k])) + sum(Fraction(float(gw[1 + i, k])) * Fraction(float(eps[i]))
+                                               for i in range(m))
+            assert wex <= lin, k
+            if q <= prob.l:
+                assert Fraction(float(whi[k])) >= wex, k
