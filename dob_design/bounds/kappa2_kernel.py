@@ -440,6 +440,10 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
   n = K2_N; p = K2_P; d = K2_D; pm = K2_PM; nS = K2_NS; nvS = K2_NVS; nU = K2_NU;
 #endif
   int NF = d + 2, nn = n * n;
+  /* a vertex value c_0 + sum_q th_q c_q (q < p for D, < pm for T) errs by at most (p + 1) u
+     times its magnitudes cm (p products, p additions, each partial bounded by cm): 2^-48
+     covers p <= 31, beyond the factor grows with p (the same numbers up to p = 30) */
+  const double ED = fmax(E48, (p + 2) * 0x1p-53), ET = fmax(E48, (pm + 2) * 0x1p-53);
   (void)SV;
   double *UD = malloc(sizeof(double) * (nU * nn + 1)), *UT = malloc(sizeof(double) * (nU * nn + 1));
   double *UA = malloc(sizeof(double) * (nU * nn + 1)), *UM = malloc(sizeof(double) * (nU * nn + 1));
@@ -457,14 +461,14 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
         for (int j = 0; j < d; j++) t += fabs(f[1 + j]);
         s += amax[q] * (t + f[d + 1]); cm += amax[q] * fabs(f[0]);
       }
-      s = ru(s + E48 * cm); dD2 += s * s; cD2 += cm * cm;
+      s = ru(s + ED * cm); dD2 += s * s; cD2 += cm * cm;
       double st = 0, tm = (i % (n + 1) == 0) ? 1.0 : 0.0;
       for (int q = 0; q < pm; q++) {
         const double *f = ft + (q * nn + i) * NF; double t = 0;
         for (int j = 0; j < d; j++) t += fabs(f[1 + j]);
         st += amax[mpar[q]] * (t + f[d + 1]); tm += amax[mpar[q]] * fabs(f[0]);
       }
-      st = ru(st + E48 * tm); dT2 += st * st;
+      st = ru(st + ET * tm); dT2 += st * st;
     }
     double dD = ru(sqrt(ru(dD2))), dT = ru(sqrt(ru(dT2)));
     if (!(dD < INFINITY) || !(dT < INFINITY)) { KH[k] = INFINITY; continue; }
@@ -478,7 +482,7 @@ void k2_hbound(long N, int n, int p, int pm, int d, const double *dforms, const 
         D[i * n + j] = v;
         double t = (i == j) ? 1.0 : 0.0, tm = fabs(t);
         for (int q = 0; q < pm; q++) { double c = th[mpar[q]] * ft[(q * nn + e) * NF]; t += c; tm += fabs(c); }
-        T[i * n + j] = t; eT2 += (E48 * tm) * (E48 * tm);
+        T[i * n + j] = t; eT2 += (ET * tm) * (ET * tm);
       }
       UE[u] = eT2;
       for (int i = 0; i < n; i++) for (int j = 0; j < n; j++) {
