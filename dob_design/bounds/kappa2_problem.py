@@ -236,18 +236,25 @@ class Kappa2Problem:
         qc = np.einsum("iN,iN->N", ec, Pe)
         mag = np.einsum("iN,ij,jN->N", np.abs(ec), self.Pabs, np.abs(ec))
         gq = 2 * np.abs(Pe) * er  # |grad q| R
-        # the float P C errs by at most m 2^-53 (|P| |C|) per row (any order of the sums), not
-        # by a multiple of |P C| itself: its share in grad q . R and grad w . R, covered by
-        # 2^-44 (|P| |C|) . R (m up to 500)
+        # Rounding (u = 2^-53, m = 2n, Higham's bounds, any order of the sums): qc errs by
+        # (2m + 2) u mag, and the float P C by m u (|P| |C|) per row, which enters grad q . R
+        # and grad w . R as 2 and 4 (m + 1) u pmr, pmr = (|P| |C|) . R.  The allowances
+        # 2^-44 (mag + gq + l) and 2^-43 (l + mag) leave (500 - 2m) u (l + mag) and
+        # (1014 - 4m) u (l + mag) beyond their own terms; where pmr (with a factor 2 to spare)
+        # needs more, 2^-44 2 pmr and 2^-44 4 pmr are added (m up to 250)
+        m = ec.shape[0]
         pmr = (self.Pabs @ np.abs(ec) * er).sum(axis=0)
+        room = l + mag
+        qx = np.where(4 * (m + 2) * pmr <= (500 - 2 * m) * room, 0.0, 2 * pmr)
+        wx = np.where(8 * (m + 2) * pmr <= (1014 - 4 * m) * room, 0.0, 4 * pmr)
         # convex q: q(C + d) >= q(C) + grad q . d  (tangent plane)
-        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l + 2 * pmr) - _TA
+        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l + qx) - _TA
         qlo = np.maximum(np.maximum(qlo_i.ravel(), qlo_t), 0.0)
         wc = 2 * (l - qc)
         wc = wc + 2.0**-44 * (l + mag) * 2 + _TA
         gw = np.zeros((1 + 2 * self.n, N))
         gw[1:] = -4 * Pe * er
-        wc = wc + 2.0**-44 * (np.abs(gw).sum(axis=0) + 4 * pmr)
+        wc = wc + 2.0**-44 * (np.abs(gw).sum(axis=0) + wx)
         whi = 2 * (l - qlo)
         whi = whi + np.abs(whi) * 2.0**-50
         # an undefined qlo proves nothing: such a box stays (whi = inf)
