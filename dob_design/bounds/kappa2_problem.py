@@ -30,6 +30,7 @@ from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .kappa2_kernel import C_BOUND, specialised
 from .kappa2_local_h import LocalH
+from .kappa2_steps import inv_sqrt_up, mul_up, outer_roots
 from .kappa2_wide import WIDE_DIMS, spectral_upper, wide_vertex_bound
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
@@ -161,7 +162,10 @@ class Kappa2Problem:
         # bounds on ||H|| are scaled by 1 / sqrt(weight) (weight 1 for Theorem 2).
         self.weight = float(getattr(qss, "fast_weight", 1.0))
         self.radius_scale = 1.0 / np.sqrt(self.weight)
-        self.c_MM = float(c_MM) * self.radius_scale
+        #: radius_scale and c_MM rounded up where their floats lie below the exact values
+        #: (checked exactly; weight 1 keeps them as they are)
+        self.radius_up = inv_sqrt_up(self.weight)
+        self.c_MM = mul_up(float(c_MM), self.radius_up)
         self.c_T = float(c_MM)  # ||T^-1|| = ||M^-1 M_bar|| (unscaled)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
@@ -232,17 +236,29 @@ class Kappa2Problem:
         qc = np.einsum("iN,iN->N", ec, Pe)
         mag = np.einsum("iN,ij,jN->N", np.abs(ec), self.Pabs, np.abs(ec))
         gq = 2 * np.abs(Pe) * er  # |grad q| R
+        # Rounding (u = 2^-53, m = 2n, Higham's bounds, any order of the sums): qc errs by
+        # (2m + 2) u mag, and the float P C by m u (|P| |C|) per row, which enters grad q . R
+        # and grad w . R as 2 and 4 (m + 1) u pmr, pmr = (|P| |C|) . R.  The allowances
+        # 2^-44 (mag + gq + l) and 2^-43 (l + mag) leave (500 - 2m) u (l + mag) and
+        # (1014 - 4m) u (l + mag) beyond their own terms; where pmr (with a factor 2 to spare)
+        # needs more, 2^-44 2 pmr and 2^-44 4 pmr are added (m up to 250)
+        m = ec.shape[0]
+        pmr = (self.Pabs @ np.abs(ec) * er).sum(axis=0)
+        room = l + mag
+        qx = np.where(4 * (m + 2) * pmr <= (500 - 2 * m) * room, 0.0, 2 * pmr)
+        wx = np.where(8 * (m + 2) * pmr <= (1014 - 4 * m) * room, 0.0, 4 * pmr)
         # convex q: q(C + d) >= q(C) + grad q . d  (tangent plane)
-        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l) - _TA
+        qlo_t = qc - gq.sum(axis=0) - 2.0**-44 * (mag + gq.sum(axis=0) + l + qx) - _TA
         qlo = np.maximum(np.maximum(qlo_i.ravel(), qlo_t), 0.0)
         wc = 2 * (l - qc)
         wc = wc + 2.0**-44 * (l + mag) * 2 + _TA
         gw = np.zeros((1 + 2 * self.n, N))
         gw[1:] = -4 * Pe * er
-        wc = wc + 2.0**-44 * np.abs(gw).sum(axis=0)
+        wc = wc + 2.0**-44 * (np.abs(gw).sum(axis=0) + wx)
         whi = 2 * (l - qlo)
         whi = whi + np.abs(whi) * 2.0**-50
-        whi = np.where(qlo <= l, np.maximum(whi, 0.0), -1.0)
+        # an undefined qlo proves nothing: such a box stays (whi = inf)
+        whi = np.where(qlo <= l, np.maximum(whi, 0.0), np.where(np.isnan(qlo), np.inf, -1.0))
         return wc, gw, whi
 
     def contract(self, L, H, passes=2):
@@ -274,10 +290,13 @@ class Kappa2Problem:
                     lo, hi = L[1:], H[1:]
                     others = [k for k in range(m) if k != i]
                     Pi = P[i, others][:, None]
-                    blo = np.where(Pi >= 0, Pi * lo[others], Pi * hi[others]).sum(axis=0)
-                    bhi = np.where(Pi >= 0, Pi * hi[others], Pi * lo[others]).sum(axis=0)
+                    tlo = np.where(Pi >= 0, Pi * lo[others], Pi * hi[others])
+                    thi = np.where(Pi >= 0, Pi * hi[others], Pi * lo[others])
+                    blo = tlo.sum(axis=0)
+                    bhi = thi.sum(axis=0)
                     mig = np.maximum(np.maximum(lo[others], -hi[others]), 0.0)
-                    rlo = self._lam_sub[i] * (mig**2).sum(axis=0) * (1 - 1e-12)
+                    m2 = (mig**2).sum(axis=0)
+                    rlo = self._lam_sub[i] * m2 * (1 - 1e-12)
                     cc = P[i, i] * (l - rlo)
                     # with l >= r_lo the two outer roots bracket 0 and bound every feasible x
                     # (x >= 0: x b_lo <= x b;  x <= 0: x b_hi <= x b); otherwise no contraction
@@ -288,8 +307,11 @@ class Kappa2Problem:
                     xp = (-blo + sp) / P[i, i]
                     xm = (-bhi - sm) / P[i, i]
                     slack = 1e-12 * (np.abs(blo) + np.abs(bhi) + sp + sm + 1.0) / P[i, i]
-                    xp = xp + slack
-                    xm = xm - slack
+                    # the roots proved by directed rounding; the former float roots widened by
+                    # 1e-12 are kept where they lie outside (the contraction's former path)
+                    pxm, pxp = outer_roots(tlo, thi, m2, self._lam_sub[i], P[i, i], l)
+                    xp = np.maximum(xp + slack, pxp)
+                    xm = np.minimum(xm - slack, pxm)
                     L[1 + i] = np.where(good, np.maximum(L[1 + i], xm), L[1 + i])
                     H[1 + i] = np.where(good, np.minimum(H[1 + i], xp), H[1 + i])
                     bad = L[1 + i] > H[1 + i]
@@ -321,8 +343,10 @@ class Kappa2Problem:
             elif self._bound_fn is not None and not numpy:
                 dforms = self.d_aa.raw(Cf, Rf)
                 if self.local_h is not None:
-                    KH = np.minimum(KH, self.local_h.cached(self, L[:, idx], H[:, idx], Cf, Rf,
-                                                            dforms) * self.radius_scale)
+                    kh = self.local_h.cached(self, L[:, idx], H[:, idx], Cf, Rf, dforms)
+                    # (exact for radius_up = 1, else rounded up: a product of two bounds)
+                    kh = kh if self.radius_up == 1.0 else _up(kh * self.radius_up)
+                    KH = np.minimum(KH, kh)
                 ubf, scf = self._vertex_bound_c(Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx],
                                                 dforms=dforms)
             else:
@@ -451,6 +475,8 @@ class Kappa2Problem:
                     w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
                 else:
                     w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
+                # a tangent point that underflowed to 0 while rho may be positive: whi instead
+                w0 = np.where((w0 > 0) | ~(whi[s] > 0), w0, whi[s])
                 sq = np.sqrt(w0)
                 with np.errstate(divide="ignore", invalid="ignore"):
                     kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
