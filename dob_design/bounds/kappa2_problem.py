@@ -31,7 +31,8 @@ from .arrays import batched, map_stack, unvec
 from .kappa2_kernel import C_BOUND, specialised
 from .kappa2_local_h import LocalH
 from .kappa2_steps import inv_sqrt_up, mul_up, outer_roots
-from .kappa2_wide import WIDE_DIMS, spectral_upper, wide_vertex_bound
+from .kappa2_wide import (WIDE_DIMS, keep_better, tangent_terms, vertex_parts,
+                          wide_vertex_bound)
 
 __all__ = ["Kappa2Problem", "level_set_samples", "feasible_e"]
 
@@ -451,7 +452,6 @@ class Kappa2Problem:
         return cv, lv, ev, lsum
 
     def _vertex_bound_numpy(self, C, R, KH, wc, gw, whi, chunk=256):
-        n = self.n
         c, lin, e = self.g_aa.forms(C, R, numpy=True)     # (m, N), (m, d, N), (m, N)
         dc, dlin, de = self.d_aa.forms(C, R, numpy=True)
         N, d = C.shape[1], C.shape[0]
@@ -461,26 +461,10 @@ class Kappa2Problem:
         SL = 2.0**-42
         for a in range(0, N, chunk):
             s = slice(a, min(N, a + chunk))
-            cv, lv, ev, _ = self.at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
-            Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                      # (nv, k)
-            Dc, _, Dev, Dls = self.at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
-            A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)      # (k, nv, n, n)
-            sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))           # (nv, k)
-            Kv = _ru(self.c_MM * _ru(spectral_upper(A).T + sp))            # (nv, k)
-            Kv = np.minimum(Kv, KH[s][None, :])
+            cv, lv, Ev, Kv = vertex_parts(self, (c, lin, e), (dc, dlin, de), KH, s)
             ubs = np.full(best_shape := (min(N, a + chunk) - a,), np.inf)
             scs = np.zeros((d, best_shape[0]))
-            for fw in (None, 1.0, 0.25, 0.0625, 0.015625):
-                if fw is None:
-                    w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
-                else:
-                    w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
-                # a tangent point that underflowed to 0 while rho may be positive: whi instead
-                w0 = np.where((w0 > 0) | ~(whi[s] > 0), w0, whi[s])
-                sq = np.sqrt(w0)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
-                cst = np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
+            for kap, cst in tangent_terms(Kv, wc[s], whi[s]):
                 g = gw[:, s]
                 lwabs = np.abs(g).sum(axis=0)
                 wslack = kap * SL * (np.abs(wc[s]) + lwabs)
@@ -499,11 +483,7 @@ class Kappa2Problem:
                 dg = np.einsum("kn,knd->kd", cb, lb) / cn[:, None]
                 scb = np.abs(dg + kap[bv, cols][:, None] * g.T) + ss / cn[:, None]
                 sc[:, s] = scb.T
-                out = _ru(best * (1.0 + 2.0**-40))
-                out[np.isnan(out)] = np.inf
-                better = out < ubs
-                ubs = np.where(better, out, ubs)
-                scs[:, better] = scb.T[:, better]
+                ubs = keep_better(best, scb, ubs, scs)
             ub[s] = ubs
             sc[:, s] = scs
         ub = np.where(whi >= 0, ub, -np.inf)

@@ -33,7 +33,8 @@ import numpy as np
 
 from ..rigorous.rounding import NONNEG_ABS, up_nonneg
 
-__all__ = ["wide_vertex_bound", "convex_box_max", "spectral_upper", "WIDE_DIMS"]
+__all__ = ["wide_vertex_bound", "convex_box_max", "spectral_upper", "vertex_parts",
+           "tangent_terms", "keep_better", "WIDE_DIMS"]
 
 #: Branching dimensions from which the closed form replaces the corners (2^d corners per box
 #: and vertex: the C kernel stops at 12 dimensions).
@@ -88,12 +89,54 @@ def convex_box_max(c: np.ndarray, L: np.ndarray, a: np.ndarray) -> np.ndarray:
     return best
 
 
+def vertex_parts(prob, forms_g, forms_d, KH, s):
+    """Per parameter vertex and box of the slice ``s``: the affine forms of g (cv (n, nv, k),
+    lv (n, nv, d, k)), the bound Ev (nv, k) of their remainder's norm and K_v (nv, k) >= ||H||
+    = c_MM ||D_v|| (the box's local ``KH`` where that is smaller)."""
+    n = prob.n
+    (c, lin, e), (dc, dlin, de) = forms_g, forms_d
+    cv, lv, ev, _ = prob.at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
+    Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                             # (nv, k)
+    Dc, _, Dev, Dls = prob.at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
+    A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)             # (k, nv, n, n)
+    sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))                  # (nv, k)
+    Kv = _ru(prob.c_MM * _ru(spectral_upper(A).T + sp))                   # (nv, k)
+    return cv, lv, Ev, np.minimum(Kv, KH[s][None, :])
+
+
+def tangent_terms(Kv, wc, whi):
+    """For each tangent point w0 tried, (kap, cst) with K_v sqrt(w) <= kap w + cst for every
+    w >= 0 (sqrt(w) <= w / (2 sqrt(w0)) + sqrt(w0) / 2), rounded up; w0 = 0 gives kap = cst =
+    0 (rho = 0 on the box)."""
+    for fw in (None, 1.0, 0.25, 0.0625, 0.015625):
+        if fw is None:
+            w0 = np.minimum(np.maximum(wc, whi / 16.0), whi)
+        else:
+            w0 = np.where(whi > 0, whi * fw, 0.0)
+        # a tangent point that underflowed to 0 while rho may be positive: whi instead
+        w0 = np.where((w0 > 0) | ~(whi > 0), w0, whi)
+        sq = np.sqrt(w0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)                 # (nv, k)
+        yield kap, np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
+
+
+def keep_better(best, scb, ubs, scs):
+    """The boxes' bound at one tangent point, rounded up (NaN: +inf), kept where it is below
+    ``ubs`` (the best so far) together with its split scores ``scb`` (k, d), written into
+    ``scs`` (d, k); returns the new best bounds."""
+    out = _ru(best * (1.0 + 2.0**-40))
+    out[np.isnan(out)] = np.inf
+    better = out < ubs
+    scs[:, better] = scb.T[:, better]
+    return np.where(better, out, ubs)
+
+
 def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
     """The vertex bound of :meth:`~dob_design.bounds.kappa2_problem.Kappa2Problem._vertex_bound_numpy` (same affine forms of g
     and D at the parameter vertices, same K_v, same tangent points w0 of rho = sqrt(w)) with
     the corner maximum replaced by :func:`convex_box_max`: (ub (N,), split scores (d, N)).
     The forms come from the generated C when it was built (else numpy)."""
-    n = prob.n
     c, lin, e = prob.g_aa.forms(C, R)                      # (m, N), (m, d, N), (m, N)
     dc, dlin, de = prob.d_aa.forms(C, R)
     N, d = C.shape[1], C.shape[0]
@@ -102,13 +145,7 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
     for a0 in range(0, N, chunk):
         s = slice(a0, min(N, a0 + chunk))
         k = s.stop - s.start
-        cv, lv, ev, _ = prob.at_vertices(c[:, s], lin[:, :, s], e[:, s], n)
-        Ev = _ru(np.sqrt(_ru((ev**2).sum(axis=0))))                         # (nv, k)
-        Dc, _, Dev, Dls = prob.at_vertices(dc[:, s], dlin[:, :, s], de[:, s], n * n)
-        A = Dc.reshape(n, n, Dc.shape[1], -1).transpose(3, 2, 1, 0)         # (k, nv, n, n)
-        sp = _ru(np.sqrt(_ru(((Dls + Dev) ** 2).sum(axis=0))))              # (nv, k)
-        Kv = _ru(prob.c_MM * _ru(spectral_upper(A).T + sp))               # (nv, k)
-        Kv = np.minimum(Kv, KH[s][None, :])
+        cv, lv, Ev, Kv = vertex_parts(prob, (c, lin, e), (dc, dlin, de), KH, s)
         g = gw[:, s]                                                        # (d, k)
         lwabs = np.abs(g).sum(axis=0)
         ubs = np.full(k, np.inf)
@@ -117,17 +154,7 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
         dgs = np.einsum("ivk,ivjk->vjk", cv, lv) / cn[:, None, :]           # (nv, d, k)
         ss = (lv**2).sum(axis=0)                                            # (nv, d, k)
         lvT = lv.transpose(0, 2, 1, 3)                                      # (n, d, nv, k)
-        for fw in (None, 1.0, 0.25, 0.0625, 0.015625):
-            if fw is None:
-                w0 = np.minimum(np.maximum(wc[s], whi[s] / 16.0), whi[s])
-            else:
-                w0 = np.where(whi[s] > 0, whi[s] * fw, 0.0)
-            # a tangent point that underflowed to 0 while rho may be positive: whi instead
-            w0 = np.where((w0 > 0) | ~(whi[s] > 0), w0, whi[s])
-            sq = np.sqrt(w0)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                kap = np.where(w0 > 0, _ru(Kv / (2.0 * sq)), 0.0)            # (nv, k)
-            cst = np.where(w0 > 0, _ru(Kv * sq * 0.5), 0.0)
+        for kap, cst in tangent_terms(Kv, wc[s], whi[s]):
             # an unbounded K_v (inf kap) gives nan through inf * 0: such a box's bound is inf
             with np.errstate(invalid="ignore"):
                 wslack = kap * 2.0**-42 * (np.abs(wc[s]) + lwabs)
@@ -138,11 +165,7 @@ def wide_vertex_bound(prob, C, R, KH, wc, gw, whi, chunk=512):
                 cols = np.arange(k)
                 scb = (np.abs(dgs[bv, :, cols] + kap[bv, cols][:, None] * g.T)
                        + ss[bv, :, cols] / cn[bv, cols][:, None])           # (k, d)
-            out = _ru(best * (1.0 + 2.0**-40))
-            out[np.isnan(out)] = np.inf
-            better = out < ubs
-            ubs = np.where(better, out, ubs)
-            scs[:, better] = scb.T[:, better]
+            ubs = keep_better(best, scb, ubs, scs)
         ub[s] = ubs
         sc[:, s] = scs
     ub = np.where(whi >= 0, ub, -np.inf)
