@@ -12,6 +12,9 @@ def specialised(source: str, **sizes: int) -> str:
     head = "".join(f"#define K2_{k.upper()} {int(v)}\n" for k, v in sorted(sizes.items()))
     return '#pragma GCC optimize ("O3")\n' + head + source
 
+
+#: C source of the vertex-bound kernel (built per problem by :func:`specialised` and compiled by
+#: :class:`~dob_design.bounds.kappa2_problem.Kappa2Problem` on first use)
 C_BOUND = r"""
 #include <math.h>
 #include <string.h>
