@@ -464,13 +464,15 @@ class Kappa2Problem:
             cv, lv, Ev, Kv = vertex_parts(self, (c, lin, e), (dc, dlin, de), KH, s)
             ubs = np.full(best_shape := (min(N, a + chunk) - a,), np.inf)
             scs = np.zeros((d, best_shape[0]))
+            # the corner norms and the tangent term's corner values do not depend on the
+            # tangent point: once per chunk
+            g = gw[:, s]
+            lwabs = np.abs(g).sum(axis=0)
+            u = cv[:, :, None] + np.einsum("ivjk,jc->ivck", lv, corners)        # (n, nv, nc, k)
+            nrm = np.sqrt((u**2).sum(axis=0))                                    # (nv, nc, k)
+            lw = np.einsum("jk,jc->ck", g, corners)                              # (nc, k)
             for kap, cst in tangent_terms(Kv, wc[s], whi[s]):
-                g = gw[:, s]
-                lwabs = np.abs(g).sum(axis=0)
                 wslack = kap * SL * (np.abs(wc[s]) + lwabs)
-                u = cv[:, :, None] + np.einsum("ivjk,jc->ivck", lv, corners)    # (n, nv, nc, k)
-                nrm = np.sqrt((u**2).sum(axis=0))                                # (nv, nc, k)
-                lw = np.einsum("jk,jc->ck", g, corners)                          # (nc, k)
                 vmax = (nrm + kap[:, None, :] * lw[None]).max(axis=1)            # (nv, k)
                 tot = _ru(vmax) + Ev + kap * wc[s] + wslack + cst
                 best = tot.max(axis=0)
@@ -482,7 +484,6 @@ class Kappa2Problem:
                 ss = (lb**2).sum(axis=1)                                         # (k, d)
                 dg = np.einsum("kn,knd->kd", cb, lb) / cn[:, None]
                 scb = np.abs(dg + kap[bv, cols][:, None] * g.T) + ss / cn[:, None]
-                sc[:, s] = scb.T
                 ubs = keep_better(best, scb, ubs, scs)
             ub[s] = ubs
             sc[:, s] = scs
