@@ -270,3 +270,28 @@ def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():
     v = d["validation"]["against_certificates"]
     assert [x["theorem"] for x in v] == ["energy"] and all(x["holds"] for x in v)
     assert d["validation"]["max_steady_state_error"] <= v[0]["certified"]
+
+
+def test_inverse_defect_bounds_the_exact_residual():
+    """f >= ||B A - I||_2, the residual formed exactly in rationals and its largest singular
+    value computed by mpmath at 40 digits, for float inverses and perturbed ones; f is within
+    1e-12 (relative) of that exact 2-norm."""
+    from fractions import Fraction
+
+    import mpmath
+
+    from dob_design.bounds.metric_kappa2 import _inverse_defect
+
+    rng = np.random.default_rng(5)
+    for n, noise in [(2, 0.0), (6, 0.0), (6, 1e-6), (7, 1e-3)]:
+        L = np.tril(rng.normal(size=(n, n))) + 3 * np.eye(n)
+        B = L.T.copy()
+        A = np.linalg.inv(B) + noise * rng.normal(size=(n, n))
+        R = [[sum(Fraction(B[i, k]) * Fraction(A[k, j]) for k in range(n)) - (i == j)
+              for j in range(n)] for i in range(n)]
+        with mpmath.workdps(40):
+            s = max(mpmath.svd_r(mpmath.matrix([[mpmath.mpf(x.numerator) / x.denominator
+                                                 for x in row] for row in R]),
+                                 compute_uv=False))
+        f = _inverse_defect(B, A)
+        assert f >= float(s) and f <= float(s) * (1 + 1e-12) + 1e-300

@@ -40,7 +40,9 @@ import time
 
 import casadi as ca
 import numpy as np
+from flint import arb_mat
 
+from ..rigorous.balls import ball_matrix, precision, spectral_norm_upper
 from ..rigorous.rounding import down, up
 from .constants import Bound
 from .metric import NominalMetric, metric_eigen_bounds
@@ -50,11 +52,14 @@ __all__ = ["metric_frame", "metric_qss", "metric_kappa2", "metric_kappa2_sampled
 
 
 def _inverse_defect(B: np.ndarray, A: np.ndarray) -> float:
-    """f >= ||B A - I||_2: the float product's deviation plus gamma_n |B| |A| (entrywise),
-    bounded by the Frobenius norm, rounded up."""
+    """f >= ||B A - I||_2: the product formed in ball arithmetic (it contains the exact product
+    of the two float matrices), its spectral norm bounded by a proof of positive definiteness
+    (:func:`~dob_design.rigorous.balls.spectral_norm_upper`)."""
     n = A.shape[0]
-    E = np.abs(B @ A - np.eye(n)) + (n + 2) * 2.0**-53 * 1.01 * (np.abs(B) @ np.abs(A))
-    return up(up(math.sqrt(up(float((E * E).sum())))) * (1 + 2.0**-50 * (n * n + 2)))
+    with precision():
+        D = ball_matrix(B) * ball_matrix(A) - arb_mat(n, n, [float(i == j) for i in range(n)
+                                                             for j in range(n)])
+    return spectral_norm_upper(D)
 
 
 def metric_frame(model, domain, rng, samples: int = 2000, max_boxes: int = 200_000,
