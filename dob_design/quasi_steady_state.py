@@ -110,6 +110,9 @@ class QuasiSteadyState:
     proofs: tuple = ()
     #: H = D B (D = d eta*/d e2, B = -M^-1 M_bar) proved by the chain rule on the graph
     h_factor_proved: bool = False
+    #: the factor D of the kappa2 bound's K >= ||H|| (K = c_MM ||D||) where it is not
+    #: d eta*_closed / d e2 (None: that Jacobian); bounds/metric_kappa2.py
+    D: ca.SX | None = field(repr=False, default=None)
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,

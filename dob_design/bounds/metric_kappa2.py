@@ -74,20 +74,30 @@ def metric_frame(model, domain, rng, samples: int = 2000, max_boxes: int = 200_0
             "centre": mf.point(c)["q"], "time_s": time.perf_counter() - start}
 
 
-def metric_qss(qss, A: np.ndarray, B: np.ndarray, weight: float):
+def metric_qss(qss, A: np.ndarray, B: np.ndarray, weight: float, s_minus: float | None = None):
     """The quasi-steady state in the frame eta~ = A y, output B d/dt eta*: ``eta_star_dot`` =
     B f(eta~ = A y), ``g`` = B g (still affine in theta), ``H`` = B H A, ``eta_star_closed`` =
     B eta* (its e2-Jacobian B D), the level-set weight ``weight`` (w g_min for Omega_E). The
     local bound of ||H|| through the factor H = D (-M^-1 M_bar) (``h_factor_proved``) does not
     hold for B H A, so it is switched off: the branch and bound then uses ||B H A|| <= c_MM
-    ||B D|| with the c_MM of the module docstring."""
+    ||B D|| with the c_MM of the module docstring.
+
+    With ``s_minus`` (and ``qss.h_factor_proved``): the majorant problem of the module
+    docstring instead, ``H`` = -(B D A) / s_minus, ``eta_star_dot`` = B g + H y, ``D`` = B D A
+    (c_MM = 1 / s_minus)."""
     Ad, Bd = ca.DM(A), ca.DM(B)
     y = qss.eta_tilde
-    esd = ca.mtimes(Bd, ca.substitute(qss.eta_star_dot, y, ca.mtimes(Ad, y)))
-    return dataclasses.replace(
-        qss, eta_star_dot=esd, g=ca.mtimes(Bd, qss.g), H=ca.mtimes(ca.mtimes(Bd, qss.H), Ad),
-        eta_star_closed=ca.mtimes(Bd, qss.eta_star_closed), functions={},
-        fast_weight=float(weight), h_factor_proved=False)
+    common = dict(g=ca.mtimes(Bd, qss.g), eta_star_closed=ca.mtimes(Bd, qss.eta_star_closed),
+                  functions={}, fast_weight=float(weight), h_factor_proved=False)
+    if s_minus is None:
+        esd = ca.mtimes(Bd, ca.substitute(qss.eta_star_dot, y, ca.mtimes(Ad, y)))
+        return dataclasses.replace(qss, eta_star_dot=esd,
+                                   H=ca.mtimes(ca.mtimes(Bd, qss.H), Ad), **common)
+    n = qss.problem.model.n
+    BDA = ca.mtimes(ca.mtimes(Bd, ca.jacobian(qss.eta_star_closed, qss.e)[:, n:]), Ad)
+    H = -BDA / float(s_minus)
+    return dataclasses.replace(qss, eta_star_dot=common["g"] + ca.mtimes(H, y), H=H,
+                               D=ca.densify(BDA), **common)
 
 
 def metric_kappa2_sampled(qss, P: np.ndarray, level: float, period: float, weight: float, rng,
@@ -113,7 +123,7 @@ def metric_kappa2_sampled(qss, P: np.ndarray, level: float, period: float, weigh
                          "theta": th[:, k].tolist()}
 
 
-def frame_problem(qss, frame: dict, b_E: Bound, weight: float):
+def frame_problem(qss, frame: dict, b_E: Bound, weight: float, s_minus: float | None = None):
     """The Euclidean kappa2 problem of the frame (module docstring): ``(mq, c_MM, scale)``
     with ``mq`` the quasi-steady state in the frame (level-set weight ``weight`` g_min),
     ``c_MM`` = b_E sqrt(g_max) and ``scale`` = sqrt(g_max) / (1 - f), by which the inner
@@ -131,7 +141,12 @@ def frame_problem(qss, frame: dict, b_E: Bound, weight: float):
     from ..quasi_steady_state import derive
 
     pre = derive(qss.problem, precondition=frame["A"])
-    mq = metric_qss(pre, frame["A"], frame["B"], down(weight * gmin))
+    if s_minus is not None:
+        if not (s_minus > 0 and pre.h_factor_proved):
+            return None, (f"the majorant problem needs s_minus > 0 (got {s_minus}) and H = D "
+                          f"(-M^-1 M_bar) proved")
+        cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, up(1.0 / s_minus), "", {})
+    mq = metric_qss(pre, frame["A"], frame["B"], down(weight * gmin), s_minus)
     return (mq, cMM, up(sg / down(1 - f))), None
 
 

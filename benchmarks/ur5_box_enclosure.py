@@ -1,0 +1,180 @@
+"""The per-box enclosure of kappa2_E on the UR5 example, measured: how large a (t, e) box may be
+for the box bound of the inertia metric's kappa2 problem (bounds/metric_kappa2.py) to be finite,
+and how close it is there to the values attained on the box.
+
+Seeded boxes (``--boxes`` per size, 40 by default) about feasible points of Omega_E (w = 1/64,
+the example's settings), widths as fractions of the root box of the kappa2 search (t: one
+period; e: the box of e' P_e e <= l_w).  Per size: the fraction of boxes with a finite bound,
+and the median over those of
+
+    ratio = (the box's contribution to the certified kappa2_E) / (the largest value of
+            ||d/dt eta*||_{M_bar(q)} attained at seeded points of the box)
+
+(the contribution is the inner bound times the frame's scale; the attained value at a point
+(t, e) is the maximum over the parameter vertices of ||g + H eta~||_{M_bar} over the eta~ of
+Omega_E, taken at its best candidates: eta~ along H' g and along the top singular vector of H,
+both in the metric, so the ratio errs upward).  The frame and the certified constants come from
+the evidence of the example (about 3 minutes; ``--cache PATH`` keeps them).
+
+Run: python benchmarks/ur5_box_enclosure.py [--variant NAME] [--boxes N] [--cache PATH]
+variants: ``global`` (K = b_E sqrt(g_max) ||B D||, the frame before this benchmark),
+``metric`` (K = ||B D A|| / s_minus, :func:`~dob_design.bounds.metric_kappa2.frame_problem`).
+"""
+
+import os
+import pickle
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+W = 1.0 / 64
+SIZES = [(0.0, 0.0), (1e-5, 1e-3), (1e-5, 1e-2), (1e-5, 3e-2), (1e-5, 1e-1), (1e-3, 1e-2),
+         (1e-3, 1e-1), (2e-2, 2e-3), (2e-2, 2e-2), (1e-1, 1e-1)]
+
+
+def _option(args, name, default=None):
+    if name not in args:
+        return default
+    k = args.index(name)
+    value = args[k + 1]
+    del args[k:k + 2]
+    return value
+
+
+def example_problem():
+    from dob_design.problem_file import example_toml, load_problem
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "ur5.toml"
+        path.write_text(example_toml("ur5"), encoding="utf-8")
+        return load_problem(path)
+
+
+def frame_data(problem, cache):
+    """The frame and the certified constants of the example at w = 1/64 (cached)."""
+    if cache and os.path.exists(cache):
+        with open(cache, "rb") as fh:
+            return pickle.load(fh)
+    from dob_design.evidence import Evidence
+    from dob_design.settings import Settings
+
+    ev = Evidence(problem, Settings(**problem.settings).replace(wall_clock_cap_s=None))
+    fr = ev.energy_frame(W)
+    out = dict(l=ev.energy_level(W), period=float(ev.period), P=ev.lyapunov.P_e, frame=fr,
+               b_E=ev.energy_b(W), b_E_sampled=ev.energy_b(W, sampled=True),
+               s_minus=ev.structural["s_minus"], s_plus=ev.structural["s_plus"])
+    if cache:
+        with open(cache, "wb") as fh:
+            pickle.dump(out, fh)
+    return out
+
+
+def true_values(qss, problem, P, l, t, e):
+    """max over the parameter vertices and (candidates of) the eta~ of Omega_E of
+    ||g + H eta~||_{M_bar(q)} at points (t, e) (columns); -inf outside e' P e <= l."""
+    model, n = problem.model, problem.model.n
+    N = t.size
+    quad = np.einsum("iN,ij,jN->N", e, P, e)
+    ok = quad <= l
+    r = np.sqrt(np.maximum(0.0, 2 * (l - quad)) / W)
+    q = np.stack([problem.reference(float(s))[0] for s in t], axis=1) - e[:n]
+    Mb = np.array(model.M.map(N)(q, np.repeat(model.theta_nominal[:, None], N, 1)))
+    Mb = Mb.reshape(n, N, n).transpose(1, 0, 2)
+    Lc = np.linalg.cholesky(Mb)                      # M_bar = Lc Lc'
+    best = np.full(N, -np.inf)
+    gf, Hf = qss.function("g").map(N), qss.function("H").map(N)
+    for v in problem.model.box_vertices():
+        th = np.repeat(np.asarray(v, dtype=float)[:, None], N, 1)
+        g = np.array(gf(t.reshape(1, -1), e, np.zeros((n, N)), th))
+        H = np.array(Hf(t.reshape(1, -1), e, np.zeros((n, N)), th)).reshape(n, N, n)
+        H = H.transpose(1, 0, 2)
+        a = np.einsum("Nji,jN->Ni", Lc, g)           # Lc' g: ||g||_{M_bar} = ||a||
+        # eta~ = Lc^-T z, ||eta~||_{M_bar} = ||z||: Hz = Lc' H Lc^-T
+        Hz = np.einsum("Nji,Njk->Nik", Lc, H)
+        Hz = np.linalg.solve(Lc, Hz.transpose(0, 2, 1)).transpose(0, 2, 1)
+        U, S, Vt = np.linalg.svd(Hz)
+        cands = [np.einsum("Nji,Nj->Ni", Hz, a), Vt[:, 0, :], -Vt[:, 0, :]]
+        for z in cands:
+            z = z / np.maximum(np.linalg.norm(z, axis=1, keepdims=True), 1e-300) * r[:, None]
+            val = np.linalg.norm(a + np.einsum("Nij,Nj->Ni", Hz, z), axis=1)
+            best = np.maximum(best, val)
+    return np.where(ok, best, -np.inf)
+
+
+def build(variant, problem, data):
+    """(the Kappa2Problem of the frame, scale, seconds)."""
+    from dob_design.bounds import Bound
+    from dob_design.bounds.kappa2_problem import Kappa2Problem
+    from dob_design.bounds.metric_kappa2 import frame_problem
+    from dob_design.quasi_steady_state import derive
+    import types
+
+    start = time.perf_counter()
+    qss = derive(problem)
+    bE = Bound("b_E", "max", data["b_E_sampled"], data["b_E"], "", {})
+    kw = {} if variant == "global" else {"s_minus": data["s_minus"]}
+    (mq, cMM, scale), _ = frame_problem(qss, data["frame"], bE, W, **kw)
+    prob = Kappa2Problem(mq, types.SimpleNamespace(P_e=data["P"]), data["l"], data["period"],
+                         cMM.certified)
+    return qss, prob, scale, time.perf_counter() - start
+
+
+def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0):
+    from dob_design.bounds.kappa2_problem import level_set_samples
+
+    rng = np.random.default_rng(seed)
+    model = problem.model
+    t, e, _, _ = level_set_samples(rng, boxes, data["period"], data["P"], data["l"], W,
+                                   model.theta_box[:, 0], model.theta_box[:, 1])
+    C = np.concatenate([t[None], e])
+    width = prob.hi - prob.lo
+    rows = []
+    for ft, fe in SIZES:
+        frac = np.array([ft] + [fe] * (C.shape[0] - 1))
+        Lb = np.maximum(C - 0.5 * (frac * width)[:, None], prob.lo[:, None])
+        Hb = np.minimum(C + 0.5 * (frac * width)[:, None], prob.hi[:, None])
+        t0 = time.process_time()
+        ub = prob.upper(Lb, Hb)
+        cpu = time.process_time() - t0
+        u = rng.random((boxes, per_box, C.shape[0]))
+        u[:, 0] = 0.5
+        pts = Lb.T[:, None, :] + u * (Hb - Lb).T[:, None, :]
+        pts = pts.reshape(-1, C.shape[0]).T
+        vals = true_values(qss, problem, data["P"], data["l"], pts[0], pts[1:])
+        att = vals.reshape(boxes, per_box).max(axis=1)
+        fin = np.isfinite(ub) & (att > 0)
+        ratio = scale * ub[fin] / att[fin]
+        if (ratio < 1 - 1e-9).any():
+            print(f"  !! a bound below an attained value at size {(ft, fe)}: min ratio "
+                  f"{ratio.min():.6g}")
+        rows.append((ft, fe, float(np.isfinite(ub).mean()),
+                     float(np.median(ratio)) if ratio.size else np.nan,
+                     float(np.median(scale * ub[fin])) if ratio.size else np.nan,
+                     cpu / boxes * 1e3))
+    return rows
+
+
+def main():
+    args = sys.argv[1:]
+    variant = _option(args, "--variant", "metric")
+    boxes = int(_option(args, "--boxes", "40"))
+    per_box = int(_option(args, "--points", "32"))
+    cache = _option(args, "--cache", None)
+    problem = example_problem()
+    data = frame_data(problem, cache)
+    qss, prob, scale, secs = build(variant, problem, data)
+    print(f"UR5 kappa2_E box enclosure, variant {variant}: frame G in "
+          f"[{data['frame']['g_min'].certified:.4g}, {data['frame']['g_max'].certified:.4g}], "
+          f"scale {scale:.4g}, c_MM {prob.c_T:.4g}; set-up {secs:.0f} s; {boxes} boxes a size, "
+          f"{per_box} points a box")
+    print("| t width | e width | finite | median ratio | median bound | ms a box |")
+    print("|---|---|---|---|---|---|")
+    for ft, fe, fin, ratio, med, ms in measure(qss, problem, prob, scale, data, boxes, per_box):
+        print(f"| {ft:g} | {fe:g} | {fin:.2f} | {ratio:.4g} | {med:.4g} | {ms:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
