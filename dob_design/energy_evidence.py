@@ -166,7 +166,8 @@ class EnergyEvidence:
         frame = self.energy_frame(w)
         bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
-        setup, reason = frame_problem(self.qss, frame, bE, weight)
+        setup, reason = frame_problem(self.qss, frame, bE, weight,
+                                      s_minus=self.structural["s_minus"])
         specs, attained = [], []
         for key, level, samples, rtol, max_boxes, starts in items:
             spec = self.kappa2_spec(key, None if setup is None else setup[0], level,

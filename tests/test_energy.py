@@ -270,3 +270,110 @@ def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():
     v = d["validation"]["against_certificates"]
     assert [x["theorem"] for x in v] == ["energy"] and all(x["holds"] for x in v)
     assert d["validation"]["max_steady_state_error"] <= v[0]["certified"]
+
+
+def _frame_setup(paper_energy):
+    from dob_design.bounds import Bound
+    from dob_design.bounds.metric_kappa2 import frame_problem
+
+    problem, ev, _, c = paper_energy
+    w = c.w
+    fr = ev.energy_frame(w)
+    bE = Bound("b_E", "max", ev.energy_b(w, sampled=True), ev.energy_b(w), "", {})
+    s_minus = ev.structural["s_minus"]
+    (mq, cMM, scale), reason = frame_problem(ev.qss, fr, bE, w, s_minus=s_minus)
+    assert reason is None
+    return problem, ev, w, fr, s_minus, mq, cMM, scale
+
+
+def _omega_E_point(rng, problem, ev, w):
+    """A seeded point (t, e, eta~ on the boundary of Omega_E, theta in the box, M_bar(q))."""
+    model, n = problem.model, problem.model.n
+    l_w, P = ev.energy_level(w), ev.lyapunov.P_e
+    t = rng.uniform(0, ev.period)
+    th = rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])
+    e = rng.normal(size=2 * n)
+    e *= math.sqrt(rng.uniform(0, 1) * l_w / (e @ P @ e))
+    Mb = np.array(model.M(problem.reference(t)[0] - e[:n], model.theta_nominal))
+    eta = rng.normal(size=n)
+    eta *= math.sqrt(2 * (l_w - e @ P @ e) / w / (eta @ Mb @ eta))
+    return t, e, eta, th, Mb
+
+
+def test_metric_majorant_bounds_the_H_term(paper_energy):
+    """The majorant of kappa2_E (bounds/metric_kappa2.py, K = ||B D A|| / s_minus) against
+    numpy at seeded points of Omega_E: D of the majorant equals B D A with D = d eta*/d e2 by
+    central differences of the Euclidean eta*; the generalized eigenvalues of (M, M_bar) lie
+    in [s_minus, s_plus] (so ||M_bar^1/2 M^-1 M_bar^1/2|| <= 1 / s_minus); H of the Euclidean
+    quasi-steady state is D (-M^-1 M_bar); and ||H eta~||_{M_bar} <= sqrt(g_max / g_min) /
+    (1 - f) ||B D A|| ||eta~||_{M_bar} / s_minus, the inequality the majorant rests on."""
+    problem, ev, w, fr, s_minus, mq, cMM, scale = _frame_setup(paper_energy)
+    model, n = problem.model, problem.model.n
+    A, B, gmin, gmax, f = fr["A"], fr["B"], fr["g_min"].certified, fr["g_max"].certified, fr["f"]
+    assert cMM.certified >= 1 / s_minus
+    Df = ca.Function("D", [mq.t, mq.e, mq.theta], [mq.D])
+    star = ev.qss.function("eta_star_closed")
+    Hf = ev.qss.function("H")
+    rng = np.random.default_rng(23)
+    worst = 0.0
+    for _ in range(40):
+        t, e, eta, th, Mb = _omega_E_point(rng, problem, ev, w)
+        h = 1e-6
+        D = np.stack([(np.array(star(t, e + h * np.eye(2 * n)[n + j], eta, th)).ravel()
+                       - np.array(star(t, e - h * np.eye(2 * n)[n + j], eta, th)).ravel())
+                      / (2 * h) for j in range(n)], axis=1)
+        BDA = np.array(Df(t, e, th))
+        assert np.allclose(BDA, B @ D @ A, rtol=1e-5, atol=1e-5 * np.abs(BDA).max())
+        M = np.array(model.M(problem.reference(t)[0] - e[:n], th))
+        assert s_minus * (1 - 1e-12) <= eigh(M, Mb, eigvals_only=True).min()
+        H = np.array(Hf(t, e, eta, th))
+        assert np.allclose(H, -D @ np.linalg.solve(M, Mb), rtol=1e-5, atol=1e-6 * np.abs(H).max())
+        x = H @ eta
+        lhs = math.sqrt(x @ Mb @ x)
+        rhs = (math.sqrt(gmax / gmin) / (1 - f) * np.linalg.norm(BDA, 2)
+               * math.sqrt(eta @ Mb @ eta) / s_minus)
+        assert lhs <= rhs
+        worst = max(worst, lhs / rhs)
+    assert worst > 0.05  # the inequality is not vacuous at these points
+
+
+def test_metric_majorant_box_bound_above_dense_samples(paper_energy):
+    """The box bound of the majorant times the frame's scale never lies below
+    ||d/dt eta*||_{M_bar(q)} (the Euclidean quasi-steady state, numpy metric) at dense seeded
+    points of small (t, e) boxes: eta~ on the boundary of Omega_E, theta at the box vertices
+    and inside."""
+    import types
+
+    from dob_design.bounds.kappa2_problem import Kappa2Problem
+
+    problem, ev, w, fr, s_minus, mq, cMM, scale = _frame_setup(paper_energy)
+    model, n = problem.model, problem.model.n
+    l_w, P = ev.energy_level(w), ev.lyapunov.P_e
+    prob = Kappa2Problem(mq, types.SimpleNamespace(P_e=P), l_w, ev.period, cMM.certified)
+    f_e = ev.qss.function("eta_star_dot")
+    rng = np.random.default_rng(29)
+    width = prob.hi - prob.lo
+    verts = model.box_vertices()
+    tight = np.inf
+    for k in range(12):
+        t0, e0, _, _, _ = _omega_E_point(rng, problem, ev, w)
+        c = np.concatenate([[t0], e0])
+        half = 0.5 * (1e-3 if k % 2 else 1e-2) * width
+        L, H = np.maximum(c - half, prob.lo), np.minimum(c + half, prob.hi)
+        ub = scale * prob.upper(L[:, None], H[:, None])[0]
+        assert np.isfinite(ub)
+        best = 0.0
+        for _ in range(60):
+            y = rng.uniform(L, H)
+            t, e = y[0], y[1:]
+            if e @ P @ e > l_w:
+                continue
+            Mb = np.array(model.M(problem.reference(t)[0] - e[:n], model.theta_nominal))
+            for th in list(verts) + [rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])]:
+                eta = rng.normal(size=n)
+                eta *= math.sqrt(2 * (l_w - e @ P @ e) / w / (eta @ Mb @ eta))
+                x = np.array(f_e(t, e, eta, th)).ravel()
+                best = max(best, math.sqrt(x @ Mb @ x))
+        assert best <= ub
+        tight = min(tight, ub / best)
+    assert tight < 10  # and the bound is not vacuous on small boxes

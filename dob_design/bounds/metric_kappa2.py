@@ -174,7 +174,7 @@ def frame_bound(inner: Bound | None, frame: dict, scale: float | None, reason: s
 
 
 def metric_kappa2(qss, lyap, level: float, period, b_E: Bound, frame: dict, rng,
-                  weight: float, samples: int, **kw) -> Bound:
+                  weight: float, samples: int, s_minus: float | None = None, **kw) -> Bound:
     """kappa2_E >= max ||d/dt eta*||_{M_bar} over {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <=
     level}, one period and the box (module docstring); ``kw`` go to
     :func:`~dob_design.bounds.kappa2.kappa2_bound` (in-process: an engine task rebuilds the
@@ -184,7 +184,7 @@ def metric_kappa2(qss, lyap, level: float, period, b_E: Bound, frame: dict, rng,
 
     start = time.perf_counter()
     sampled, pt = metric_kappa2_sampled(qss, lyap.P_e, level, period, weight, rng, samples)
-    setup, reason = frame_problem(qss, frame, b_E, weight)
+    setup, reason = frame_problem(qss, frame, b_E, weight, s_minus)
     inner = scale = None
     if setup is not None:
         mq, cMM, scale = setup
