@@ -32,7 +32,7 @@ from .rigorous.symbolic import prove_affine
 from .signals import T_SYM
 
 __all__ = ["QuasiSteadyState", "FullQuasiSteadyState", "derive", "derive_full", "loop_symbols",
-           "preconditioned_solve"]
+           "preconditioned_solve", "ldl_solve"]
 
 
 def preconditioned_solve(A: np.ndarray):
@@ -47,8 +47,48 @@ def preconditioned_solve(A: np.ndarray):
     Ad = ca.DM(np.asarray(A, dtype=float))
 
     def solve(X, b):
-        return ca.mtimes(Ad, ca.solve(ca.mtimes(ca.mtimes(Ad.T, X), Ad), ca.mtimes(Ad.T, b)))
+        return ca.mtimes(Ad, ldl_solve(ca.mtimes(ca.mtimes(Ad.T, X), Ad), ca.mtimes(Ad.T, b)))
     return solve
+
+
+def ldl_solve(S, b):
+    """S^-1 b for a symmetric S by the LDL' factorisation without pivoting, written out: no
+    square roots, n pivots d_k (where one vanishes the expression is undefined, and so is
+    every enclosure of it over a box holding that point).
+
+    CasADi's own ``solve`` of a symbolic matrix is a Gram-Schmidt QR (a square root of each
+    column's norm, its squares' remainders compounding): on the UR5's frame matrix A' M A,
+    whose entries' affine enclosures carry remainders about half their size on boxes 2e-2 of
+    the period wide, the first such root is undefined (docs/method.md)."""
+    n = S.shape[0]
+    Lm = [[None] * n for _ in range(n)]
+    d = [None] * n
+    for j in range(n):
+        dj = S[j, j]
+        for k in range(j):
+            dj = dj - Lm[j][k] * Lm[j][k] * d[k]
+        d[j] = dj
+        for i in range(j + 1, n):
+            v = S[i, j]
+            for k in range(j):
+                v = v - Lm[i][k] * Lm[j][k] * d[k]
+            Lm[i][j] = v / dj
+    cols = []
+    for c in range(b.shape[1]):
+        z = [None] * n
+        for i in range(n):
+            v = b[i, c]
+            for k in range(i):
+                v = v - Lm[i][k] * z[k]
+            z[i] = v
+        x = [None] * n
+        for i in reversed(range(n)):
+            v = z[i] / d[i]
+            for k in range(i + 1, n):
+                v = v - Lm[k][i] * x[k]
+            x[i] = v
+        cols.append(ca.vertcat(*x))
+    return ca.horzcat(*cols)
 
 
 def loop_symbols(problem: Problem, e: ca.SX, xc: ca.SX,
