@@ -16,7 +16,9 @@ Omega_E, taken at its best candidates: eta~ along H' g and along the top singula
 both in the metric, so the ratio errs upward).  The frame and the certified constants come from
 the evidence of the example (about 3 minutes; ``--cache PATH`` keeps them).
 
-Run: python benchmarks/ur5_box_enclosure.py [--variant NAME] [--boxes N] [--cache PATH]
+Run: python benchmarks/ur5_box_enclosure.py [--variant NAME] [--boxes N] [--cache PATH] [--axes]
+(``--axes``: also one axis at a time at full width, the others small; ``--frozen 5``: M, C, G,
+N evaluated at q_6 = 0, a measurement of what eliminating joint 6 would give, not a bound)
 variants: ``global`` (K = b_E sqrt(g_max) ||B D||, the frame before this benchmark),
 ``metric`` (K = ||B D A|| / s_minus, :func:`~dob_design.bounds.metric_kappa2.frame_problem`).
 """
@@ -104,6 +106,26 @@ def true_values(qss, problem, P, l, t, e):
     return np.where(ok, best, -np.inf)
 
 
+def frozen_joints(problem, joints):
+    """The problem with M, C, G, N evaluated at q_j = 0 for the ``joints`` (measurement only:
+    equal to the original functions where they do not depend on those joints, which this does
+    not prove)."""
+    import dataclasses
+
+    import casadi as ca
+
+    m = problem.model
+    q0 = ca.vertcat(*[0 if i in joints else m.q[i] for i in range(m.n)])
+    sub = {k: ca.substitute(getattr(m, k + "_expr"), m.q, q0) for k in ("M", "C", "G")}
+    Nx = ca.substitute(m.N(m.q, m.dq, m.theta), m.q, q0)
+    fns = dict(M=ca.Function("M", [m.q, m.theta], [sub["M"]]),
+               C=ca.Function("C", [m.q, m.dq, m.theta], [sub["C"]]),
+               G=ca.Function("G", [m.q, m.theta], [sub["G"]]),
+               N=ca.Function("N", [m.q, m.dq, m.theta], [Nx]))
+    model = dataclasses.replace(m, M_expr=sub["M"], C_expr=sub["C"], G_expr=sub["G"], **fns)
+    return dataclasses.replace(problem, model=model)
+
+
 def build(variant, problem, data):
     """(the Kappa2Problem of the frame, scale, seconds)."""
     from dob_design.bounds import Bound
@@ -122,7 +144,18 @@ def build(variant, problem, data):
     return qss, prob, scale, time.perf_counter() - start
 
 
-def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0):
+def axis_sizes(d, base=(1e-5, 1e-2), wide=1.0):
+    """One axis at a time at ``wide`` of the root box, the others at ``base`` (t, e)."""
+    out = []
+    for j in range(d):
+        frac = np.array([base[0]] + [base[1]] * (d - 1))
+        frac[j] = wide
+        out.append((f"axis {j} ({'t' if j == 0 else ('e1' if j <= (d - 1) // 2 else 'e2')}"
+                    f"[{(j - 1) % ((d - 1) // 2) + 1 if j else ''}])", frac))
+    return out
+
+
+def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0, sizes=None):
     from dob_design.bounds.kappa2_problem import level_set_samples
 
     rng = np.random.default_rng(seed)
@@ -132,8 +165,9 @@ def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0):
     C = np.concatenate([t[None], e])
     width = prob.hi - prob.lo
     rows = []
-    for ft, fe in SIZES:
-        frac = np.array([ft] + [fe] * (C.shape[0] - 1))
+    if sizes is None:
+        sizes = [((ft, fe), np.array([ft] + [fe] * (C.shape[0] - 1))) for ft, fe in SIZES]
+    for label, frac in sizes:
         Lb = np.maximum(C - 0.5 * (frac * width)[:, None], prob.lo[:, None])
         Hb = np.minimum(C + 0.5 * (frac * width)[:, None], prob.hi[:, None])
         t0 = time.process_time()
@@ -148,9 +182,9 @@ def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0):
         fin = np.isfinite(ub) & (att > 0)
         ratio = scale * ub[fin] / att[fin]
         if (ratio < 1 - 1e-9).any():
-            print(f"  !! a bound below an attained value at size {(ft, fe)}: min ratio "
+            print(f"  !! a bound below an attained value at size {label}: min ratio "
                   f"{ratio.min():.6g}")
-        rows.append((ft, fe, float(np.isfinite(ub).mean()),
+        rows.append((label, float(np.isfinite(ub).mean()),
                      float(np.median(ratio)) if ratio.size else np.nan,
                      float(np.median(scale * ub[fin])) if ratio.size else np.nan,
                      cpu / boxes * 1e3))
@@ -163,8 +197,12 @@ def main():
     boxes = int(_option(args, "--boxes", "40"))
     per_box = int(_option(args, "--points", "32"))
     cache = _option(args, "--cache", None)
+    axes = "--axes" in args
     problem = example_problem()
     data = frame_data(problem, cache)
+    frozen = _option(args, "--frozen", None)
+    if frozen is not None:
+        problem = frozen_joints(problem, [int(j) for j in frozen.split(",")])
     qss, prob, scale, secs = build(variant, problem, data)
     print(f"UR5 kappa2_E box enclosure, variant {variant}: frame G in "
           f"[{data['frame']['g_min'].certified:.4g}, {data['frame']['g_max'].certified:.4g}], "
@@ -172,8 +210,16 @@ def main():
           f"{per_box} points a box")
     print("| t width | e width | finite | median ratio | median bound | ms a box |")
     print("|---|---|---|---|---|---|")
-    for ft, fe, fin, ratio, med, ms in measure(qss, problem, prob, scale, data, boxes, per_box):
+    for (ft, fe), fin, ratio, med, ms in measure(qss, problem, prob, scale, data, boxes,
+                                                 per_box):
         print(f"| {ft:g} | {fe:g} | {fin:.2f} | {ratio:.4g} | {med:.4g} | {ms:.1f} |")
+    if axes:
+        print("one axis at full width, t at 1e-5, the other e axes at 1e-2:")
+        print("| axis | finite | median ratio | median bound |")
+        print("|---|---|---|---|")
+        for lab, fin, ratio, med, _ in measure(qss, problem, prob, scale, data, boxes, per_box,
+                                               sizes=axis_sizes(prob.lo.size)):
+            print(f"| {lab} | {fin:.2f} | {ratio:.4g} | {med:.4g} |")
 
 
 if __name__ == "__main__":

@@ -184,7 +184,8 @@ class EnergyEvidence:
         out = []
         for (key, _), b, (sampled, pt) in zip(specs, inner, attained):
             k = frame_bound(b, frame, None if setup is None else setup[2], reason, sampled, pt,
-                            each if b is None else b.time_s)
+                            each if b is None else b.time_s,
+                            *(() if setup is None else (setup[1].name,)))
             k.name = key
             out.append(consistent(k))
         return out

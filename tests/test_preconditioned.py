@@ -39,3 +39,24 @@ def test_preconditioned_derivation_has_the_same_values(k):
                  lo + (hi - lo) * rng.random(lo.size)]
             v0, v1 = np.array(f0(*x)), np.array(f1(*x))
             assert np.allclose(v0, v1, rtol=1e-8, atol=1e-9 * (1 + np.abs(v0).max())), name
+
+
+def test_ldl_solve_against_numpy():
+    """The written-out LDL' solve (quasi_steady_state.ldl_solve) against numpy's solve at
+    seeded symmetric matrices (positive definite and indefinite ones with nonzero leading
+    minors), and free of square roots (the reason it replaces CasADi's QR)."""
+    from dob_design.quasi_steady_state import ldl_solve
+
+    rng = np.random.default_rng(41)
+    for n in (1, 3, 6):
+        S0, b = ca.SX.sym("S", n, n), ca.SX.sym("b", n, 2)
+        f = ca.Function("f", [S0, b], [ldl_solve((S0 + S0.T) / 2, b)])
+        ops = {f.instruction_id(k) for k in range(f.n_instructions())}
+        assert ca.OP_SQRT not in ops
+        for k in range(20):
+            X = rng.normal(size=(n, n))
+            X = X @ X.T + 0.1 * np.eye(n) if k % 2 else X + X.T
+            B = rng.normal(size=(n, 2))
+            ref = np.linalg.solve(X, B)
+            assert np.allclose(np.array(f(X, B)), ref, rtol=1e-7,
+                               atol=1e-9 * np.linalg.cond(X) * np.abs(ref).max())

@@ -19,15 +19,30 @@ f >= ||B A - I||_2 < 1 (the float inverse). With eta~ = A y:
 * the set: ||eta~||_{M_bar}^2 = y' G y >= g_min ||y||^2, so Omega_E lies in
   {e' P_e e + (w g_min / 2) ||y||^2 <= l};
 * the objective: ||x||_{M_bar} = ||M_bar^1/2 A (B A)^-1 B x|| <= sqrt(g_max) / (1 - f) ||B x||;
-* the structure: B d/dt eta* = B g + (B H A) y, and with H = D (-M^-1 M_bar) (D = d eta*/d e2),
-  B H A = (B D)(-M^-1 M_bar A) with ||M^-1 M_bar A|| <= ||M^-1 M_bar^1/2|| ||M_bar^1/2 A|| <=
-  b_E sqrt(g_max): the branch and bound of the quasi-steady state (B g, B H A, B eta*) over
-  that set with c_MM = b_E sqrt(g_max), times sqrt(g_max) / (1 - f), bounds kappa2_E.
+* the structure, the majorant problem (the default, :func:`frame_problem` with ``s_minus``):
+  with H = D (-M^-1 M_bar) (D = d eta*/d e2, proved on the graph) and F = G^1/2 A^-1 (F'F =
+  M_bar, so ||x||_{M_bar} = ||F x||),
+
+      ||H eta~||_{M_bar} = ||(F D F^-1) (F M^-1 F') F eta~|| <= ||F D F^-1|| ||eta~||_{M_bar} / s_minus,
+
+  since F M^-1 F' is symmetric with the eigenvalues of M^-1 M_bar, in [1/s_plus, 1/s_minus]
+  (docs/energy.md, step 1), and ||F D F^-1|| <= sqrt(g_max / g_min) ||A^-1 D A|| <=
+  sqrt(g_max / g_min) ||B D A|| / (1 - f). With ||eta~||_{M_bar} <= rho / sqrt(w), rho =
+  sqrt(2 (l - e' P_e e)), every (t, e) contributes at most sqrt(g_max) / (1 - f) (||B g|| +
+  (||B D A|| / s_minus) rho / sqrt(w g_min)): the kappa2 bound of the Euclidean problem with
+  g -> B g, D -> B D A, c_MM = 1 / s_minus, level-set weight w g_min (its objective B g + H y
+  with H = -(B D A) / s_minus, which that bound dominates), times sqrt(g_max) / (1 - f);
+* without s_minus (or where H = D (-M^-1 M_bar) is not proved): B d/dt eta* = B g + (B H A) y
+  and B H A = (B D)(-M^-1 M_bar A) with ||M^-1 M_bar A|| <= ||M^-1 M_bar^1/2|| ||M_bar^1/2 A||
+  <= b_E sqrt(g_max): the branch and bound of the quasi-steady state (B g, B H A, B eta*) over
+  that set with c_MM = b_E sqrt(g_max), times sqrt(g_max) / (1 - f), bounds kappa2_E. On the
+  UR5 example this K is about ten times the majorant's (benchmarks/ur5_box_enclosure.py: the
+  box bound at point-sized boxes 21.8 against 2.07 times the value attained there).
 
 The quasi-steady state of the frame is derived with every solve with M and M_bar written
-A (A' X A)^-1 A' b (:func:`~dob_design.quasi_steady_state.preconditioned_solve`): CasADi's
-cofactor inverse of the UR5's M is enclosed only on tiny boxes, that of A' M A ~ I on larger
-ones (docs/method.md, the 13-dimensional search). Everything stays a polynomial in the original
+A (A' X A)^-1 A' b (:func:`~dob_design.quasi_steady_state.preconditioned_solve`, an LDL'
+solve of A' X A): CasADi's own solve of the UR5's M is enclosed only on tiny boxes, that of
+A' M A ~ I on larger ones (docs/method.md, the 13-dimensional search). Everything stays a polynomial in the original
 expressions with constant matrices; the price is the factor sqrt(g_max / g_min) of the frame's distortion over the
 joint angles (sampled on the UR5 example at w = 1/64: G in [0.45, 2.03]).
 """
@@ -46,7 +61,7 @@ from .constants import Bound
 from .metric import NominalMetric, metric_eigen_bounds
 
 __all__ = ["metric_frame", "metric_qss", "metric_kappa2", "metric_kappa2_sampled", "frame_problem",
-           "frame_bound"]
+           "frame_bound", "MAJORANT"]
 
 
 def _inverse_defect(B: np.ndarray, A: np.ndarray) -> float:
@@ -141,19 +156,24 @@ def frame_problem(qss, frame: dict, b_E: Bound, weight: float, s_minus: float | 
     from ..quasi_steady_state import derive
 
     pre = derive(qss.problem, precondition=frame["A"])
-    if s_minus is not None:
-        if not (s_minus > 0 and pre.h_factor_proved):
-            return None, (f"the majorant problem needs s_minus > 0 (got {s_minus}) and H = D "
-                          f"(-M^-1 M_bar) proved")
-        cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, up(1.0 / s_minus), "", {})
+    if s_minus is not None and s_minus > 0 and pre.h_factor_proved:
+        # the majorant problem (module docstring); otherwise the global c_MM
+        cMM = Bound(MAJORANT, "max", 1.0 / s_minus, up(1.0 / s_minus), "", {})
+    else:
+        s_minus = None
     mq = metric_qss(pre, frame["A"], frame["B"], down(weight * gmin), s_minus)
     return (mq, cMM, up(sg / down(1 - f))), None
 
 
+#: the name of c_MM in the majorant problem (frame_problem)
+MAJORANT = "1 / s_minus"
+
+
 def frame_bound(inner: Bound | None, frame: dict, scale: float | None, reason: str | None,
-                sampled: float, worst_case: dict, time_s: float) -> Bound:
+                sampled: float, worst_case: dict, time_s: float,
+                c_MM_name: str = MAJORANT) -> Bound:
     """kappa2_E from the inner bound of the frame's problem (``inner`` None with ``reason``
-    when the problem could not be set up)."""
+    when the problem could not be set up); ``c_MM_name`` the name of the c_MM it used."""
     base = dict(name="kappa2_E", kind="max", sampled=sampled, worst_case=worst_case,
                 time_s=time_s)
     if inner is None:
@@ -164,8 +184,10 @@ def frame_bound(inner: Bound | None, frame: dict, scale: float | None, reason: s
                  method=(f"in a constant frame of the inertia metric (eta~ = A y, A ~ "
                          f"chol(M_bar(q_c))^-T; A' M_bar A in [{gmin:.4g}, {gmax:.4g}]): "
                          f"sqrt(g_max) / (1 - ||BA - I||) x the kappa2 branch and bound of "
-                         f"||B d/dt eta*|| over the level set with weight w g_min: "
-                         + inner.method),
+                         + ("||B g + H y||, H = -(B D A) / s_minus (||M_bar^1/2 M^-1 "
+                            "M_bar^1/2|| <= 1 / s_minus), " if c_MM_name == MAJORANT else
+                            "||B d/dt eta*||, ||B H A|| <= b_E sqrt(g_max) ||B D||, ")
+                         + "over the level set with weight w g_min: " + inner.method),
                  reason=inner.reason,
                  details={**inner.details, "inner": {"sampled": inner.sampled,
                                                      "certified": inner.certified},
@@ -190,4 +212,5 @@ def metric_kappa2(qss, lyap, level: float, period, b_E: Bound, frame: dict, rng,
         mq, cMM, scale = setup
         inner = kappa2_bound(mq, lyap, level, period, cMM, rng, samples=samples, engine=None,
                              **kw)
-    return frame_bound(inner, frame, scale, reason, sampled, pt, time.perf_counter() - start)
+    return frame_bound(inner, frame, scale, reason, sampled, pt, time.perf_counter() - start,
+                       MAJORANT if setup is None else setup[1].name)
