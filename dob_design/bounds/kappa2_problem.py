@@ -154,8 +154,10 @@ class Kappa2Problem:
         gaug = ca.Function("g_aug", [y], [ca.densify(ca.vertcat(g0, ca.vec(G1)))])
         z = ca.vertcat(y, qss.theta)
         Hf = ca.Function("H", [z], [ca.densify(qss.H)])
-        D = ca.densify(ca.jacobian(qss.eta_star_closed, qss.e)[:, n:] if qss.D is None
-                       else qss.D)
+        # the factor D of K = c_MM ||D||: d eta*/d e2, or the quasi-steady state's own (the
+        # majorant problem of bounds/metric_kappa2.py)
+        D = getattr(qss, "D", None)
+        D = ca.densify(ca.jacobian(qss.eta_star_closed, qss.e)[:, n:] if D is None else D)
         D0 = ca.substitute(D, qss.theta, th_nom)
         DG = ca.jacobian(ca.vec(D), qss.theta)
         self.affine = self.affine and not ca.depends_on(DG, qss.theta)
