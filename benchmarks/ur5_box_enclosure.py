@@ -19,7 +19,7 @@ the evidence of the example (about 3 minutes; ``--cache PATH`` keeps them).
 Run: python benchmarks/ur5_box_enclosure.py [--variant NAME] [--boxes N] [--cache PATH] [--axes]
 (``--axes``: also one axis at a time at full width, the others small; ``--frozen 5``: M, C, G,
 N evaluated at q_6 = 0, a measurement of what eliminating joint 6 would give, not a bound)
-variants: ``global`` (K = b_E sqrt(g_max) ||B D||, the frame before this benchmark),
+variants: ``global`` (the former K = b_E sqrt(g_max) ||B D||, with the same solves),
 ``metric`` (K = ||B D A|| / s_minus, :func:`~dob_design.bounds.metric_kappa2.frame_problem`).
 """
 
