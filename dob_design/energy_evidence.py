@@ -108,7 +108,7 @@ class EnergyEvidence:
             "lambda(M_bar)", metric_eigen_bounds, self.problem.model, dom,
             self.rng("lambda_Mbar"), samples=self.settings.matrix_samples // 10,
             max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes), maximum=False,
-            rtol=0.5)[0]), None))
+            rtol=0.5, tasks=self.tasks)[0]), None))
 
     def energy_beta(self, w: float) -> Bound:
         from .bounds.metric import beta_bound
@@ -117,7 +117,7 @@ class EnergyEvidence:
         lmin = self.energy_metric(w)[0].certified
         return self.once(("energy beta", dom.tobytes(), w), lambda: consistent(self.timed(
             "beta", beta_bound, self.problem.model, dom, self.energy_rates(w), lmin,
-            self.rng("beta"))))
+            self.rng("beta"), tasks=self.tasks)))
 
     def _kappa2_E_sampled(self, w: float, samples: int) -> float:
         """max ||d/dt eta*||_{M_bar(q)} at seeded points of Omega_E (values attained)."""
@@ -152,14 +152,15 @@ class EnergyEvidence:
         return self.once(("energy frame", dom.tobytes()), lambda: self.timed(
             "metric frame", metric_frame, self.problem.model, dom, self.rng("metric frame"),
             samples=self.settings.matrix_samples // 10,
-            max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes)))
+            max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes),
+            tasks=self.tasks))
 
     def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
         """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
         samples, rtol, max_boxes, starts)]: max ||d/dt eta*||_{M_bar} over one period,
         {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the constant frame
-        of :mod:`~dob_design.bounds.metric_kappa2`, on this machine (a local engine, else
-        in-process: the frame's problem cannot be rebuilt elsewhere)."""
+        of :mod:`~dob_design.bounds.metric_kappa2`, on this evidence's engine (a cluster's
+        tasks rebuild the frame's problem from A, B)."""
         from .bounds.metric_kappa2 import frame_bound, frame_problem, metric_kappa2_sampled
 
         start = time.perf_counter()
@@ -172,13 +173,13 @@ class EnergyEvidence:
             spec = self.kappa2_spec(key, None if setup is None else setup[0], level,
                                      None if setup is None else setup[1], samples, rtol,
                                      max_boxes, starts)
+            spec["frame"] = (frame["A"], frame["B"])
             attained.append(metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level,
                                                   self.period, weight, spec["rng"], samples))
             specs.append((key, spec))
         inner = [None] * len(items)
         if setup is not None:
-            engine = self.engine if self.engine is not None and self.engine.local else None
-            inner = self.kappa2_many(step, specs, engine)
+            inner = self.kappa2_many(step, specs, self.engine)
         each = (time.perf_counter() - start) / max(1, len(items))
         out = []
         for (key, _), b, (sampled, pt) in zip(specs, inner, attained):

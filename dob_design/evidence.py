@@ -50,7 +50,7 @@ class Evidence(EnergyEvidence):
                  progress=None, gamma_zeta=None, gamma_chi=None, alpha: float | None = None,
                  engine=None):
         self.problem, self.settings, self.form = problem, settings, form
-        self.engine = engine  # runs the kappa2 / K(rho) sub-domains (dob_design.engine)
+        self.engine = engine  # runs the sub-domains of every branch and bound (dob_design.engine)
         self.timings: dict = {}
         self._step = progress or (lambda name: None)
         self.bounds: dict = {}
@@ -94,6 +94,15 @@ class Evidence(EnergyEvidence):
     # -- shared pieces ----------------------------------------------------------------------
 
     @property
+    def tasks(self):
+        """Where the matrix and metric branch and bounds run: this evidence's engine, in the
+        settings' sub-domains (:class:`~dob_design.bounds.parts.Tasks`)."""
+        from .bounds.parts import Tasks
+
+        s = self.settings
+        return Tasks(self.engine, s.kappa2_parts, s.kappa2_part_boxes, self.problem)
+
+    @property
     def qss(self):
         return self.once("qss", lambda: self.timed("quasi-steady state", derive, self.problem))
 
@@ -107,7 +116,8 @@ class Evidence(EnergyEvidence):
         s = self.settings
         return self.once("a1", lambda: self.timed(
             "assumption 1", assumption1_lmi, self.problem.model,
-            joint_ranges=self.problem.joint_ranges, seed=s.seed, max_boxes=s.lmi_boxes))
+            joint_ranges=self.problem.joint_ranges, seed=s.seed, max_boxes=s.lmi_boxes,
+            tasks=self.tasks))
 
     @property
     def gains(self):
@@ -152,13 +162,15 @@ class Evidence(EnergyEvidence):
     def _kappa1(self):
         s = self.settings
         return self.timed("kappa1", kappa1_bound, self.qss, self.lyapunov, self.rng("kappa1"),
-                          samples=s.matrix_samples, rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes)
+                          samples=s.matrix_samples, rtol=s.kappa1_rtol, max_boxes=s.kappa1_boxes,
+                          tasks=self.tasks)
 
     def _norm(self):
         s = self.settings
         return self.timed("norm M^-1 M_bar", inertia_ratio_norm_bound, self.problem.model,
                           self.rng("norm_Minv_Mbar"), samples=s.matrix_samples, rtol=s.norm_rtol,
-                          max_boxes=s.norm_boxes, joint_ranges=self.problem.joint_ranges)
+                          max_boxes=s.norm_boxes, joint_ranges=self.problem.joint_ranges,
+                          tasks=self.tasks)
 
     def _delta_eta(self):
         if self.form == "full":
@@ -179,15 +191,16 @@ class Evidence(EnergyEvidence):
         if self.form == "full":
             return self.timed("kappa3", theorem1_kappa3_bound, self.fqss, self.alpha,
                               self.rng("kappa3"), samples=s.matrix_samples,
-                              max_boxes=s.kappa3_boxes)
+                              max_boxes=s.kappa3_boxes, tasks=self.tasks)
         return self.timed("kappa3", kappa3_bound, self.qss, self.rng("kappa3"),
-                          samples=s.matrix_samples, rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes)
+                          samples=s.matrix_samples, rtol=s.kappa3_rtol, max_boxes=s.kappa3_boxes,
+                          tasks=self.tasks)
 
     def _alpha2(self):
         s = self.settings
         return kappa3_bound(self.qss, self.rng("alpha2"), samples=s.matrix_samples,
                             gamma=self.fqss.gamma_zeta, rtol=s.kappa3_rtol,
-                            max_boxes=s.kappa3_boxes)
+                            max_boxes=s.kappa3_boxes, tasks=self.tasks)
 
     def _kappa2(self):
         s = self.settings

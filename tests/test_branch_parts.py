@@ -1,4 +1,4 @@
-"""The sub-domain rounds of dob_design.bounds.kappa2_parts on a closed-form objective:
+"""The sub-domain rounds of dob_design.bounds.parts on a closed-form objective:
 f(t, x) = t - x^2 over [0, 3] x [-1, 1] (maximum 3 at t = 3, x = 0), bounded exactly over a
 box by hi_t - mig(x)^2.  The slabs t < 2 are pruned against the incumbent at once; the slab
 [2, 3] needs many boxes to reach a tiny gap, so it runs again in round 2 with the budget the
@@ -8,7 +8,7 @@ import types
 
 import numpy as np
 
-from dob_design.bounds.kappa2_parts import PartsJob, run_parts
+from dob_design.bounds.parts import PartsJob, run_parts
 from dob_design.engine import Engine
 
 
@@ -21,9 +21,8 @@ def _job(rtol, max_boxes, label):
         C = 0.5 * (L + H)
         return C[0] - C[1] ** 2, C
 
-    prob = types.SimpleNamespace(lo=np.array([0.0, -1.0]), hi=np.array([3.0, 1.0]),
-                                 attained=attained)
-    common = {"prob": prob, "upper": upper, "rtol": rtol, "batch": 4, "scale": None,
+    prob = types.SimpleNamespace(lo=np.array([0.0, -1.0]), hi=np.array([3.0, 1.0]))
+    common = {"upper": upper, "attained": attained, "rtol": rtol, "batch": 4, "scale": None,
               "attain_fraction": 1.0, "incumbent": (2.5, np.array([2.5, 0.0])), "grid": [3, 2]}
     return PartsJob(common, prob.lo, prob.hi, [3, 2], 3, max_boxes, label)
 

@@ -36,7 +36,10 @@ def cluster(tmp_path_factory):
     d = tmp_path_factory.mktemp("dask")
     sched = d / "scheduler.json"
     dask = str(Path(sys.executable).with_name("dask"))
-    env = {**os.environ, "DOB_DESIGN_THREADS": "1"}
+    # the workers import the package this test imports (not another installed copy)
+    root = str(Path(dd.__file__).resolve().parents[1])
+    path = os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p])
+    env = {**os.environ, "DOB_DESIGN_THREADS": "1", "PYTHONPATH": path}
     quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=d)
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(sched)], **quiet)]
@@ -128,8 +131,11 @@ def test_certificate_is_identical_in_process_and_on_a_real_two_worker_cluster(cl
     assert a["kappa2"]["certified"] is not None and a["theorems"]["theorem2"]["mu_star"]
     assert a["computation"]["engine"] == "in-process"
     assert b["computation"]["engine"] == "dask scheduler" and b["computation"]["workers"] == 2
-    # kappa2 in 2 sub-domains, run in the worker processes, not here
+    # kappa2 in 2 sub-domains, and kappa1, ||M^-1 M_bar||, kappa3 in 2 each, run in the
+    # worker processes, not here
     assert b["computation"]["groups"]["kappa2 branch and bound"]["tasks"] == 2
+    assert b["computation"]["groups"]["matrix branch and bound"]["tasks"] == 6
+    assert all(len(a[k]["sub_domains"]) == 2 for k in ("kappa1", "norm_Minv_Mbar", "kappa3"))
     assert all(not t["worker"].endswith(f":{os.getpid()}") for t in b["computation"]["task_list"])
     a.pop("computation"), b.pop("computation")
     assert without_timing(a) == without_timing(b)
@@ -137,6 +143,49 @@ def test_certificate_is_identical_in_process_and_on_a_real_two_worker_cluster(cl
     k2 = a["kappa2"]
     assert k2["certified"] >= max(s["upper"] for s in k2["sub_domains"])
     assert k2["certified"] >= k2["sampled"]
+
+
+def test_inertia_metric_certificate_is_identical_on_the_cluster(cluster):
+    """The inertia-metric theorem's branch and bounds (lambda_min(M_bar), the frame's g_min and
+    g_max, beta, kappa2_E and K_E in the frame) in fixed sub-domains, on the workers: the
+    same certificate as in this process, and lambda_min(M_bar) below dense sampling."""
+    p = dd.paper_problem(eps=0.2)
+    s = TINY.replace(kappa1_boxes=4000, norm_boxes=4000, kappa3_boxes=4000, metric_boxes=4000)
+    opts = dict(settings=s, validate_design=False, theorem="energy")
+    a = dd.certify(p, **opts).to_json()
+    b = dd.certify(p, **opts, engine=cluster).to_json()
+    groups = b["computation"]["groups"]
+    # lambda_min, g_min, g_max in 2 sub-domains each (beta's 200,000-box budget: 2 as well)
+    assert groups["metric branch and bound"]["tasks"] == 8
+    assert groups["kappa2 branch and bound"]["tasks"] >= 4    # kappa2_E and the K_E(rho)
+    assert all(not t["worker"].endswith(f":{os.getpid()}") for t in b["computation"]["task_list"])
+    a.pop("computation"), b.pop("computation")
+    assert without_timing(a) == without_timing(b)
+    lmin = _find(a, "lambda_min_Mbar")
+    assert lmin["certified"] > 0 and len(lmin["sub_domains"]) == 2
+    # independent truth: the smallest eigenvalue of M_bar(q2) on a dense grid of its domain
+    # (M_bar depends on q2 only); the search stopped within its gap of a half
+    (lo, hi), = lmin["domain"]
+    Mb = np.stack([np.array(p.model.M([0.0, q], p.model.theta_nominal))
+                   for q in np.linspace(lo, hi, 2001)])
+    dense = np.linalg.eigvalsh(Mb)[:, 0].min()
+    assert 0.49 * dense <= lmin["certified"] <= min(dense, lmin["sampled"])
+    kE = _find(a, "kappa2_E_bound")
+    assert kE["certified"] is not None and kE["certified"] >= kE["sampled"]
+
+
+def _find(data, key):
+    """The first value of ``key`` anywhere in a JSON tree (depth first)."""
+    if isinstance(data, dict):
+        if key in data:
+            return data[key]
+        data = list(data.values())
+    if isinstance(data, list):
+        for v in data:
+            r = _find(v, key)
+            if r is not None:
+                return r
+    return None
 
 
 def test_weighted_kappa2_is_identical_on_the_cluster(cluster):

@@ -20,6 +20,7 @@ a full turn [-pi - 1e-9, pi + 1e-9] per revolute joint, which covers every angle
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -29,7 +30,7 @@ import numpy as np
 
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
-from .branch_and_bound import maximize
+from .parts import PartsJob, Tasks, objective, run_parts
 from .inertia_ratio import AffineInRatio, RatioSingularValues
 from ..rigorous import midrad
 from ..rigorous.rounding import down, down_array, up, up_array
@@ -132,17 +133,10 @@ def _sensitivity(mf, X: np.ndarray, free: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(out) & (out > 0), out, out[np.isfinite(out)].max(initial=1.0))
 
 
-def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
-                         vertex_theta=False, method="") -> Bound:
-    """min over the domain of lambda_min(S) of a symmetric matrix expression S(q, theta),
-    sampled and certified by branch and bound with Rohn's rule (:func:`_eig_lower`) per box.
-
-    With ``vertex_theta`` the parameters are not split but enumerated at the vertices of their
-    box (valid when the minimum over the box is attained at a vertex; the caller proves it):
-    the vertex index is one more (unsplit) dimension of the branch and bound, so a vertex whose
-    values stay far above the minimum is pruned on a coarse grid of the joint angles.
-    """
-    start = time.perf_counter()
+def _min_eig_setup(mf, vertex_theta: bool) -> dict:
+    """The variables and the objective of :func:`matrix_min_eig_bound` over the matrix ``mf``:
+    ``V`` (the parameter-box vertices, (p, nv)), ``free`` (the variables split), ``vertex``,
+    and ``upper``, ``attained`` of the branch and bound (the minimum maximised negated)."""
     is_theta = np.array([k == "theta" for k, _ in mf.labels], bool)
     vertex = vertex_theta and bool(is_theta.any())
     if vertex:
@@ -171,39 +165,131 @@ def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
     def _with_free(L, H):  # the upper corner of the free variables, the same vertex as L
         return full(np.vstack([H[:-1], L[-1:]]))
 
-    def value_at(Y):
-        X = full(Y)
-        return np.linalg.eigvalsh(mf.values(X))[:, 0], X
+    def attained(L, H):
+        X = full((L + H) / 2)
+        return -np.linalg.eigvalsh(mf.values(X))[:, 0], X
 
+    return {"V": V, "free": free, "vertex": vertex, "upper": lambda L, H: -lower(L, H),
+            "attained": attained}
+
+
+def ratio_matrix(model, spec: tuple):
+    """The symmetric matrix of a matrix branch and bound from plain data (what a cluster's
+    worker rebuilds it from): ``("kappa3", Gamma, joint_ranges)`` sym(Gamma M^-1 M_bar),
+    ``("theorem1", Gamma_zeta, Gamma_chi, alpha, joint_ranges)`` the matrix of Theorem 1
+    (:func:`theorem1_matrix`), ``("M", sign, joint_ranges)`` sign M (Assumption 1)."""
+    from .inertia_ratio import ModelMatrix
+
+    kind, *args = spec
+    if kind == "kappa3":
+        G = ca.DM(np.asarray(args[0], dtype=float))
+        return AffineInRatio(model, lambda R: (ca.mtimes(G, R) + ca.mtimes(G, R).T) / 2,
+                             "kappa3_matrix", joint_ranges=args[1])
+    if kind == "theorem1":
+        import types
+
+        fq = types.SimpleNamespace(problem=types.SimpleNamespace(model=model),
+                                   gamma_zeta=np.asarray(args[0], dtype=float),
+                                   gamma_chi=np.asarray(args[1], dtype=float))
+        return AffineInRatio(model, lambda R: theorem1_matrix(fq, float(args[2]), R),
+                             "theorem1_kappa3", joint_ranges=args[3])
+    plus = float(args[0]) > 0
+    return ModelMatrix(model, model.M_expr if plus else -model.M_expr, "M" if plus else "-M",
+                       args[1])
+
+
+def _spec_key(spec) -> tuple:
+    return tuple(np.asarray(a, dtype=float).tobytes() if a is not None and not isinstance(
+        a, str) else a for a in spec)
+
+
+def _matrix_task(task):
+    """(upper, attained) of a task of :func:`matrix_min_eig_bound` or
+    :func:`inverse_norm_bound` (:func:`~dob_design.bounds.parts.part_task`), rebuilt from the
+    problem on a cluster."""
+    def rebuild(t):
+        from ..engine import problem_from_bytes
+
+        model = problem_from_bytes(t["problem"]).model
+        if t["kind"] == "inverse_norm":
+            return _inverse_norm_objective(RatioSingularValues(model, t["Q"], t["joint_ranges"]),
+                                           t["sens"], t["best"])
+        s = _min_eig_setup(ratio_matrix(model, t["spec"]), t["vertex_theta"])
+        return s["upper"], s["attained"]
+
+    def key(t):
+        if t["kind"] == "inverse_norm":
+            return ("inverse_norm", t["Q"].tobytes(), _spec_key((t["joint_ranges"],)),
+                    t["sens"].tobytes(), t["best"])
+        return ("min_eig", _spec_key(t["spec"]), t["vertex_theta"])
+    return objective(task, key, rebuild)
+
+
+def _matrix_parts(tasks, upper, attained, lo, hi, grid, rtol, max_boxes, incumbent, label,
+                  scale=None, split=None, **data):
+    """A matrix branch and bound in fixed sub-domains (:mod:`dob_design.bounds.parts`; a
+    cluster's task rebuilds it from ``data``, in this process when there is none): the
+    :func:`~dob_design.bounds.parts.run_parts` result."""
+    tasks = Tasks() if tasks is None else tasks
+    if tasks.remote and not data:
+        tasks = dataclasses.replace(tasks, engine=None)
+    common = {**tasks.carry(_matrix_task, upper, attained, **data), "rtol": rtol,
+              "batch": 1024, "scale": scale, "attain_fraction": 1.0, "incumbent": incumbent,
+              "record": True}
+    if split is not None:
+        common["split"] = split
+    job = PartsJob(common, lo, hi, [int(g) for g in grid], tasks.count(max_boxes), max_boxes,
+                   label=label, axes=None, group="matrix branch and bound")
+    return run_parts([job], tasks.engine)[0]
+
+
+def matrix_min_eig_bound(name, mf: AffineInRatio, rng, samples, rtol, max_boxes,
+                         vertex_theta=False, method="", spec: tuple | None = None,
+                         tasks: Tasks | None = None) -> Bound:
+    """min over the domain of lambda_min(S) of a symmetric matrix expression S(q, theta),
+    sampled and certified by branch and bound with Rohn's rule (:func:`_eig_lower`) per box.
+
+    With ``vertex_theta`` the parameters are not split but enumerated at the vertices of their
+    box (valid when the minimum over the box is attained at a vertex; the caller proves it):
+    the vertex index is one more (unsplit) dimension of the branch and bound, so a vertex whose
+    values stay far above the minimum is pruned on a coarse grid of the joint angles.  The
+    search runs in the fixed sub-domains of ``tasks`` (:class:`~dob_design.bounds.parts.Tasks`;
+    on a cluster only with ``spec``, the :func:`ratio_matrix` of ``mf``, in this process
+    without it).
+    """
+    start = time.perf_counter()
+    st = _min_eig_setup(mf, vertex_theta)
+    V, free, vertex = st["V"], st["free"], st["vertex"]
+    nv = V.shape[1]
     Xs = mf.samples(rng, samples)
     vals = np.linalg.eigvalsh(mf.values(Xs))[:, 0]
     k = int(np.argmin(vals))
     labels = [lb for lb, f in zip(mf.labels, free) if f]
     scale = np.append(_sensitivity(mf, Xs[:, np.argsort(vals)[:200]], free), 0.0)
     grid = initial_splits(labels, max(64, 4096 // nv), mf.lo[free], mf.hi[free]) + [nv]
-    res = maximize(lambda L, H: -lower(L, H),
-                   lambda L, H: (lambda w, p: (-w, p))(*value_at((L + H) / 2)),
-                   np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv)), rtol=rtol,
-                   max_boxes=max_boxes, initial_splits=grid,
-                   split=np.append(np.ones(int(free.sum()), bool), False),
-                   incumbent=(-vals[k], Xs[:, k]), scale=scale, record=True)
+    lo, hi = np.append(mf.lo[free], 0.0), np.append(mf.hi[free], float(nv))
+    data = {} if spec is None else {"kind": "min_eig", "spec": spec,
+                                    "vertex_theta": bool(vertex_theta)}
+    res, info = _matrix_parts(tasks, st["upper"], st["attained"], lo, hi, grid, rtol, max_boxes,
+                              (-vals[k], Xs[:, k]), name, scale=scale,
+                              split=np.append(np.ones(int(free.sum()), bool), False), **data)
     if -res.best < vals[k]:
         sampled, pt = -res.best, res.best_point
     else:
         sampled, pt = float(vals[k]), Xs[:, k]
     certified = min(-res.upper, sampled)
-    partition = {"objective": "min_eig", "lo": np.append(mf.lo[free], 0.0),
-                 "hi": np.append(mf.hi[free], float(nv)), "grid": list(grid),
+    partition = {"objective": "min_eig", "lo": lo, "hi": hi, "grid": list(grid),
                  "labels": [list(lb) for lb in labels] + [["vertex", "index"]],
                  "vertices": V, "vertex_dims": [i for k, i in mf.labels if k == "theta"] if vertex
                  else [], "free": free, "domain": (mf.lo, mf.hi),
-                 "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]}
+                 "parts": res.partition["parts"]}
     return Bound(name, "min", sampled, certified,
                  f"interval branch and bound ({mf.describe()}) with Rohn's vertex theorem "
                  "for the symmetric interval matrix" + method,
                  mf.point(pt), time_s=time.perf_counter() - start,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
-                          "converged": res.converged, "note": res.note()},
+                          "converged": res.converged, "note": res.note(),
+                          "sub_domains": info},
                  partition=partition)
 
 
@@ -219,14 +305,33 @@ def sigma_target(certified: float, scale: float = 1.0) -> float:
     return down(scale / certified)
 
 
+def _inverse_norm_objective(sv: RatioSingularValues, sens: np.ndarray, best: float):
+    """(upper, attained) of :func:`inverse_norm_bound`: -sigma_min bounded from above, with
+    split scores from the sensitivities ``sens`` and the smallest sampled sigma ``best``."""
+    is_q = np.array([kind == "q" for kind, _ in sv.labels])
+
+    def upper(L, H):  # of -sigma_min^2 ... as -sigma lower bound, with split scores
+        lb = sv.lower_sq(L, H)
+        w = (H - L) * sens[:, None]
+        scores = np.where(is_q[:, None], w, w**2 / (2 * best))
+        return -down_array(np.sqrt(np.maximum(lb, 0.0))), scores
+
+    def attained(L, H):
+        C = (L + H) / 2
+        return -np.linalg.svd(sv.values(C), compute_uv=False)[:, -1], C
+    return upper, attained
+
+
 def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes,
-                       what: str, joint_ranges=None, scale: float = 1.0) -> Bound:
+                       what: str, joint_ranges=None, scale: float = 1.0,
+                       tasks: Tasks | None = None) -> Bound:
     """max over (q, theta) of ``scale ||N^-1||_2 = scale / min sigma_min(N)``, N = M_bar^-1 M Q,
     sampled and certified by branch and bound with
     :class:`~dob_design.bounds.inertia_ratio.RatioSingularValues` (needs M affine in theta);
     q over ``joint_ranges`` (a full turn per joint by default).  ``scale`` is a proved upper
     bound of ``||W Q||`` when the constant is ``||W T^-1|| <= ||W Q|| ||(T Q)^-1||`` (kappa1),
-    1 for ``||T^-1||``."""
+    1 for ``||T^-1||``.  The search runs in the fixed sub-domains of ``tasks``
+    (:class:`~dob_design.bounds.parts.Tasks`; ``model`` is ``tasks.problem.model``)."""
     start = time.perf_counter()
     if not affine_in_theta(model, model.M_expr):
         return Bound(name, "max", np.nan, None, "none", {},
@@ -238,22 +343,13 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
     vals = sigma(Xs)
     k = int(np.argmin(vals))
     sens = _sensitivity(sv, Xs[:, np.argsort(vals)[:200]], free)
-    is_q = np.array([kind == "q" for kind, _ in sv.labels])
-
-    def upper(L, H):  # of -sigma_min^2 ... as -sigma lower bound, with split scores
-        lb = sv.lower_sq(L, H)
-        w = (H - L) * sens[:, None]
-        best = max(float(vals[k]), 1e-12)
-        scores = np.where(is_q[:, None], w, w**2 / (2 * best))
-        return -down_array(np.sqrt(np.maximum(lb, 0.0))), scores
-
-    def attained(L, H):
-        C = (L + H) / 2
-        return -sigma(C), C
-
+    best = max(float(vals[k]), 1e-12)
     grid = initial_splits(sv.labels, 4096, sv.lo, sv.hi)
-    res = maximize(upper, attained, sv.lo, sv.hi, rtol=rtol, max_boxes=max_boxes,
-                   initial_splits=grid, incumbent=(-vals[k], Xs[:, k]), record=True)
+    res, info = _matrix_parts(
+        tasks, *_inverse_norm_objective(sv, sens, best), sv.lo, sv.hi, grid, rtol, max_boxes,
+        (-vals[k], Xs[:, k]), name, kind="inverse_norm", Q=np.asarray(Q, dtype=float),
+        joint_ranges=None if joint_ranges is None else np.asarray(joint_ranges, dtype=float),
+        sens=sens, best=best)
     if -res.best < vals[k]:
         s_min, pt = -res.best, res.best_point
     else:
@@ -270,12 +366,11 @@ def inverse_norm_bound(name, model, Q: np.ndarray, rng, samples, rtol, max_boxes
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
                           "converged": res.converged,
                           "sigma_min": {"sampled": s_min, "certified": s_lo},
-                          "note": res.note()},
+                          "note": res.note(), "sub_domains": info},
                  partition={"objective": "inverse_norm", "lo": sv.lo, "hi": sv.hi,
                             "grid": list(grid), "labels": [list(lb) for lb in sv.labels],
                             "Q": np.asarray(Q, dtype=float), "theta_offsets": True,
-                            "scale": float(scale),
-                            "parts": [{"cols": [0, int(np.prod(grid))], **res.partition}]})
+                            "scale": float(scale), "parts": res.partition["parts"]})
 
 
 def affine_in_theta(model, expr) -> bool:
@@ -293,13 +388,14 @@ def inertia_ratio(model) -> ca.SX:
 
 
 def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000, rtol=5e-3,
-                 max_boxes=1_000_000) -> Bound:
+                 max_boxes=1_000_000, tasks: Tasks | None = None) -> Bound:
     """kappa1 = max over q, theta of ||2 P_e B||, B = [0; -M^-1 M_bar].
 
     With W = 2 P_e[:, n:] ~ U S V' (float thin SVD; W has full column rank since P_e > 0),
     Q = V S^-1 (the float matrix) and T = M_bar^-1 M: ``||W M^-1 M_bar|| = ||W T^-1|| <=
     ||W Q|| / sigma_min(T Q)`` (T Q nonsingular makes Q so; ``W T^-1 = (W Q)(T Q)^-1``), with
-    ``||W Q||`` (about 1) bounded in midpoint-radius arithmetic.
+    ``||W Q||`` (about 1) bounded in midpoint-radius arithmetic.  ``tasks``: as
+    :func:`inverse_norm_bound`.
     """
     model, n = qss.problem.model, qss.problem.model.n
     W = 2 * lyap.P_e[:, n:]  # exact (a power-of-two scaling)
@@ -309,36 +405,39 @@ def kappa1_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, rng, samples=20000,
                                                                  midrad.exact(Q))))
     return inverse_norm_bound("kappa1", model, Q, rng, samples, rtol,
                               max_boxes, "M_bar^-1 M V S^-1", qss.problem.joint_ranges,
-                              scale=scale)
+                              scale=scale, tasks=tasks)
 
 
 def inertia_ratio_norm_bound(model, rng, samples=20000, rtol=5e-3, max_boxes=1_000_000,
-                             name="norm_Minv_Mbar", joint_ranges=None) -> Bound:
+                             name="norm_Minv_Mbar", joint_ranges=None,
+                             tasks: Tasks | None = None) -> Bound:
     """max over q, theta of ||M^-1 M_bar|| = 1 / min sigma_min(M_bar^-1 M) (spectral norm;
     alpha1 of Theorem 1); q over ``joint_ranges`` (pass ``problem.joint_ranges``; a full turn
-    per joint by default, valid for every problem)."""
+    per joint by default, valid for every problem); ``tasks``: as :func:`inverse_norm_bound`."""
     return inverse_norm_bound(name, model, np.eye(model.n), rng, samples, rtol, max_boxes,
-                              "M_bar^-1 M", joint_ranges)
+                              "M_bar^-1 M", joint_ranges, tasks=tasks)
 
 
 def kappa3_bound(qss: QuasiSteadyState, rng, samples=20000, rtol=1e-3, max_boxes=1_000_000,
-                 gamma=None) -> Bound:
+                 gamma=None, tasks: Tasks | None = None) -> Bound:
     """kappa3 = min over q, theta of lambda_min of the symmetric part of Gamma M^-1 M_bar.
 
     (The quadratic form eta~' Gamma M^-1 M_bar eta~ is what the proof bounds; the eigenvalues of
-    the non-symmetric Gamma M^-1 M_bar do not bound it.)
+    the non-symmetric Gamma M^-1 M_bar do not bound it.)  ``tasks``: as
+    :func:`matrix_min_eig_bound`.
     """
     model = qss.problem.model
-    Gamma = ca.DM(qss.problem.gamma if gamma is None else gamma)
-    mf = AffineInRatio(model, lambda R: (ca.mtimes(Gamma, R) + ca.mtimes(Gamma, R).T) / 2,
-                       "kappa3_matrix", joint_ranges=qss.problem.joint_ranges)
+    jr = qss.problem.joint_ranges
+    spec = ("kappa3", np.asarray(qss.problem.gamma if gamma is None else gamma, dtype=float),
+            None if jr is None else np.asarray(jr, dtype=float))
+    mf = ratio_matrix(model, spec)
     # With w = M^-1 M_bar x, S >= k I  <=>  sym(M M_bar^-1 Gamma) - k M M_bar^-2 M >= 0, which is
     # operator concave in theta when M is affine in theta: the minimum sits at a box vertex.
     vertex = affine_in_theta(model, model.M_expr)
     return matrix_min_eig_bound(
         "kappa3", mf, rng, samples, rtol, max_boxes, vertex_theta=vertex,
         method=" over q, at the vertices of the parameter box (concavity in theta)" if vertex
-        else " over (q, theta)")
+        else " over (q, theta)", spec=spec, tasks=tasks)
 
 
 def vertex_norm_bound(name: str, model, expr: ca.SX, what: str) -> Bound:
@@ -406,12 +505,16 @@ def theorem1_matrix(fqss, alpha, R=None) -> ca.SX:
 
 
 def theorem1_kappa3_bound(fqss, alpha: float, rng, samples=20000, rtol=0.02,
-                          max_boxes=1_000_000) -> Bound:
-    """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)."""
-    mf = AffineInRatio(fqss.problem.model, lambda R: theorem1_matrix(fqss, float(alpha), R),
-                       "theorem1_kappa3", joint_ranges=fqss.problem.joint_ranges)
-    return matrix_min_eig_bound("kappa3", mf, rng, samples, rtol, max_boxes,
-                                method=" over (q, theta)")
+                          max_boxes=1_000_000, tasks: Tasks | None = None) -> Bound:
+    """kappa3 of Theorem 1: min over q, theta of lambda_min(-(P_psi A_psi + A_psi' P_psi)/2)
+    (``tasks``: as :func:`matrix_min_eig_bound`)."""
+    jr = fqss.problem.joint_ranges
+    spec = ("theorem1", np.asarray(fqss.gamma_zeta, dtype=float),
+            np.asarray(fqss.gamma_chi, dtype=float), float(alpha),
+            None if jr is None else np.asarray(jr, dtype=float))
+    return matrix_min_eig_bound("kappa3", ratio_matrix(fqss.problem.model, spec), rng, samples,
+                                rtol, max_boxes, method=" over (q, theta)", spec=spec,
+                                tasks=tasks)
 
 
 def consistent(bound: Bound) -> Bound:

@@ -20,7 +20,8 @@ from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.compiled import BUILD_LOG
 from .arrays import batched
 from .constants import Bound
-from .kappa2_parts import PartsJob, branch_and_bound_parts, run_parts, sub_domains
+from .kappa2_parts import kappa2_objective
+from .parts import PartsJob, branch_and_bound_parts, run_parts, sub_domains
 from .kappa2_problem import Kappa2Problem, level_set_samples
 
 __all__ = ["kappa2_bound", "kappa2_bounds", "kappa2_sampled", "sub_domains",
@@ -45,7 +46,7 @@ def evaluator_note(compiled: bool) -> str:
 def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c_MM: Bound,
                  rng, samples=100000, starts=8, rtol=0.03, max_boxes=4_000_000,
                  batch=8192, use_c=True, attain_fraction=0.25, _upper_hook=None,
-                 parts=PARTS, engine=None, part_boxes=PART_BOXES) -> Bound:
+                 parts=PARTS, engine=None, part_boxes=PART_BOXES, frame=None) -> Bound:
     """kappa2 = max ||d/dt eta*|| over one period of t, Omega_l and the parameter box.
 
     ``c_MM`` is the certified bound of ||M^-1 M_bar|| (:func:`inertia_ratio_norm_bound`).
@@ -61,12 +62,15 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     the sub-domains are its tasks on this very bound; with a cluster engine each task rebuilds
     the bound from the problem (``qss`` must then be ``derive(problem)``, with its level-set
     weight ``fast_weight``; a rebuilt bound over another domain is refused); without one they
-    run here.  Either way the result depends on the inputs only.
+    run here.  Either way the result depends on the inputs only.  ``frame`` (A, B): ``qss`` is
+    the quasi-steady state in that constant frame of the inertia metric
+    (:func:`~dob_design.bounds.metric_kappa2.frame_problem`), which a cluster's tasks rebuild.
     """
     return kappa2_bounds([dict(qss=qss, lyap=lyap, l=l, period=period, c_MM=c_MM, rng=rng,
                                samples=samples, starts=starts, rtol=rtol, max_boxes=max_boxes,
                                batch=batch, use_c=use_c, attain_fraction=attain_fraction,
-                               _upper_hook=_upper_hook, parts=parts, part_boxes=part_boxes)],
+                               _upper_hook=_upper_hook, parts=parts, part_boxes=part_boxes,
+                               frame=frame)],
                          engine)[0]
 
 
@@ -82,7 +86,7 @@ def kappa2_bounds(specs: list[dict], engine=None) -> list[Bound]:
 
 def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.03,
              max_boxes=4_000_000, batch=8192, use_c=True, attain_fraction=0.25,
-             _upper_hook=None, parts=PARTS, engine=None, part_boxes=PART_BOXES):
+             _upper_hook=None, parts=PARTS, engine=None, part_boxes=PART_BOXES, frame=None):
     """Sampling, IPOPT and the calibration of one kappa2 bound, and its branch-and-bound job
     (a dict), or the Bound itself when there is nothing to branch on."""
     start = time.perf_counter()
@@ -124,7 +128,8 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
     grid = initial_splits(prob, boxes=max_boxes)
     prob.grid_cells = np.array(grid, dtype=float)
     common = {"rtol": rtol, "batch": batch, "scale": scale, "attain_fraction": attain_fraction,
-              "incumbent": (best_s, np.asarray(best_pt, dtype=float)), "grid": list(grid)}
+              "incumbent": (best_s, np.asarray(best_pt, dtype=float)), "grid": list(grid),
+              "build": kappa2_objective}
     if engine is None or engine.local:
         common["prob"], common["upper"] = prob, upper
     else:
@@ -132,7 +137,9 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
                       fast_weight=prob.weight, domain=(prob.lo, prob.hi),
                       period=float(period), c_MM=float(c_MM.certified), use_c=use_c,
                       local_h=prob.local_h is not None, hook=_upper_hook,
-                      local_h_ratio=prob.local_h_ratio, split_curvature=prob.split_curvature)
+                      local_h_ratio=prob.local_h_ratio, split_curvature=prob.split_curvature,
+                      frame=None if frame is None else tuple(np.asarray(m, dtype=float)
+                                                             for m in frame))
     parts = max(1, min(int(parts), int(max_boxes) // max(1, int(part_boxes))))
     job = PartsJob(common, prob.lo, prob.hi, grid, parts, max_boxes, label=f"kappa2 l={l:.6g}")
     return {"job": job, "prob": prob, "upper": upper, "best_s": best_s, "best_pt": best_pt,

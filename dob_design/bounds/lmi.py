@@ -139,7 +139,7 @@ def _not_certified(method, reason, **extra) -> dict:
 
 
 def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, samples=20000,
-                    rtol=1e-3, max_boxes=400_000) -> dict:
+                    rtol=1e-3, max_boxes=400_000, tasks=None) -> dict:
     """Certified m- and m+ of Assumption 1 over the joint ranges and the parameter box.
 
     By vertex LMIs (cvxpy + Clarabel, re-verified in ball arithmetic) when M is multi-affine in
@@ -159,6 +159,8 @@ def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, s
     seed, samples, rtol, max_boxes
         Of the branch and bound: seeded samples, target relative gap and work budget (boxes,
         for m- and for m+ each).
+    tasks : Tasks, optional
+        Where the branch and bound runs (:class:`~dob_design.bounds.parts.Tasks`).
 
     Returns
     -------
@@ -171,7 +173,8 @@ def assumption1_lmi(model, solve=None, margin=1e-6, joint_ranges=None, seed=0, s
     ranges = _joint_ranges(joint_ranges, model.n)
     form = multiaffine_inertia(model, ranges)
     if form is None:
-        out = _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes)
+        out = _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes,
+                                            tasks)
     else:
         out = _assumption1_vertex_lmi(form, solve, margin)
     out["joint_ranges"] = ranges.tolist()
@@ -248,9 +251,9 @@ def _assumption1_vertex_lmi(form, solve, margin) -> dict:
     return out
 
 
-def _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes) -> dict:
-    from .constants import affine_in_theta, matrix_min_eig_bound
-    from .inertia_ratio import ModelMatrix
+def _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes,
+                                  tasks=None) -> dict:
+    from .constants import affine_in_theta, matrix_min_eig_bound, ratio_matrix
 
     vertex = affine_in_theta(model, model.M_expr)
     where = (" over q, at the vertices of the parameter box (M affine in theta: lambda_min(M) "
@@ -258,12 +261,11 @@ def _assumption1_branch_and_bound(model, ranges, seed, samples, rtol, max_boxes)
     method = "interval branch and bound" + where
     rng = np.random.default_rng(seed)
     try:
-        low = matrix_min_eig_bound("m_minus", ModelMatrix(model, model.M_expr, "M", ranges),
-                                   rng, samples, rtol, max_boxes, vertex_theta=vertex,
-                                   method=where)
-        high = matrix_min_eig_bound("m_plus", ModelMatrix(model, -model.M_expr, "-M", ranges),
-                                    rng, samples, rtol, max_boxes, vertex_theta=vertex,
-                                    method=where)
+        low, high = (matrix_min_eig_bound(name, ratio_matrix(model, spec), rng, samples, rtol,
+                                          max_boxes, vertex_theta=vertex, method=where,
+                                          spec=spec, tasks=tasks)
+                     for name, spec in (("m_minus", ("M", 1.0, ranges)),
+                                        ("m_plus", ("M", -1.0, ranges))))
     except ValueError as exc:  # an operation without an interval extension
         return _not_certified(method, f"M cannot be enclosed: {exc}")
     method = (f"m- = min lambda_min(M), m+ = max lambda_max(M) by {low.method} "

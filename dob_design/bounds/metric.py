@@ -46,7 +46,7 @@ import casadi as ca
 import numpy as np
 
 from .arrays import batched, unvec
-from .branch_and_bound import maximize
+from .parts import PartsJob, Tasks, objective, run_parts
 from .constants import Bound, initial_splits
 from .affine import box_form_inputs
 from ..rigorous.rounding import down_array as _dn, up_array as _up
@@ -405,9 +405,56 @@ class NominalMetric:
         return rng.uniform(self.lo[:, None], self.hi[:, None], (self.d, count))
 
 
-def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
-             cell: float | None = None) -> Bound:
-    """min lambda_min (kind "min") or max lambda_max (kind "max") of M_bar over the domain."""
+def _extreme_objective(mf: NominalMetric, kind: str):
+    """(upper, attained) of the branch and bound of min lambda_min ("min", maximised negated)
+    or max lambda_max ("max") of the metric ``mf`` over boxes of its joints."""
+    sign = 1.0 if kind == "max" else -1.0
+    pick = (lambda w: w[:, -1]) if kind == "max" else (lambda w: w[:, 0])
+
+    def upper(L, H):
+        return (mf.lambda_max_upper(L, H) if kind == "max" else -mf.lambda_min_lower(L, H))
+
+    def attained(L, H):
+        c = 0.5 * (L + H)
+        return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
+    return upper, attained
+
+
+def _metric_task(task):
+    """(upper, attained) of a task of :func:`metric_eigen_bounds` or :func:`beta_bound`
+    (:func:`~dob_design.bounds.parts.part_task`), rebuilt from the problem on a cluster."""
+    def rebuild(t):
+        from ..engine import problem_from_bytes
+
+        mf = NominalMetric(problem_from_bytes(t["problem"]).model, t["domain"], t["joints"],
+                           t["transform"])
+        if t["kind"] == "beta":
+            return _beta_objective(mf, t["rates"], t["lambda_min"])
+        return _extreme_objective(mf, t["kind"])
+    def key(t):
+        return ("metric", t["kind"], repr(t["joints"]), t["domain"].tobytes(),
+                None if t["transform"] is None else t["transform"].tobytes(),
+                None if t.get("rates") is None else t["rates"].tobytes(), t.get("lambda_min"))
+    return objective(task, key, rebuild)
+
+
+def _metric_job(tasks: Tasks | None, mf: NominalMetric, kind: str, upper, attained, name,
+                grid, rtol, max_boxes, incumbent, domain, **data) -> PartsJob:
+    """The branch and bound of one metric constant as a job of fixed sub-domains
+    (:mod:`dob_design.bounds.parts`)."""
+    tasks = Tasks() if tasks is None else tasks
+    common = {**tasks.carry(_metric_task, upper, attained, kind=kind, joints=mf.joints,
+                            domain=np.asarray(domain, dtype=float), transform=mf.A, **data),
+              "rtol": rtol, "batch": 1024, "scale": None, "attain_fraction": 1.0,
+              "incumbent": incumbent, "split": mf.split, "record": False}
+    return PartsJob(common, mf.lo, mf.hi, [int(g) for g in grid], tasks.count(max_boxes),
+                    max_boxes, label=name, axes=None, group="metric branch and bound")
+
+
+def _extreme_prepare(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
+                     cell: float | None, domain, tasks: Tasks | None):
+    """min lambda_min (kind "min") or max lambda_max (kind "max") of M_bar over the domain:
+    the Bound itself (a constant M_bar), or (its job, what :func:`_extreme_finish` needs)."""
     start = time.perf_counter()
     sign = 1.0 if kind == "max" else -1.0
     pick = (lambda w: w[:, -1]) if kind == "max" else (lambda w: w[:, 0])
@@ -420,23 +467,21 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
     Xs = mf.samples(rng, samples)
     vals = pick(np.linalg.eigvalsh(mf.values(Xs)))
     k = int(np.argmax(sign * vals))
-
-    def upper(L, H):
-        return (mf.lambda_max_upper(L, H) if kind == "max" else -mf.lambda_min_lower(L, H))
-
-    def attained(L, H):
-        c = 0.5 * (L + H)
-        return sign * pick(np.linalg.eigvalsh(mf.values(c))), c
-
+    upper, attained = _extreme_objective(mf, kind)
     grid = initial_splits(mf.labels, 4096, mf.lo, mf.hi)
     if cell is not None:  # start from cells of this width (rad) at least
         grid = np.maximum(grid, np.ceil((mf.hi - mf.lo) / cell - 1e-9)).astype(int)
-    res = maximize(upper, attained, mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes,
-                   initial_splits=grid, split=mf.split, incumbent=(sign * vals[k], Xs[:, k]))
-    if res.best > sign * vals[k]:
+    job = _metric_job(tasks, mf, kind, upper, attained, name, grid, rtol, max_boxes,
+                      (sign * vals[k], Xs[:, k]), domain)
+    return job, (name, mf, kind, float(vals[k]), Xs[:, k], start)
+
+
+def _extreme_finish(res, info, name, mf, kind, sampled_value, sampled_point, start) -> Bound:
+    sign = 1.0 if kind == "max" else -1.0
+    if res.best > sign * sampled_value:
         sampled, pt = sign * res.best, res.best_point
     else:
-        sampled, pt = float(vals[k]), Xs[:, k]
+        sampled, pt = sampled_value, sampled_point
     certified = sign * res.upper
     certified = max(certified, sampled) if kind == "max" else min(certified, sampled)
     dep = [f"q{i + 1}" for i in mf.joints["depends"]]
@@ -453,32 +498,48 @@ def _extreme(name, mf: NominalMetric, kind, rng, samples, rtol, max_boxes,
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
                           "converged": res.converged, "note": res.note(),
                           "joints": {k: [i + 1 for i in v] for k, v in mf.joints.items()},
-                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)]})
+                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)],
+                          "sub_domains": info})
 
 
 def metric_eigen_bounds(model, domain, rng, samples: int = 4000, rtol: float = 0.05,
                         max_boxes: int = 200_000, joints: dict | None = None,
-                        maximum: bool = True, transform=None, cell: float | None = 0.1):
+                        maximum: bool = True, transform=None, cell: float | None = 0.1,
+                        tasks: Tasks | None = None):
     """(Bound of min lambda_min(M_bar), Bound of max lambda_max(M_bar) or None without
     ``maximum``) over the joint angles ``domain`` ((n, 2) [lo, hi] per joint), by the branch
     and bound of the module docstring; with ``transform`` A, of A' M_bar A. The search starts
     from cells at most ``cell`` rad wide (None: a grid of 4096 cells a full turn): the
     preconditioned enclosure is useful only on boxes about that wide (UR5 example, Omega_E at
     w = 1/64: 56,895 boxes and 17 s from 0.1 rad cells, 231,254 boxes and 54 s from the coarse
-    grid, 321,100 boxes from 0.07 rad cells)."""
+    grid, 321,100 boxes from 0.07 rad cells). Both searches run as one list of engine tasks in
+    fixed sub-domains (``tasks``, :class:`~dob_design.bounds.parts.Tasks`; ``model`` must be
+    ``tasks.problem.model`` on a cluster; by default one sub-domain each, in this process)."""
     mf = NominalMetric(model, domain, joints, transform)
-    return (_extreme("lambda_min_Mbar", mf, "min", rng, samples, rtol, max_boxes, cell),
-            _extreme("lambda_max_Mbar", mf, "max", rng, samples, rtol, max_boxes, cell)
-            if maximum else None)
+    kinds = [("lambda_min_Mbar", "min")] + ([("lambda_max_Mbar", "max")] if maximum else [])
+    prepared = [_extreme_prepare(name, mf, kind, rng, samples, rtol, max_boxes, cell, domain,
+                                 tasks) for name, kind in kinds]
+    live = [p for p in prepared if not isinstance(p, Bound)]
+    results = iter(run_parts([job for job, _ in live], None if tasks is None else tasks.engine))
+    out = [p if isinstance(p, Bound) else _extreme_finish(*next(results), *p[1])
+           for p in prepared]
+    return out[0], (out[1] if maximum else None)
+
+
+def _beta_objective(mf: NominalMetric, v: np.ndarray, lambda_min: float):
+    """(upper, attained) of the branch and bound of beta (:func:`beta_bound`)."""
+    return (lambda L, H: mf.beta_upper(L, H, v, lambda_min),
+            lambda L, H: (mf.beta_at(0.5 * (L + H), v), 0.5 * (L + H)))
 
 
 def beta_bound(model, domain, rates, lambda_min: float, rng, samples: int = 2000,
                rtol: float = 10.0, max_boxes: int = 200_000, cell: float = 0.14,
-               joints: dict | None = None) -> Bound:
+               joints: dict | None = None, tasks: Tasks | None = None) -> Bound:
     """beta >= sup |x' M_bar' x| / x' M_bar x = max |lambda(M_bar', M_bar)| over the joint
     angles ``domain`` ((n, 2)) and the joint rates |dq_i| <= ``rates[i]``, M_bar' = sum_i
     dM_bar/dq_i dq_i: the branch and bound over boxes of q of
-    :meth:`NominalMetric.beta_upper` (module docstring). ``lambda_min``: a certified lower bound
+    :meth:`NominalMetric.beta_upper` (module docstring), in the fixed sub-domains of ``tasks``
+    (as :func:`metric_eigen_bounds`). ``lambda_min``: a certified lower bound
     of lambda_min(M_bar) over the domain, a second lower bound of lambda_min(K M_bar K') per
     box (lambda_min / ||K^-1||^2). The sampled value: the generalized eigenvalues at seeded
     points, maximised over the vertices of the rate box."""
@@ -497,10 +558,10 @@ def beta_bound(model, domain, rates, lambda_min: float, rng, samples: int = 2000
     # the enclosure of lambda_min(K M_bar K') is positive only on boxes of a tenth of a
     # radian or so (UR5), so the search starts from cells of that width
     grid = np.maximum(1, np.ceil((mf.hi - mf.lo) / cell - 1e-9)).astype(int)
-    res = maximize(lambda L, H: mf.beta_upper(L, H, v, lambda_min),
-                   lambda L, H: (mf.beta_at(0.5 * (L + H), v), 0.5 * (L + H)),
-                   mf.lo, mf.hi, rtol=rtol, max_boxes=max_boxes, initial_splits=grid,
-                   split=mf.split, incumbent=(float(vals[k]), Xs[:, k]))
+    job = _metric_job(tasks, mf, "beta", *_beta_objective(mf, v, lambda_min), "beta", grid,
+                      rtol, max_boxes, (float(vals[k]), Xs[:, k]), domain, rates=v,
+                      lambda_min=float(lambda_min))
+    res, info = run_parts([job], None if tasks is None else tasks.engine)[0]
     sampled, pt = (float(res.best), res.best_point) if res.best > vals[k] else (
         float(vals[k]), Xs[:, k])
     certified = max(float(res.upper), sampled) if np.isfinite(res.upper) else None
@@ -514,4 +575,5 @@ def beta_bound(model, domain, rates, lambda_min: float, rng, samples: int = 2000
                  details={"boxes": res.boxes, "max_boxes": res.max_boxes,
                           "converged": res.converged, "note": res.note(),
                           "lambda_min": lambda_min, "rates": rates.tolist(),
-                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)]})
+                          "domain": [[float(a), float(b)] for a, b in zip(mf.lo, mf.hi)],
+                          "sub_domains": info})

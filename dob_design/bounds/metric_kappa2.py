@@ -58,9 +58,10 @@ def _inverse_defect(B: np.ndarray, A: np.ndarray) -> float:
 
 
 def metric_frame(model, domain, rng, samples: int = 2000, max_boxes: int = 200_000,
-                 rtol: float = 0.5, joints: dict | None = None) -> dict:
+                 rtol: float = 0.5, joints: dict | None = None, tasks=None) -> dict:
     """The constant frame of the module docstring over the joint angles ``domain`` ((n, 2)):
-    ``{"A", "B", "f", "g_min": Bound, "g_max": Bound, "centre"}``."""
+    ``{"A", "B", "f", "g_min": Bound, "g_max": Bound, "centre"}`` (the branch and bounds of
+    g_min, g_max as the engine tasks of ``tasks``, :func:`metric_eigen_bounds`)."""
     start = time.perf_counter()
     mf = NominalMetric(model, domain, joints)
     c = 0.5 * (mf.lo + mf.hi)
@@ -68,7 +69,8 @@ def metric_frame(model, domain, rng, samples: int = 2000, max_boxes: int = 200_0
     B = L0.T.copy()
     A = np.linalg.inv(B)
     lo, hi = metric_eigen_bounds(model, domain, rng, samples=samples, rtol=rtol,
-                                 max_boxes=max_boxes, joints=mf.joints, transform=A)
+                                 max_boxes=max_boxes, joints=mf.joints, transform=A,
+                                 tasks=tasks)
     lo.name, hi.name = "g_min", "g_max"
     return {"A": A, "B": B, "f": _inverse_defect(B, A), "g_min": lo, "g_max": hi,
             "centre": mf.point(c)["q"], "time_s": time.perf_counter() - start}
