@@ -67,9 +67,11 @@ class Settings:
         angles Omega_E reaches (at least ``kappa3_boxes``; the UR5 example needs about 200,000
         boxes of its five joints).
     kappa2_parts, kappa2_part_boxes : int, int
-        Sub-domains (slabs of the period) each kappa2 and K(rho) branch and bound is cut into:
-        the tasks an engine runs (:func:`~dob_design.bounds.kappa2_parts.run_parts`);
-        fewer when each would get a budget below ``kappa2_part_boxes`` boxes.
+        Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and
+        K(rho), slabs of the starting grid of the joint angles for kappa1, ||M^-1 M_bar||,
+        kappa3, Assumption 1's search and the inertia metric's lambda_min, frame and beta):
+        the tasks an engine runs (:func:`~dob_design.bounds.parts.run_parts`); fewer when each
+        would get a budget below ``kappa2_part_boxes`` boxes.
     sampled_runs, sampled_t_final, torque_boxes : int, float, int
         The implementation section (a problem that states a control rate or torque limits):
         sampled-data runs at the recommended mu and their length [s] (each restarts cvodes
