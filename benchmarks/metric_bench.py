@@ -52,15 +52,18 @@ def run(example: str, w: float, boxes: int, parts: int) -> dict:
     settings = Settings(**problem.settings).replace(
         kappa3_boxes=boxes, metric_boxes=boxes, kappa2_parts=parts,
         kappa2_part_boxes=max(1, boxes // parts), wall_clock_cap_s=None)
-    ev = Evidence(problem, settings, engine=Engine())
+    engine = Engine()
+    ev = Evidence(problem, settings, engine=engine)
     ev.energy_domain(w)                                     # set-up, not measured
     out = {"processes": Engine().processes, "stages": {}}
     for name, make in (("lambda_min(M_bar)", lambda: ev.energy_metric(w)[0]),
                        ("frame g_min, g_max", lambda: ev.energy_frame(w)),
                        ("beta", lambda: ev.energy_beta(w))):
-        c0, t0 = cpu_seconds(), time.perf_counter()
+        c0, t0, first = cpu_seconds(), time.perf_counter(), len(engine.tasks)
         b = make()
-        row = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0}
+        tasks = [t["time_s"] for t in engine.tasks[first:]]
+        row = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0,
+               "tasks": len(tasks), "task_s": sum(tasks), "longest_task_s": max(tasks)}
         bounds = [b["g_min"], b["g_max"]] if isinstance(b, dict) else [b]
         row["bounds"] = [{"sampled": x.sampled, "certified": x.certified,
                           "boxes": x.details.get("boxes"),
@@ -95,6 +98,9 @@ def main():
         print(f"  {stage:20s} 1 process: {a['wall_s']:6.1f} s wall {a['cpu_s']:6.1f} CPU s | "
               f"2 processes: {b['wall_s']:6.1f} s wall {b['cpu_s']:6.1f} CPU s | speed-up "
               f"{a['wall_s'] / b['wall_s']:.2f} | same bounds: {same}")
+        bound = a["task_s"] / max(a["task_s"] / 2, a["longest_task_s"])
+        print(f"      {a['tasks']} tasks: {a['task_s']:.1f} s of tasks on 1 process, the longest "
+              f"{a['longest_task_s']:.1f} s (at most {bound:.2f} times faster on 2)")
         for x in a["bounds"]:
             print(f"      sampled {x['sampled']:.6g} certified {x['certified']} boxes "
                   f"{x['boxes']} sub-domains {x['sub_domains']}")

@@ -1,8 +1,10 @@
 """Where the work of a certificate runs: in this process (the default) or on a Dask cluster.
 
-The branch and bound of kappa2 (and of every K(rho)) is cut into a fixed set of sub-domains and
-the simulations of a falsification campaign into fixed chunks of runs; each piece is a *task*,
-a plain function of plain data (the problem as bytes, box arrays, numbers).  The decomposition
+Every branch and bound (kappa2 and every K(rho), the matrix constants, the inertia metric's
+lambda_min, frame, beta, kappa2_E and K_E; :mod:`dob_design.bounds.parts`) is cut into a fixed
+set of sub-domains and the simulations of a falsification campaign into fixed chunks of runs;
+each piece is a *task*, a plain function of plain data (the problem as bytes, box arrays,
+numbers).  The decomposition
 is a function of the problem and the settings only, and the in-process engine runs exactly the
 same tasks as a cluster, one after the other in this process, so a certificate is the same
 whichever engine computed it.  Only the computation record (engine, workers, tasks and the time

@@ -5,7 +5,7 @@ multi-start IPOPT; certified by branch and bound over (t, e) with affine arithme
 Taylor forms with rigorous remainders) of the structured objective of
 :class:`~dob_design.bounds.kappa2_problem.Kappa2Problem`, evaluated by C code generated from the
 CasADi instruction lists and compiled at run time (numpy fallback), on sub-domains of the
-period (:mod:`dob_design.bounds.kappa2_parts`).  :func:`kappa2_bounds` certifies several
+period (:mod:`dob_design.bounds.parts`).  :func:`kappa2_bounds` certifies several
 maxima (e.g. the K(rho) of a rho grid) with one task list per round, so they share the cores.
 """
 
@@ -57,7 +57,7 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     The branch and bound runs on ``parts`` sub-domains of the starting grid (slabs of t cells,
     :func:`sub_domains`; fewer when each would get less than ``part_boxes`` of the budget: a
     small budget is best spent by one best-first search), each pruned against the sampled
-    maximum and stopped at the same gap (:func:`~dob_design.bounds.kappa2_parts.run_parts`).
+    maximum and stopped at the same gap (:func:`~dob_design.bounds.parts.run_parts`).
     With a local ``engine`` (:class:`~dob_design.engine.Engine`, in this process or its forks)
     the sub-domains are its tasks on this very bound; with a cluster engine each task rebuilds
     the bound from the problem (``qss`` must then be ``derive(problem)``, with its level-set
