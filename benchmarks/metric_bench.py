@@ -4,7 +4,8 @@ the bounds are the same.
 
 lambda_min(M_bar) over the joint angles Omega_E reaches, the frame's g_min and g_max
 (:func:`~dob_design.bounds.metric_kappa2.metric_frame`) and beta, each in the same fixed
-sub-domains (``--parts``, default 8), so only the number of processes differs.  The level-set
+sub-domains (``--parts``, default 8), so only the number of processes differs.  Each task's CPU
+seconds are recorded too: the busiest process's share is what the tasks take on idle cores.  The level-set
 weight is fixed (``--w``, default 1/64, the UR5 example's); the budgets are boxes (``--boxes``
 for each search, default 100,000), never seconds.  Wall times depend on the load of the machine,
 CPU seconds much less so.
@@ -35,10 +36,27 @@ def _option(args, name, default):
     return value
 
 
+def _count_task_cpu():
+    """Record each task's CPU seconds beside its wall time (the forks inherit the wrapper):
+    the busiest process's task CPU is what the stage would take on idle cores, whatever the
+    load of the machine while it is measured."""
+    from dob_design import engine
+
+    timed = engine._timed_call
+
+    def with_cpu(*args, **kw):
+        c0 = time.process_time()
+        out, meta = timed(*args, **kw)
+        return out, {**meta, "cpu_s": time.process_time() - c0}
+    engine._timed_call = with_cpu
+
+
 def run(example: str, w: float, boxes: int, parts: int) -> dict:
     """The metric bounds in this process (DOB_DESIGN_PROCESSES set by the caller)."""
     import tempfile
     from pathlib import Path
+
+    _count_task_cpu()
 
     from dob_design.engine import Engine
     from dob_design.evidence import Evidence
@@ -61,9 +79,13 @@ def run(example: str, w: float, boxes: int, parts: int) -> dict:
                        ("beta", lambda: ev.energy_beta(w))):
         c0, t0, first = cpu_seconds(), time.perf_counter(), len(engine.tasks)
         b = make()
-        tasks = [t["time_s"] for t in engine.tasks[first:]]
+        tasks = engine.tasks[first:]
+        per_pid: dict = {}
+        for t in tasks:
+            per_pid[t["pid"]] = per_pid.get(t["pid"], 0.0) + t["cpu_s"]
         row = {"wall_s": time.perf_counter() - t0, "cpu_s": cpu_seconds() - c0,
-               "tasks": len(tasks), "task_s": sum(tasks), "longest_task_s": max(tasks)}
+               "tasks": len(tasks), "task_cpu_s": sum(per_pid.values()),
+               "busiest_cpu_s": max(per_pid.values())}
         bounds = [b["g_min"], b["g_max"]] if isinstance(b, dict) else [b]
         row["bounds"] = [{"sampled": x.sampled, "certified": x.certified,
                           "boxes": x.details.get("boxes"),
@@ -98,9 +120,9 @@ def main():
         print(f"  {stage:20s} 1 process: {a['wall_s']:6.1f} s wall {a['cpu_s']:6.1f} CPU s | "
               f"2 processes: {b['wall_s']:6.1f} s wall {b['cpu_s']:6.1f} CPU s | speed-up "
               f"{a['wall_s'] / b['wall_s']:.2f} | same bounds: {same}")
-        bound = a["task_s"] / max(a["task_s"] / 2, a["longest_task_s"])
-        print(f"      {a['tasks']} tasks: {a['task_s']:.1f} s of tasks on 1 process, the longest "
-              f"{a['longest_task_s']:.1f} s (at most {bound:.2f} times faster on 2)")
+        print(f"      {a['tasks']} tasks: task CPU {a['task_cpu_s']:.1f} s on 1 process; on 2: "
+              f"{b['task_cpu_s']:.1f} s, the busiest process {b['busiest_cpu_s']:.1f} s "
+              f"(speed-up of the tasks on idle cores {a['task_cpu_s'] / b['busiest_cpu_s']:.2f})")
         for x in a["bounds"]:
             print(f"      sampled {x['sampled']:.6g} certified {x['certified']} boxes "
                   f"{x['boxes']} sub-domains {x['sub_domains']}")

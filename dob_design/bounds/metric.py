@@ -428,6 +428,11 @@ def _metric_task(task):
 
         mf = NominalMetric(problem_from_bytes(t["problem"]).model, t["domain"], t["joints"],
                            t["transform"])
+        if (mf._affine() is not None) != t["affine"]:
+            from ..errors import SolverError
+
+            raise SolverError("the metric's affine evaluator compiled in one process and not "
+                              "in the other: their enclosures would differ")
         if t["kind"] == "beta":
             return _beta_objective(mf, t["rates"], t["lambda_min"])
         return _extreme_objective(mf, t["kind"])
@@ -444,7 +449,8 @@ def _metric_job(tasks: Tasks | None, mf: NominalMetric, kind: str, upper, attain
     (:mod:`dob_design.bounds.parts`)."""
     tasks = Tasks() if tasks is None else tasks
     common = {**tasks.carry(_metric_task, upper, attained, kind=kind, joints=mf.joints,
-                            domain=np.asarray(domain, dtype=float), transform=mf.A, **data),
+                            domain=np.asarray(domain, dtype=float), transform=mf.A,
+                            affine=mf._affine() is not None, **data),
               "rtol": rtol, "batch": 1024, "scale": None, "attain_fraction": 1.0,
               "incumbent": incumbent, "split": mf.split, "record": False}
     return PartsJob(common, mf.lo, mf.hi, [int(g) for g in grid], tasks.count(max_boxes),
