@@ -161,7 +161,8 @@ class EnergyEvidence:
         {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the constant frame
         of :mod:`~dob_design.bounds.metric_kappa2`, on this evidence's engine (a cluster's
         tasks rebuild the frame's problem from A, B)."""
-        from .bounds.metric_kappa2 import frame_bound, frame_problem, metric_kappa2_sampled
+        from .bounds.metric_kappa2 import (MAJORANT, frame_bound, frame_problem,
+                                           metric_kappa2_sampled)
 
         start = time.perf_counter()
         frame = self.energy_frame(w)
@@ -169,12 +170,16 @@ class EnergyEvidence:
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
         setup, reason = frame_problem(self.qss, frame, bE, weight,
                                       s_minus=self.structural["s_minus"])
+        # what a cluster's task rebuilds the frame's problem from: A, B and the s_minus of the
+        # majorant problem (None where frame_problem fell back to the global c_MM)
+        majorant = setup is not None and setup[1].name == MAJORANT
+        rebuild = (frame["A"], frame["B"], self.structural["s_minus"] if majorant else None)
         specs, attained = [], []
         for key, level, samples, rtol, max_boxes, starts in items:
             spec = self.kappa2_spec(key, None if setup is None else setup[0], level,
                                      None if setup is None else setup[1], samples, rtol,
                                      max_boxes, starts)
-            spec["frame"] = (frame["A"], frame["B"])
+            spec["frame"] = rebuild
             attained.append(metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level,
                                                   self.period, weight, spec["rng"], samples))
             specs.append((key, spec))

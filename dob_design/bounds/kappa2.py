@@ -62,9 +62,10 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     the sub-domains are its tasks on this very bound; with a cluster engine each task rebuilds
     the bound from the problem (``qss`` must then be ``derive(problem)``, with its level-set
     weight ``fast_weight``; a rebuilt bound over another domain is refused); without one they
-    run here.  Either way the result depends on the inputs only.  ``frame`` (A, B): ``qss`` is
-    the quasi-steady state in that constant frame of the inertia metric
-    (:func:`~dob_design.bounds.metric_kappa2.frame_problem`), which a cluster's tasks rebuild.
+    run here.  Either way the result depends on the inputs only.  ``frame`` (A, B, s_minus):
+    ``qss`` is the quasi-steady state in that constant frame of the inertia metric
+    (:func:`~dob_design.bounds.metric_kappa2.frame_problem`; s_minus None: without the
+    majorant), which a cluster's tasks rebuild.
     """
     return kappa2_bounds([dict(qss=qss, lyap=lyap, l=l, period=period, c_MM=c_MM, rng=rng,
                                samples=samples, starts=starts, rtol=rtol, max_boxes=max_boxes,
@@ -138,8 +139,8 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
                       period=float(period), c_MM=float(c_MM.certified), use_c=use_c,
                       local_h=prob.local_h is not None, hook=_upper_hook,
                       local_h_ratio=prob.local_h_ratio, split_curvature=prob.split_curvature,
-                      frame=None if frame is None else tuple(np.asarray(m, dtype=float)
-                                                             for m in frame))
+                      frame=None if frame is None else (
+                          *(np.asarray(m, dtype=float) for m in frame[:2]), frame[2]))
     parts = max(1, min(int(parts), int(max_boxes) // max(1, int(part_boxes))))
     job = PartsJob(common, prob.lo, prob.hi, grid, parts, max_boxes, label=f"kappa2 l={l:.6g}")
     return {"job": job, "prob": prob, "upper": upper, "best_s": best_s, "best_pt": best_pt,

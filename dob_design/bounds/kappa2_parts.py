@@ -24,9 +24,9 @@ __all__ = ["PartsJob", "run_parts", "branch_and_bound_parts", "sub_domains", "pa
 def part_problem(task) -> Kappa2Problem:
     """The bound of a task: its own ``prob`` or one rebuilt from the problem's bytes (cached
     per process), with the calibration the driver measured (so every process agrees).  A task
-    with a ``frame`` (A, B) bounds the quasi-steady state in that constant frame of the
-    inertia metric (:func:`~dob_design.bounds.metric_kappa2.metric_qss`, level-set weight
-    ``fast_weight``), else the Euclidean one with the weight ``fast_weight``."""
+    with a ``frame`` (A, B, s_minus) bounds the quasi-steady state in that constant frame of
+    the inertia metric (:func:`~dob_design.bounds.metric_kappa2.metric_qss`, level-set weight
+    ``fast_weight``; the majorant problem where s_minus is not None), else the Euclidean one with the weight ``fast_weight``."""
     if "prob" in task:
         return task["prob"]
     from ..engine import problem_from_bytes, worker_cache
@@ -36,7 +36,8 @@ def part_problem(task) -> Kappa2Problem:
     key = ("kappa2", hashlib.sha256(task["problem"]).hexdigest(), task["P"].tobytes(),
            task["l"], task["fast_weight"], task["period"], task["c_MM"], task["use_c"],
            task["local_h"], None if task.get("frame") is None else
-           b"".join(np.asarray(m, dtype=float).tobytes() for m in task["frame"]),
+           (b"".join(np.asarray(m, dtype=float).tobytes() for m in task["frame"][:2]),
+            task["frame"][2]),
            None if curv is None else np.asarray(curv).tobytes(), tuple(task["grid"]))
 
     def build():
@@ -44,8 +45,9 @@ def part_problem(task) -> Kappa2Problem:
         if task.get("frame") is not None:
             from .metric_kappa2 import metric_qss
 
-            A, B = (np.asarray(m, dtype=float) for m in task["frame"])
-            qss = metric_qss(derive(problem, precondition=A), A, B, task["fast_weight"])
+            A, B = (np.asarray(m, dtype=float) for m in task["frame"][:2])
+            qss = metric_qss(derive(problem, precondition=A), A, B, task["fast_weight"],
+                             task["frame"][2])
         elif task["fast_weight"] != 1.0:
             qss = dataclasses.replace(derive(problem), fast_weight=task["fast_weight"])
         else:
