@@ -18,6 +18,7 @@ import numpy as np
 
 from .bounds import (Bound, delta_eta_bound, inertia_ratio_norm_bound, kappa1_bound,
                      kappa3_bound)
+from .bounds.boundary_rate import BoundaryRate, boundary_rate_mu
 from .bounds.constants import consistent, theorem1_kappa3_bound, vertex_norm_bound
 from .bounds.kappa2 import kappa2_bounds, kappa2_sampled
 from .bounds.lmi import assumption1_lmi
@@ -249,6 +250,23 @@ class Evidence(EnergyEvidence):
             self.bounds[key] = self._kappa2_one("kappa2_w", key, self._weighted_qss(w),
                                                  self.l_w(w), s.kappa2_boxes)
         return self.bounds[key]
+
+    def boundary_rate(self, w: float) -> dict | None:
+        """The boundary-rate invariance test of Omega_w (:mod:`~dob_design.bounds.boundary_rate`)
+        at the certified kappa3 and ||M^-1 M_bar||, as its JSON record; None when it is not
+        run (``settings.boundary_boxes`` 0, a constant not certified, no period)."""
+        def make():
+            s = self.settings
+            k3, cmm = self.get("kappa3").certified, self.get("norm_Minv_Mbar").certified
+            if s.boundary_boxes <= 0 or k3 is None or cmm is None or self.period is None:
+                return None
+            br = self.timed("boundary rate", BoundaryRate, self._weighted_qss(w),
+                            self.lyapunov, self.l_w(w), float(self.period), k3, cmm)
+            res = self.timed("boundary rate", boundary_rate_mu, br,
+                             self.rng(f"boundary_rate({w:g})"), samples=s.boundary_samples,
+                             max_boxes=s.boundary_boxes, rtol=s.kappa2_rtol)
+            return {"w": w, **res.to_json()}
+        return self.once(("boundary rate", w), make)
 
     def kappa2_w_sampled(self, w: float) -> float:
         """The largest ||d/dt eta*|| at ``settings.weight_samples`` seeded points of Omega_w (a

@@ -60,6 +60,12 @@ class Settings:
     direct_boxes : int
         Work budget of the direct invariance test (the boundary branch and bound of the sharp
         and inertia-metric theorems) at each mu it tries.
+    boundary_boxes, boundary_samples : int, int
+        Work budget and seeded samples of the boundary-rate invariance test of the sharp
+        theorem (:mod:`~dob_design.bounds.boundary_rate`: V_w' bounded on the boundary of
+        Omega_w as a quadratic in eta~, one branch and bound over (t, e) at the chosen w, its
+        gap ``kappa2_rtol``); 0 boxes: not run (the direct test and Young's inequality
+        decide).
     lmi_boxes : int
         Work budget of the branch and bound behind Assumption 1 (bounds of M(q, theta)).
     metric_boxes : int
@@ -119,6 +125,8 @@ class Settings:
     kappa2_starts: int = 8
     K_starts: int = 2
     direct_boxes: int = 20_000
+    boundary_boxes: int = 0
+    boundary_samples: int = 20_000
     lmi_boxes: int = 400_000
     metric_boxes: int = 400_000
     kappa2_parts: int = 8
@@ -142,6 +150,7 @@ class Settings:
                 "kappa2_parts": 1, "kappa2_part_boxes": 1, "validation_runs": 0,
                 "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1,
                 "kappa2_starts": 1, "K_starts": 1, "direct_boxes": 1, "lmi_boxes": 1,
+                "boundary_boxes": 0, "boundary_samples": 100,
                 "metric_boxes": 1, "limit_steps": 0, "limit_runs": 0}
         for name, least in ints.items():
             v = getattr(self, name)

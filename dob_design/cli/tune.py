@@ -275,7 +275,11 @@ def tune(
                         f"{fmt_cell(sharp['l_w'])}, kappa2_w = {fmt_cell(sharp['kappa2_w'])}")
         summary.add_row("mu_inv (sharp)", f"{fmt_cell(sharp['mu_invariance'])} by the "
                         f"{inv['decided']} test (Young: {fmt_cell(inv['young'])}, direct: "
-                        f"{fmt_cell(inv['direct'])})")
+                        f"{fmt_cell(inv['direct'])}"
+                        + ("" if inv.get("boundary") is None else
+                           f", boundary rate: {fmt_cell(inv.get('boundary_rate'))} in "
+                           f"{inv['boundary']['boxes']} boxes, not re-checked by verify")
+                        + ")")
         st = sharp.get("settling_time")
         if st is not None:
             summary.add_row("settling time (sharp)", f"||q_r - q|| <= eps after "

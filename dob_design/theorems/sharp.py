@@ -13,7 +13,11 @@ delta_e^2 + (w/2) delta_eta^2 (docs/method.md):
    The direct test (:mod:`dob_design.bounds.invariance`) proves V_w' < 0 on the boundary of
    Omega_w from the same norm bounds without Young's inequality, by branch and bound, and finds
    its mu by bisection; the larger of the two proved values is used, and the certificate says
-   which test decided.  The weight w is chosen on a grid of powers of two by the direct test
+   which test decided.  The boundary-rate test (:mod:`dob_design.bounds.boundary_rate`, when
+   ``Settings.boundary_boxes`` > 0) bounds V_w' itself on the boundary, as a quadratic in
+   eta~ with the structure d/dt eta* = g + H eta~, by branch and bound over (t, e): mu_inv
+   = 1 / max phi with no bisection; it decides when its mu is the largest (verify does not
+   re-check it).  The weight w is chosen on a grid of powers of two by the direct test
    with kappa2_w sampled, then kappa2_w is certified at the chosen w.
 
 2. *Observer error.*  While ||d/dt eta*|| <= K on the set the state is in,
@@ -88,6 +92,10 @@ class SharpConstants:
     lambda_min: float | None = None
     direct: bool = True
     direct_boxes: int = Settings.direct_boxes  # the direct test's budget per mu
+    #: the boundary-rate test's record (:meth:`dob_design.evidence.Evidence.boundary_rate`;
+    #: None: not run).  Its mu is certified by its own branch and bound over (t, e), not by
+    #: the scalar constants above, and verify does not re-check it.
+    boundary: dict | None = None
 
     @classmethod
     def from_certificate(cls, data: dict, attained: bool = False) -> "SharpConstants":
@@ -101,12 +109,15 @@ class SharpConstants:
                    lambda_max=data["lambda_max_P_e"], l_w=t["l_w"],
                    K=tuple((k["rho"], k[pick]) for k in t["K"]),
                    lambda_min=data["lambda_min_P_e"],
-                   direct_boxes=(data.get("reproducibility") or {}).get("direct_boxes", Settings.direct_boxes))
+                   direct_boxes=(data.get("reproducibility") or {}).get("direct_boxes", Settings.direct_boxes),
+                   boundary=(t.get("invariance") or {}).get("boundary"))
 
     @cached_property
     def invariance(self) -> dict:
-        """Both invariance tests: {"young": mu_inv of Young's inequality, "direct": mu of the
-        boundary branch and bound (None when not run), "decided": which is used, "mu"}."""
+        """The invariance tests: {"young": mu_inv of Young's inequality, "direct": mu of the
+        norm-bound boundary branch and bound (None when not run), "boundary_rate": mu of the
+        boundary-rate test (None when not run), "boundary": its record, "decided": which is
+        used ("young", "direct" or "boundary rate"), "mu": the largest proved}."""
         young = mu_invariance(self.kappa1, self.kappa3, self.kappa2_w, self.w, self.lam,
                               self.lambda_max, self.l_w)
         out = {"young": young, "direct": None, "direct_refuted": None, "direct_boxes": 0,
@@ -118,6 +129,11 @@ class SharpConstants:
             out.update(direct=r["mu"], direct_refuted=r["mu_refuted"], direct_boxes=r["boxes"])
             if r["mu"] is not None and r["mu"] > young:
                 out.update(decided="direct", mu=r["mu"])
+        br = self.boundary
+        out.update(boundary_rate=None if br is None else br.get("mu"), boundary=br)
+        if br is not None and br.get("mu") is not None and (out["mu"] is None
+                                                             or br["mu"] > out["mu"]):
+            out.update(decided="boundary rate", mu=br["mu"])
         return out
 
     @property
@@ -328,7 +344,7 @@ class Sharp(Theorem):
             kappa2_w=ev.kappa2_w(w).certified, b=ev.get("norm_Minv_Mbar").certified,
             gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
             l_w=ev.l_w(w), K=K, lambda_min=ly.lambda_min,
-            direct_boxes=ev.settings.direct_boxes))
+            direct_boxes=ev.settings.direct_boxes, boundary=ev.boundary_rate(w)))
 
     def missing(self, ev) -> list[str]:
         out = super().missing(ev)
@@ -362,9 +378,13 @@ class Sharp(Theorem):
         mu, limit = mu_star_sharp(eps, c)
         inv = c.invariance
         w, rows = self.weight(ev)
-        test = ("direct: V_w' < 0 on the boundary of Omega_w, branch and bound over ||eta~|| "
-                "with the norm bounds, mu by bisection" if inv["decided"] == "direct" else
-                "Young's inequality (closed form)")
+        test = {"direct": "direct: V_w' < 0 on the boundary of Omega_w, branch and bound over "
+                          "||eta~|| with the norm bounds, mu by bisection",
+                "boundary rate": "boundary rate: V_w' < 0 on the boundary of Omega_w, V_w' "
+                                 "bounded as a quadratic in eta~ by branch and bound over (t, e) "
+                                 "(not re-checked by verify)"}.get(inv["decided"],
+                                                                   "Young's inequality (closed "
+                                                                   "form)")
         details = {"w": w, "weight_search": rows, "mu_invariance": c.mu_inv,
                    "invariance_test": test, "invariance": dict(inv),
                    "gamma1": c.gamma1, "gamma2": c.gamma2, "b": c.b, "kappa2_w": c.kappa2_w,

@@ -290,7 +290,9 @@ def _check_chain(data: dict, confirmed: dict, problem, P) -> list[dict]:
         out.append(_item("mu_inv (invariance of Omega_w)" if by_young else
                          "mu_inv (invariance of Omega_w, direct test)", mu_inv,
                          _lower(young) if by_young else (mu_inv if ok_inv else None), ok_inv,
-                         "Omega_w is not proved invariant at mu_inv"))
+                         "mu_inv rests on the boundary-rate test, which verify does not "
+                         "re-check" if (sharp.get("invariance") or {}).get("decided")
+                         == "boundary rate" else "Omega_w is not proved invariant at mu_inv"))
         g1 = sharp["gamma1"]
         if own:
             mu_s = own["mu_star"]
