@@ -57,7 +57,10 @@ from .kappa2 import initial_splits
 from .kappa2_local_h import LocalH
 from .kappa2_problem import Kappa2Problem, feasible_e
 
-__all__ = ["BoundaryRate", "BoundaryRateResult", "boundary_rate_mu", "METHOD"]
+__all__ = ["BoundaryRate", "BoundaryRateResult", "boundary_rate_mu", "METHOD", "T_REFINE"]
+
+#: time cells of the starting grid per time cell of the kappa2 grid
+T_REFINE = 4
 
 METHOD = ("boundary rate: V_w' bounded on the boundary of Omega_w as a quadratic in eta~ "
           "(sphere bound with kappa3 and ||H||), phi = (-||e||^2 + c ||b||) / (w kappa3 c^2) + "
@@ -121,9 +124,10 @@ class BoundaryRate:
                                                          ca.densify(qss_w.B)]), {})
         self.lo, self.hi = self.k2.lo, self.k2.hi
         self.V = self.k2.V + self.k2.theta_nominal[:, None]      # the parameter vertices
-        # the kappa2 search's own preparation: its starting grid (the local ||H|| bound is
-        # cached per ancestor cell of it) and its split steering
+        # the kappa2 starting grid with T_REFINE times the time cells (the box bound grows
+        # fastest along t; steering only), which the local ||H|| bound caches by
         self.grid = initial_splits(self.k2)
+        self.grid[0] *= T_REFINE
         self.k2.grid_cells = np.array(self.grid, dtype=float)
         self._shim = types.SimpleNamespace(grid_cells=self.k2.grid_cells, lo=self.lo,
                                            hi=self.hi, h_levels_up=1,

@@ -148,6 +148,10 @@ def tune(
     kappa2_boxes: Optional[int] = typer.Option(
         None, help="work budget of the kappa2 branch and bound in boxes [default: the "
         f"file's, else {DEFAULTS.kappa2_boxes}]", show_default=False),
+    boundary_boxes: Optional[int] = typer.Option(
+        None, help="work budget of the sharp theorem's boundary-rate invariance test in boxes "
+        f"(0: not run) [default: the file's, else {DEFAULTS.boundary_boxes}]",
+        show_default=False),
     random_plants: Optional[int] = typer.Option(
         None, help="random plants in the validation besides the box vertices [default: the "
         f"file's, else {DEFAULTS.random_plants}]", show_default=False),
@@ -213,10 +217,10 @@ def tune(
         problem = problem.with_(**overrides)
     given = {"samples": samples, "seed": seed, "wall_clock_cap_s": time_budget,
              "random_plants": random_plants, "kappa2_boxes": kappa2_boxes,
-             "validation_runs": validation_runs}
+             "validation_runs": validation_runs, "boundary_boxes": boundary_boxes}
     options = {"samples": "--samples", "seed": "--seed", "wall_clock_cap_s": "--time-budget",
                "random_plants": "--random-plants", "kappa2_boxes": "--kappa2-boxes",
-               "validation_runs": "--validation-runs"}
+               "validation_runs": "--validation-runs", "boundary_boxes": "--boundary-boxes"}
     settings = Settings(**problem.settings)
     for key, value in given.items():
         if value is not None:
