@@ -261,7 +261,8 @@ class Evidence(EnergyEvidence):
             if s.boundary_boxes <= 0 or k3 is None or cmm is None or self.period is None:
                 return None
             br = self.timed("boundary rate", BoundaryRate, self._weighted_qss(w),
-                            self.lyapunov, self.l_w(w), float(self.period), k3, cmm)
+                            self.lyapunov, self.l_w(w), float(self.period), k3, cmm,
+                            max_boxes=s.boundary_boxes)
             res = self.timed("boundary rate", boundary_rate_mu, br,
                              self.rng(f"boundary_rate({w:g})"), samples=s.boundary_samples,
                              max_boxes=s.boundary_boxes, rtol=s.kappa2_rtol)

@@ -24,7 +24,8 @@ GAMMA = 170.0 * np.eye(2)
 def br():
     problem = dd.paper_problem(eps=0.1)
     qss = dataclasses.replace(derive(problem), fast_weight=W)
-    return BoundaryRate(qss, error_lyapunov(problem.Kp, problem.Kd), L_W, 40.0, KAPPA3, C_MM)
+    return BoundaryRate(qss, error_lyapunov(problem.Kp, problem.Kd), L_W, 40.0, KAPPA3, C_MM,
+                        max_boxes=20_000)
 
 
 def vdot_reference(t, e, et, th, mu, P):
@@ -168,3 +169,20 @@ def test_the_larger_invariance_mu_decides():
     low = dataclasses.replace(PAPER, boundary={"mu": 0.5 * base["mu"]}).invariance
     assert low["decided"] == "direct" and low["mu"] == base["mu"]
     assert low["boundary_rate"] == 0.5 * base["mu"]
+
+
+def test_evidence_runs_the_test_at_the_certified_constants_only_when_asked():
+    from dob_design.errors import InputError
+    from dob_design.evidence import Evidence
+    from dob_design.settings import Settings
+
+    with pytest.raises(InputError, match="boundary_boxes"):
+        Settings(boundary_boxes=-1)
+    problem = dd.paper_problem(eps=0.1)
+    assert Evidence(problem, Settings.small()).boundary_rate(W) is None   # off by default
+    ev = Evidence(problem, Settings.small(boundary_boxes=20_000, boundary_samples=500))
+    rec = ev.boundary_rate(W)
+    assert rec["w"] == W and rec["verified_by_verify"] is False
+    assert rec["boxes"] >= 20_000 and rec["mu"] is not None
+    assert rec["mu"] * rec["phi_upper"] < 1 and rec["phi_upper"] >= rec["phi_sampled"]
+    assert ev.boundary_rate(W) is rec                                     # computed once

@@ -59,8 +59,10 @@ from .kappa2_problem import Kappa2Problem, feasible_e
 
 __all__ = ["BoundaryRate", "BoundaryRateResult", "boundary_rate_mu", "METHOD", "T_REFINE"]
 
-#: time cells of the starting grid per time cell of the kappa2 grid
+#: time cells of the starting grid per time cell of the kappa2 grid, for a budget of at least
+#: REFINE_BOXES boxes (a smaller budget starts from the kappa2 grid itself)
 T_REFINE = 4
+REFINE_BOXES = 500_000
 
 METHOD = ("boundary rate: V_w' bounded on the boundary of Omega_w as a quadratic in eta~ "
           "(sphere bound with kappa3 and ||H||), phi = (-||e||^2 + c ||b||) / (w kappa3 c^2) + "
@@ -102,7 +104,7 @@ class BoundaryRate:
     """
 
     def __init__(self, qss_w, lyap, l_w: float, period: float, kappa3: float, c_MM: float,
-                 use_c: bool = True):
+                 use_c: bool = True, max_boxes: int | None = None):
         self.k2 = Kappa2Problem(qss_w, lyap, l_w, period, c_MM, use_c=use_c)
         self.w, self.l, self.kappa3, self.c_MM = float(qss_w.fast_weight), l_w, kappa3, c_MM
         n = self.n = self.k2.n
@@ -124,10 +126,12 @@ class BoundaryRate:
                                                          ca.densify(qss_w.B)]), {})
         self.lo, self.hi = self.k2.lo, self.k2.hi
         self.V = self.k2.V + self.k2.theta_nominal[:, None]      # the parameter vertices
-        # the kappa2 starting grid with T_REFINE times the time cells (the box bound grows
-        # fastest along t; steering only), which the local ||H|| bound caches by
+        # the kappa2 starting grid, with T_REFINE times the time cells for a search of at
+        # least REFINE_BOXES boxes (the box bound grows fastest along t; steering only); the
+        # local ||H|| bound caches by it
         self.grid = initial_splits(self.k2)
-        self.grid[0] *= T_REFINE
+        if max_boxes is None or max_boxes >= REFINE_BOXES:
+            self.grid[0] *= T_REFINE
         self.k2.grid_cells = np.array(self.grid, dtype=float)
         self._shim = types.SimpleNamespace(grid_cells=self.k2.grid_cells, lo=self.lo,
                                            hi=self.hi, h_levels_up=1,
