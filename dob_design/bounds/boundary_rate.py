@@ -238,8 +238,10 @@ class BoundaryRate:
             c_lo = np.where(c2_lo > 0, _dn(np.sqrt(c2_lo)), 0.0)
             p = _up(np.sqrt(np.maximum(p2, 0.0)))
             beta = _up(_up(2 * _up(r * p)) + _up(w * np.maximum(U, 0.0)))
+            # w kappa3 rounded down under B and up under A: A <= ||e||^2 / (w kappa3), B >= beta /
+            # (w kappa3)
             den = down(w * self.kappa3) if self.kappa3 > 0 else 0.0
-            A = _dn(np.maximum(a2, 0.0) / den)          # a lower bound of ||e||^2 / (w kappa3)
+            A = _dn(np.maximum(a2, 0.0) / up(w * self.kappa3))
             Bc = _up(beta / den)
             s_lo = _dn(1.0 / c_hi)                       # s = 1/c lies in [s_lo, s_hi]
             s_hi = np.where(c_lo > 0, _up(1.0 / c_lo), np.inf)
