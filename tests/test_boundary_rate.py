@@ -186,3 +186,16 @@ def test_evidence_runs_the_test_at_the_certified_constants_only_when_asked():
     assert rec["boxes"] >= 20_000 and rec["mu"] is not None
     assert rec["mu"] * rec["phi_upper"] < 1 and rec["phi_upper"] >= rec["phi_sampled"]
     assert ev.boundary_rate(W) is rec                                     # computed once
+
+
+def test_the_rho_grid_reaches_above_rho_1_of_the_invariant_mu():
+    from dob_design.theorems.sharp import RHO_NEAR_EPS, RHO_STEP, rho_grid
+    base = rho_grid(0.1, 0.545, 2.174)
+    r = 0.1 / (0.545 * 2.174)
+    assert rho_grid(0.1, 0.545, 2.174, rho_top=0.5 * r) == base      # inside: unchanged
+    top = 1.4 * RHO_NEAR_EPS[-1] * r
+    ext = rho_grid(0.1, 0.545, 2.174, rho_top=top)
+    extra = [x for x in ext if x not in base]
+    assert extra and max(extra) > top and sorted(extra)[-2] <= top  # the first one above it
+    assert all(b / a == pytest.approx(RHO_STEP) for a, b in zip([RHO_NEAR_EPS[-1] * r]
+                                                                + extra, extra))

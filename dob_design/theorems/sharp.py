@@ -45,6 +45,7 @@ Every scalar chain is evaluated in ball arithmetic and converted outward
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
@@ -296,10 +297,26 @@ SETTLING_FRACTIONS = (1.0, 0.9, 0.5, 0.1)
 WEIGHTS = tuple(2.0**k for k in range(-12, 3))
 
 
-def rho_grid(eps: float, gamma1: float, b: float) -> tuple:
-    """The rho values at which K(rho) is certified for a design at tolerance eps."""
+#: factor between the rho values of K(rho) above the last of RHO_NEAR_EPS, which are added
+#: (at most RHO_EXTRA of them) while rho_1 = mu_inv kappa2_w / kappa3 lies above the grid: the
+#: iteration of step 4 starts there, and needs a grid value strictly above each iterate
+RHO_STEP = 1.06
+RHO_EXTRA = 40
+
+
+def rho_grid(eps: float, gamma1: float, b: float, rho_top: float | None = None) -> tuple:
+    """The rho values at which K(rho) is certified for a design at tolerance eps; with
+    ``rho_top`` (the largest rho_1 of the invariant mu), values by factors RHO_STEP above the
+    last of RHO_NEAR_EPS until one lies above ``rho_top`` (none when that one does)."""
     r = eps / (gamma1 * b)
-    return tuple(sorted(set(RHO_FIXED) | {r * f for f in RHO_NEAR_EPS}))
+    out = set(RHO_FIXED) | {r * f for f in RHO_NEAR_EPS}
+    x = r * RHO_NEAR_EPS[-1]
+    for _ in range(RHO_EXTRA if rho_top is not None else 0):
+        if x > rho_top:
+            break
+        x *= RHO_STEP
+        out.add(x)
+    return tuple(sorted(out))
 
 
 def choose_weight(ev) -> tuple[float, list[dict]]:
@@ -333,18 +350,41 @@ class Sharp(Theorem):
         return ev.once("sharp weight", lambda: choose_weight(ev))
 
     def grid(self, ev) -> tuple:
-        return rho_grid(ev.problem.eps, ev.gains.gamma1, ev.get("norm_Minv_Mbar").certified)
+        """The rho grid of K(rho): :func:`rho_grid`, extended up to rho_1 = mu_inv kappa2_w /
+        kappa3 when that lies above it (an invariance mu from the boundary-rate test)."""
+        def make():
+            base = self.base(ev)
+            mu = None if base is None else base.mu_inv
+            top = None if mu is None else upper(ball(mu) * ball(base.kappa2_w)
+                                                / ball(base.kappa3))
+            return rho_grid(ev.problem.eps, ev.gains.gamma1, ev.get("norm_Minv_Mbar").certified,
+                            top)
+        return ev.once("sharp grid", make)
+
+    def base(self, ev) -> SharpConstants | None:
+        """The constants without K(rho) (their invariance tests do not read K), or None while
+        kappa2_w, kappa1 or kappa3 is not certified."""
+        w = self.weight(ev)[0]
+        k1, k3, b = (ev.get(k).certified for k in ("kappa1", "kappa3", "norm_Minv_Mbar"))
+        if k1 is None or k3 is None or b is None or ev.kappa2_w(w).certified is None:
+            return None
+        ly, g = ev.lyapunov, ev.gains
+        return ev.once(("sharp base", w), lambda: SharpConstants(
+            kappa1=k1, kappa3=k3, kappa2_w=ev.kappa2_w(w).certified, b=b,
+            gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
+            l_w=ev.l_w(w), K=(), lambda_min=ly.lambda_min,
+            direct_boxes=ev.settings.direct_boxes, boundary=ev.boundary_rate(w)))
 
     def constants(self, ev) -> SharpConstants:
-        ly, g = ev.lyapunov, ev.gains
         w = self.weight(ev)[0]
         K = tuple((rho, ev.K(rho, w).certified) for rho in self.grid(ev))
-        return ev.once(("sharp constants", w, K), lambda: SharpConstants(
-            kappa1=ev.get("kappa1").certified, kappa3=ev.get("kappa3").certified,
-            kappa2_w=ev.kappa2_w(w).certified, b=ev.get("norm_Minv_Mbar").certified,
-            gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
-            l_w=ev.l_w(w), K=K, lambda_min=ly.lambda_min,
-            direct_boxes=ev.settings.direct_boxes, boundary=ev.boundary_rate(w)))
+
+        def make():
+            base = self.base(ev)
+            c = dataclasses.replace(base, K=K)
+            c.__dict__["invariance"] = base.invariance  # the tests do not read K
+            return c
+        return ev.once(("sharp constants", w, K), make)
 
     def missing(self, ev) -> list[str]:
         out = super().missing(ev)
