@@ -197,5 +197,6 @@ def test_the_rho_grid_reaches_above_rho_1_of_the_invariant_mu():
     ext = rho_grid(0.1, 0.545, 2.174, rho_top=top)
     extra = [x for x in ext if x not in base]
     assert extra and max(extra) > top and sorted(extra)[-2] <= top  # the first one above it
-    assert all(b / a == pytest.approx(RHO_STEP) for a, b in zip([RHO_NEAR_EPS[-1] * r]
+    assert all(b / a == pytest.approx(RHO_STEP) for a, b in zip([RHO_NEAR_EPS[-2] * r]
                                                                 + extra, extra))
+    assert min(extra) < RHO_NEAR_EPS[-1] * r       # the gap below 3 rho_eps is filled too

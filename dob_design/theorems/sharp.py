@@ -297,21 +297,22 @@ SETTLING_FRACTIONS = (1.0, 0.9, 0.5, 0.1)
 WEIGHTS = tuple(2.0**k for k in range(-12, 3))
 
 
-#: factor between the rho values of K(rho) above the last of RHO_NEAR_EPS, which are added
-#: (at most RHO_EXTRA of them) while rho_1 = mu_inv kappa2_w / kappa3 lies above the grid: the
-#: iteration of step 4 starts there, and needs a grid value strictly above each iterate
+#: factor between the rho values of K(rho) added above the last but one of RHO_NEAR_EPS (at
+#: most RHO_EXTRA of them) while rho_1 = mu_inv kappa2_w / kappa3 lies above the grid: the
+#: iteration of step 4 starts there, and needs a grid value close above each iterate
 RHO_STEP = 1.06
 RHO_EXTRA = 40
 
 
 def rho_grid(eps: float, gamma1: float, b: float, rho_top: float | None = None) -> tuple:
     """The rho values at which K(rho) is certified for a design at tolerance eps; with
-    ``rho_top`` (the largest rho_1 of the invariant mu), values by factors RHO_STEP above the
-    last of RHO_NEAR_EPS until one lies above ``rho_top`` (none when that one does)."""
+    ``rho_top`` (the largest rho_1 of the invariant mu) above the last of RHO_NEAR_EPS, values
+    by factors RHO_STEP above the last but one until one lies above ``rho_top``."""
     r = eps / (gamma1 * b)
     out = set(RHO_FIXED) | {r * f for f in RHO_NEAR_EPS}
-    x = r * RHO_NEAR_EPS[-1]
-    for _ in range(RHO_EXTRA if rho_top is not None else 0):
+    x = r * RHO_NEAR_EPS[-2]
+    extend = rho_top is not None and rho_top >= r * RHO_NEAR_EPS[-1]
+    for _ in range(RHO_EXTRA if extend else 0):
         if x > rho_top:
             break
         x *= RHO_STEP
