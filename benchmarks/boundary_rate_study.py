@@ -8,7 +8,10 @@ directions) first reaches 0, (b) the mu of the pointwise sphere bound with lambd
 and with ||H||, (c) the same with the parts of ||b|| and of the box bound's decoupling, and
 with ``--boxes N`` the certified mu of the branch and bound within N boxes.  At fixed (t, e,
 theta, eta~) V_w' = P - Q / mu with Q = w eta~' Gamma R eta~ > 0, so the exact threshold is
-the largest P / Q.
+the largest P / Q.  Figures of one run (seed 1, 200,000 points): (a) 19.7, (b) 6.96 and 6.03,
+(c) 2 B' P_e e alone 11.0, w g alone 12.0, ||2 B' P_e e|| + w ||g|| 4.75, with ||R|| ||(P_e e)_2||
+and ||H|| per point 4.28, with c_MM for ||R|| 3.19, and c_MM ||D|| for ||H|| 2.61 (the samples
+of this script give 5-25 % other figures: they lie on other points).
 """
 
 from __future__ import annotations
