@@ -148,6 +148,10 @@ def tune(
     kappa2_boxes: Optional[int] = typer.Option(
         None, help="work budget of the kappa2 branch and bound in boxes [default: the "
         f"file's, else {DEFAULTS.kappa2_boxes}]", show_default=False),
+    boundary_boxes: Optional[int] = typer.Option(
+        None, help="work budget of the sharp theorem's boundary-rate invariance test in boxes "
+        f"(0: not run) [default: the file's, else {DEFAULTS.boundary_boxes}]",
+        show_default=False),
     random_plants: Optional[int] = typer.Option(
         None, help="random plants in the validation besides the box vertices [default: the "
         f"file's, else {DEFAULTS.random_plants}]", show_default=False),
@@ -213,10 +217,10 @@ def tune(
         problem = problem.with_(**overrides)
     given = {"samples": samples, "seed": seed, "wall_clock_cap_s": time_budget,
              "random_plants": random_plants, "kappa2_boxes": kappa2_boxes,
-             "validation_runs": validation_runs}
+             "validation_runs": validation_runs, "boundary_boxes": boundary_boxes}
     options = {"samples": "--samples", "seed": "--seed", "wall_clock_cap_s": "--time-budget",
                "random_plants": "--random-plants", "kappa2_boxes": "--kappa2-boxes",
-               "validation_runs": "--validation-runs"}
+               "validation_runs": "--validation-runs", "boundary_boxes": "--boundary-boxes"}
     settings = Settings(**problem.settings)
     for key, value in given.items():
         if value is not None:
@@ -275,7 +279,11 @@ def tune(
                         f"{fmt_cell(sharp['l_w'])}, kappa2_w = {fmt_cell(sharp['kappa2_w'])}")
         summary.add_row("mu_inv (sharp)", f"{fmt_cell(sharp['mu_invariance'])} by the "
                         f"{inv['decided']} test (Young: {fmt_cell(inv['young'])}, direct: "
-                        f"{fmt_cell(inv['direct'])})")
+                        f"{fmt_cell(inv['direct'])}"
+                        + ("" if inv.get("boundary") is None else
+                           f", boundary rate: {fmt_cell(inv.get('boundary_rate'))} in "
+                           f"{inv['boundary']['boxes']} boxes, not re-checked by verify")
+                        + ")")
         st = sharp.get("settling_time")
         if st is not None:
             summary.add_row("settling time (sharp)", f"||q_r - q|| <= eps after "
