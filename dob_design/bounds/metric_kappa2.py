@@ -62,8 +62,8 @@ from ..rigorous.rounding import down, up
 from .constants import Bound
 from .metric import NominalMetric, metric_eigen_bounds
 
-__all__ = ["metric_frame", "metric_qss", "metric_kappa2", "metric_kappa2_sampled", "frame_problem",
-           "frame_bound", "MAJORANT"]
+__all__ = ["metric_frame", "metric_qss", "metric_kappa2_sampled", "frame_problem", "frame_bound",
+           "MAJORANT"]
 
 
 def _inverse_defect(B: np.ndarray, A: np.ndarray) -> float:
@@ -126,7 +126,7 @@ def metric_kappa2_sampled(qss, P: np.ndarray, level: float, period: float, weigh
                           samples: int) -> tuple:
     """max ||d/dt eta*||_{M_bar(q)} at seeded points of {e' P e + (weight/2)
     ||eta~||_{M_bar(q)}^2 <= level} (values attained) and the point."""
-    from .kappa2 import level_set_samples
+    from .kappa2_problem import level_set_samples
 
     p, model = qss.problem, qss.problem.model
     n = model.n
@@ -201,23 +201,3 @@ def frame_bound(inner: Bound | None, frame: dict, scale: float | None, reason: s
                           "frame_scale": scale, "g_min": gmin, "g_max": gmax,
                           "f": frame["f"]})
 
-
-def metric_kappa2(qss, lyap, level: float, period, b_E: Bound, frame: dict, rng,
-                  weight: float, samples: int, s_minus: float | None = None, **kw) -> Bound:
-    """kappa2_E >= max ||d/dt eta*||_{M_bar} over {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <=
-    level}, one period and the box (module docstring); ``kw`` go to
-    :func:`~dob_design.bounds.kappa2.kappa2_bound` (in-process: an engine task rebuilds the
-    Euclidean quasi-steady state from the problem). The sampled value is the objective itself
-    at seeded points of the set (:func:`metric_kappa2_sampled`)."""
-    from .kappa2 import kappa2_bound
-
-    start = time.perf_counter()
-    sampled, pt = metric_kappa2_sampled(qss, lyap.P_e, level, period, weight, rng, samples)
-    setup, reason = frame_problem(qss, frame, b_E, weight, s_minus)
-    inner = scale = None
-    if setup is not None:
-        mq, cMM, scale = setup
-        inner = kappa2_bound(mq, lyap, level, period, cMM, rng, samples=samples, engine=None,
-                             **kw)
-    return frame_bound(inner, frame, scale, reason, sampled, pt, time.perf_counter() - start,
-                       MAJORANT if setup is None else setup[1].name)
