@@ -102,6 +102,13 @@ def paper():
     return paper_problem()
 
 
+def shared_dir(tmp_path_factory):
+    """pytest's base temporary directory of this run, the same for both processes of the
+    suite (each process has its own base directory below it)."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if os.environ.get("PYTEST_XDIST_WORKER") else root
+
+
 def computed_once(tmp_path_factory, name: str, compute):
     """``compute()`` once per test run, shared by both processes of the suite: the first to ask
     computes it under a file lock and pickles it (numpy scalars and tuples kept as returned)
@@ -109,9 +116,7 @@ def computed_once(tmp_path_factory, name: str, compute):
     import fcntl
     import pickle
 
-    root = tmp_path_factory.getbasetemp()
-    if os.environ.get("PYTEST_XDIST_WORKER"):
-        root = root.parent  # each process has its own base directory below the shared one
+    root = shared_dir(tmp_path_factory)
     path = root / f"{name}.pickle"
     with open(root / f"{name}.lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -123,11 +128,75 @@ def computed_once(tmp_path_factory, name: str, compute):
         return value
 
 
-@pytest.fixture(scope="session")
-def fresh_certificate(tmp_path_factory):
-    """A certificate of the paper's example as certify(...).to_json() writes it now (the run
-    behind tests/data/example_certificate.json: small work budgets, a few seconds), shared by
-    every test that needs a real one, computed once for both processes."""
-    from make_example_certificate import example_certificate
+#: The budgets of the shared tune (:func:`paper_tune`) beyond its command-line options, in the
+#: [settings] of the paper's problem file: those of tests/test_sharp.py's certificate of the
+#: paper's example (a few seconds), and a small implementation section.
+PAPER_TUNE_SETTINGS = dict(matrix_samples=3000, K_boxes=10_000, K_samples=3000, limit_steps=3,
+                           limit_runs=2, torque_boxes=20_000, sampled_t_final=10.0)
+#: Its command line: the paper's eps = 0.1, a validation at mu* and at the paper's mu = 1e-3.
+PAPER_TUNE_ARGS = ["--kappa2-boxes", "40000", "--samples", "3000", "--random-plants", "2",
+                   "--validation-runs", "10", "--mu", "1e-3"]
 
-    return computed_once(tmp_path_factory, "fresh_certificate", example_certificate)
+
+def paper_problem_file(path, **settings):
+    """Write the paper's problem file (``dob-design init``) with these [settings] (a key of
+    the template's [settings] takes the new value in its line, the others are added)."""
+    import re
+
+    from dob_design.problem_file import default_toml
+
+    head, rest = default_toml().split("\n[settings]\n", 1)
+    block, tail = rest.split("\n[", 1)
+    block = block.rstrip("\n")
+    for key, value in settings.items():
+        block, found = re.subn(rf"^{key} = [^#\n]*", f"{key} = {value!r}  ", block,
+                               flags=re.M)
+        if not found:
+            block += f"\n{key} = {value!r}"
+    path.write_text(f"{head}\n[settings]\n{block}\n\n[{tail}", encoding="utf-8")
+    return path
+
+
+def _paper_tune(out):
+    """``dob-design tune`` of the paper's example in this process (exit code, stdout, stderr,
+    the certificate as written, the command line and what the run wrote in ``out``)."""
+    import contextlib
+    import io
+    import json
+
+    from dob_design.cli import main
+
+    out.mkdir(parents=True, exist_ok=True)
+    problem = paper_problem_file(out / "paper.toml", **PAPER_TUNE_SETTINGS)
+    report = out / "report"
+    args = ["tune", "--problem", str(problem), *PAPER_TUNE_ARGS, "--json",
+            str(report / "cert.json"), "--report", str(report)]
+    stdout, stderr, argv = io.StringIO(), io.StringIO(), sys.argv
+    sys.argv = ["dob-design", *args]  # the command the certificate records
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            code = main(args)
+    finally:
+        sys.argv = argv
+    cert = (json.loads((report / "cert.json").read_text(encoding="utf-8"))
+            if (report / "cert.json").exists() else None)
+    return {"code": code, "out": stdout.getvalue(), "err": stderr.getvalue(), "args": args,
+            "certificate": cert, "report": report, "problem": problem}
+
+
+@pytest.fixture(scope="session")
+def paper_tune(tmp_path_factory):
+    """One ``dob-design tune`` of the paper's example with small work budgets (a few seconds,
+    with its validation, implementation section, proof file and report), run once for both
+    processes of the suite: read by the CLI's tests, the sharp theorem's end-to-end tests and
+    the schema check of a fresh certificate."""
+    root = shared_dir(tmp_path_factory)
+    return computed_once(tmp_path_factory, "paper_tune", lambda: _paper_tune(root / "paper_tune"))
+
+
+@pytest.fixture(scope="session")
+def fresh_certificate(paper_tune):
+    """A certificate of the paper's example as the current code writes it (the shared tune's),
+    for the tests that need a real one."""
+    assert paper_tune["code"] == 0, paper_tune["err"]
+    return paper_tune["certificate"]

@@ -70,26 +70,27 @@ def test_python_m_entry_point():
 
 
 @pytest.mark.slow
-def test_tune_writes_a_certificate(tmp_path, capsys):
-    path = tmp_path / "cert.json"
-    # small work budgets; eps = 0.2 so that 50000 kappa2 boxes certify a realisable bandwidth
-    code, out, _ = run(["tune", "--eps", "0.2", "--kappa2-boxes", "50000", "--samples", "2000",
-                        "--random-plants", "2", "--validation-runs", "10", "--mu", "1e-3",
-                        "--json", str(path)], capsys)
-    assert code == 0 and "Paper audit" in out
-    cert = json.loads(path.read_text())
+def test_tune_writes_a_certificate(paper_tune):
+    # the suite's shared tune of the paper's example (tests/conftest.py): small work budgets
+    # from its problem file's [settings] and the options; eps = 0.1
+    code, out, cert = paper_tune["code"], paper_tune["out"], paper_tune["certificate"]
+    assert code == 0 and "Paper audit" in out, paper_tune["err"]
     assert cert["certified"] is True and cert["status"] == "certified"
+    assert cert["reproducibility"]["command"] == "dob-design " + " ".join(paper_tune["args"])
     # the design is the sharp theorem's, far above Theorem 2's (what this budget reaches,
-    # measured: Theorem 2 mu* = 2.6596e-5, Gamma/mu* = 6.392e6 rad/s)
+    # measured: Theorem 2 mu* = 3.7275e-6, Gamma/mu* = 4.561e7 rad/s)
     t2 = cert["theorems"]["theorem2"]
-    assert t2["mu_star"] >= 2.58e-5 and t2["bandwidth_star"] <= 6.6e6
+    assert t2["mu_star"] >= 3.6e-6 and t2["bandwidth_star"] <= 4.7e7
     assert cert["design"]["theorem"] == "sharp" and cert["design"]["mu_star"] == cert["mu_star"]
     assert cert["mu_star"] == cert["theorems"]["sharp"]["mu_star"] > 100 * t2["mu_star"]
     assert cert["mu_star_found"] == cert["mu_star"]
     assert cert["bandwidth_star"] == pytest.approx(170.0 / cert["mu_star"], rel=1e-12)
+    # the options override the problem file's [settings], which give the other budgets
     repro = cert["reproducibility"]
-    assert (repro["kappa2_boxes"], repro["samples"], repro["random_plants"]) == (50000, 2000, 2)
-    assert cert["kappa2"]["max_boxes"] == 50000 and cert["kappa2"]["converged"] is False
+    assert (repro["kappa2_boxes"], repro["samples"], repro["random_plants"],
+            repro["validation_runs"]) == (40000, 3000, 2, 10)
+    assert (repro["matrix_samples"], repro["K_boxes"], repro["limit_runs"]) == (3000, 10000, 2)
+    assert cert["kappa2"]["max_boxes"] == 40000 and cert["kappa2"]["converged"] is False
     for k in ("kappa1", "kappa2", "kappa3"):
         assert cert[k]["certified"] is not None
     assert cert["kappa1"]["certified"] >= cert["kappa1"]["sampled"]
@@ -101,7 +102,7 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     # 64 vertices, actual, nominal, 2 random plants, the 4 worst cases of the bounds and 8
     # starts on the boundary of the level set
     assert v["within_eps"] and v["runs"] == 66 + 2 + 4 + 8 and v["starts"] == 8
-    assert v["max_steady_state_error"] < 0.2
+    assert v["max_steady_state_error"] < 0.1
     boundary = [r for r in v["runs_detail"] if r["label"].startswith("boundary start")]
     assert len(boundary) == 8 and all(r["steady_state_error"] is not None for r in boundary)
     assert v["mu"] == cert["mu_star"] and all(c["holds"] for c in v["against_certificates"])
@@ -114,6 +115,11 @@ def test_tune_writes_a_certificate(tmp_path, capsys):
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False
     assert len(cert["level_set"]["delta_eta"]) > 0 and cert["theta_names"][0] == "a1"
     assert len(cert["kappa2"]["worst_case"]["e"]) == 4
+    # the proof file beside the certificate, and the report in the directory given
+    report = paper_tune["report"]
+    assert cert["proof"]["file"] == "cert.proof.npz" and (report / "cert.proof.npz").is_file()
+    assert (report / "tuning-report.html").is_file()
+    assert (report / "tuning-report.pdf").read_bytes()[:4] == b"%PDF"
 
 
 @pytest.mark.slow
@@ -145,9 +151,16 @@ def _one_line(err: str) -> str:
 
 @pytest.mark.slow
 def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, capsys):
+    from dob_design.settings import SMALL
+
+    from conftest import paper_problem_file
+
     cert, report = tmp_path / "cert.json", tmp_path / "report"
-    code, out, err = run(["tune", "--eps", "1e-9", "--kappa2-boxes", "20000", "--samples", "2000",
-                          "--no-validate", "--json", str(cert), "--report", str(report)], capsys)
+    # the paper's problem file with the budgets of Settings.small() (a few seconds)
+    problem = paper_problem_file(tmp_path / "paper.toml", **SMALL)
+    code, out, err = run(["tune", "--problem", str(problem), "--eps", "1e-9", "--no-validate",
+                          "--no-implementation", "--json", str(cert), "--report", str(report)],
+                         capsys)
     line = _one_line(err)
     assert code == 1 and line.startswith("dob-design: not realisable: ")
     # the mu* found is named, with the bandwidth it would need

@@ -542,9 +542,10 @@ def test_a_fresh_certificate_follows_the_schema(fresh_certificate, example):
     from dob_design.certificate import SCHEMA
     from dob_design.schema import CERTIFICATE_SCHEMA, certificate_problem, certificate_schema
 
+    # fresh_certificate: the suite's shared tune, as its --json wrote it (its --report checked
+    # the schema on the certificate as returned, numpy scalars inside, before rendering)
     assert SCHEMA == CERTIFICATE_SCHEMA == fresh_certificate["schema"]
-    assert certificate_problem(fresh_certificate) is None  # as returned (numpy scalars inside)
-    assert certificate_problem(json.loads(json.dumps(fresh_certificate))) is None  # as read
+    assert certificate_problem(fresh_certificate) is None  # as read
     # the committed fixture is a certificate of the same schema with the same keys
     assert certificate_problem(example) is None
     assert set(example) - {"_comment"} == set(fresh_certificate)

@@ -72,12 +72,20 @@ SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=40_000, K_bo
 
 
 @pytest.fixture(scope="module")
-def small_certificate():
-    return dd.certify(dd.paper_problem(eps=0.1), settings=SMALL, mu=1e-3)
+def small_certificate(paper_tune):
+    """The certificate of the paper's example (eps = 0.1) with the budgets of SMALL and a query
+    at mu = 1e-3: the suite's shared ``dob-design tune`` (tests/conftest.py), as written."""
+    data = paper_tune["certificate"]
+    assert paper_tune["code"] == 0 and data["eps"] == 0.1, paper_tune["err"]
+    # its settings are SMALL's (beyond them only the implementation section's budgets)
+    record = data["reproducibility"]
+    assert {k: record[k] for k in SMALL.field_names()} == \
+        {**SMALL.to_json(), "torque_boxes": 20_000, "sampled_t_final": 10.0}
+    return data
 
 
 def test_sharp_design_beats_theorem2_and_holds_in_simulation(small_certificate):
-    data = small_certificate.to_json()
+    data = small_certificate
     sharp, t2 = data["theorems"]["sharp"], data["theorems"]["theorem2"]
     assert data["design"]["theorem"] == "sharp" and data["status"] == "certified"
     assert sharp["mu_star"] > 100 * t2["mu_star"]
@@ -110,7 +118,7 @@ def test_simulated_limit_lies_above_mu_star_and_brackets_the_loop(small_certific
     from dob_design.simulation import simulate
     from dob_design.validation import simulated_limit
 
-    data = small_certificate.to_json()
+    data = small_certificate
     lim = data["validation"]["simulated_limit"]
     assert lim["label"] == "simulated" and lim["bracketed"]
     assert data["mu_star"] <= lim["mu_lo"] < lim["mu_hi"]
@@ -118,7 +126,7 @@ def test_simulated_limit_lies_above_mu_star_and_brackets_the_loop(small_certific
     assert by_mu[lim["mu_lo"]]["meets_eps"] and not by_mu[lim["mu_hi"]]["meets_eps"]
     assert len(lim["evaluations"]) <= 1 + 5 + lim["steps"] and lim["runs"] == 2
     # the bisection itself, on two plants of the box from the problem's start
-    problem = small_certificate.problem
+    problem = dd.paper_problem(eps=0.1)
     plants = [("actual", problem.model.theta_actual),
               ("upper corner", problem.model.theta_box[:, 1])]
 
@@ -163,7 +171,7 @@ def test_invariance_of_omega_w_holds_pointwise_on_the_loop(small_certificate):
     field at seeded boundary points (t, e, eta~, box vertex): V_w' = A + B / mu with
     A = 2 e' P_e e' - w eta~' d/dt eta*, B = w eta~' F (F = mu d/dt eta).  The sampled critical
     mu min(-B / A) must lie above the certified one; it is finite, so the check has teeth."""
-    data = small_certificate.to_json()
+    data = small_certificate
     sharp = data["theorems"]["sharp"]
     w, l_w, mu_inv = sharp["w"], sharp["l_w"], sharp["mu_invariance"]
     problem = dd.paper_problem(eps=0.1)
@@ -190,7 +198,7 @@ def test_invariance_of_omega_w_holds_pointwise_on_the_loop(small_certificate):
 
 
 def test_constants_read_back_from_the_json_give_the_same_design(small_certificate):
-    data = small_certificate.to_json()
+    data = small_certificate
     sharp = data["theorems"]["sharp"]
     c = SharpConstants.from_certificate(data)
     assert c.mu_inv == sharp["mu_invariance"]
@@ -220,7 +228,7 @@ def test_settling_time_holds_in_simulation(small_certificate):
     """From starts on the boundary of Omega_w (position errors far above eps), the simulated
     error exceeds eps early and stays below it after the certified settling time."""
     from dob_design.simulation import simulate
-    data = small_certificate.to_json()
+    data = small_certificate
     sharp = data["theorems"]["sharp"]
     row = sharp["settling_time"]
     assert row is not None and row["T"] > 0, sharp["settling_times"]
