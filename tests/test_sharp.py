@@ -157,12 +157,16 @@ def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
         return Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {})
 
     monkeypatch.setattr(Evidence, "K", wrong_K)
-    cert = dd.certify(dd.paper_problem(eps=0.1), settings=SMALL.replace(random_plants=0),
-                      theorem="sharp")
+    # the small preset; the validation's runs over the box vertices, the actual and nominal
+    # plants and the worst cases of the bounds only (no campaign, starts or simulated limit)
+    settings = dd.Settings.small(random_plants=0, validation_runs=0, boundary_starts=0,
+                                 limit_steps=0)
+    cert = dd.certify(dd.paper_problem(eps=0.1), settings=settings, theorem="sharp")
     assert cert.status == "failed validation" and not cert.certified
     assert "FAILED VALIDATION" in cert.verdict
     checks = cert.validation["against_certificates"]
     assert any(not v["holds"] for v in checks)
+    assert cert.validation["runs"] == 64 + 2 + 4
     assert np.isfinite(cert.validation["max_steady_state_error"])
 
 
