@@ -582,16 +582,16 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     # design needs Gamma/mu* = 4.0e7 rad/s at eps = 0.5: the file raises max_bandwidth to 1e8
     # (at eps = 0.05 no affordable budget gets below the default 1e7).
     doc = planar_doc()
-    # the weight chosen on 2000 samples of kappa2_w, one IPOPT start per K(rho), two for
-    # kappa2, two boundary starts: the same mu* as 20000 samples, eight and eight starts
+    # two IPOPT starts for kappa2 and two boundary starts: the same mu* as eight and eight.
+    # Theorem 2 alone: with these budgets it is the design of every theorem that applies (the
+    # same mu*); the sharp theorem on this arm: tests/test_direction.py
     doc["settings"].update(samples=5000, matrix_samples=5000, kappa1_boxes=20_000,
-                           norm_boxes=20_000, kappa2_boxes=20_000, K_boxes=2000, K_samples=1000,
-                           max_bandwidth=1e8, validation_runs=10, weight_samples=2000,
-                           K_starts=1, kappa2_starts=2, boundary_starts=2)
+                           norm_boxes=20_000, kappa2_boxes=20_000, max_bandwidth=1e8,
+                           validation_runs=10, kappa2_starts=2, boundary_starts=2)
     arm = write(tmp_path, doc, "arm.toml")
     cert_path = tmp_path / "cert.json"
-    args = ["tune", "--problem", arm, "--eps", "0.5", "--random-plants", "2", "--json",
-            cert_path]
+    args = ["tune", "--problem", arm, "--eps", "0.5", "--random-plants", "2", "--theorem",
+            "theorem2", "--json", cert_path]
     report = tmp_path / "out"
     # the certificate into the report's directory, which tune creates
     cert_path = report / "cert.json"
@@ -614,6 +614,7 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
             (b["certified"] <= b["sampled"])
     assert cert["kappa3"]["sampled"] > 0
     assert cert["certified"] is True and cert["status"] == "certified", cert["verdict"]
+    assert cert["design"]["theorem"] == "theorem2" and set(cert["theorems"]) == {"theorem2"}
     # what these budgets reach (measured: mu* = 4.322e-6, Gamma/mu* = 3.933e7 rad/s)
     assert cert["mu_star"] >= 4.1e-6 and cert["bandwidth_star"] <= 4.2e7
     assert "diag(Gamma)/mu* [1/s]" in out
