@@ -1,10 +1,12 @@
 """The certificate depends on the problem and its work budgets only, never on the machine's load
 or the number of threads.
 
-`dob-design tune` runs twice on the paper's example with a small work budget: once on an idle
-machine with one thread for the compiled bounds (``DOB_DESIGN_THREADS=1``), once beside a
-CPU-burning process with three; the two certificates must be identical except for what
-measures time (``timings``, ``created``, the ``*_s`` fields and ``boxes_per_s``).
+The suite's shared `dob-design tune` of the paper's example (tests/conftest.py: small work
+budgets, with its validation and implementation section), computed inside a test process with
+the default number of threads for the compiled bounds, runs again as a command beside a
+CPU-burning process with one thread (``DOB_DESIGN_THREADS=1``); the two certificates must be
+identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
+``boxes_per_s``) and the command line that differs (the second writes no report).
 """
 
 import json
@@ -14,11 +16,6 @@ import sys
 import time
 
 import pytest
-
-#: Small work budgets: a few seconds. eps = 1 so that 20000 kappa2 boxes certify a realisable
-#: bandwidth (at eps = 0.1 this budget gives "not realisable", exit 2, and no certificate).
-TUNE = ["tune", "--eps", "1.0", "--kappa2-boxes", "20000", "--samples", "2000",
-        "--no-validate", "--json", "cert.json"]
 
 
 def without_timing(data):
@@ -46,14 +43,13 @@ def _differences(a, b, path=""):
     return [] if a == b else [path or "(top level)"]
 
 
-def _tune(cwd, threads: int):
-    """`python -m dob_design tune ...` in ``cwd`` with ``threads`` threads for the compiled
-    bounds; the certificate it wrote."""
+def _tune(cwd, args, threads: int):
+    """`python -m dob_design` with ``args`` in ``cwd`` with ``threads`` threads for the compiled
+    bounds."""
     env = {**os.environ, "DOB_DESIGN_THREADS": str(threads)}
-    r = subprocess.run([sys.executable, "-m", "dob_design", *TUNE], cwd=cwd, env=env,
+    r = subprocess.run([sys.executable, "-m", "dob_design", *args], cwd=cwd, env=env,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    return json.loads((cwd / "cert.json").read_text())
 
 
 def test_without_timing_keeps_the_settings():
@@ -65,31 +61,35 @@ def test_without_timing_keeps_the_settings():
 
 
 @pytest.mark.slow
-def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_count(tmp_path):
-    idle_dir, busy_dir = tmp_path / "idle", tmp_path / "busy"
-    idle_dir.mkdir()
-    busy_dir.mkdir()
-    idle = _tune(idle_dir, threads=1)
+def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_count(paper_tune,
+                                                                                   tmp_path):
+    idle = paper_tune["certificate"]
+    args = paper_tune["args"]
+    assert idle["status"] == "certified" and idle["mu_star"] > 0, idle["verdict"]
+    assert idle["validation"] is not None and idle["implementation"] is not None
+    # the same command with its certificate elsewhere and no report
+    cut = args.index("--json")
+    busy_args = args[:cut] + ["--json", str(tmp_path / "cert.json")]
     # one burner at the lowest priority: it loads the machine (every timing changes) without
     # taking the cores from the suite's other worker processes
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"],
                                 preexec_fn=lambda: os.nice(19))]
     try:
         time.sleep(0.2)  # let them start
-        busy = _tune(busy_dir, threads=3)
+        _tune(tmp_path, busy_args, threads=1)
         assert all(p.poll() is None for p in burners), "a burner stopped early"
     finally:
         for p in burners:
             p.kill()
         for p in burners:
             p.wait()
-    assert idle["status"] == "certified" and idle["mu_star"] > 0, idle["verdict"]
-    assert idle["kappa2"]["boxes"] >= 20000 and idle["kappa2"]["max_boxes"] == 20000
-    assert idle["reproducibility"]["command"] == "dob-design " + " ".join(TUNE)
+    busy = json.loads((tmp_path / "cert.json").read_text())
+    assert busy["reproducibility"]["command"] == "dob-design " + " ".join(busy_args)
     a, b = without_timing(idle), without_timing(busy)
+    for data in (a, b):
+        del data["reproducibility"]["command"]
     assert a == b, _differences(a, b)[:20]
     # the fields left out are there and measured each run: the two runs' timings differ while
     # everything they certify is equal
     assert set(idle["timings"]) == set(busy["timings"]) and "total" in idle["timings"]
     assert idle["timings"] != busy["timings"]
-
