@@ -9,16 +9,19 @@ import pytest
 os.environ.setdefault("MPLBACKEND", "Agg")
 sys.path.insert(0, os.path.dirname(__file__))  # tests/reference_numpy.py
 
-#: The test files that take longest (measured with --durations on 2 cores), longest first. The
-#: suite runs a file per process at a time (--dist loadfile), handed out in collection order
+#: The test files that take longest (CPU time measured file by file with -n 0), longest first.
+#: The suite runs a file per process at a time (--dist loadfile), handed out in collection order
 #: (--no-loadscope-reorder: xdist would otherwise hand out the files with most tests first):
 #: starting with the longest keeps the two processes busy to the end instead of leaving one
-#: alone with the last long file. The order changes no result.
-LONG_FILES = ("test_notebooks.py", "test_report.py", "test_cli.py", "test_problem_file.py",
-              "test_sharp.py", "test_energy.py", "test_verify.py", "test_reproducibility.py",
-              "test_inertia_ratio.py", "test_kappa2.py", "test_engine.py", "test_theorems.py",
-              "test_export.py", "test_report_browser.py", "test_api.py", "test_peak_gains.py",
-              "test_theorem1.py", "test_invariance.py", "test_implementation.py",
+#: alone with the last long file. test_cli.py comes second: its tune test computes the shared
+#: tune (:func:`paper_tune`) while the other process runs the notebooks, before the files that
+#: read it. The order changes no result.
+LONG_FILES = ("test_notebooks.py", "test_cli.py", "test_problem_file.py", "test_report.py",
+              "test_verify.py", "test_reproducibility.py", "test_direction.py", "test_energy.py",
+              "test_inertia_ratio.py", "test_kappa2.py", "test_sharp.py", "test_engine.py",
+              "test_theorems.py", "test_api.py", "test_implementation.py", "test_export.py",
+              "test_report_browser.py", "test_kappa2_wide.py", "test_architecture.py",
+              "test_falsify.py", "test_theorem1.py", "test_peak_gains.py", "test_invariance.py",
               "test_observer_start_and_validation.py", "test_constants.py",
               "test_joint_ranges.py")
 
