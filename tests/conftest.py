@@ -162,7 +162,7 @@ def paper_problem_file(path, **settings):
 
 def _paper_tune(out):
     """``dob-design tune`` of the paper's example in this process (exit code, stdout, stderr,
-    the certificate as written, the command line and what the run wrote in ``out``)."""
+    the command line, the certificate as written and the directory ``out`` of its files)."""
     import contextlib
     import io
     import json
@@ -171,9 +171,7 @@ def _paper_tune(out):
 
     out.mkdir(parents=True, exist_ok=True)
     problem = paper_problem_file(out / "paper.toml", **PAPER_TUNE_SETTINGS)
-    report = out / "report"
-    args = ["tune", "--problem", str(problem), *PAPER_TUNE_ARGS, "--json",
-            str(report / "cert.json"), "--report", str(report)]
+    args = ["tune", "--problem", str(problem), *PAPER_TUNE_ARGS, "--json", str(out / "cert.json")]
     stdout, stderr, argv = io.StringIO(), io.StringIO(), sys.argv
     sys.argv = ["dob-design", *args]  # the command the certificate records
     try:
@@ -181,18 +179,19 @@ def _paper_tune(out):
             code = main(args)
     finally:
         sys.argv = argv
-    cert = (json.loads((report / "cert.json").read_text(encoding="utf-8"))
-            if (report / "cert.json").exists() else None)
+    cert = (json.loads((out / "cert.json").read_text(encoding="utf-8"))
+            if (out / "cert.json").exists() else None)
     return {"code": code, "out": stdout.getvalue(), "err": stderr.getvalue(), "args": args,
-            "certificate": cert, "report": report, "problem": problem}
+            "certificate": cert, "dir": out}
 
 
 @pytest.fixture(scope="session")
 def paper_tune(tmp_path_factory):
     """One ``dob-design tune`` of the paper's example with small work budgets (a few seconds,
-    with its validation, implementation section, proof file and report), run once for both
-    processes of the suite: read by the CLI's tests, the sharp theorem's end-to-end tests and
-    the schema check of a fresh certificate."""
+    with its validation, implementation section and proof file), run once for both
+    processes of the suite: read by the CLI's tests, the sharp theorem's end-to-end tests, the
+    reproducibility test (which runs its command again) and the schema check of a fresh
+    certificate."""
     root = shared_dir(tmp_path_factory)
     return computed_once(tmp_path_factory, "paper_tune", lambda: _paper_tune(root / "paper_tune"))
 

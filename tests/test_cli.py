@@ -115,11 +115,9 @@ def test_tune_writes_a_certificate(paper_tune):
     assert audit["kappa1"] is True and audit["kappa2"] is False and audit["kappa3"] is False
     assert len(cert["level_set"]["delta_eta"]) > 0 and cert["theta_names"][0] == "a1"
     assert len(cert["kappa2"]["worst_case"]["e"]) == 4
-    # the proof file beside the certificate, and the report in the directory given
-    report = paper_tune["report"]
-    assert cert["proof"]["file"] == "cert.proof.npz" and (report / "cert.proof.npz").is_file()
-    assert (report / "tuning-report.html").is_file()
-    assert (report / "tuning-report.pdf").read_bytes()[:4] == b"%PDF"
+    # the proof file beside the certificate
+    assert cert["proof"]["file"] == "cert.proof.npz"
+    assert (paper_tune["dir"] / "cert.proof.npz").is_file()
 
 
 @pytest.mark.slow

@@ -542,8 +542,9 @@ def test_a_fresh_certificate_follows_the_schema(fresh_certificate, example):
     from dob_design.certificate import SCHEMA
     from dob_design.schema import CERTIFICATE_SCHEMA, certificate_problem, certificate_schema
 
-    # fresh_certificate: the suite's shared tune, as its --json wrote it (its --report checked
-    # the schema on the certificate as returned, numpy scalars inside, before rendering)
+    # fresh_certificate: the suite's shared tune, as its --json wrote it (the schema check of a
+    # certificate as returned, numpy scalars inside, runs before every tune --report renders:
+    # tests/test_cli.py, tests/test_problem_file.py)
     assert SCHEMA == CERTIFICATE_SCHEMA == fresh_certificate["schema"]
     assert certificate_problem(fresh_certificate) is None  # as read
     # the committed fixture is a certificate of the same schema with the same keys

@@ -6,7 +6,7 @@ budgets, with its validation and implementation section), computed inside a test
 the default number of threads for the compiled bounds, runs again as a command beside a
 CPU-burning process with one thread (``DOB_DESIGN_THREADS=1``); the two certificates must be
 identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
-``boxes_per_s``) and the command line that differs (the second writes no report).
+``boxes_per_s``) and the command line (the second writes its certificate elsewhere).
 """
 
 import json
@@ -67,7 +67,7 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_coun
     args = paper_tune["args"]
     assert idle["status"] == "certified" and idle["mu_star"] > 0, idle["verdict"]
     assert idle["validation"] is not None and idle["implementation"] is not None
-    # the same command with its certificate elsewhere and no report
+    # the same command with its certificate elsewhere
     cut = args.index("--json")
     busy_args = args[:cut] + ["--json", str(tmp_path / "cert.json")]
     # one burner at the lowest priority: it loads the machine (every timing changes) without
