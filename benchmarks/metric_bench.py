@@ -15,25 +15,11 @@ Run: python benchmarks/metric_bench.py [example] [--w 0.015625] [--boxes 100000]
 
 import json
 import os
-import resource
 import subprocess
 import sys
 import time
 
-
-def cpu_seconds() -> float:
-    """CPU seconds (user + system) of this process and of its finished child processes."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def _option(args, name, default):
-    if name not in args:
-        return default
-    k = args.index(name)
-    value = args[k + 1]
-    del args[k:k + 2]
-    return value
+from common import cpu_seconds, option as _option
 
 
 def _count_task_cpu():

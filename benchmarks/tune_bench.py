@@ -15,17 +15,12 @@ Run: python benchmarks/tune_bench.py [kappa2_boxes, default 1000000 (the default
 """
 
 import json
-import resource
 import sys
 import time
 
 import numpy as np
 
-
-def cpu_seconds() -> float:
-    """CPU seconds (user + system) of this process and of its finished child processes."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+from common import cpu_seconds
 
 
 #: CPU seconds per stage of the certificate (filled by :func:`count_cpu`)

@@ -18,20 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-
-def cpu_seconds() -> float:
-    """CPU seconds (user + system) of this process and of its finished child processes."""
-    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
-
-
-def _option(args, name):
-    if name not in args:
-        return None
-    k = args.index(name)
-    value = args[k + 1]
-    del args[k:k + 2]
-    return value
+from common import cpu_seconds, option as _option
 
 
 def _row(name, b):

@@ -32,18 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
+from common import option as _option
+
 W = 1.0 / 64
 SIZES = [(0.0, 0.0), (1e-5, 1e-3), (1e-5, 1e-2), (1e-5, 3e-2), (1e-5, 1e-1), (1e-3, 1e-2),
          (1e-3, 1e-1), (2e-2, 2e-3), (2e-2, 2e-2), (1e-1, 1e-1)]
-
-
-def _option(args, name, default=None):
-    if name not in args:
-        return default
-    k = args.index(name)
-    value = args[k + 1]
-    del args[k:k + 2]
-    return value
 
 
 def example_problem():
