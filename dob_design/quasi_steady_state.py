@@ -153,6 +153,10 @@ class QuasiSteadyState:
     #: the factor D of the kappa2 bound's K >= ||H|| (K = c_MM ||D||) where it is not
     #: d eta*_closed / d e2 (None: that Jacobian); bounds/metric_kappa2.py
     D: ca.SX | None = field(repr=False, default=None)
+    #: ||H|| <= ||M^-1 M_bar|| ||D|| holds for this quasi-steady state's H and D (the kappa2
+    #: bound's K = c_MM ||D||): H = D B proved here, or on the quasi-steady state a frame's was
+    #: made from (bounds/metric_kappa2.py keeps this while it switches h_factor_proved off)
+    k_factor_proved: bool = False
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,
@@ -217,7 +221,7 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
                             theta=model.theta, F=F, eta_star=eta_star,
                             eta_star_closed=eta_star_closed, e_dot=e_dot,
                             eta_star_dot=eta_star_dot, g=g, H=H, B=B, proofs=proofs,
-                            h_factor_proved=h_factor)
+                            h_factor_proved=h_factor, k_factor_proved=h_factor)
 
 
 H_FACTOR_PROOF = ("H = (d eta*/d e2) (-M^-1 M_bar) by the chain rule (d tau/d eta~ = M_bar "
@@ -345,7 +349,7 @@ class FullQuasiSteadyState:
             F=ca.SX.zeros(n), eta_star=s_closed, eta_star_closed=s_closed,
             e_dot=e_dot, eta_star_dot=s_dot, g=g, H=H,
             B=-ca.solve(M, M_bar), fast_weight=float(alpha), proofs=proofs,
-            h_factor_proved=h_factor)
+            h_factor_proved=h_factor, k_factor_proved=h_factor)
 
 
 def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiSteadyState:

@@ -300,3 +300,22 @@ def test_centred_form_fallback_is_sound(setup, monkeypatch):
     s = np.sqrt(0.3 / L_PAPER) * (1 - 1e-12)
     vals = prob.point_values(t, e * s, eta * s, th)
     assert np.all(vals <= k.certified)
+
+
+def test_a_loop_without_the_proved_factor_of_H_gets_no_bound(setup):
+    """K = c_MM ||D|| bounds ||H|| only where H = D (-M^-1 M_bar) is proved on the graph
+    (``k_factor_proved``): without that proof the box bound refuses to be built, and a
+    frame's quasi-steady state keeps the flag of the one it was made from."""
+    import dataclasses
+
+    from dob_design.bounds.metric_kappa2 import metric_qss
+    from dob_design.errors import SolverError
+
+    _, qss, lyap = setup
+    assert qss.k_factor_proved and qss.h_factor_proved
+    with pytest.raises(SolverError, match="not proved"):
+        K2.Kappa2Problem(dataclasses.replace(qss, k_factor_proved=False), lyap, L_PAPER, 40.0,
+                         C_MM)
+    n = qss.problem.model.n
+    mq = metric_qss(qss, np.eye(n), np.eye(n), 1.0)
+    assert mq.k_factor_proved and not mq.h_factor_proved

@@ -11,7 +11,7 @@ import itertools
 import casadi as ca
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, SolverError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.affine import AffineFunction, box_form_inputs
@@ -156,6 +156,9 @@ class Kappa2Problem:
         Hf = ca.Function("H", [z], [ca.densify(qss.H)])
         # the factor D of K = c_MM ||D||: d eta*/d e2, or the quasi-steady state's own (the
         # majorant problem of bounds/metric_kappa2.py)
+        if not getattr(qss, "k_factor_proved", False):
+            raise SolverError("kappa2: H = D (-M^-1 M_bar) is not proved on this loop's graph, "
+                              "so K = c_MM ||D|| does not bound ||H||: no kappa2 bound")
         D = getattr(qss, "D", None)
         D = ca.densify(ca.jacobian(qss.eta_star_closed, qss.e)[:, n:] if D is None else D)
         D0 = ca.substitute(D, qss.theta, th_nom)
