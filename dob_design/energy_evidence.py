@@ -155,17 +155,56 @@ class EnergyEvidence:
             max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes),
             tasks=self.tasks))
 
+    def kappa2_E_form(self) -> str:
+        """The form of the inertia-metric kappa2 bounds: ``settings.kappa2_E_form``, with
+        ``auto`` the frame form up to three joints (where its solves are enclosed on boxes of
+        useful size) and the torque form above (:mod:`~dob_design.bounds.metric_torque`)."""
+        form = self.settings.kappa2_E_form
+        if form == "auto":
+            return "frame" if self.problem.model.n <= 3 else "torque"
+        return form
+
     def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
         """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
         samples, rtol, max_boxes, starts)]: max ||d/dt eta*||_{M_bar} over one period,
         {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the constant frame
-        of :mod:`~dob_design.bounds.metric_kappa2`, on this evidence's engine (a cluster's
-        tasks rebuild the frame's problem from A, B)."""
-        from .bounds.metric_kappa2 import (MAJORANT, frame_bound, frame_problem,
-                                           metric_kappa2_sampled)
+        of :mod:`~dob_design.bounds.metric_kappa2`, by the form(s) of :meth:`kappa2_E_form`
+        (``both``: the smaller certified value of each item), on this evidence's engine (a
+        cluster's tasks rebuild the problems from A, B, s_minus and the part)."""
+        from .bounds.metric_kappa2 import metric_kappa2_sampled
 
         start = time.perf_counter()
         frame = self.energy_frame(w)
+        # the attained values from each item's own stream, which the frame form's search then
+        # continues (as it always has: the same certificate as before the torque form)
+        streams = [self.rng(it[0]) for it in items]
+        attained = [metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level, self.period,
+                                          weight, rng, samples)
+                    for (_, level, samples, *_), rng in zip(items, streams)]
+        form = self.kappa2_E_form()
+        found = []
+        if form in ("frame", "both"):
+            found.append(self._frame_kappa2(step, items, weight, w, frame, attained, streams))
+        if form in ("torque", "both"):
+            found.append(self._torque_kappa2(step, items, weight, w, frame, attained))
+        each = (time.perf_counter() - start) / max(1, len(items))
+        out = []
+        for key, bounds in zip((it[0] for it in items), zip(*found)):
+            ok = [b for b in bounds if b.certified is not None]
+            k = min(ok, key=lambda b: b.certified) if ok else bounds[0]
+            if len(bounds) > 1:
+                k.details["forms"] = {b.details.get("form", "frame"): b.certified
+                                      for b in bounds}
+            k.name = key
+            k.time_s = sum(b.time_s for b in bounds) or each
+            out.append(consistent(k))
+        return out
+
+    def _frame_kappa2(self, step, items, weight, w, frame, attained, streams) -> list[Bound]:
+        """The frame form (:mod:`~dob_design.bounds.metric_kappa2`) of every item."""
+        from .bounds.metric_kappa2 import MAJORANT, frame_bound, frame_problem
+
+        start = time.perf_counter()
         bE = Bound("b_E", "max", self.energy_b(w, sampled=True), self.energy_b(w),
                    "1 / (s_minus sqrt(min lambda_min(M_bar)))", {})
         setup, reason = frame_problem(self.qss, frame, bE, weight,
@@ -174,26 +213,50 @@ class EnergyEvidence:
         # majorant problem (None where frame_problem fell back to the global c_MM)
         majorant = setup is not None and setup[1].name == MAJORANT
         rebuild = (frame["A"], frame["B"], self.structural["s_minus"] if majorant else None)
-        specs, attained = [], []
-        for key, level, samples, rtol, max_boxes, starts in items:
+        specs = []
+        for (key, level, samples, rtol, max_boxes, starts), rng in zip(items, streams):
             spec = self.kappa2_spec(key, None if setup is None else setup[0], level,
                                      None if setup is None else setup[1], samples, rtol,
                                      max_boxes, starts)
-            spec["frame"] = rebuild
-            attained.append(metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level,
-                                                  self.period, weight, spec["rng"], samples))
+            spec["frame"], spec["rng"] = rebuild, rng
             specs.append((key, spec))
         inner = [None] * len(items)
         if setup is not None:
             inner = self.kappa2_many(step, specs, self.engine)
         each = (time.perf_counter() - start) / max(1, len(items))
-        out = []
-        for (key, _), b, (sampled, pt) in zip(specs, inner, attained):
-            k = frame_bound(b, frame, None if setup is None else setup[2], reason, sampled, pt,
+        return [frame_bound(b, frame, None if setup is None else setup[2], reason, sampled, pt,
                             each if b is None else b.time_s,
                             *(() if setup is None else (setup[1].name,)))
-            k.name = key
-            out.append(consistent(k))
+                for b, (sampled, pt) in zip(inner, attained)]
+
+    def _torque_kappa2(self, step, items, weight, w, frame, attained) -> list[Bound]:
+        """The torque form (:mod:`~dob_design.bounds.metric_torque`) of every item: its drift
+        and size searches as one task list."""
+        from .bounds.metric_torque import TORQUE_PROBLEMS, torque_bound, torque_problems
+
+        start = time.perf_counter()
+        s_minus = self.structural["s_minus"]
+        gmin = frame["g_min"].certified
+        beta = self.energy_beta(w)
+        setup, reason = (None, f"the metric frame: g_min = {gmin}")
+        if gmin is not None and gmin > 0:
+            setup, reason = torque_problems(self.qss, frame["A"], _down(weight * gmin), s_minus)
+        cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, _up(1.0 / s_minus), "", {})
+        specs = []
+        if setup is not None:
+            for key, level, samples, rtol, max_boxes, starts in items:
+                for part, q in zip(TORQUE_PROBLEMS, setup):
+                    spec = self.kappa2_spec(f"{key} {part}", q, level, cMM, samples, rtol,
+                                            max_boxes, starts)
+                    spec["frame"] = (frame["A"], frame["B"], s_minus, part)
+                    specs.append((f"{key} {part}", spec))
+        inner = self.kappa2_many(step, specs, self.engine) if specs else []
+        each = (time.perf_counter() - start) / max(1, len(items))
+        out = []
+        for i, (sampled, pt) in enumerate(attained):
+            drift, size = (inner[2 * i], inner[2 * i + 1]) if inner else (None, None)
+            out.append(torque_bound(drift, size, beta, frame, reason, sampled, pt,
+                                    each if drift is None else drift.time_s + size.time_s))
         return out
 
     def kappa2_E(self, w: float) -> Bound:

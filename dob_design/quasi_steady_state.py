@@ -157,6 +157,10 @@ class QuasiSteadyState:
     #: bound's K = c_MM ||D||): H = D B proved here, or on the quasi-steady state a frame's was
     #: made from (bounds/metric_kappa2.py keeps this while it switches h_factor_proved off)
     k_factor_proved: bool = False
+    #: the torque form Z = M_bar eta*_closed = (M - M_bar) v + N - tau_d of the closed form
+    #: (24)/(26), written without a solve (None where eta* has no such form: the full DOB's
+    #: blocks); bounds/metric_torque.py
+    torque: ca.SX | None = field(repr=False, default=None)
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,
@@ -199,6 +203,8 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
     M, M_bar, N = x["M"], x["M_bar"], x["N"]
     eta_star_closed = (ca.mtimes(solve(M_bar, M), x["v"]) - x["v"]
                        + solve(M_bar, N - x["tau_d"]))
+    # M_bar eta*_closed, term by term: M_bar (M_bar^-1 M v - v + M_bar^-1 (N - tau_d))
+    torque = ca.mtimes(M - M_bar, x["v"]) + N - x["tau_d"]
     # Error dynamics along the loop with eta = eta* + eta_tilde (closed form, tested equal).
     ddq_loop = ca.substitute(ddq, xi, eta_star_closed + eta_tilde
                              + ca.mtimes(Gamma, x["dq"]) / mu)
@@ -221,7 +227,8 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
                             theta=model.theta, F=F, eta_star=eta_star,
                             eta_star_closed=eta_star_closed, e_dot=e_dot,
                             eta_star_dot=eta_star_dot, g=g, H=H, B=B, proofs=proofs,
-                            h_factor_proved=h_factor, k_factor_proved=h_factor)
+                            h_factor_proved=h_factor, k_factor_proved=h_factor,
+                            torque=torque)
 
 
 H_FACTOR_PROOF = ("H = (d eta*/d e2) (-M^-1 M_bar) by the chain rule (d tau/d eta~ = M_bar "

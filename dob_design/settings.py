@@ -14,7 +14,10 @@ from dataclasses import dataclass
 
 from .errors import InputError
 
-__all__ = ["Settings", "SMALL"]
+__all__ = ["Settings", "SMALL", "KAPPA2_E_FORMS"]
+
+#: the forms of the inertia metric's kappa2 bounds (Settings.kappa2_E_form)
+KAPPA2_E_FORMS = ("auto", "frame", "torque", "both")
 
 #: the budgets of :meth:`Settings.small` (the paper's example: certified by the sharp theorem,
 #: mu* = 0.105 s at eps = 0.1, against 0.42 s with the defaults)
@@ -72,6 +75,13 @@ class Settings:
         Least work budget of lambda_min(M_bar) and of the inertia metric's frame over the joint
         angles Omega_E reaches (at least ``kappa3_boxes``; the UR5 example needs about 200,000
         boxes of its five joints).
+    kappa2_E_form : str
+        How kappa2_E and K_E(rho) are bounded (:mod:`dob_design.bounds.metric_kappa2`,
+        :mod:`dob_design.bounds.metric_torque`): ``frame`` (d/dt eta* in a constant frame of the
+        metric, with solves by M and M_bar), ``torque`` (M_bar eta* = (M - M_bar) v + N - tau_d,
+        no solve), ``both`` (the smaller certified value of each) or ``auto`` (frame up to
+        three joints, torque above: the frame form's solves are enclosed on tiny boxes only
+        on the six- and seven-joint arms, the torque form's split is looser on the paper's).
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and
         K(rho), slabs of the starting grid of the joint angles for kappa1, ||M^-1 M_bar||,
@@ -131,6 +141,7 @@ class Settings:
     boundary_samples: int = 20_000
     lmi_boxes: int = 400_000
     metric_boxes: int = 400_000
+    kappa2_E_form: str = "auto"
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000
     sampled_runs: int = 2
@@ -178,6 +189,9 @@ class Settings:
         if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
             raise InputError("sampled_t_final", f"must be a positive number of seconds, got "
                              f"{t!r}")
+        if self.kappa2_E_form not in KAPPA2_E_FORMS:
+            raise InputError("kappa2_E_form", f"must be one of {', '.join(KAPPA2_E_FORMS)}, "
+                             f"got {self.kappa2_E_form!r}")
         cap = self.wall_clock_cap_s
         if cap is not None and not (isinstance(cap, (int, float)) and cap > 0):
             raise InputError("wall_clock_cap_s", f"must be a positive number of seconds or "
@@ -216,6 +230,11 @@ class Settings:
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
+
+    @classmethod
+    def text_fields(cls) -> frozenset:
+        """Names of the settings that hold words (strings)."""
+        return frozenset(f.name for f in dataclasses.fields(cls) if str(f.type) == "str")
 
     @classmethod
     def integer_fields(cls) -> frozenset:

@@ -65,7 +65,8 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     run here.  Either way the result depends on the inputs only.  ``frame`` (A, B, s_minus):
     ``qss`` is the quasi-steady state in that constant frame of the inertia metric
     (:func:`~dob_design.bounds.metric_kappa2.frame_problem`; s_minus None: without the
-    majorant), which a cluster's tasks rebuild.
+    majorant), which a cluster's tasks rebuild; (A, B, s_minus, part): the ``drift`` or
+    ``size`` problem of the torque form (:func:`~dob_design.bounds.metric_torque.torque_problems`).
     """
     return kappa2_bounds([dict(qss=qss, lyap=lyap, l=l, period=period, c_MM=c_MM, rng=rng,
                                samples=samples, starts=starts, rtol=rtol, max_boxes=max_boxes,
@@ -140,7 +141,7 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
                       local_h=prob.local_h is not None, hook=_upper_hook,
                       local_h_ratio=prob.local_h_ratio, split_curvature=prob.split_curvature,
                       frame=None if frame is None else (
-                          *(np.asarray(m, dtype=float) for m in frame[:2]), frame[2]))
+                          *(np.asarray(m, dtype=float) for m in frame[:2]), *frame[2:]))
     parts = max(1, min(int(parts), int(max_boxes) // max(1, int(part_boxes))))
     job = PartsJob(common, prob.lo, prob.hi, grid, parts, max_boxes, label=f"kappa2 l={l:.6g}")
     return {"job": job, "prob": prob, "upper": upper, "best_s": best_s, "best_pt": best_pt,

@@ -26,7 +26,9 @@ def part_problem(task) -> Kappa2Problem:
     per process), with the calibration the driver measured (so every process agrees).  A task
     with a ``frame`` (A, B, s_minus) bounds the quasi-steady state in that constant frame of
     the inertia metric (:func:`~dob_design.bounds.metric_kappa2.metric_qss`, level-set weight
-    ``fast_weight``; the majorant problem where s_minus is not None), else the Euclidean one with the weight ``fast_weight``."""
+    ``fast_weight``; the majorant problem where s_minus is not None), one with (A, B, s_minus,
+    part) the torque form's ``part`` (:mod:`~dob_design.bounds.metric_torque`), else the
+    Euclidean one with the weight ``fast_weight``."""
     if "prob" in task:
         return task["prob"]
     from ..engine import problem_from_bytes, worker_cache
@@ -37,17 +39,26 @@ def part_problem(task) -> Kappa2Problem:
            task["l"], task["fast_weight"], task["period"], task["c_MM"], task["use_c"],
            task["local_h"], None if task.get("frame") is None else
            (b"".join(np.asarray(m, dtype=float).tobytes() for m in task["frame"][:2]),
-            task["frame"][2]),
+            *task["frame"][2:]),
            None if curv is None else np.asarray(curv).tobytes(), tuple(task["grid"]))
 
     def build():
         problem = problem_from_bytes(task["problem"])
-        if task.get("frame") is not None:
+        frame = task.get("frame")
+        if frame is not None and len(frame) > 3:
+            from .metric_torque import TORQUE_PROBLEMS, torque_problems
+
+            made, why = torque_problems(derive(problem), np.asarray(frame[0], dtype=float),
+                                        task["fast_weight"], frame[2])
+            if made is None:
+                raise SolverError(f"kappa2: the torque form's problem: {why}")
+            qss = made[TORQUE_PROBLEMS.index(frame[3])]
+        elif frame is not None:
             from .metric_kappa2 import metric_qss
 
-            A, B = (np.asarray(m, dtype=float) for m in task["frame"][:2])
+            A, B = (np.asarray(m, dtype=float) for m in frame[:2])
             qss = metric_qss(derive(problem, precondition=A), A, B, task["fast_weight"],
-                             task["frame"][2])
+                             frame[2])
         elif task["fast_weight"] != 1.0:
             qss = dataclasses.replace(derive(problem), fast_weight=task["fast_weight"])
         else:

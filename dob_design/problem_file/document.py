@@ -209,8 +209,9 @@ def problem_file_schema() -> dict:
     :class:`~dob_design.settings.Settings` (every field, and ``time_budget``)."""
     text = (resources.files("dob_design") / "schema" / SCHEMA_FILE).read_text(encoding="utf-8")
     schema = json.loads(text)
-    integers = Settings.integer_fields()
-    keys = {name: {"$ref": "#/$defs/integer" if name in integers else "#/$defs/number"}
+    integers, words = Settings.integer_fields(), Settings.text_fields()
+    keys = {name: ({"type": "string"} if name in words else
+                   {"$ref": "#/$defs/integer" if name in integers else "#/$defs/number"})
             for name in Settings.field_names() + ("time_budget",)}
     schema["properties"]["settings"].update(properties=keys, additionalProperties=False)
     return schema

@@ -437,6 +437,10 @@ def _settings(table: Table | None) -> dict:
         field = "wall_clock_cap_s" if key == "time_budget" else key
         if field in Settings.integer_fields():
             out[field] = read_integer(value, t.key(key), 0)
+        elif field in Settings.text_fields():
+            if not isinstance(value, str):
+                raise InputError(t.key(key), f"expected a string, got {value!r}")
+            out[field] = value
         else:
             out[field] = read_number(value, t.key(key), positive=True)
         try:
