@@ -20,7 +20,10 @@ Run: python benchmarks/ur5_box_enclosure.py [--variant NAME] [--boxes N] [--cach
 (``--axes``: also one axis at a time at full width, the others small; ``--frozen 5``: M, C, G,
 N evaluated at q_6 = 0, a measurement of what eliminating joint 6 would give, not a bound)
 variants: ``global`` (the former K = b_E sqrt(g_max) ||B D||, with the same solves),
-``metric`` (K = ||B D A|| / s_minus, :func:`~dob_design.bounds.metric_kappa2.frame_problem`).
+``metric`` (K = ||B D A|| / s_minus, :func:`~dob_design.bounds.metric_kappa2.frame_problem`),
+``torque`` (the torque form, :mod:`~dob_design.bounds.metric_torque`: (drift + beta size) /
+g_min^1/2 per box), ``torque-h`` (its drift's H term alone: the ratio is then that of the H
+term's bound to the whole attained value, a measure of how its enclosure grows).
 """
 
 import os
@@ -52,7 +55,9 @@ def frame_data(problem, cache):
     """The frame and the certified constants of the example at w = 1/64 (cached)."""
     if cache and os.path.exists(cache):
         with open(cache, "rb") as fh:
-            return pickle.load(fh)
+            data = pickle.load(fh)
+        if "beta" in data:
+            return data
     from dob_design.evidence import Evidence
     from dob_design.settings import Settings
 
@@ -60,7 +65,8 @@ def frame_data(problem, cache):
     fr = ev.energy_frame(W)
     out = dict(l=ev.energy_level(W), period=float(ev.period), P=ev.lyapunov.P_e, frame=fr,
                b_E=ev.energy_b(W), b_E_sampled=ev.energy_b(W, sampled=True),
-               s_minus=ev.structural["s_minus"], s_plus=ev.structural["s_plus"])
+               s_minus=ev.structural["s_minus"], s_plus=ev.structural["s_plus"],
+               beta=ev.energy_beta(W).certified)
     if cache:
         with open(cache, "wb") as fh:
             pickle.dump(out, fh)
@@ -119,6 +125,40 @@ def frozen_joints(problem, joints):
     return dataclasses.replace(problem, model=model)
 
 
+class TorqueBound:
+    """The torque form's box bound of kappa2_E (bounds/metric_torque.py): (drift + beta size)
+    per box, with the drift's and the size's own Kappa2Problems; ``part`` "h": the drift's H
+    term alone (g = 0), the enclosure of A' D_Z A."""
+
+    def __init__(self, qss, data, part=None):
+        import dataclasses
+        import types
+
+        import casadi as ca
+
+        from dob_design.bounds.kappa2_problem import Kappa2Problem
+        from dob_design.bounds.metric_torque import torque_problems
+
+        fr = data["frame"]
+        (drift, size), _ = torque_problems(qss, fr["A"], W * fr["g_min"].certified,
+                                           data["s_minus"])
+        if part == "h":
+            n = qss.problem.model.n
+            zero = ca.SX.zeros(n, 1) + 0 * drift.t
+            drift = dataclasses.replace(drift, g=zero, functions={},
+                                        eta_star_dot=ca.mtimes(drift.H, drift.eta_tilde))
+        lyap = types.SimpleNamespace(P_e=data["P"])
+        self.drift = Kappa2Problem(drift, lyap, data["l"], data["period"], 1 / data["s_minus"])
+        self.size = None if part == "h" else Kappa2Problem(size, lyap, data["l"],
+                                                            data["period"], 1 / data["s_minus"])
+        self.lo, self.hi, self.c_T = self.drift.lo, self.drift.hi, self.drift.c_T
+        self.beta = data["beta"]
+
+    def upper(self, L, H):
+        ub = self.drift.upper(L, H)
+        return ub if self.size is None else ub + self.beta * self.size.upper(L, H)
+
+
 def build(variant, problem, data):
     """(the Kappa2Problem of the frame, scale, seconds)."""
     from dob_design.bounds import Bound
@@ -129,6 +169,10 @@ def build(variant, problem, data):
 
     start = time.perf_counter()
     qss = derive(problem)
+    if variant.startswith("torque"):
+        prob = TorqueBound(qss, data, part="h" if variant == "torque-h" else None)
+        scale = 1 / np.sqrt(data["frame"]["g_min"].certified)
+        return qss, prob, scale, time.perf_counter() - start
     bE = Bound("b_E", "max", data["b_E_sampled"], data["b_E"], "", {})
     kw = {} if variant == "global" else {"s_minus": data["s_minus"]}
     (mq, cMM, scale), _ = frame_problem(qss, data["frame"], bE, W, **kw)
