@@ -117,7 +117,8 @@ class EnergyEvidence:
         lmin = self.energy_metric(w)[0].certified
         return self.once(("energy beta", dom.tobytes(), w), lambda: consistent(self.timed(
             "beta", beta_bound, self.problem.model, dom, self.energy_rates(w), lmin,
-            self.rng("beta"), tasks=self.tasks)))
+            self.rng("beta"), rtol=self.settings.beta_rtol,
+            max_boxes=self.settings.beta_boxes, tasks=self.tasks)))
 
     def _kappa2_E_sampled(self, w: float, samples: int) -> float:
         """max ||d/dt eta*||_{M_bar(q)} at seeded points of Omega_E (values attained)."""
