@@ -239,12 +239,12 @@ class EnergyEvidence:
         s_minus = self.structural["s_minus"]
         gmin = frame["g_min"].certified
         beta = self.energy_beta(w)
-        setup, reason = (None, f"the metric frame: g_min = {gmin}")
-        if gmin is not None and gmin > 0:
+        setup, reason = (None, f"the metric frame: g_min = {gmin}, s_minus = {s_minus}")
+        if gmin is not None and gmin > 0 and s_minus is not None and s_minus > 0:
             setup, reason = torque_problems(self.qss, frame["A"], _down(weight * gmin), s_minus)
-        cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, _up(1.0 / s_minus), "", {})
         specs = []
         if setup is not None:
+            cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, _up(1.0 / s_minus), "", {})
             for key, level, samples, rtol, max_boxes, starts in items:
                 for part, q in zip(TORQUE_PROBLEMS, setup):
                     spec = self.kappa2_spec(f"{key} {part}", q, level, cMM, samples, rtol,

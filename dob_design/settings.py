@@ -86,6 +86,7 @@ class Settings:
         no solve), ``both`` (the smaller certified value of each) or ``auto`` (frame up to
         three joints, torque above: the frame form's solves are enclosed on tiny boxes only
         on the six- and seven-joint arms, the torque form's split is looser on the paper's).
+        The torque form runs two searches (drift and size), each with the whole budget.
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and
         K(rho), slabs of the starting grid of the joint angles for kappa1, ||M^-1 M_bar||,

@@ -52,6 +52,10 @@ __all__ = ["torque_problems", "torque_bound", "TORQUE_PROBLEMS"]
 #: the two problems of the torque form, as named in a task's frame (A, B, s_minus, part)
 TORQUE_PROBLEMS = ("drift", "size")
 
+#: what the drift and size problems rest on (the method string of their bounds)
+TORQUE_PROOF = ("Z = M_bar eta*_closed term by term, no eta~ in Z (checked); d e2'/d eta~ = "
+                "-M^-1 M_bar by the chain rule (d tau/d eta~ = M_bar structurally)")
+
 
 def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
     """The ``drift`` and ``size`` quasi-steady states of the module docstring, in the frame A,
@@ -74,7 +78,7 @@ def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
     AZ = ca.densify(ca.mtimes(Ad.T, Z))
     zero = ca.DM.zeros(n, n)
     common = dict(fast_weight=float(weight), h_factor_proved=False, k_factor_proved=True,
-                  torque=None)
+                  torque=None, proofs=(TORQUE_PROOF,))
     # drift: ||g + H y|| <= ||g|| + (||D|| / s_minus) ||y|| with H = -D / s_minus by
     # construction (K = c_MM ||D||, c_MM = 1 / s_minus, bounds ||H|| exactly)
     drift = dataclasses.replace(qss, eta_star_dot=g + ca.mtimes(H, qss.eta_tilde), g=g,
