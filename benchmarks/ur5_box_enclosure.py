@@ -193,6 +193,7 @@ def axis_sizes(d, base=(1e-5, 1e-2), wide=1.0):
 
 
 def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0, sizes=None):
+    partial = getattr(prob, "size", True) is None  # torque-h: a part of the bound only
     from dob_design.bounds.kappa2_problem import level_set_samples
 
     rng = np.random.default_rng(seed)
@@ -218,7 +219,7 @@ def measure(qss, problem, prob, scale, data, boxes, per_box, seed=0, sizes=None)
         att = vals.reshape(boxes, per_box).max(axis=1)
         fin = np.isfinite(ub) & (att > 0)
         ratio = scale * ub[fin] / att[fin]
-        if (ratio < 1 - 1e-9).any():
+        if partial is False and (ratio < 1 - 1e-9).any():
             print(f"  !! a bound below an attained value at size {label}: min ratio "
                   f"{ratio.min():.6g}")
         rows.append((label, float(np.isfinite(ub).mean()),
