@@ -108,7 +108,12 @@ def _child_init():
 
 
 def _forked_call(i: int):
-    fn, items, left, cap = _FORKED
+    from . import budget
+
+    fn, items, deadline, cap = _FORKED
+    # the run's deadline is one instant for every task (forks share the monotonic clock): a
+    # task that starts late gets what is left of it, not the time left when the pool began
+    left = None if deadline is None else max(0.0, deadline - budget.clock())
     return _timed_call(fn, items[i], left, cap)
 
 
@@ -290,13 +295,16 @@ class Engine:
     def _fork_map(fn, items, n, out, meta, progress):
         """The tasks on ``n`` forked children (one task at a time each, in input order)."""
         global _FORKED
-        from .budget import active_cap, remaining_seconds
+        from . import budget
 
-        _FORKED = (fn, items, remaining_seconds(), active_cap())
+        left = budget.remaining_seconds()
+        _FORKED = (fn, items, None if left is None else budget.clock() + left,
+                   budget.active_cap())
         try:
             with multiprocessing.get_context("fork").Pool(n, initializer=_child_init) as pool:
                 for i, r in enumerate(pool.imap(_forked_call, range(len(items)), chunksize=1)):
                     out[i], meta[i] = r
+                    budget.check_wall_clock()
                     if progress is not None:
                         progress(i + 1, len(items), out[i])
         finally:

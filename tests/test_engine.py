@@ -250,3 +250,35 @@ def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
             engine.map(long_task, [0, 1], group="test")
     assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
     assert Engine(processes=1).map(len, ["ab"], group="here") == [2]
+
+
+def test_forked_tasks_share_the_runs_deadline(monkeypatch):
+    """Tasks that each take less than the cap but together more: the forks stop at the run's
+    deadline (before, each task started its own count from the time left when the pool began,
+    so a run of many short tasks never stopped). The clock is a counter the tasks advance, one
+    unit per task, shared by the forks: deterministic."""
+    import multiprocessing
+
+    from dob_design import budget
+    from dob_design.errors import WallClockCapExceeded
+
+    ctx = multiprocessing.get_context("fork")
+    now, done = ctx.Value("d", 0.0), ctx.Value("i", 0)
+    monkeypatch.setattr(budget, "clock", lambda: now.value)
+
+    def task(i):
+        with now.get_lock():
+            now.value += 1.0
+        budget.check_wall_clock()
+        with done.get_lock():
+            done.value += 1
+        return i
+
+    engine = Engine(processes=2)
+    with budget.wall_clock_cap(100.0):
+        assert engine.map(task, range(6), group="t") == list(range(6))  # within the cap
+    now.value, done.value = 0.0, 0
+    with pytest.raises(WallClockCapExceeded, match="cap of 2.5 s"):
+        with budget.wall_clock_cap(2.5):
+            engine.map(task, range(6), group="t")
+    assert done.value == 2  # the tasks that began after the deadline stopped at once
