@@ -19,8 +19,8 @@ from .rigorous import (EigenBounds, ball, ball_matrix, eigenvalue_bounds, is_pos
 from .rigorous import midrad
 from .rigorous.rounding import up_array
 
-__all__ = ["ErrorLyapunov", "error_lyapunov", "level_set_l", "rho_level_l", "PeakGains",
-           "peak_gains"]
+__all__ = ["ErrorLyapunov", "error_lyapunov", "error_matrix", "level_set_l", "rho_level_l",
+           "PeakGains", "peak_gains"]
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,13 @@ class ErrorLyapunov:
 LYAPUNOV_MARGIN = 1e-9
 
 
+
+def error_matrix(Kp, Kd) -> np.ndarray:
+    """A_e = [[0, I], [-Kp, -Kd]] of the nominal error loop e' = A_e e."""
+    Kp, Kd = np.asarray(Kp, dtype=float), np.asarray(Kd, dtype=float)
+    n = Kp.shape[0]
+    return np.block([[np.zeros((n, n)), np.eye(n)], [-Kp, -Kd]])
+
 def error_lyapunov(Kp, Kd) -> ErrorLyapunov:
     """Solve ``P_e A_e + A_e' P_e = -(1 + 1e-9) I`` for the nominal loop ``e' = A_e e``
     (eq. (16)) and prove what the theorems use of it.
@@ -65,9 +72,8 @@ def error_lyapunov(Kp, Kd) -> ErrorLyapunov:
     (:func:`~dob_design.rigorous.balls.eigenvalue_bounds`).  A failed proof raises
     :class:`~dob_design.errors.SolverError`.
     """
-    Kp, Kd = np.asarray(Kp, dtype=float), np.asarray(Kd, dtype=float)
-    n = Kp.shape[0]
-    A = np.block([[np.zeros((n, n)), np.eye(n)], [-Kp, -Kd]])
+    A = error_matrix(Kp, Kd)
+    n = A.shape[0] // 2
     rhs = (1.0 + LYAPUNOV_MARGIN) * np.eye(2 * n)
     P = solve_continuous_lyapunov(A.T, -rhs)
     P = (P + P.T) / 2  # exactly symmetric: fl(a + b) = fl(b + a)

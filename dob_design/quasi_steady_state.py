@@ -27,6 +27,7 @@ import numpy as np
 
 from .controller import FullDOB, LoopSymbols, SimplifiedDOB
 from .errors import SolverError
+from .lyapunov import error_matrix
 from .problem import Problem
 from .rigorous.symbolic import prove_affine
 from .signals import T_SYM
@@ -212,7 +213,7 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
     e_dot = ca.vertcat(e[n:], x["ddqr"] - ddq_loop)
     # At eta_tilde = 0 the loop is the nominal one, e' = A_e e (tested against e_dot); using the
     # cancelled form keeps g visibly affine in theta. e_dot is affine in eta_tilde.
-    A_e = np.block([[np.zeros((n, n)), np.eye(n)], [-problem.Kp, -problem.Kd]])
+    A_e = error_matrix(problem.Kp, problem.Kd)
     e_dot_split = ca.mtimes(A_e, e) + ca.mtimes(ca.jacobian(e_dot, eta_tilde), eta_tilde)
     eta_star_dot = (ca.jacobian(eta_star_closed, T_SYM)
                     + ca.mtimes(ca.jacobian(eta_star_closed, e), e_dot_split))
@@ -395,7 +396,7 @@ def derive_full(problem: Problem, gamma_zeta=None, gamma_chi=None) -> FullQuasiS
     ddq_loop = ca.substitute(ca.substitute(ca.substitute(ddq, zc, state), fast, at), mu, 1.0)
     tau_psi = ca.substitute(ca.substitute(ca.substitute(law.tau, zc, state), fast, at), mu, 1.0)
     e_dot = ca.vertcat(e[n:], x["ddqr"] - ddq_loop)
-    A_e = np.block([[np.zeros((n, n)), np.eye(n)], [-problem.Kp, -problem.Kd]])
+    A_e = error_matrix(problem.Kp, problem.Kd)
     e_dot_split = ca.mtimes(A_e, e) + ca.mtimes(ca.jacobian(e_dot, psi), psi)
     psi_star_dot = (ca.jacobian(psi_star, T_SYM)
                     + ca.mtimes(ca.jacobian(psi_star, e), e_dot_split))

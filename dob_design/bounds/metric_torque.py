@@ -43,6 +43,7 @@ import math
 import casadi as ca
 import numpy as np
 
+from ..lyapunov import error_matrix
 from ..quasi_steady_state import T_SYM
 from ..rigorous.rounding import down, up
 from .constants import Bound
@@ -69,7 +70,7 @@ def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
     if ca.depends_on(Z, qss.eta_tilde) or not s_minus > 0:
         return None, f"Z depends on eta~ or s_minus = {s_minus} is not positive"
     p, n = qss.problem, qss.problem.model.n
-    A_e = np.block([[np.zeros((n, n)), np.eye(n)], [-p.Kp, -p.Kd]])
+    A_e = error_matrix(p.Kp, p.Kd)
     dZ = ca.jacobian(Z, qss.e)
     Ad = ca.DM(np.asarray(A, dtype=float))
     g = ca.mtimes(Ad.T, ca.jacobian(Z, T_SYM) + ca.mtimes(dZ, ca.mtimes(ca.DM(A_e), qss.e)))
