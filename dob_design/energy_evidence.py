@@ -60,6 +60,30 @@ class EnergyEvidence:
         """l_w of Omega_E = {e' P_e e + (w/2) ||eta~||_{M_bar}^2 <= l_w}."""
         return level_set_l(self.lyapunov, self.delta_e, self.energy_c0(sampled), w)
 
+    def _error_reach(self, level: float) -> np.ndarray:
+        """|e_i| <= sqrt(level (P_e^-1)_ii) on {e' P_e e <= level} (rounded up), (2n,)."""
+        from .problem import inverse_diagonal_upper
+
+        diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
+        return up_array(np.sqrt(up_array(level * diag)))
+
+    def reach(self, level: float):
+        """The joint angles and rates {e' P_e e <= level} reaches along the reference, without
+        the joint ranges: ((n, 2) angles, or None when the reference has no range
+        (:func:`~dob_design.problem.reference_range`); (n,) rates |dq_i| <= max |dq_r_i| +
+        max |e2_i|, max |dq_r_i| summed over the reference's sinusoids)."""
+        from .problem import reference_range
+
+        qr = reference_range(self.problem.reference)
+        n = self.problem.model.n
+        r = self._error_reach(level)
+        dom = None if qr is None else np.stack(
+            [down_array(qr[:, 0] - r[:n]), up_array(qr[:, 1] + r[:n])], axis=1)
+        ref = np.zeros(n)
+        for c in self.problem.reference.components:
+            ref[c.joint] = _up(ref[c.joint] + _up(abs(c.amplitude) * abs(c.omega)))
+        return dom, up_array(ref + r[n:]) + 1e-300
+
     def energy_domain(self, w: float):
         """The joint angles Omega_E can reach, within the joint ranges: ((n, 2) array, None),
         or (None, why) when Omega_E reaches beyond the joint ranges."""
@@ -67,18 +91,13 @@ class EnergyEvidence:
             jr = level_set_in_joint_ranges(self.problem, self.lyapunov.P_e, self.energy_level(w))
             if not jr["ok"]:
                 return None, jr["reason"]
-            from .problem import inverse_diagonal_upper, reference_range
-
             dom = np.array(self.problem.joint_ranges, dtype=float)
-            qr = reference_range(self.problem.reference)
-            if qr is None:
+            reach = self.reach(self.energy_level(w))[0]
+            if reach is None:
                 return dom, None
             # q = q_r - e1 with |e1_i| <= sqrt(l_w (P_e^-1)_ii) on Omega_E (rounded outward);
             # a joint range is kept where the reach is wider (periodic M: a full turn suffices)
-            diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))
-            n = self.problem.model.n
-            r = up_array(np.sqrt(up_array(self.energy_level(w) * diag[:n])))
-            lo, hi = down_array(qr[:, 0] - r), up_array(qr[:, 1] + r)
+            lo, hi = reach[:, 0], reach[:, 1]
             ok = np.isfinite(lo) & np.isfinite(hi)
             dom[ok, 0] = np.maximum(dom[ok, 0], lo[ok])
             dom[ok, 1] = np.minimum(dom[ok, 1], hi[ok])
@@ -87,15 +106,7 @@ class EnergyEvidence:
 
     def energy_rates(self, w: float) -> np.ndarray:
         """|dq_i| <= max |dq_r_i| + max |e2_i| on Omega_E (rounded up)."""
-        from .problem import inverse_diagonal_upper
-
-        n = self.problem.model.n
-        ref = np.zeros(n)
-        for c in self.problem.reference.components:
-            ref[c.joint] = _up(ref[c.joint] + _up(abs(c.amplitude) * abs(c.omega)))
-        diag = inverse_diagonal_upper(np.asarray(self.lyapunov.P_e, dtype=float))[n:]
-        e2 = up_array(np.sqrt(up_array(self.energy_level(w) * diag)))
-        return up_array(ref + e2) + 1e-300
+        return self.reach(self.energy_level(w))[1]
 
     def energy_metric(self, w: float):
         """(Bound lambda_min(M_bar), None) over the domain of Omega_E, to within half the
@@ -240,8 +251,11 @@ class EnergyEvidence:
         gmin = frame["g_min"].certified
         beta = self.energy_beta(w)
         setup, reason = (None, f"the metric frame: g_min = {gmin}, s_minus = {s_minus}")
+        cap = None
         if gmin is not None and gmin > 0 and s_minus is not None and s_minus > 0:
-            setup, reason = torque_problems(self.qss, frame["A"], _down(weight * gmin), s_minus)
+            cap = self.torque_rate_cap(frame["A"], max(it[1] for it in items))
+            setup, reason = torque_problems(self.qss, frame["A"], _down(weight * gmin), s_minus,
+                                            d_cap=cap.certified)
         specs = []
         if setup is not None:
             cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, _up(1.0 / s_minus), "", {})
@@ -249,7 +263,7 @@ class EnergyEvidence:
                 for part, q in zip(TORQUE_PROBLEMS, setup):
                     spec = self.kappa2_spec(f"{key} {part}", q, level, cMM, samples, rtol,
                                             max_boxes, starts)
-                    spec["frame"] = (frame["A"], frame["B"], s_minus, part)
+                    spec["frame"] = (frame["A"], frame["B"], s_minus, part, cap.certified)
                     specs.append((f"{key} {part}", spec))
         inner = self.kappa2_many(step, specs, self.engine) if specs else []
         each = (time.perf_counter() - start) / max(1, len(items))
@@ -257,8 +271,27 @@ class EnergyEvidence:
         for i, (sampled, pt) in enumerate(attained):
             drift, size = (inner[2 * i], inner[2 * i + 1]) if inner else (None, None)
             out.append(torque_bound(drift, size, beta, frame, reason, sampled, pt,
-                                    each if drift is None else drift.time_s + size.time_s))
+                                    each if drift is None else drift.time_s + size.time_s,
+                                    cap=cap))
         return out
+
+    def torque_rate_cap(self, A: np.ndarray, level: float) -> Bound:
+        """The certified cap of ||A' D_Z A|| over the joint angles and rates {e' P_e e <=
+        level} reaches along the reference and the parameter box
+        (:mod:`~dob_design.bounds.torque_rate`): the torque form's drift takes
+        min(its box bound, the cap) for ||D|| on every box."""
+        from .bounds.torque_rate import torque_rate_bound
+
+        def make():
+            dom, rates = self.reach(level)
+            if dom is None:
+                return Bound("D_Z cap", "max", np.nan, None, "", {},
+                             reason="the reference has no range of joint angles")
+            s = self.settings
+            return consistent(self.timed(
+                "D_Z cap", torque_rate_bound, self.qss, A, dom, rates, self.rng("D_Z cap"),
+                rtol=s.torque_rate_rtol, max_boxes=s.torque_rate_boxes, tasks=self.tasks))
+        return self.once(("torque rate cap", np.asarray(A).tobytes(), level), make)
 
     def kappa2_E(self, w: float) -> Bound:
         """kappa2_E >= max ||d/dt eta*||_{M_bar} over one period, Omega_E and the box."""

@@ -162,6 +162,12 @@ class QuasiSteadyState:
     #: (24)/(26), written without a solve (None where eta* has no such form: the full DOB's
     #: blocks); bounds/metric_torque.py
     torque: ca.SX | None = field(repr=False, default=None)
+    #: D_Z = d torque / d e2 as a ca.Function of (q, dq, theta) (:func:`torque_form`), None
+    #: where the chain rule was not checked on the graph
+    torque_rate: ca.Function | None = field(repr=False, default=None)
+    #: a certified upper bound of ||D|| over the bound's whole (t, e) domain and parameter box
+    #: (the torque form's drift: bounds/torque_rate.py), None: none
+    D_cap: float | None = None
 
     def function(self, name: str) -> ca.Function:
         """Compiled ``eta_star``, ``eta_star_closed``, ``F``, ``e_dot``, ``eta_star_dot``, ``g``,
@@ -204,8 +210,9 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
     M, M_bar, N = x["M"], x["M_bar"], x["N"]
     eta_star_closed = (ca.mtimes(solve(M_bar, M), x["v"]) - x["v"]
                        + solve(M_bar, N - x["tau_d"]))
-    # M_bar eta*_closed, term by term: M_bar (M_bar^-1 M v - v + M_bar^-1 (N - tau_d))
-    torque = ca.mtimes(M - M_bar, x["v"]) + N - x["tau_d"]
+    # M_bar eta*_closed, term by term: M_bar (M_bar^-1 M v - v + M_bar^-1 (N - tau_d)),
+    # written as a function of (q, dq, v) so that its derivative in e2 is one of (q, dq, theta)
+    torque, torque_rate = torque_form(problem, x, e)
     # Error dynamics along the loop with eta = eta* + eta_tilde (closed form, tested equal).
     ddq_loop = ca.substitute(ddq, xi, eta_star_closed + eta_tilde
                              + ca.mtimes(Gamma, x["dq"]) / mu)
@@ -229,7 +236,40 @@ def derive(problem: Problem, precondition: np.ndarray | None = None) -> QuasiSte
                             eta_star_closed=eta_star_closed, e_dot=e_dot,
                             eta_star_dot=eta_star_dot, g=g, H=H, B=B, proofs=proofs,
                             h_factor_proved=h_factor, k_factor_proved=h_factor,
-                            torque=torque)
+                            torque=torque, torque_rate=torque_rate)
+
+
+def torque_form(problem: Problem, x: dict, e: ca.SX):
+    """Z = (M - M_bar) v + N - tau_d along the loop (``x`` of :func:`loop_symbols`) and, where
+    the chain rule makes it one, D_Z = dZ/d e2 as a function of (q, dq, theta) alone:
+
+        Z(t, e) = Zf(q_r - e1, dq_r - e2, v, t),  v = ddq_r + Kp e1 + Kd e2,
+        dZ/d e2 = (dZf/dv) Kd - dZf/d(dq) = (M(q, theta) - M_bar(q)) Kd - dN/d(dq),
+
+    checked on the graph: q does not read e2, d(dq)/d e2 = -I and dv/d e2 = Kd exactly, and
+    the rate reads neither v nor t. Returns (Z, ca.Function("D_Z", [q, dq, theta], [D_Z])),
+    the function None where a check fails (bounds/torque_rate.py then has no cap)."""
+    model, n = problem.model, problem.model.n
+    qs, dqs, vs = (ca.SX.sym(k, n) for k in ("q", "dq", "v"))
+    th_bar = ca.DM(model.theta_nominal)
+    Zf = (ca.mtimes(model.M(qs, model.theta) - model.M(qs, th_bar), vs)
+          + model.N(qs, dqs, model.theta) - x["tau_d"])
+    Z = ca.substitute(Zf, ca.vertcat(qs, dqs, vs), ca.vertcat(x["q"], x["dq"], x["v"]))
+    rate = ca.densify(ca.mtimes(ca.jacobian(Zf, vs), ca.DM(problem.Kd))
+                      - ca.jacobian(Zf, dqs))
+    e2 = e[n:]
+
+    def constant(expr, value) -> bool:
+        J = ca.densify(ca.jacobian(expr, e2))
+        if ca.depends_on(J, ca.vertcat(T_SYM, e, model.theta)):
+            return False
+        return bool(np.array_equal(np.array(ca.evalf(J)), np.asarray(value, dtype=float)))
+
+    ok = (not ca.depends_on(x["q"], e2) and constant(x["dq"], -np.eye(n))
+          and constant(x["v"], problem.Kd) and not ca.depends_on(x["tau_d"], e)
+          and not ca.depends_on(rate, ca.vertcat(vs, T_SYM)))
+    return Z, (ca.Function("D_Z", [qs, dqs, model.theta], [rate], ["q", "dq", "theta"],
+                           ["D_Z"]) if ok else None)
 
 
 H_FACTOR_PROOF = ("H = (d eta*/d e2) (-M^-1 M_bar) by the chain rule (d tau/d eta~ = M_bar "

@@ -79,6 +79,10 @@ class Settings:
         Target gap (relative to the attained value) and work budget of beta, the rate of the
         inertia metric (its boxes cost about 1 ms on a six-joint arm; beta enters kappa2_E's
         torque form as beta ||eta*||_{M_bar}, the observer's rate only as mu beta / 2).
+    torque_rate_rtol, torque_rate_boxes : float, int
+        Target gap and work budget of the cap of ||A' D_Z A|| over the joint angles and rates
+        the loop reaches (:mod:`dob_design.bounds.torque_rate`), which the torque form's drift
+        takes for ||D|| wherever its own box bound is larger.
     kappa2_E_form : str
         How kappa2_E and K_E(rho) are bounded (:mod:`dob_design.bounds.metric_kappa2`,
         :mod:`dob_design.bounds.metric_torque`): ``frame`` (d/dt eta* in a constant frame of the
@@ -148,6 +152,8 @@ class Settings:
     metric_boxes: int = 400_000
     beta_rtol: float = 10.0
     beta_boxes: int = 200_000
+    torque_rate_rtol: float = 0.25
+    torque_rate_boxes: int = 200_000
     kappa2_E_form: str = "auto"
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000
@@ -171,7 +177,8 @@ class Settings:
                 "validation_max_steps": 100, "sampled_runs": 0, "torque_boxes": 1,
                 "kappa2_starts": 1, "K_starts": 1, "direct_boxes": 1, "lmi_boxes": 1,
                 "boundary_boxes": 0, "boundary_samples": 100,
-                "metric_boxes": 1, "limit_steps": 0, "limit_runs": 0, "beta_boxes": 1}
+                "metric_boxes": 1, "limit_steps": 0, "limit_runs": 0, "beta_boxes": 1,
+                "torque_rate_boxes": 1}
         for name, least in ints.items():
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < least:
@@ -188,9 +195,10 @@ class Settings:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0 < v < 1):
                 raise InputError(name, f"must be a number in (0, 1), got {v!r}")
-        if isinstance(self.beta_rtol, bool) or not (isinstance(self.beta_rtol, (int, float))
-                                                    and 0 < self.beta_rtol < math.inf):
-            raise InputError("beta_rtol", f"must be a positive number, got {self.beta_rtol!r}")
+        for name in ("beta_rtol", "torque_rate_rtol"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0 < v < math.inf):
+                raise InputError(name, f"must be a positive number, got {v!r}")
         if not (isinstance(self.max_bandwidth, (int, float)) and math.isfinite(self.max_bandwidth)
                 and self.max_bandwidth > 0):
             raise InputError("max_bandwidth", f"must be a positive number of rad/s, got "

@@ -144,19 +144,25 @@ def test_the_torque_form_certifies_kappa2_E_above_dense_samples(paper):
 
 def test_a_clusters_task_rebuilds_the_same_torque_problems(paper):
     """part_problem (a cluster's task: the problem's bytes and the frame (A, B, s_minus,
-    part)) gives the box bounds of the problems built in this process, box for box."""
-    problem, ev, fr, s_minus, drift, size = paper
+    part, D_cap)) gives the box bounds of the problems built in this process, box for box,
+    the drift's cap of ||D|| included."""
+    problem, ev, fr, s_minus, _, _ = paper
     import types
 
     l_w, P = ev.energy_level(W), ev.lyapunov.P_e
+    cap = ev.torque_rate_cap(fr["A"], l_w).certified
+    (drift, size), _ = torque_problems(ev.qss, fr["A"], W * fr["g_min"].certified, s_minus,
+                                       d_cap=cap)
     rng = np.random.default_rng(8)
     for part, q in zip(TORQUE_PROBLEMS, (drift, size)):
         local = Kappa2Problem(q, types.SimpleNamespace(P_e=P), l_w, ev.period, 1 / s_minus)
         task = dict(problem=problem_to_bytes(problem), P=P, l=l_w, fast_weight=local.weight,
                     period=float(ev.period), c_MM=1 / s_minus, use_c=True, local_h=False,
                     local_h_ratio=None, split_curvature=None, grid=[1, 1, 1, 1, 1],
-                    domain=(local.lo, local.hi), frame=(fr["A"], fr["B"], s_minus, part))
+                    domain=(local.lo, local.hi),
+                    frame=(fr["A"], fr["B"], s_minus, part, cap))
         rebuilt = part_problem(task)
+        assert rebuilt.K_cap == local.K_cap and (part == "size") == (local.K_cap == np.inf)
         c = rng.uniform(local.lo, local.hi, (20, local.lo.size)).T
         half = 0.01 * (local.hi - local.lo)[:, None]
         L, H = np.maximum(c - half, local.lo[:, None]), np.minimum(c + half, local.hi[:, None])

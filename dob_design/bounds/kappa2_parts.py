@@ -27,7 +27,7 @@ def part_problem(task) -> Kappa2Problem:
     with a ``frame`` (A, B, s_minus) bounds the quasi-steady state in that constant frame of
     the inertia metric (:func:`~dob_design.bounds.metric_kappa2.metric_qss`, level-set weight
     ``fast_weight``; the majorant problem where s_minus is not None), one with (A, B, s_minus,
-    part) the torque form's ``part`` (:mod:`~dob_design.bounds.metric_torque`), else the
+    part, D_cap) the torque form's ``part`` (:mod:`~dob_design.bounds.metric_torque`), else the
     Euclidean one with the weight ``fast_weight``."""
     if "prob" in task:
         return task["prob"]
@@ -49,7 +49,7 @@ def part_problem(task) -> Kappa2Problem:
             from .metric_torque import TORQUE_PROBLEMS, torque_problems
 
             made, why = torque_problems(derive(problem), np.asarray(frame[0], dtype=float),
-                                        task["fast_weight"], frame[2])
+                                        task["fast_weight"], frame[2], d_cap=frame[4])
             if made is None:
                 raise SolverError(f"kappa2: the torque form's problem: {why}")
             qss = made[TORQUE_PROBLEMS.index(frame[3])]

@@ -174,6 +174,11 @@ class Kappa2Problem:
         self.radius_up = inv_sqrt_up(self.weight)
         self.c_MM = mul_up(float(c_MM), self.radius_up)
         self.c_T = float(c_MM)  # ||T^-1|| = ||M^-1 M_bar|| (unscaled)
+        #: K <= c_MM D_cap on every box where the quasi-steady state carries a certified bound
+        #: of ||D|| over the whole domain (the torque form's drift: bounds/torque_rate.py)
+        cap = getattr(qss, "D_cap", None)
+        self.K_cap = (mul_up(self.c_MM, float(cap)) if cap is not None and np.isfinite(cap)
+                      else np.inf)
         ee = ca.SX.sym("e", 2 * n)
         self.quad_enc = IntervalFunction(ca.Function("quad", [ee], [ca.bilin(self.P, ee, ee)]))
         self.g_exact = batched(gaug, {})
@@ -344,7 +349,7 @@ class Kappa2Problem:
         if idx.size:
             Cf, Rf = C[:, idx], R[:, idx]
             numpy = numpy or self.numpy_only
-            KH = np.full(idx.size, np.inf)
+            KH = np.full(idx.size, self.K_cap)
             if self.corner_free:
                 ubf, scf = wide_vertex_bound(self, Cf, Rf, KH, wc[idx], gw[:, idx], whi[idx])
             elif self._bound_fn is not None and not numpy:

@@ -58,10 +58,12 @@ TORQUE_PROOF = ("Z = M_bar eta*_closed term by term, no eta~ in Z (checked); d e
                 "-M^-1 M_bar by the chain rule (d tau/d eta~ = M_bar structurally)")
 
 
-def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
+def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float,
+                    d_cap: float | None = None):
     """The ``drift`` and ``size`` quasi-steady states of the module docstring, in the frame A,
     with level-set weight ``weight`` (w g_min for Omega_E), or ``(None, reason)`` when the
-    form does not apply to this loop."""
+    form does not apply to this loop. ``d_cap``: a certified bound of ||A' D_Z A|| over the
+    drift's whole domain (:mod:`~dob_design.bounds.torque_rate`), its ``D_cap``."""
     Z = getattr(qss, "torque", None)
     if Z is None:
         return None, "the quasi-steady state has no torque form M_bar eta*"
@@ -79,11 +81,12 @@ def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
     AZ = ca.densify(ca.mtimes(Ad.T, Z))
     zero = ca.DM.zeros(n, n)
     common = dict(fast_weight=float(weight), h_factor_proved=False, k_factor_proved=True,
-                  torque=None, proofs=(TORQUE_PROOF,))
+                  torque=None, torque_rate=None, proofs=(TORQUE_PROOF,))
     # drift: ||g + H y|| <= ||g|| + (||D|| / s_minus) ||y|| with H = -D / s_minus by
     # construction (K = c_MM ||D||, c_MM = 1 / s_minus, bounds ||H|| exactly)
     drift = dataclasses.replace(qss, eta_star_dot=g + ca.mtimes(H, qss.eta_tilde), g=g,
-                                H=H, D=D, eta_star_closed=AZ, functions={}, **common)
+                                H=H, D=D, eta_star_closed=AZ, functions={}, **common,
+                                D_cap=d_cap)
     size = dataclasses.replace(qss, eta_star_dot=AZ + ca.mtimes(zero, qss.eta_tilde), g=AZ,
                                H=ca.SX(zero), D=ca.SX(zero), eta_star_closed=AZ, functions={},
                                **common)
@@ -91,7 +94,8 @@ def torque_problems(qss, A: np.ndarray, weight: float, s_minus: float):
 
 
 def torque_bound(drift: Bound | None, size: Bound | None, beta: Bound, frame: dict,
-                 reason: str | None, sampled: float, worst_case: dict, time_s: float) -> Bound:
+                 reason: str | None, sampled: float, worst_case: dict, time_s: float,
+                 cap: Bound | None = None) -> Bound:
     """kappa2_E <= (drift + beta size) / g_min^1/2 from the two inner bounds (None with
     ``reason`` when the form could not be set up), every step rounded up."""
     base = dict(name="kappa2_E", kind="max", sampled=sampled, worst_case=worst_case,
@@ -119,4 +123,8 @@ def torque_bound(drift: Bound | None, size: Bound | None, beta: Bound, frame: di
                                     **{k: drift.details.get(k) for k in ("boxes", "note")}},
                           "size": {"sampled": size.sampled, "certified": size.certified,
                                    **{k: size.details.get(k) for k in ("boxes", "note")}},
-                          "beta": b, "g_min": gmin})
+                          "beta": b, "g_min": gmin,
+                          "D_cap": None if cap is None else {
+                              "sampled": cap.sampled, "certified": cap.certified,
+                              "reason": cap.reason,
+                              **{k: cap.details.get(k) for k in ("boxes", "joints")}}})
