@@ -163,6 +163,16 @@ SYMBOLS = {
     "dq": ("<i>q\u0307</i>", "$dot(q)$"),
     "norm_Minv_Mbar": ("\u2016<i>M</i><sup>\u22121</sup><i>M\u0304</i>\u2016",
                        "$norm(M^(-1) macron(M))$"),
+    # the inertia-metric certificate (theorems.energy)
+    "s_minus": ("<i>s</i><sub>\u2212</sub>", "$s_-$"),
+    "s_plus": ("<i>s</i><sub>+</sub>", "$s_+$"),
+    "lambda_min_Mbar": ("min \u03bb<sub>min</sub>(<i>M\u0304</i>)", "$min lambda_min (macron(M))$"),
+    "m_minus": ("<i>m</i><sub>\u2212</sub>", "$m_-$"),
+    "beta": ("\u03b2", "$beta$"),
+    "b_E": ("<i>b</i><sub>E</sub>", "$b_E$"),
+    "kappa1_E": ("\u03ba<sub>1,E</sub>", "$kappa_(1,E)$"),
+    "kappa2_E": ("\u03ba<sub>2,E</sub>", "$kappa_(2,E)$"),
+    "kappa3_E": ("\u03ba<sub>3,E</sub>", "$kappa_(3,E)$"),
 }
 
 

@@ -8,7 +8,8 @@ import math
 
 from ..errors import InputError
 from ..schema import check_certificate
-from .format import fmt, fmt_vector
+from .energy_view import energy_view, metric_view
+from .rows import bound_entry
 
 __all__ = ["report_view", "constant_rows", "STATUS_HEAD", "LIMIT_TEXT"]
 
@@ -19,29 +20,6 @@ STATUS_HEAD = {"certified": "Certified", "not certified": "NOT CERTIFIED",
 #: What limits a theorem's mu* (Design.limit), in words.
 LIMIT_TEXT = {"invariance": "invariance of the level set (\u03bc* = \u03bc_inv)",
               "eps": "the tolerance \u03b5"}
-
-
-def _entry(raw: dict, name: str) -> dict:
-    """A constant entry of the certificate (schema ``$defs/bound``) for the templates."""
-    wc = raw["worst_case"]
-    point = []
-    if isinstance(wc, dict):
-        for key, value in wc.items():
-            point.append({"name": key, "text": fmt_vector(value)})
-    elif wc is not None:
-        point.append({"name": "", "text": fmt_vector(wc)})
-    # How the enclosure was found: boxes and convergence of a branch and bound, when recorded.
-    search = []
-    if raw.get("boxes") is not None:
-        search.append(f"{fmt(raw['boxes'])} boxes")
-    if raw.get("converged") is False:
-        search.append("stopped before convergence" + (f" ({raw['note']})" if raw.get("note")
-                                                       else ""))
-    elif raw.get("note"):
-        search.append(str(raw["note"]))
-    return {"name": name, "sampled": raw["sampled"], "certified": raw["certified"],
-            "method": raw["method"], "gap": raw["gap"], "reason": raw["reason"],
-            "time_s": raw["time_s"], "worst_case": point, "search": "; ".join(search)}
 
 
 def _matrix(a) -> dict:
@@ -179,10 +157,10 @@ def constant_rows(cert: dict) -> list[dict]:
     """Every constant of a certificate, in the one order the report and the CLI print them:
     kappa1, ||M^-1 M_bar|| (it enters kappa2 through d/dt eta*), kappa2, kappa3, delta_eta,
     and alpha1, alpha2 of Theorem 1 (full form)."""
-    rows = [_entry(cert[k], k) for k in ("kappa1", "norm_Minv_Mbar", "kappa2", "kappa3")]
-    rows.append(_entry(cert["level_set"]["delta_eta"], "delta_eta"))
+    rows = [bound_entry(cert[k], k) for k in ("kappa1", "norm_Minv_Mbar", "kappa2", "kappa3")]
+    rows.append(bound_entry(cert["level_set"]["delta_eta"], "delta_eta"))
     if cert["alpha"] is not None:
-        rows += [_entry(cert["alpha"][k], k) for k in ("alpha1", "alpha2")]
+        rows += [bound_entry(cert["alpha"][k], k) for k in ("alpha1", "alpha2")]
     return rows
 
 
@@ -290,6 +268,8 @@ def report_view(cert: dict) -> dict:
         "paper_theorem": paper,
         "sharp": _sharp_view(cert),
         "direction": _direction_view(cert),
+        "metric": metric_view(cert, by_name),
+        "energy": energy_view(cert, by_name),
         "max_bandwidth": max_bandwidth,
         "broken": broken,
         "query_validation": query_validation,
