@@ -176,8 +176,9 @@ def test_html_holds_key_numbers_and_is_self_contained(rendered, example, figures
 def test_sections_in_order(rendered):
     html = rendered[1]["html"].read_text(encoding="utf-8")
     marks = ["Certified", "The design", "The problem", "Parameter box", "The method",
-             "Theorem 2 (simplified", "The sharp certificate", "The constants", "Paper audit",
-             "Validation", "chart", "Reproducibility"]
+             "Theorem 2 (simplified", "The sharp certificate", "The inertia-metric certificate",
+             "The constants", "both metrics side by side", "Paper audit", "Validation", "chart",
+             "Reproducibility"]
     positions = [html.index(m) for m in marks]
     assert positions == sorted(positions)
     text = "\n".join(_pdf_pages(rendered[1]["pdf"]))
@@ -596,3 +597,189 @@ def test_the_old_schema_is_refused(cert, tmp_path):
     assert "\n" not in message and "'dob-design certificate 1'" in message
     assert "'dob-design certificate 2'" in message
     assert list(tmp_path.iterdir()) == []
+
+
+# ------------------------------------------------------------- the inertia-metric certificate
+class _Tables(HTMLParser):
+    """The rows of every table with an id: {id: [(row class, [cell text, ...]), ...]}."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables, self._id, self._row, self._cell = {}, None, None, None
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "table" and attrs.get("id"):
+            self._id = attrs["id"]
+            self.tables[self._id] = []
+        elif tag == "tr" and self._id:
+            self._row = (attrs.get("class"), [])
+        elif tag in ("td", "th") and self._row is not None:
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self._row[1].append(" ".join("".join(self._cell).split()))
+            self._cell = None
+        elif tag == "tr" and self._row is not None:
+            self.tables[self._id].append(self._row)
+            self._row = None
+        elif tag == "table":
+            self._id = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def _tables(html):
+    parser = _Tables()
+    parser.feed(html)
+    return parser.tables
+
+
+def _row(rows, first):
+    """The (class, cells) of the body row whose first cell starts with ``first``."""
+    return next(r for r in rows if r[1] and r[1][0].startswith(first))
+
+
+def _printed(cell, value):
+    """The number ``cell`` prints is ``value`` as fmt prints it (and parses back to it)."""
+    assert cell == fmt(value), (cell, value)
+    assert float(cell) == pytest.approx(value, rel=5e-4)
+
+
+def _energy_not_certified(cert, reason):
+    """The example as the engine writes it when kappa2_E has no enclosure: the energy theorem
+    without mu*, the Euclidean metric deciding against "not certified"."""
+    e = cert["theorems"]["energy"]
+    e["kappa2_E_bound"].update(certified=None, gap=None, reason=reason)
+    e.update(kappa2_E=None, mu_star=None, limit=None, bandwidth_star=None, mu_invariance=None,
+             eps_at_mu_star=None, settling_time=None, settling_times=[],
+             reason=f"kappa2_E(0.015625) ({reason})")
+    for point in e["eps_curve"]:
+        point["eps"] = None
+    mu_e = cert["theorems"]["sharp"]["mu_star_euclidean"]
+    why = (f"Metric: euclidean (Euclidean metric mu* = {mu_e:.4g} against the inertia metric's "
+           f"not certified: {e['reason']}).")
+    cert["design"]["metric_reason"] = why
+    cert["theorems"]["sharp"].update(metric_reason=why, mu_star_inertia=None)
+    cert["mu_query"]["eps_guaranteed"]["energy"] = None
+    return cert
+
+
+def test_inertia_metric_beside_the_euclidean_one(rendered, example):
+    """Both metrics' mu* side by side, the metric that decided with its reason, and the inertia
+    theorem's kappa2_E, mu_inv and mu*, each printed as fmt prints the JSON's value, in the
+    HTML tables and in the PDF's text."""
+    html = rendered[1]["html"].read_text(encoding="utf-8")
+    pdf = "\n".join(_pdf_pages(rendered[1]["pdf"]))
+    e, sharp, design = (example["theorems"]["energy"], example["theorems"]["sharp"],
+                        example["design"])
+    assert design["metric"] == "euclidean" and e["mu_star"] is not None  # what the fixture shows
+    tables = _tables(html)
+    metrics = tables["metrics"]
+    cls, cells = _row(metrics, "Euclidean")
+    assert cls == "key" and "(decided the design)" in cells[0] and cells[1] == sharp["title"]
+    _printed(cells[2], sharp["mu_star_euclidean"])
+    cls, cells = _row(metrics, "inertia")
+    assert cls != "key" and "decided" not in cells[0] and cells[1] == e["title"]
+    _printed(cells[2], sharp["mu_star_inertia"])
+    _printed(cells[3], e["bandwidth_star"])
+    assert "The Euclidean metric decided the design." in html
+    assert design["metric_reason"].replace("'", "&#39;") in html
+
+    constants = tables["energy-constants"]
+    cells = _row(constants, "\u03ba2,E")[1]
+    _printed(cells[1], e["kappa2_E_bound"]["sampled"])
+    _printed(cells[2], e["kappa2_E_bound"]["certified"])
+    assert e["kappa2_E_bound"]["certified"] == e["kappa2_E"]
+    for name, value in (("s\u2212", e["structural"]["s_minus"]),
+                        ("s+", e["structural"]["s_plus"]),
+                        ("min \u03bbmin", e["lambda_min_Mbar"]["certified"]),
+                        ("\u03b2", e["beta_bound"]["certified"]), ("bE", e["b_E"]),
+                        ("\u03ba1,E", e["kappa1_E"]), ("\u03ba3,E", e["kappa3_E"])):
+        _printed(_row(constants, name)[1][2], value)
+    lmin = _row(constants, "min \u03bbmin")[1][4]
+    for lo, hi in e["domain"]:      # the reachable joint set the minimum is taken over
+        assert f"[{fmt(lo)}, {fmt(hi)}]" in lmin
+
+    theorem = tables["energy-theorem"]
+    _printed(_row(theorem, "\u03bcinv")[1][1], e["mu_invariance"])
+    _printed(_row(theorem, "\u03b5E(\u03bc*)")[1][1], e["eps_at_mu_star"])
+    cls, cells = _row(theorem, "\u03bc* (inertia metric)")
+    assert cls == "key" and "invariance of the level set" in cells[2]
+    _printed(cells[1], e["mu_star"])
+    K = tables["energy-K"][1:]
+    assert [float(r[1][0]) for r in K] == pytest.approx([k["rho"] for k in e["K_E"]], rel=5e-4)
+    for (_, cells), k in zip(K, e["K_E"]):
+        _printed(cells[2], k["certified"])
+    assert "frame form" in html and "setting kappa2_E_form = auto" in html
+
+    assert "The Euclidean metric decided the design." in pdf
+    for value in (sharp["mu_star_euclidean"], sharp["mu_star_inertia"], e["kappa2_E"],
+                  e["kappa2_E_bound"]["sampled"], e["mu_invariance"], e["eps_at_mu_star"],
+                  e["kappa3_E"], e["kappa1_E"], e["b_E"], e["structural"]["s_minus"],
+                  e["structural"]["s_plus"], *[k["certified"] for k in e["K_E"]]):
+        assert fmt(value) in pdf, value
+
+
+def test_inertia_metric_not_certified_says_why(cert, tmp_path):
+    """kappa2_E without an enclosure: "not certified" and the reason where kappa2_E, mu_inv,
+    eps at mu* and the inertia metric's mu* would be, in both documents, never a number."""
+    reason = "work budget of 50000 boxes spent before an upper bound closed"
+    old = fmt(cert["theorems"]["energy"]["kappa2_E"])
+    cert = _energy_not_certified(cert, reason)
+    paths = render_report(cert, tmp_path / "out")
+    html = paths["html"].read_text(encoding="utf-8")
+    tables = _tables(html)
+    cells = _row(tables["energy-constants"], "\u03ba2,E")[1]
+    assert cells[2] == "not certified" and reason in cells[4] and old not in cells
+    inertia = _row(tables["metrics"], "inertia")[1]
+    assert inertia[2] == "not certified" and reason in inertia[4]
+    theorem = tables["energy-theorem"]
+    for name in ("\u03bcinv", "\u03b5E(\u03bc*)", "\u03bc* (inertia metric)", "\u0393/\u03bc*"):
+        cells = _row(theorem, name)[1]
+        assert cells[1] == "not certified" and reason in cells[2], name
+    assert not any(r[1][0].startswith("settling") for r in theorem)
+    assert "The Euclidean metric decided the design." in html
+    pdf = " ".join("\n".join(_pdf_pages(paths["pdf"])).split())  # lines joined
+    section = pdf[pdf.index("both metrics side by side"):pdf.index("Verdict.")]
+    assert "not certified" in section and reason in section
+    assert old not in section
+
+
+def test_inertia_metric_that_did_not_apply(cert, tmp_path):
+    """An energy theorem the engine could not apply records only why: the section says so with
+    the reason and shows no constant of its own; the metric table still holds both rows."""
+    reason = "s_minus, s_plus (not certified for this model: M is not multi-affine)"
+    e = cert["theorems"]["energy"]
+    cert["theorems"]["energy"] = {"title": e["title"], "mu_star": None, "limit": None,
+                                  "reason": reason, "bandwidth_star": None, "eps_curve": []}
+    cert["theorems"]["sharp"]["mu_star_inertia"] = None
+    paths = render_report(cert, tmp_path / "out")
+    html = paths["html"].read_text(encoding="utf-8")
+    tables = _tables(html)
+    assert "energy-constants" not in tables and "energy-K" not in tables
+    assert _row(tables["metrics"], "inertia")[1][2] == "not certified"
+    assert f"did not apply: <span class=\"nc\">not certified: {reason}" in html
+    pdf = " ".join("\n".join(_pdf_pages(paths["pdf"])).split())  # lines joined
+    assert "did not apply" in pdf and f"not certified: {reason}" in pdf
+
+
+def test_kappa2_E_torque_form_and_both(cert, tmp_path):
+    """The torque form's drift, size, beta and g_min, and under "both" the value of each form,
+    as the JSON records them, in both documents."""
+    k2 = cert["theorems"]["energy"]["kappa2_E_bound"]
+    drift, size = {"sampled": 11.25, "certified": 17.5}, {"sampled": 3.125, "certified": 4.75}
+    k2.update(form="torque", drift=drift, size=size, beta=1.085, g_min=0.6468,
+              forms={"frame": 651.5, "torque": k2["certified"]})
+    cert["reproducibility"]["kappa2_E_form"] = "both"
+    paths = render_report(cert, tmp_path / "out")
+    html = paths["html"].read_text(encoding="utf-8")
+    pdf = "\n".join(_pdf_pages(paths["pdf"]))
+    for doc in (html, pdf):
+        assert "torque form" in doc and "kappa2_E_form = both" in doc
+        for value in (17.5, 11.25, 4.75, 3.125, 1.085, 0.6468, 651.5):
+            assert fmt(value) in doc, value
+        assert f"torque {fmt(k2['certified'])}" in doc and f"frame {fmt(651.5)}" in doc
