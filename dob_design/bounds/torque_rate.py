@@ -60,7 +60,6 @@ class TorqueRate:
         model = qss.problem.model
         n, p = model.n, model.n_theta
         self.n, self.p = n, p
-        self.theta_nominal = np.asarray(model.theta_nominal, dtype=float)
         fn = getattr(qss, "torque_rate", None)
         if fn is None:
             self.reason = "D_Z = dZ/d e2 is not a function of (q, dq, theta) on this loop's graph"
@@ -86,7 +85,7 @@ class TorqueRate:
         #: the coefficients' stack [vec D0, vec D_i, vec E_k, vec F_ik] at the joints D_Z reads
         self.coefficients = ca.Function("DZ_coefficients", [x], [stack])
         self._aa = AffineFunction(ca.Function("DZ_aa", [x], [ca.cse(stack)]))
-        self._D = batched(ca.Function("DZ", [qs, dqs, th], [D]), {})
+        self._coef = batched(self.coefficients, {})
         self.m = len(cols)
         domain = np.asarray(domain, dtype=float)
         self.lo = domain[self.depends, 0].copy() if self.depends else np.zeros(1)
@@ -113,13 +112,11 @@ class TorqueRate:
 
     def values(self, X: np.ndarray) -> np.ndarray:
         """max over the vertices of ||D|| at the points X (d, N) of the joints D_Z reads, in
-        floating point (values attained)."""
-        q, N, V = self._full_q(X), X.shape[1], len(self.phi)
-        th = self.th_offsets + self.theta_nominal[None, :]
-        Q = np.repeat(q, V, axis=1)
-        out = self._D(Q, np.tile(self.dq_vertices.T, N), np.tile(th.T, N))[0]
-        M = unvec(out, self.n)
-        return np.linalg.norm(M, 2, axis=(1, 2)).reshape(N, V).max(axis=1)
+        floating point (values attained), from the coefficients (exact expansion)."""
+        N, n2 = X.shape[1], self.n * self.n
+        coef = self._coef(X)[0].reshape(self.m, n2, N)
+        D = np.einsum("va,akN->vNk", self.phi, coef).reshape(-1, n2).T
+        return np.linalg.norm(unvec(D, self.n), 2, axis=(1, 2)).reshape(-1, N).max(axis=0)
 
     def upper(self, L: np.ndarray, H: np.ndarray) -> np.ndarray:
         """Per box of the joints D_Z reads (d, N), an upper bound of ||D|| over the box and the
