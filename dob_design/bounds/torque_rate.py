@@ -124,20 +124,21 @@ class TorqueRate:
         n2, m, N = self.n * self.n, self.m, L.shape[1]
         C, R = box_form_inputs(L, H)
         c, lin, e = self._aa.forms(C, R)            # (m n2, N), (m n2, d, N), (m n2, N)
-        c, e = c.reshape(m, n2, N), e.reshape(m, n2, N)
-        lin = lin.reshape(m, n2, lin.shape[1], N)
-        phi, aphi = self.phi, np.abs(self.phi)
-        k = m + lin.shape[2] + 8
+        d = lin.shape[1]
+        phi, aphi, V = self.phi, np.abs(self.phi), self.phi.shape[0]
+        k = m + d + 8
         with np.errstate(all="ignore"):
-            S0 = np.einsum("va,akN->vNk", phi, c)
-            lin_abs = np.einsum("va,akjN->vNk", aphi, np.abs(lin))
-            Sj = np.abs(np.einsum("va,akjN->vNkj", phi, lin)).sum(axis=-1)
-            mag = np.einsum("va,akN->vNk", aphi, np.abs(c)) + lin_abs
-            rem = np.einsum("va,akN->vNk", aphi, e)
-            rad = _up((Sj + rem + k * 2.0**-52 * mag) * (1 + k * 2.0**-52) + 1e-300)
-            V = phi.shape[0]
-            mid = unvec(S0.reshape(V * N, n2).T, self.n)
-            rd = unvec(rad.reshape(V * N, n2).T, self.n)
+            # the vertex combinations as matrix products (any summation order: gamma_m)
+            S0 = phi @ c.reshape(m, n2 * N)                                     # (V, n2 N)
+            Sj = np.abs(phi @ lin.reshape(m, n2 * d * N)).reshape(V, n2, d, N).sum(axis=2)
+            mag = aphi @ (np.abs(c) + np.abs(lin).sum(axis=1)).reshape(m, n2 * N)
+            rem = aphi @ e.reshape(m, n2 * N)
+            rad = _up((Sj.reshape(V, n2 * N) + rem + k * 2.0**-52 * mag) * (1 + k * 2.0**-52)
+                      + 1e-300)
+
+            def stack(X):                                       # (V, n2 N) -> (V N, n, n)
+                return unvec(X.reshape(V, n2, N).transpose(1, 0, 2).reshape(n2, V * N), self.n)
+            mid, rd = stack(S0), stack(rad)
             out = midrad.spectral_norm_upper_batch((mid, rd)).reshape(V, N).max(axis=0)
         return np.where(np.isfinite(out), out, np.inf)
 
