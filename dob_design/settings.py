@@ -82,7 +82,8 @@ class Settings:
     torque_rate_rtol, torque_rate_boxes : float, int
         Target gap and work budget of the cap of ||A' D_Z A|| over the joint angles and rates
         the loop reaches (:mod:`dob_design.bounds.torque_rate`), which the torque form's drift
-        takes for ||D|| wherever its own box bound is larger.
+        takes for ||D|| wherever its own box bound is larger (on the UR5 example 20,000
+        boxes of its five joints cost about 5 ms each).
     kappa2_E_form : str
         How kappa2_E and K_E(rho) are bounded (:mod:`dob_design.bounds.metric_kappa2`,
         :mod:`dob_design.bounds.metric_torque`): ``frame`` (d/dt eta* in a constant frame of the
@@ -152,8 +153,8 @@ class Settings:
     metric_boxes: int = 400_000
     beta_rtol: float = 10.0
     beta_boxes: int = 200_000
-    torque_rate_rtol: float = 0.25
-    torque_rate_boxes: int = 200_000
+    torque_rate_rtol: float = 1.0
+    torque_rate_boxes: int = 20_000
     kappa2_E_form: str = "auto"
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000

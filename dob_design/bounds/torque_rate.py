@@ -165,7 +165,7 @@ def _rate_task(task):
 
 
 def torque_rate_bound(qss, A: np.ndarray, domain, rates, rng, samples: int = 500,
-                      rtol: float = 0.25, max_boxes: int = 200_000, cell: float = 0.14,
+                      rtol: float = 1.0, max_boxes: int = 20_000, cell: float = 0.14,
                       tasks: Tasks | None = None) -> Bound:
     """The Bound "D_Z cap" >= max ||A' D_Z A|| over the joint angles ``domain`` ((n, 2)), the
     rates |dq_i| <= ``rates[i]`` and the parameter box (module docstring), searched from cells
