@@ -150,7 +150,9 @@ def test_inertia_metric_certificate_is_identical_on_the_cluster(cluster):
     g_max, beta, kappa2_E and K_E in the frame) in fixed sub-domains, on the workers: the
     same certificate as in this process, and lambda_min(M_bar) below dense sampling."""
     p = dd.paper_problem(eps=0.2)
-    s = TINY.replace(kappa1_boxes=4000, norm_boxes=4000, kappa3_boxes=4000, metric_boxes=4000)
+    # the weight its search chooses, given (the search is sampling in this process only)
+    s = TINY.replace(kappa1_boxes=4000, norm_boxes=4000, kappa3_boxes=4000, metric_boxes=4000,
+                     weight=2.0**-6)
     opts = dict(settings=s, validate_design=False, theorem="energy")
     a = dd.certify(p, **opts).to_json()
     b = dd.certify(p, **opts, engine=cluster).to_json()
