@@ -78,7 +78,7 @@ def test_tune_writes_a_certificate(paper_tune):
     assert cert["certified"] is True and cert["status"] == "certified"
     assert cert["reproducibility"]["command"] == "dob-design " + " ".join(paper_tune["args"])
     # the design is the sharp theorem's, far above Theorem 2's (what this budget reaches,
-    # measured: Theorem 2 mu* = 3.7275e-6, Gamma/mu* = 4.561e7 rad/s)
+    # measured: Theorem 2 mu* = 3.8715e-6, Gamma/mu* = 4.391e7 rad/s)
     t2 = cert["theorems"]["theorem2"]
     assert t2["mu_star"] >= 3.6e-6 and t2["bandwidth_star"] <= 4.7e7
     assert cert["design"]["theorem"] == "sharp" and cert["design"]["mu_star"] == cert["mu_star"]
