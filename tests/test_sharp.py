@@ -153,14 +153,16 @@ def test_simulated_limit_lies_above_mu_star_and_brackets_the_loop(small_certific
 
 def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
     """K(rho) far below the truth gives a bound the simulation exceeds: failed validation."""
-    def wrong_K(self, rho, w=1.0):
-        return Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {})
+    def wrong_K(self, rhos, w=1.0):
+        return [Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {}) for rho in rhos]
 
-    monkeypatch.setattr(Evidence, "K", wrong_K)
-    # the small preset; the validation's runs over the box vertices, the actual and nominal
-    # plants and the worst cases of the bounds only (no campaign, starts or simulated limit)
-    settings = dd.Settings.small(random_plants=0, validation_runs=0, boundary_starts=0,
-                                 limit_steps=0)
+    # every K(rho) the theorem reads (Evidence.K reads K_all): none is computed
+    monkeypatch.setattr(Evidence, "K_all", wrong_K)
+    # the small preset with the weight its search chooses (given); the validation's runs over
+    # the box vertices, the actual and nominal plants and the worst cases of the bounds only
+    # (no campaign, starts or simulated limit)
+    settings = dd.Settings.small(weight=0.125, random_plants=0, validation_runs=0,
+                                 boundary_starts=0, limit_steps=0)
     cert = dd.certify(dd.paper_problem(eps=0.1), settings=settings, theorem="sharp")
     assert cert.status == "failed validation" and not cert.certified
     assert "FAILED VALIDATION" in cert.verdict
