@@ -593,7 +593,8 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     # same mu*); the sharp theorem on this arm: tests/test_direction.py
     doc["settings"].update(samples=5000, matrix_samples=5000, kappa1_boxes=20_000,
                            norm_boxes=20_000, kappa2_boxes=20_000, max_bandwidth=1e8,
-                           validation_runs=10, kappa2_starts=2, boundary_starts=2)
+                           validation_runs=10, kappa2_starts=2, boundary_starts=2,
+                           kappa3_boxes=20_000, limit_steps=3, limit_runs=2)
     arm = write(tmp_path, doc, "arm.toml")
     cert_path = tmp_path / "cert.json"
     args = ["tune", "--problem", arm, "--eps", "0.5", "--random-plants", "2", "--theorem",
