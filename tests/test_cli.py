@@ -122,9 +122,15 @@ def test_tune_writes_a_certificate(paper_tune):
 
 @pytest.mark.slow
 def test_tune_full_form_by_theorem1(tmp_path, capsys):
+    from conftest import paper_problem_file
+
     path = tmp_path / "cert.json"
-    code, out, _ = run(["tune", "--form", "full", "--kappa2-boxes", "20000", "--samples",
-                        "5000", "--no-validate", "--json", str(path)], capsys)
+    # the paper's problem file with small budgets of the matrix constants
+    problem = paper_problem_file(tmp_path / "paper.toml", kappa1_boxes=20_000,
+                                 norm_boxes=20_000, kappa3_boxes=60_000)
+    code, out, _ = run(["tune", "--problem", str(problem), "--form", "full", "--kappa2-boxes",
+                        "20000", "--samples", "5000", "--no-validate", "--json", str(path)],
+                       capsys)
     assert code == 0 and "Theorem 1" in out
     cert = json.loads(path.read_text())
     assert cert["controller"] == "full" and cert["theorem"] == "Theorem 1"
@@ -134,9 +140,9 @@ def test_tune_full_form_by_theorem1(tmp_path, capsys):
     assert cert["kappa3"]["certified"] is not None
     assert cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
     # Theorem 1's weighted V certifies a far larger mu* than Theorem 2 (2.9e-5 with 200000
-    # kappa2 boxes): what this budget reaches (measured: mu* = 1.4884e-3, alpha = 0.01778)
+    # kappa2 boxes): what this budget reaches (measured: mu* = 1.0702e-3, alpha = 0.01778)
     assert cert["certified"] is True and cert["status"] == "certified", cert["verdict"]
-    assert cert["mu_star"] >= 1.44e-3
+    assert cert["mu_star"] >= 1.05e-3
     assert cert["alpha"]["alpha"] == pytest.approx(0.01778279410038923, rel=1e-9)
 
 
