@@ -18,7 +18,7 @@ from dob_design.quasi_steady_state import derive
 from dob_design.settings import Settings
 
 W = 1 / 64
-SMALL = Settings.small(kappa2_E_form="torque", kappa2_boxes=40_000)
+SMALL = Settings.small(kappa2_E_form="torque")
 
 
 @pytest.fixture(scope="module")
