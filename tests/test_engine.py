@@ -56,6 +56,9 @@ def cluster(tmp_path_factory):
         with Engine.start(scheduler=address) as engine:
             engine.client.wait_for_workers(2, timeout=120)
             yield engine
+            # the scheduler closes its workers and itself at once (SIGTERM alone lets each
+            # process wind down on its own, seconds each)
+            engine.client.shutdown()
     finally:
         for p in procs[::-1]:
             p.terminate()
