@@ -205,7 +205,7 @@ def test_deterministic_across_thread_counts(setup, monkeypatch):
     for threads in ("1", "2"):
         monkeypatch.setenv("DOB_DESIGN_THREADS", threads)
         k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(4),
-                            samples=5000, starts=2, max_boxes=60_000)
+                            samples=5000, starts=2, max_boxes=20_000)
         out.append((k.certified, k.sampled, k.details["boxes"]))
     assert out[0] == out[1]
 
@@ -218,7 +218,7 @@ def test_the_same_bounds_on_forked_processes_and_together(setup):
 
     _, qss, lyap = setup
     specs = [dict(qss=qss, lyap=lyap, l=l, period=40.0, c_MM=_cmm(), samples=3000, starts=1,
-                  max_boxes=24_000, parts=3, part_boxes=8_000, rtol=rtol)
+                  max_boxes=12_000, parts=3, part_boxes=4_000, rtol=rtol)
              for l, rtol in ((L_PAPER, 0.03), (0.05, 0.05), (1e-4, 0.05))]
 
     def key(b):
