@@ -196,10 +196,12 @@ def test_three_link_example_gets_a_direction_section_verify_confirms(tmp_path):
     path = tmp_path / "planar-3link.toml"
     path.write_text(example_toml("planar-3link"))
     problem = load_problem(path)
+    # one IPOPT start for kappa2 and each K(rho): the same mu* and eps as the default starts
     s = dd.Settings(samples=300, matrix_samples=300, kappa2_boxes=5000, K_boxes=300,
                     K_samples=300, kappa1_rtol=0.05, norm_rtol=0.05, kappa1_boxes=12_000,
                     norm_boxes=12_000, kappa3_boxes=8000, validation_runs=0, random_plants=1,
-                    boundary_starts=0, weight=0.125, max_bandwidth=1e9)
+                    boundary_starts=0, weight=0.125, max_bandwidth=1e9, kappa2_starts=1,
+                    K_starts=1)
     cert = dd.certify(problem, settings=s, validate_design=False, theorem="direction",
                       mu=5e-6)
     data = cert.to_json()
