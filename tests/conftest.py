@@ -136,10 +136,12 @@ def computed_once(tmp_path_factory, name: str, compute):
 
 #: The budgets of the shared tune (:func:`paper_tune`) beyond its command-line options, in the
 #: [settings] of the paper's problem file: those of tests/test_sharp.py's certificate of the
-#: paper's example (a few seconds), and a small implementation section.
+#: paper's example (a few seconds; one IPOPT start per kappa2 search gives the same mu* and eps
+#: as the default starts), and a small implementation section.
 PAPER_TUNE_SETTINGS = dict(matrix_samples=3000, kappa1_boxes=20_000, norm_boxes=20_000,
-                           K_boxes=10_000, K_samples=3000, weight_samples=2000, limit_steps=3,
-                           limit_runs=2, torque_boxes=20_000, sampled_t_final=10.0)
+                           K_boxes=10_000, K_samples=3000, kappa2_starts=1, K_starts=1,
+                           weight_samples=2000, limit_steps=3, limit_runs=2,
+                           torque_boxes=20_000, sampled_t_final=10.0)
 #: Its command line: the paper's eps = 0.1, a validation at mu* and at the paper's mu = 1e-3.
 PAPER_TUNE_ARGS = ["--kappa2-boxes", "40000", "--samples", "3000", "--random-plants", "2",
                    "--validation-runs", "10", "--mu", "1e-3"]
