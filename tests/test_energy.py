@@ -263,8 +263,9 @@ def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():
     doc["name"] = "wide a3"
     doc["model"]["parameters"]["a3"] = {"min": 2.5, "nominal": 5.0, "max": 5.75}
     problem = problem_from_dict(doc)
-    # the weight of Omega_E its search chooses, given (no search)
-    s = SMALL.replace(weight=2.0**-5, validation_runs=20, random_plants=2, limit_steps=0)
+    # the weight of Omega_E its search chooses, given (no search); one IPOPT start per search
+    s = SMALL.replace(weight=2.0**-5, kappa2_starts=1, K_starts=1, validation_runs=20,
+                      random_plants=2, limit_steps=0)
     d = certify(problem, settings=s, validate_design=True).to_json()
     assert d["kappa3"]["sampled"] < 0
     assert d["status"] == "certified" and d["design"]["metric"] == "inertia"

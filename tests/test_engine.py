@@ -24,9 +24,11 @@ from dob_design.quasi_steady_state import derive
 
 from test_reproducibility import without_timing
 
-#: Tiny work budgets: the paper's example certified (loosely) in a few seconds.
+#: Tiny work budgets: the paper's example certified (loosely) in a few seconds (one IPOPT start
+#: per kappa2 search).
 TINY = dd.Settings(samples=500, matrix_samples=500, kappa1_rtol=0.05, norm_rtol=0.05,
-                   kappa2_boxes=4000, kappa2_parts=2, kappa2_part_boxes=1000)
+                   kappa2_boxes=4000, kappa2_parts=2, kappa2_part_boxes=1000, kappa2_starts=1,
+                   K_starts=1)
 
 
 @pytest.fixture(scope="module")
@@ -50,15 +52,14 @@ def cluster(tmp_path_factory):
             assert procs[0].poll() is None, "dask scheduler exited"
             time.sleep(0.1)
         address = json.loads(sched.read_text())["address"]
-        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
-                                    "1", "--no-dashboard", "--local-directory", str(d)],
+        # no nanny: each worker is its own process, which the scheduler's shutdown ends at once
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                    "--no-dashboard", "--local-directory", str(d)],
                                    **quiet) for _ in range(2)]
         with Engine.start(scheduler=address) as engine:
             engine.client.wait_for_workers(2, timeout=120)
             yield engine
-            # the scheduler closes its workers and itself at once (SIGTERM alone lets each
-            # process wind down on its own, seconds each)
-            engine.client.shutdown()
+            engine.client.shutdown()  # the scheduler closes its workers and itself
     finally:
         for p in procs[::-1]:
             p.terminate()

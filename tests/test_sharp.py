@@ -159,11 +159,11 @@ def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
 
     # every K(rho) the theorem reads (Evidence.K reads K_all): none is computed
     monkeypatch.setattr(Evidence, "K_all", wrong_K)
-    # the small preset with the weight its search chooses (given); the validation's runs over
-    # the box vertices, the actual and nominal plants and the worst cases of the bounds only
-    # (no campaign, starts or simulated limit)
-    settings = dd.Settings.small(weight=0.125, random_plants=0, validation_runs=0,
-                                 boundary_starts=0, limit_steps=0)
+    # the small preset with the weight its search chooses (given) and one IPOPT start for
+    # kappa2; the validation's runs over the box vertices, the actual and nominal plants and
+    # the worst cases of the bounds only (no campaign, starts or simulated limit)
+    settings = dd.Settings.small(weight=0.125, kappa2_starts=1, random_plants=0,
+                                 validation_runs=0, boundary_starts=0, limit_steps=0)
     cert = dd.certify(dd.paper_problem(eps=0.1), settings=settings, theorem="sharp")
     assert cert.status == "failed validation" and not cert.certified
     assert "FAILED VALIDATION" in cert.verdict
