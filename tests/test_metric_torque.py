@@ -18,7 +18,7 @@ from dob_design.quasi_steady_state import derive
 from dob_design.settings import Settings
 
 W = 1 / 64
-SMALL = Settings.small(kappa2_E_form="torque")
+SMALL = Settings.small(kappa2_E_form="torque", kappa2_starts=1, K_starts=1)
 
 
 @pytest.fixture(scope="module")
