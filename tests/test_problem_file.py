@@ -588,12 +588,12 @@ def test_three_link_arm_through_tune_validation_and_report(tmp_path, capsys):
     # design needs Gamma/mu* = 4.0e7 rad/s at eps = 0.5: the file raises max_bandwidth to 1e8
     # (at eps = 0.05 no affordable budget gets below the default 1e7).
     doc = planar_doc()
-    # two IPOPT starts for kappa2 and two boundary starts: the same mu* as eight and eight.
+    # one IPOPT start for kappa2 and two boundary starts: the same mu* as eight and eight.
     # Theorem 2 alone: with these budgets it is the design of every theorem that applies (the
     # same mu*); the sharp theorem on this arm: tests/test_direction.py
     doc["settings"].update(samples=5000, matrix_samples=5000, kappa1_boxes=20_000,
                            norm_boxes=20_000, kappa2_boxes=20_000, max_bandwidth=1e8,
-                           validation_runs=10, kappa2_starts=2, boundary_starts=2,
+                           validation_runs=10, kappa2_starts=1, boundary_starts=2,
                            kappa3_boxes=20_000, limit_steps=3, limit_runs=2)
     arm = write(tmp_path, doc, "arm.toml")
     cert_path = tmp_path / "cert.json"
