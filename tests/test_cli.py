@@ -78,7 +78,7 @@ def test_tune_writes_a_certificate(paper_tune):
     assert cert["certified"] is True and cert["status"] == "certified"
     assert cert["reproducibility"]["command"] == "dob-design " + " ".join(paper_tune["args"])
     # the design is the sharp theorem's, far above Theorem 2's (what this budget reaches,
-    # measured: Theorem 2 mu* = 3.7275e-6, Gamma/mu* = 4.561e7 rad/s)
+    # measured: Theorem 2 mu* = 3.8715e-6, Gamma/mu* = 4.391e7 rad/s)
     t2 = cert["theorems"]["theorem2"]
     assert t2["mu_star"] >= 3.6e-6 and t2["bandwidth_star"] <= 4.7e7
     assert cert["design"]["theorem"] == "sharp" and cert["design"]["mu_star"] == cert["mu_star"]
@@ -122,9 +122,15 @@ def test_tune_writes_a_certificate(paper_tune):
 
 @pytest.mark.slow
 def test_tune_full_form_by_theorem1(tmp_path, capsys):
+    from conftest import paper_problem_file
+
     path = tmp_path / "cert.json"
-    code, out, _ = run(["tune", "--form", "full", "--kappa2-boxes", "20000", "--samples",
-                        "5000", "--no-validate", "--json", str(path)], capsys)
+    # the paper's problem file with small budgets of the matrix constants
+    problem = paper_problem_file(tmp_path / "paper.toml", kappa1_boxes=20_000,
+                                 norm_boxes=20_000, kappa3_boxes=60_000)
+    code, out, _ = run(["tune", "--problem", str(problem), "--form", "full", "--kappa2-boxes",
+                        "20000", "--samples", "5000", "--no-validate", "--json", str(path)],
+                       capsys)
     assert code == 0 and "Theorem 1" in out
     cert = json.loads(path.read_text())
     assert cert["controller"] == "full" and cert["theorem"] == "Theorem 1"
@@ -134,9 +140,9 @@ def test_tune_full_form_by_theorem1(tmp_path, capsys):
     assert cert["kappa3"]["certified"] is not None
     assert cert["kappa3"]["certified"] <= cert["kappa3"]["sampled"]
     # Theorem 1's weighted V certifies a far larger mu* than Theorem 2 (2.9e-5 with 200000
-    # kappa2 boxes): what this budget reaches (measured: mu* = 1.4884e-3, alpha = 0.01778)
+    # kappa2 boxes): what this budget reaches (measured: mu* = 1.0702e-3, alpha = 0.01778)
     assert cert["certified"] is True and cert["status"] == "certified", cert["verdict"]
-    assert cert["mu_star"] >= 1.44e-3
+    assert cert["mu_star"] >= 1.05e-3
     assert cert["alpha"]["alpha"] == pytest.approx(0.01778279410038923, rel=1e-9)
 
 
@@ -154,23 +160,29 @@ def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, cap
     from conftest import paper_problem_file
 
     cert, report = tmp_path / "cert.json", tmp_path / "report"
-    # the paper's problem file with the budgets of Settings.small() (a few seconds)
-    problem = paper_problem_file(tmp_path / "paper.toml", **SMALL)
-    code, out, err = run(["tune", "--problem", str(problem), "--eps", "1e-9", "--no-validate",
+    # the paper's problem file with the budgets of Settings.small() (a few seconds), the weight
+    # its search chooses (no search), one IPOPT start per kappa2 search and a realisable
+    # bandwidth below what its design needs (Gamma/mu* = 1.6e3 rad/s at eps = 0.1)
+    problem = paper_problem_file(tmp_path / "paper.toml", **SMALL, weight=0.125,
+                                 kappa2_starts=1, K_starts=1, max_bandwidth=1000.0)
+    code, out, err = run(["tune", "--problem", str(problem), "--no-validate",
                           "--no-implementation", "--json", str(cert), "--report", str(report)],
                          capsys)
     line = _one_line(err)
     assert code == 1 and line.startswith("dob-design: not realisable: ")
-    # the mu* found is named, with the bandwidth it would need
-    m = re.search(r"mu\* = ([0-9.]+e[-+]?[0-9]+).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s", line)
+    # the mu* found is named, with the bandwidth it would need and the setting it exceeds
+    m = re.search(r"mu\* = ([0-9.]+(?:e[-+]?[0-9]+)?).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s"
+                  r" above the realisable 1e\+03 rad/s", line)
     assert m, line
     mu_star, bandwidth = float(m.group(1)), float(m.group(2))
-    assert 0 < mu_star < 1e-6 and bandwidth > 1e7
+    assert 0 < mu_star and bandwidth > 1000.0
     assert bandwidth == pytest.approx(170.0 / mu_star, rel=5e-3)  # printed to 3-4 digits
     # the run happened: its certificate is written and says why it certifies nothing
     data = json.loads(cert.read_text())
     assert data["status"] == "not realisable" and data["certified"] is False
     assert data["mu_star"] is None and (report / "tuning-report.html").exists()
+    assert data["reproducibility"]["max_bandwidth"] == 1000.0
+    assert data["mu_star_found"] == pytest.approx(mu_star, rel=1e-3)
 
 
 @pytest.fixture

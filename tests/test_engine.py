@@ -24,9 +24,11 @@ from dob_design.quasi_steady_state import derive
 
 from test_reproducibility import without_timing
 
-#: Tiny work budgets: the paper's example certified (loosely) in a few seconds.
+#: Tiny work budgets: the paper's example certified (loosely) in a few seconds (one IPOPT start
+#: per kappa2 search).
 TINY = dd.Settings(samples=500, matrix_samples=500, kappa1_rtol=0.05, norm_rtol=0.05,
-                   kappa2_boxes=4000, kappa2_parts=2, kappa2_part_boxes=1000)
+                   kappa2_boxes=4000, kappa2_parts=2, kappa2_part_boxes=1000, kappa2_starts=1,
+                   K_starts=1)
 
 
 @pytest.fixture(scope="module")
@@ -50,12 +52,14 @@ def cluster(tmp_path_factory):
             assert procs[0].poll() is None, "dask scheduler exited"
             time.sleep(0.1)
         address = json.loads(sched.read_text())["address"]
-        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
-                                    "1", "--no-dashboard", "--local-directory", str(d)],
+        # no nanny: each worker is its own process, which the scheduler's shutdown ends at once
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                    "--no-dashboard", "--local-directory", str(d)],
                                    **quiet) for _ in range(2)]
         with Engine.start(scheduler=address) as engine:
             engine.client.wait_for_workers(2, timeout=120)
             yield engine
+            engine.client.shutdown()  # the scheduler closes its workers and itself
     finally:
         for p in procs[::-1]:
             p.terminate()
@@ -150,7 +154,9 @@ def test_inertia_metric_certificate_is_identical_on_the_cluster(cluster):
     g_max, beta, kappa2_E and K_E in the frame) in fixed sub-domains, on the workers: the
     same certificate as in this process, and lambda_min(M_bar) below dense sampling."""
     p = dd.paper_problem(eps=0.2)
-    s = TINY.replace(kappa1_boxes=4000, norm_boxes=4000, kappa3_boxes=4000, metric_boxes=4000)
+    # the weight its search chooses, given (the search is sampling in this process only)
+    s = TINY.replace(kappa1_boxes=4000, norm_boxes=4000, kappa3_boxes=4000, metric_boxes=4000,
+                     weight=2.0**-6)
     opts = dict(settings=s, validate_design=False, theorem="energy")
     a = dd.certify(p, **opts).to_json()
     b = dd.certify(p, **opts, engine=cluster).to_json()

@@ -66,9 +66,10 @@ import dob_design as dd  # noqa: E402
 from dob_design.bounds import Bound  # noqa: E402
 from dob_design.evidence import Evidence  # noqa: E402
 
-SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa2_boxes=40_000, K_boxes=10_000,
-                    K_samples=3000, random_plants=2, validation_runs=10, limit_steps=3,
-                    limit_runs=2)
+SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa1_boxes=20_000, norm_boxes=20_000,
+                    kappa2_boxes=40_000, K_boxes=10_000, K_samples=3000, kappa2_starts=1,
+                    K_starts=1, weight_samples=2000, random_plants=2, validation_runs=10,
+                    limit_steps=3, limit_runs=2)
 
 
 @pytest.fixture(scope="module")
@@ -153,14 +154,16 @@ def test_simulated_limit_lies_above_mu_star_and_brackets_the_loop(small_certific
 
 def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
     """K(rho) far below the truth gives a bound the simulation exceeds: failed validation."""
-    def wrong_K(self, rho, w=1.0):
-        return Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {})
+    def wrong_K(self, rhos, w=1.0):
+        return [Bound(f"K({rho:g})", "max", 0.0, 1e-3, "injected", {}) for rho in rhos]
 
-    monkeypatch.setattr(Evidence, "K", wrong_K)
-    # the small preset; the validation's runs over the box vertices, the actual and nominal
-    # plants and the worst cases of the bounds only (no campaign, starts or simulated limit)
-    settings = dd.Settings.small(random_plants=0, validation_runs=0, boundary_starts=0,
-                                 limit_steps=0)
+    # every K(rho) the theorem reads (Evidence.K reads K_all): none is computed
+    monkeypatch.setattr(Evidence, "K_all", wrong_K)
+    # the small preset with the weight its search chooses (given) and one IPOPT start for
+    # kappa2; the validation's runs over the box vertices, the actual and nominal plants and
+    # the worst cases of the bounds only (no campaign, starts or simulated limit)
+    settings = dd.Settings.small(weight=0.125, kappa2_starts=1, random_plants=0,
+                                 validation_runs=0, boundary_starts=0, limit_steps=0)
     cert = dd.certify(dd.paper_problem(eps=0.1), settings=settings, theorem="sharp")
     assert cert.status == "failed validation" and not cert.certified
     assert "FAILED VALIDATION" in cert.verdict
