@@ -18,7 +18,7 @@ import time
 
 from .errors import WallClockCapExceeded
 
-__all__ = ["wall_clock_cap", "check_wall_clock", "remaining_seconds", "active_cap"]
+__all__ = ["wall_clock_cap", "wall_clock_deadline", "check_wall_clock", "remaining_seconds", "active_cap"]
 
 #: the clock of the cap (a module attribute so that tests can drive it deterministically)
 clock = time.perf_counter
@@ -35,7 +35,19 @@ def wall_clock_cap(seconds: float | None, cap_s: float | None = None):
     if seconds is None:
         yield
         return
-    token = _DEADLINE.set((clock() + float(seconds), float(seconds if cap_s is None else cap_s)))
+    with wall_clock_deadline(clock() + float(seconds), seconds if cap_s is None else cap_s):
+        yield
+
+
+@contextlib.contextmanager
+def wall_clock_deadline(deadline: float | None, cap_s: float | None):
+    """Run the enclosed block until the instant ``deadline`` of :func:`clock` (None: no cap),
+    the message naming the cap ``cap_s``: a forked task of a run keeps the run's own instant
+    (reading the clock again to turn it into seconds left would move it)."""
+    if deadline is None:
+        yield
+        return
+    token = _DEADLINE.set((float(deadline), float(cap_s)))
     try:
         yield
     finally:

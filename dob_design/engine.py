@@ -113,8 +113,8 @@ def _forked_call(i: int):
     fn, items, deadline, cap = _FORKED
     # the run's deadline is one instant for every task (forks share the monotonic clock): a
     # task that starts late gets what is left of it, not the time left when the pool began
-    left = None if deadline is None else max(0.0, deadline - budget.clock())
-    return _timed_call(fn, items[i], left, cap)
+    with budget.wall_clock_deadline(deadline, cap):
+        return _timed_call(fn, items[i])
 
 
 _HEAP_KEPT = False

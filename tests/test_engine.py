@@ -52,14 +52,12 @@ def cluster(tmp_path_factory):
             assert procs[0].poll() is None, "dask scheduler exited"
             time.sleep(0.1)
         address = json.loads(sched.read_text())["address"]
-        # no nanny: each worker is its own process, which the scheduler's shutdown ends at once
-        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
-                                    "--no-dashboard", "--local-directory", str(d)],
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
+                                    "1", "--no-dashboard", "--local-directory", str(d)],
                                    **quiet) for _ in range(2)]
         with Engine.start(scheduler=address) as engine:
             engine.client.wait_for_workers(2, timeout=120)
             yield engine
-            engine.client.shutdown()  # the scheduler closes its workers and itself
     finally:
         for p in procs[::-1]:
             p.terminate()
