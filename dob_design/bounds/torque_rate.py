@@ -59,7 +59,7 @@ class TorqueRate:
         self.reason = None
         model = qss.problem.model
         n, p = model.n, model.n_theta
-        self.n, self.p = n, p
+        self.n = n
         fn = getattr(qss, "torque_rate", None)
         if fn is None:
             self.reason = "D_Z = dZ/d e2 is not a function of (q, dq, theta) on this loop's graph"
@@ -90,19 +90,17 @@ class TorqueRate:
         domain = np.asarray(domain, dtype=float)
         self.lo = domain[self.depends, 0].copy() if self.depends else np.zeros(1)
         self.hi = domain[self.depends, 1].copy() if self.depends else np.zeros(1)
-        self.d = max(1, len(self.depends))
         self.rates = np.asarray(rates, dtype=float)
         # the vertices of the rate box and of the parameter box (offsets rounded outward)
         lo_t = [down(a - b) for a, b in zip(model.theta_box[:, 0], model.theta_nominal)]
         hi_t = [up(a - b) for a, b in zip(model.theta_box[:, 1], model.theta_nominal)]
         dqv = np.array(list(itertools.product(*[(-v, v) for v in self.rates])))
         thv = np.array(list(itertools.product(*zip(lo_t, hi_t)))).reshape(-1, p)
-        self.dq_vertices = np.repeat(dqv, len(thv), axis=0)
-        self.th_offsets = np.tile(thv, (len(dqv), 1))
-        V = len(self.dq_vertices)
-        cross = (self.dq_vertices[:, :, None] * self.th_offsets[:, None, :]).reshape(V, n * p)
-        self.phi = np.concatenate([np.ones((V, 1)), self.dq_vertices, self.th_offsets, cross],
-                                  axis=1)                                       # (V, m)
+        dqs_v, ths_v = np.repeat(dqv, len(thv), axis=0), np.tile(thv, (len(dqv), 1))
+        V = len(dqs_v)
+        cross = (dqs_v[:, :, None] * ths_v[:, None, :]).reshape(V, n * p)
+        #: per vertex (rows) the monomials [1, dq, dth, dq_i dth_k] of the coefficients (V, m)
+        self.phi = np.concatenate([np.ones((V, 1)), dqs_v, ths_v, cross], axis=1)
 
     def _full_q(self, X: np.ndarray) -> np.ndarray:
         q = np.zeros((self.n, X.shape[1]))
