@@ -98,6 +98,24 @@ def test_each_box_bound_lies_above_the_box(paper):
             assert np.all(ub <= 1.02 * tr.values(c))
 
 
+def test_chunked_box_bounds_equal_one_batch(paper, monkeypatch):
+    # a seven-joint arm's vertex combinations are bounded in chunks to bound the memory: the
+    # chunks must give every box exactly its one-batch bound
+    import dob_design.bounds.torque_rate as tr_mod
+
+    problem, qss, A = paper
+    tr = TorqueRate(qss, A, DOMAIN, RATES)
+    rng = np.random.default_rng(11)
+    c = rng.uniform(DOMAIN[1, 0] + 0.05, DOMAIN[1, 1] - 0.05, (1, 37))
+    w = rng.uniform(1e-3, 0.05, (1, 37))
+    whole = tr.upper(c - w, c + w)
+    per_box = tr.phi.shape[0] * tr.n ** 2 * 9 * 8
+    monkeypatch.setattr(tr_mod, "CHUNK_BYTES", 5 * per_box)   # chunks of 5 boxes
+    chunked = tr.upper(c - w, c + w)
+    assert chunked.shape == (37,)
+    np.testing.assert_array_equal(chunked, whole)
+
+
 def test_the_certified_cap_lies_above_dense_samples(paper):
     problem, qss, A = paper
     rng = np.random.default_rng(7)

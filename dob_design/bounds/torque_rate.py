@@ -49,6 +49,9 @@ from .parts import PartsJob, Tasks, objective, run_parts
 
 __all__ = ["TorqueRate", "torque_rate_bound"]
 
+#: memory of one chunk of the vertex combinations of :meth:`TorqueRate.upper` (bytes)
+CHUNK_BYTES = 256 * 2**20
+
 
 class TorqueRate:
     """||A' D_Z(q, dq, theta) A|| over boxes of the joints D_Z reads, every vertex of the rate
@@ -118,7 +121,16 @@ class TorqueRate:
 
     def upper(self, L: np.ndarray, H: np.ndarray) -> np.ndarray:
         """Per box of the joints D_Z reads (d, N), an upper bound of ||D|| over the box and the
-        vertices (module docstring), inf where the forms are undefined."""
+        vertices (module docstring), inf where the forms are undefined. Boxes are bounded in
+        chunks of at most :data:`CHUNK_BYTES` of vertex combinations (a seven-joint arm has
+        2^8 vertices; its starting cells at once would take gigabytes); each box's bound is
+        its own, so the chunks change no bound."""
+        per_box = self.phi.shape[0] * self.n * self.n * (L.shape[0] + 8) * 8
+        step = max(1, CHUNK_BYTES // per_box)
+        return np.concatenate([self._upper(L[:, a:a + step], H[:, a:a + step])
+                               for a in range(0, L.shape[1], step)] or [np.zeros(0)])
+
+    def _upper(self, L: np.ndarray, H: np.ndarray) -> np.ndarray:
         n2, m, N = self.n * self.n, self.m, L.shape[1]
         C, R = box_form_inputs(L, H)
         c, lin, e = self._aa.forms(C, R)            # (m n2, N), (m n2, d, N), (m n2, N)
