@@ -49,32 +49,60 @@ class InvarianceData:
         return up(math.sqrt(up(up(2 * self.l_w) / self.w)))
 
 
+def _box_bound(d: InvarianceData, mu: float):
+    """The bound of :func:`boundary_bound` as a function ``(c_lo, c_hi) -> float`` for one
+    (d, mu), with the box-independent products rounded once and :func:`math.nextafter` called
+    directly: the branch and bound spends its time here.  ``nextafter(x, +-inf)`` is
+    :func:`~dob_design.rigorous.rounding.up` / ``down`` (both leave infinities of their own
+    direction and NaN unchanged), and ``x if x > 0.0 else 0.0`` is ``max(0.0, x)``, so every
+    operation is the rounded one of :func:`a_range` and :func:`boundary_bound`, bit for bit."""
+    nx, inf = math.nextafter, math.inf
+    sqrt = math.sqrt
+    l_w, w, k1 = d.l_w, d.w, d.kappa1
+    lam_max, lam_min = d.lambda_max, d.lambda_min
+    wk2 = up(d.w * d.kappa2_w)
+    wk3_mu = down(down(d.w * d.kappa3) / mu)
+
+    def a_bounds(c_lo, c_hi):
+        s_lo = nx(l_w - nx(0.5 * nx(w * nx(c_hi * c_hi, inf), inf), inf), -inf)
+        s_lo = s_lo if s_lo > 0.0 else 0.0
+        s_hi = nx(l_w - nx(0.5 * nx(w * nx(c_lo * c_lo, -inf), -inf), -inf), inf)
+        s_hi = s_hi if s_hi > 0.0 else 0.0
+        q = nx(s_lo / lam_max, -inf)
+        a_lo = nx(sqrt(q if q > 0.0 else 0.0), -inf)
+        a_lo = a_lo if a_lo > 0.0 else 0.0
+        return a_lo, nx(sqrt(nx(s_hi / lam_min, inf)), inf)
+
+    def bound(c_lo, c_hi):
+        a_lo, a_hi = a_bounds(c_lo, c_hi)
+        # max over a in [a_lo, a_hi] of -a^2 + m a, m = kappa1 c_hi (kappa1 a c <= m a, a >= 0):
+        # at most m^2 / 4 anywhere; at an end when the vertex m / 2 lies provably outside
+        m = k1 * c_hi
+        m_up = nx(m, inf)
+        if m_up / 2 < a_lo:
+            quad = nx(nx(m_up * a_lo, inf) - nx(a_lo * a_lo, -inf), inf)
+        elif nx(m, -inf) / 2 > a_hi:
+            quad = nx(nx(m_up * a_hi, inf) - nx(a_hi * a_hi, -inf), inf)
+        else:
+            quad = nx(nx(m_up * m_up, inf) / 4, inf)
+        # -(w kappa3 / mu) c^2 + w kappa2_w c <= -(w kappa3 / mu) c_lo^2 + w kappa2_w c_hi
+        drift = nx(wk2 * c_hi, inf)
+        damping = nx(wk3_mu * nx(c_lo * c_lo, -inf), -inf)
+        return nx(quad + nx(drift - damping, inf), inf)
+
+    return a_bounds, bound
+
+
 def a_range(d: InvarianceData, c_lo: float, c_hi: float) -> tuple[float, float]:
     """Bounds of ||e|| on the boundary for ||eta~|| in [c_lo, c_hi]: e' P_e e = l_w - w c^2/2
     lies in [s_lo, s_hi], every operation rounded outward."""
-    s_lo = max(0.0, down(d.l_w - up(0.5 * up(d.w * up(c_hi * c_hi)))))
-    s_hi = max(0.0, up(d.l_w - down(0.5 * down(d.w * down(c_lo * c_lo)))))
-    a_lo = max(0.0, down(math.sqrt(max(0.0, down(s_lo / d.lambda_max)))))
-    return a_lo, up(math.sqrt(up(s_hi / d.lambda_min)))
+    return _box_bound(d, 1.0)[0](float(c_lo), float(c_hi))
 
 
 def boundary_bound(d: InvarianceData, mu: float, c_lo: float, c_hi: float) -> float:
     """An upper bound of f over the boundary points with ||eta~|| in [c_lo, c_hi] (0 <= c_lo),
     every operation rounded outward (:mod:`dob_design.rigorous.rounding`)."""
-    a_lo, a_hi = a_range(d, c_lo, c_hi)
-    # max over a in [a_lo, a_hi] of -a^2 + m a, m = kappa1 c_hi (kappa1 a c <= m a, a >= 0): at
-    # most m^2 / 4 anywhere; at an end when the vertex m / 2 lies provably outside the range
-    m_up, m_dn = up(d.kappa1 * c_hi), down(d.kappa1 * c_hi)
-    if m_up / 2 < a_lo:
-        quad = up(up(m_up * a_lo) - down(a_lo * a_lo))
-    elif m_dn / 2 > a_hi:
-        quad = up(up(m_up * a_hi) - down(a_hi * a_hi))
-    else:
-        quad = up(up(m_up * m_up) / 4)
-    # -(w kappa3 / mu) c^2 + w kappa2_w c <= -(w kappa3 / mu) c_lo^2 + w kappa2_w c_hi
-    drift = up(up(d.w * d.kappa2_w) * c_hi)
-    damping = down(down(down(d.w * d.kappa3) / mu) * down(c_lo * c_lo))
-    return up(quad + up(drift - damping))
+    return _box_bound(d, mu)[1](float(c_lo), float(c_hi))
 
 
 def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000) -> dict:
@@ -86,22 +114,26 @@ def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000) -> dict
     """
     if not (mu > 0 and d.kappa3 > 0):
         return {"proved": False, "boxes": 0, "upper": math.inf}
+    bound = _box_bound(d, mu)[1]
     stack = [(0.0, d.c_max)]
+    pop, push = stack.pop, stack.append
     boxes, worst = 0, -math.inf
     while stack:
         if boxes >= max_boxes:
             return {"proved": False, "boxes": boxes,
-                    "upper": max(boundary_bound(d, mu, lo, hi) for lo, hi in stack)}
-        lo, hi = stack.pop()
-        ub = boundary_bound(d, mu, lo, hi)
+                    "upper": max(bound(lo, hi) for lo, hi in stack)}
+        lo, hi = pop()
+        ub = bound(lo, hi)
         boxes += 1
         if ub < 0:
-            worst = max(worst, ub)
+            if ub > worst:
+                worst = ub
             continue
         mid = 0.5 * (lo + hi)
         if not lo < mid < hi:       # cannot split further: a point where the bound is >= 0
             return {"proved": False, "boxes": boxes, "upper": ub}
-        stack += [(mid, hi), (lo, mid)]
+        push((mid, hi))
+        push((lo, mid))
     return {"proved": True, "boxes": boxes, "upper": worst}
 
 
