@@ -44,6 +44,9 @@ class ClosedLoop:
     outputs : casadi.Function
         ``(t, x, theta) -> (qr, e, tau, d_hat, d, tau_d)``; e = [q_r - q; dq_r - dq] and d the
         lumped disturbance (5).
+    error : casadi.Function
+        ``(t, x, theta) -> e``, the same expression as the output ``e`` (the same operations,
+        so the same values) without the torque and the disturbances.
     """
 
     model: Manipulator
@@ -54,6 +57,7 @@ class ClosedLoop:
     ode: ca.SX = field(repr=False)
     rhs: ca.Function = field(repr=False)
     outputs: ca.Function = field(repr=False)
+    error: ca.Function = field(repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -87,7 +91,8 @@ class ClosedLoop:
         rhs = ca.Function("rhs", [t, x, theta], [ode], ["t", "x", "theta"], ["xdot"])
         outputs = ca.Function("outputs", [t, x, theta], [qr, e, law.tau, law.d_hat, d, tau_d],
                               ["t", "x", "theta"], ["qr", "e", "tau", "d_hat", "d", "tau_d"])
-        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs)
+        error = ca.Function("error", [t, x, theta], [e], ["t", "x", "theta"], ["e"])
+        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, error)
 
     @property
     def n(self) -> int:
@@ -113,11 +118,12 @@ class ClosedLoop:
         M_bar0 = np.array(self.model.M(q0, self.model.theta_nominal))
         return np.concatenate([q0, dq0, self.controller.initial_state(q0, dq0, M_bar0)])
 
-    def outputs_on_grid(self, size: int) -> ca.Function:
-        """:attr:`outputs` mapped over ``size`` time points (compiled once per size)."""
-        key = ("outputs", size)
+    def outputs_on_grid(self, size: int, which: str = "outputs") -> ca.Function:
+        """:attr:`outputs` (or :attr:`error` for ``which="error"``) mapped over ``size`` time
+        points (compiled once per size)."""
+        key = (which, size)
         if key not in self._cache:
-            self._cache[key] = self.outputs.map(size)
+            self._cache[key] = getattr(self, which).map(size)
         return self._cache[key]
 
     def integrator(self, tgrid: np.ndarray, rtol: float, atol: float,

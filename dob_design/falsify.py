@@ -177,7 +177,7 @@ def _chunk_task(task: dict) -> list[dict]:
         except SolverError as exc:
             out.append({"steady_state_error": None, "max_error": None, "failed": str(exc)})
             continue
-        s = r.summary()
+        s = r.error_summary()
         out.append({"steady_state_error": s["steady_state_error"], "max_error": s["max_error"],
                     "steps": r.stats.get("nsteps")})
     return out

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,9 +14,18 @@ from .errors import InputError, SolverError
 __all__ = ["simulate", "SimulationResult"]
 
 
+#: The signals a run's outputs give on its grid, in the order of ``ClosedLoop.outputs``.
+SIGNALS = ("qr", "e", "tau", "d_hat", "d", "tau_d")
+
+
 @dataclass
 class SimulationResult:
     """Trajectories on the output grid; arrays are shaped (n, len(t)) except ``t``.
+
+    The signals (``qr``, ``e``, ``tau``, ``d_hat``, ``d``, ``tau_d``) are evaluated on the grid
+    when first read, by ``signals(names)`` (a dict of arrays): a run whose caller reads only
+    the tracking error (validation, falsification) does not evaluate the torque and the
+    disturbances at every output point, which cost as much as the integration.
 
     Attributes
     ----------
@@ -35,15 +45,24 @@ class SimulationResult:
     t: np.ndarray
     q: np.ndarray
     dq: np.ndarray
-    qr: np.ndarray
-    e: np.ndarray
-    tau: np.ndarray
-    d_hat: np.ndarray
-    d: np.ndarray
-    tau_d: np.ndarray
     xc: np.ndarray
+    signals: Callable[[tuple], dict] = field(repr=False, compare=False)
     stats: dict = field(default_factory=dict)
     info: dict = field(default_factory=dict)
+    _values: dict = field(default_factory=dict, repr=False, compare=False)
+
+    def _signal(self, name: str) -> np.ndarray:
+        if name not in self._values:
+            for k, v in self.signals(("e",) if name == "e" else SIGNALS).items():
+                self._values.setdefault(k, v)
+        return self._values[name]
+
+    qr = property(lambda self: self._signal("qr"), doc="The reference q_r.")
+    e = property(lambda self: self._signal("e"), doc="The tracking error [q_r - q; dq_r - dq].")
+    tau = property(lambda self: self._signal("tau"), doc="The applied torque.")
+    d_hat = property(lambda self: self._signal("d_hat"), doc="The disturbance estimate.")
+    d = property(lambda self: self._signal("d"), doc="The lumped disturbance (5).")
+    tau_d = property(lambda self: self._signal("tau_d"), doc="The external disturbance.")
 
     @property
     def error_norm(self) -> np.ndarray:
@@ -53,12 +72,17 @@ class SimulationResult:
     def _second_half(self) -> np.ndarray:
         return self.t >= self.t[0] + 0.5 * (self.t[-1] - self.t[0])
 
+    def error_summary(self) -> dict:
+        """The tracking figures of merit of :meth:`summary` (the tracking error alone)."""
+        late = self._second_half()
+        return {"max_error": float(self.error_norm.max()),
+                "steady_state_error": float(self.error_norm[late].max())}
+
     def summary(self) -> dict:
         """The figures of merit the CLI prints and writes."""
         late = self._second_half()
         return {
-            "max_error": float(self.error_norm.max()),
-            "steady_state_error": float(self.error_norm[late].max()),
+            **self.error_summary(),
             "max_estimation_error": float(np.linalg.norm(self.d_hat - self.d, axis=0)[late].max()),
             "max_torque": float(np.abs(self.tau).max()),
         }
@@ -185,10 +209,16 @@ def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float 
     xs = np.concatenate(columns, axis=1)
     stats.update(wall_time_s=time.perf_counter() - start, success=True)
     n = loop.n
-    outs = loop.outputs_on_grid(tgrid.size)(tgrid.reshape(1, -1), xs, theta)
-    qr, e, tau, d_hat, d, tau_d = (np.array(o) for o in outs)
+
+    def signals(names):
+        if names == ("e",):
+            return {"e": np.array(loop.outputs_on_grid(tgrid.size, "error")(
+                tgrid.reshape(1, -1), xs, theta))}
+        outs = loop.outputs_on_grid(tgrid.size)(tgrid.reshape(1, -1), xs, theta)
+        return {k: np.array(o) for k, o in zip(SIGNALS, outs)}
+
     info = {**loop.controller.describe(), "disturbance": loop.disturbance.name,
             "t_final": t_final, "model": loop.model.name,
             "theta": theta.tolist()}
-    return SimulationResult(t=tgrid, q=xs[:n], dq=xs[n:2 * n], qr=qr, e=e, tau=tau, d_hat=d_hat,
-                            d=d, tau_d=tau_d, xc=xs[2 * n:], stats=stats, info=info)
+    return SimulationResult(t=tgrid, q=xs[:n], dq=xs[n:2 * n], xc=xs[2 * n:], signals=signals,
+                            stats=stats, info=info)

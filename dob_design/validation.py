@@ -130,7 +130,7 @@ def _run_case(task):
                      rtol=1e-8, atol=1e-10, dt=0.01, max_steps=max_steps)
     except SolverError as exc:
         return None, str(exc), None, None
-    return r.summary(), None, r.error_norm, r.t
+    return r.error_summary(), None, r.error_norm, r.t
 
 
 def simulated_limit(problem: Problem, mu0: float, cases_at, steps: int, t_final: float,
