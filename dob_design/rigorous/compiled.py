@@ -168,13 +168,29 @@ def _compiler():
     return shutil.which(os.environ.get("CC", "gcc")) or shutil.which("cc")
 
 
+#: version banners asked of each compiler, by (path, size, modification time) of its file
+_VERSIONS: dict = {}
+
+
 def _compiler_version(cc: str) -> str:
-    """The compiler's own version banner (part of the cache key: a new compiler rebuilds)."""
+    """The compiler's own version banner (part of the cache key: a new compiler rebuilds).
+    Asked once per process and compiler file (a replaced file is asked again): a kappa2 search
+    builds several libraries, and each ``cc --version`` is a process of its own."""
+    try:
+        st = os.stat(cc)
+        key = (cc, st.st_size, st.st_mtime_ns)
+    except OSError:
+        key = None
+    if key is not None and key in _VERSIONS:
+        return _VERSIONS[key]
     try:
         r = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
-        return r.stdout.strip()
+        out = r.stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return ""
+    if key is not None:
+        _VERSIONS[key] = out
+    return out
 
 
 def cache_dir() -> str:
