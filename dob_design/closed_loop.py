@@ -12,6 +12,7 @@ The controller uses the nominal parameters ``theta_nominal`` of the model.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -23,6 +24,12 @@ from .model import Manipulator
 from .signals import T_SYM, Signal, common_period
 
 __all__ = ["ClosedLoop", "PAPER_Q0", "PAPER_DQ0"]
+
+#: The compiled integrators and mapped outputs of the loops built in this process, by the
+#: content of their functions (a loop rebuilt for another observer start, which only sets
+#: x(0), finds those of the first); cleared past :data:`_SHARED_MAX` loops.
+_SHARED: dict = {}
+_SHARED_MAX = 64
 
 #: Initial condition of Section 4: q(0) = [pi/36; pi/4.5], dq(0) = 0.
 PAPER_Q0 = np.array([np.pi / 36, np.pi / 4.5])
@@ -92,7 +99,14 @@ class ClosedLoop:
         outputs = ca.Function("outputs", [t, x, theta], [qr, e, law.tau, law.d_hat, d, tau_d],
                               ["t", "x", "theta"], ["qr", "e", "tau", "d_hat", "d", "tau_d"])
         error = ca.Function("error", [t, x, theta], [e], ["t", "x", "theta"], ["e"])
-        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, error)
+        # equal serialisations are the same expressions of (t, x, theta), hence the same
+        # integrator and outputs, operation for operation
+        key = hashlib.sha256("\0".join(f.serialize() for f in (rhs, outputs, error))
+                             .encode()).hexdigest()
+        if key not in _SHARED and len(_SHARED) >= _SHARED_MAX:
+            _SHARED.clear()
+        cache = _SHARED.setdefault(key, {})
+        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, error, cache)
 
     @property
     def n(self) -> int:
