@@ -396,18 +396,18 @@ class Kappa2Problem:
         d, k = centres.shape
         r0 = frac * (self.hi - self.lo)
         self.split_curvature = None
-        pts = [centres]
-        for fac in (1.0, 2.0):
-            for j in range(d):
-                R = np.zeros((d, k))
-                R[j] = fac * r0[j]
-                pts.append((centres - R, centres + R))
-        u0 = self.upper(centres, centres)
-        a = np.zeros(d)
+        # the point boxes, then per dimension the boxes of radius r0_j and 2 r0_j, bounded in
+        # one call (the bound of a box is a function of that box alone)
+        Ls, Hs = [centres], [centres]
         for j in range(d):
             R1 = np.zeros((d, k)); R1[j] = r0[j]
-            u1 = self.upper(centres - R1, centres + R1)
-            u2 = self.upper(centres - 2 * R1, centres + 2 * R1)
+            Ls += [centres - R1, centres - 2 * R1]
+            Hs += [centres + R1, centres + 2 * R1]
+        u = self.upper(np.concatenate(Ls, axis=1), np.concatenate(Hs, axis=1)).reshape(-1, k)
+        u0 = u[0]
+        a = np.zeros(d)
+        for j in range(d):
+            u1, u2 = u[1 + 2 * j], u[2 + 2 * j]
             ok = np.isfinite(u0) & np.isfinite(u1) & np.isfinite(u2)
             if ok.any():
                 a[j] = max(0.0, float(np.median((u2[ok] - 2 * u1[ok] + u0[ok])
