@@ -51,9 +51,6 @@ class ClosedLoop:
     outputs : casadi.Function
         ``(t, x, theta) -> (qr, e, tau, d_hat, d, tau_d)``; e = [q_r - q; dq_r - dq] and d the
         lumped disturbance (5).
-    error : casadi.Function
-        ``(t, x, theta) -> e``, the same expression as the output ``e`` (the same operations,
-        so the same values) without the torque and the disturbances.
     """
 
     model: Manipulator
@@ -64,7 +61,6 @@ class ClosedLoop:
     ode: ca.SX = field(repr=False)
     rhs: ca.Function = field(repr=False)
     outputs: ca.Function = field(repr=False)
-    error: ca.Function = field(repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
     @classmethod
@@ -98,15 +94,13 @@ class ClosedLoop:
         rhs = ca.Function("rhs", [t, x, theta], [ode], ["t", "x", "theta"], ["xdot"])
         outputs = ca.Function("outputs", [t, x, theta], [qr, e, law.tau, law.d_hat, d, tau_d],
                               ["t", "x", "theta"], ["qr", "e", "tau", "d_hat", "d", "tau_d"])
-        error = ca.Function("error", [t, x, theta], [e], ["t", "x", "theta"], ["e"])
         # equal serialisations are the same expressions of (t, x, theta), hence the same
         # integrator and outputs, operation for operation
-        key = hashlib.sha256("\0".join(f.serialize() for f in (rhs, outputs, error))
-                             .encode()).hexdigest()
+        key = hashlib.sha256((rhs.serialize() + "\0" + outputs.serialize()).encode()).hexdigest()
         if key not in _SHARED and len(_SHARED) >= _SHARED_MAX:
             _SHARED.clear()
         cache = _SHARED.setdefault(key, {})
-        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, error, cache)
+        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, cache)
 
     @property
     def n(self) -> int:
@@ -132,13 +126,23 @@ class ClosedLoop:
         M_bar0 = np.array(self.model.M(q0, self.model.theta_nominal))
         return np.concatenate([q0, dq0, self.controller.initial_state(q0, dq0, M_bar0)])
 
-    def outputs_on_grid(self, size: int, which: str = "outputs") -> ca.Function:
-        """:attr:`outputs` (or :attr:`error` for ``which="error"``) mapped over ``size`` time
-        points (compiled once per size)."""
-        key = (which, size)
+    def outputs_on_grid(self, size: int) -> ca.Function:
+        """:attr:`outputs` mapped over ``size`` time points (compiled once per size)."""
+        key = ("outputs", size)
         if key not in self._cache:
-            self._cache[key] = getattr(self, which).map(size)
+            self._cache[key] = self.outputs.map(size)
         return self._cache[key]
+
+    def error(self, tgrid: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The output ``e = [q_r - q; dq_r - dq]`` on ``tgrid`` from the trajectory (q, dq):
+        the reference on the grid (evaluated once per grid) minus the states, the same
+        subtractions of the same values as :attr:`outputs` makes, without its torque and
+        disturbances."""
+        key = ("reference", tgrid[0], tgrid[-1], tgrid.size, float(np.sum(tgrid)))
+        if key not in self._cache:
+            self._cache[key] = self.reference.evaluate(tgrid)[:2]
+        qr, dqr = self._cache[key]
+        return np.concatenate([qr - q, dqr - dq])
 
     def integrator(self, tgrid: np.ndarray, rtol: float, atol: float,
                    max_num_steps: int = 200000) -> ca.Function:

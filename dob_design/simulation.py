@@ -212,8 +212,7 @@ def simulate(loop: ClosedLoop, t_final: float = 40.0, plant="actual", dt: float 
 
     def signals(names):
         if names == ("e",):
-            return {"e": np.array(loop.outputs_on_grid(tgrid.size, "error")(
-                tgrid.reshape(1, -1), xs, theta))}
+            return {"e": loop.error(tgrid, xs[:n], xs[n:2 * n])}
         outs = loop.outputs_on_grid(tgrid.size)(tgrid.reshape(1, -1), xs, theta)
         return {k: np.array(o) for k, o in zip(SIGNALS, outs)}
 
