@@ -15,6 +15,7 @@ from ..errors import InputError, SolverError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.affine import AffineFunction, box_form_inputs
+from .kappa2_polish import polish
 from ..rigorous.compiled import DOUBLE_P as _dp
 from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
@@ -581,34 +582,9 @@ class Kappa2Problem:
                                  self.theta_lo, self.theta_hi)
 
     def polish(self, starts):
-        """Multi-start IPOPT: maximise ||d/dt eta*||^2 subject to V <= l and the boxes."""
-        f, qss = self.f_sym
-        n = self.n
-        z = ca.vertcat(qss.t, qss.e, qss.eta_tilde, qss.theta)
-        obj = ca.sumsqr(qss.eta_star_dot)
-        cons = ca.bilin(self.P, qss.e, qss.e) + 0.5 * self.weight * ca.sumsqr(qss.eta_tilde)
-        solver = ca.nlpsol("kappa2_polish", "ipopt", {"x": z, "f": -obj, "g": cons},
-                           {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-                            "ipopt.max_iter": 200, "ipopt.tol": 1e-10})
-        big = 1e6
-        lbx = np.concatenate([[0.0], -big * np.ones(3 * n), self.theta_lo])
-        ubx = np.concatenate([[self.period], big * np.ones(3 * n), self.theta_hi])
-        best, best_pt = -np.inf, None
-        for x0 in starts.T:
-            try:
-                sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=self.l)
-            except RuntimeError:
-                continue
-            x = np.clip(np.array(sol["x"]).ravel(), lbx, ubx)
-            t, e, eta, th = x[:1], x[1:1 + 2 * n], x[1 + 2 * n:1 + 3 * n], x[1 + 3 * n:]
-            V = e @ self.P @ e + 0.5 * self.weight * eta @ eta
-            if V > self.l:  # pull back inside Omega_l so the value is attained at a feasible point
-                s = np.sqrt(self.l / V) * (1 - 1e-12)
-                e, eta = e * s, eta * s
-            val = self.point_values(t, e[:, None], eta[:, None], th[:, None])[0]
-            if val > best:
-                best, best_pt = val, np.concatenate([t, e, eta, th])
-        return best, best_pt
+        """Multi-start IPOPT: maximise ||d/dt eta*||^2 subject to V <= l and the boxes
+        (:func:`~dob_design.bounds.kappa2_polish.polish`)."""
+        return polish(self, starts)
 
     def sensitivity(self, t, e, eta, theta) -> np.ndarray:
         """Typical |d f / d y| per branching variable y = (t, e), from sample points."""
