@@ -8,6 +8,7 @@ implementation, the operation tuples it and the generated C run, and
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import math
 
 import casadi as ca
@@ -212,6 +213,24 @@ def instructions(f: ca.Function):
     return ops
 
 
+#: the instruction lists decoded in this process, by the content of the function (its
+#: serialisation): the kappa2 searches over nested level sets decode the same g, D and T once
+#: (the compiled kernel is looked up by its source, :func:`~.compiled.build_library`)
+_DECODED: dict = {}
+_DECODED_MAX = 256
+
+
+def _instructions_once(f: ca.Function) -> list:
+    """:func:`instructions` of ``f``, decoded once per content (the list is not modified)."""
+    key = hashlib.sha256(f.serialize().encode()).hexdigest()
+    if key not in _DECODED:
+        ops = instructions(f)
+        if len(_DECODED) >= _DECODED_MAX:
+            _DECODED.clear()
+        _DECODED[key] = ops
+    return _DECODED[key]
+
+
 def box_form_inputs(L, H):
     """Centres and radii with [L, H] inside [C - R, C + R] in exact arithmetic."""
     C = 0.5 * L + 0.5 * H
@@ -234,9 +253,9 @@ class AffineFunction:
         if f.n_in() != 1 or f.n_out() != 1 or not f.sparsity_in(0).is_dense():
             raise InputError("f", "affine evaluation needs one dense input and one output")
         self.name = f.name()
-        self.ops = instructions(f)
         self.d, self.m, self.sz_w = f.nnz_in(0), f.nnz_out(0), f.sz_w()
         self.threads = None if threads is None else max(1, int(threads))
+        self.ops = _instructions_once(f)
         self._fn = None
         if use_c:
             cname = "aa_" + "".join(ch if ch.isalnum() else "_" for ch in self.name)
