@@ -102,3 +102,32 @@ def test_boundary_ranges_are_rounded_outward_in_exact_arithmetic():
                      + F(d.w) * F(d.kappa2_w) * cc)
                 assert ub >= f
     assert cancelled > 0  # the cancellation case was exercised
+
+
+def test_compiled_walk_is_the_python_walk():
+    """The generated-C branch and bound (the default where a compiler exists) against the
+    Python walk, whose bound the tests above check against exact arithmetic and a dense grid:
+    the same verdict, box count and bound on proved runs, on runs stopped by the budget and on
+    runs stopped at a point where the bound is >= 0 (around each mu the test decides)."""
+    import os
+
+    import pytest
+
+    from dob_design.bounds import invariance
+
+    if invariance._c_walk() is None:
+        if os.environ.get("CI"):
+            raise AssertionError("CI has a C compiler: the compiled walk must be exercised")
+        pytest.skip("no C compiler")
+    rng = np.random.default_rng(17)
+    kinds = set()
+    for d in [PAPER] + [random_data(rng) for _ in range(25)]:
+        mu0 = mu_direct(d, max_boxes=2000)["mu"]
+        for mu in (mu0 * f for f in (0.5, 1.0, 1.0001, 1.5, 10.0)):
+            for budget in (1, 7, 300, 20000):
+                c = prove_decrease(d, mu, budget)
+                p = prove_decrease(d, mu, budget, compiled=False)
+                assert c == p
+                kinds.add("proved" if p["proved"] else
+                          "budget" if p["boxes"] == budget else "point")
+    assert kinds == {"proved", "budget", "point"}

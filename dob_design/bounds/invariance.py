@@ -22,9 +22,11 @@ with mu, so the largest proved mu is found by bisection (a proved mu proves ever
 
 from __future__ import annotations
 
+import ctypes
 import math
 from dataclasses import dataclass
 
+from ..rigorous.compiled import DOUBLE_P, build_library
 from ..rigorous.rounding import down, up
 
 __all__ = ["InvarianceData", "boundary_bound", "prove_decrease", "mu_direct", "largest_proved"]
@@ -105,15 +107,109 @@ def boundary_bound(d: InvarianceData, mu: float, c_lo: float, c_hi: float) -> fl
     return _box_bound(d, mu)[1](float(c_lo), float(c_hi))
 
 
-def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000) -> dict:
+#: :func:`prove_decrease` in C: the operations of :func:`_box_bound` in the same order, each
+#: rounded with nextafter (the library is built without contraction to fused multiply-adds
+#: and without fast-math, :data:`~dob_design.rigorous.compiled.CFLAGS`), and the same
+#: depth-first walk (upper half pushed first); returns 1 proved, 0 not proved, -1 when the
+#: stack of ``cap`` boxes would overflow (the Python walk then runs)
+_C_SOURCE = r"""
+#include <math.h>
+#define UP(x) nextafter((x), INFINITY)
+#define DN(x) nextafter((x), -INFINITY)
+#define POS(x) ((x) > 0.0 ? (x) : 0.0)
+static double bound(const double *k, double c_lo, double c_hi) {
+  double l_w = k[0], w = k[1], k1 = k[2], lam_max = k[3], lam_min = k[4], wk2 = k[5], wk3 = k[6];
+  double s_lo = DN(l_w - UP(0.5 * UP(w * UP(c_hi * c_hi)))); s_lo = POS(s_lo);
+  double s_hi = UP(l_w - DN(0.5 * DN(w * DN(c_lo * c_lo)))); s_hi = POS(s_hi);
+  double q = DN(s_lo / lam_max);
+  double a_lo = DN(sqrt(POS(q))); a_lo = POS(a_lo);
+  double a_hi = UP(sqrt(UP(s_hi / lam_min)));
+  double m = k1 * c_hi, m_up = UP(m), quad;
+  if (m_up / 2 < a_lo) quad = UP(UP(m_up * a_lo) - DN(a_lo * a_lo));
+  else if (DN(m) / 2 > a_hi) quad = UP(UP(m_up * a_hi) - DN(a_hi * a_hi));
+  else quad = UP(UP(m_up * m_up) / 4);
+  double drift = UP(wk2 * c_hi), damping = DN(wk3 * DN(c_lo * c_lo));
+  return UP(quad + UP(drift - damping));
+}
+int prove_decrease(const double *k, double c_max, long long max_boxes, long long cap,
+                   double *slo, double *shi, long long *boxes_out, double *upper) {
+  long long sp = 1, boxes = 0;
+  double worst = -INFINITY;
+  slo[0] = 0.0; shi[0] = c_max;
+  while (sp > 0) {
+    if (boxes >= max_boxes) {
+      double u = bound(k, slo[0], shi[0]);
+      for (long long i = 1; i < sp; i++) { double b = bound(k, slo[i], shi[i]); if (b > u) u = b; }
+      *boxes_out = boxes; *upper = u; return 0;
+    }
+    sp--;
+    double lo = slo[sp], hi = shi[sp];
+    double ub = bound(k, lo, hi);
+    boxes++;
+    if (ub < 0) { if (ub > worst) worst = ub; continue; }
+    double mid = 0.5 * (lo + hi);
+    if (!(lo < mid && mid < hi)) { *boxes_out = boxes; *upper = ub; return 0; }
+    if (sp + 2 > cap) return -1;
+    slo[sp] = mid; shi[sp] = hi; sp++;
+    slo[sp] = lo; shi[sp] = mid; sp++;
+  }
+  *boxes_out = boxes; *upper = worst; return 1;
+}
+"""
+#: boxes the C walk's stack holds (its depth is at most about 1,100 bisections of a float)
+_C_STACK = 4096
+_C_FN: list = []
+
+
+def _c_walk():
+    """The compiled walk (None without a C compiler; built and loaded once per process)."""
+    if not _C_FN:
+        lib = build_library(_C_SOURCE, "invariance")
+        fn = None if lib is None else lib.prove_decrease
+        if fn is not None:
+            fn.restype = ctypes.c_int
+            fn.argtypes = [DOUBLE_P, ctypes.c_double, ctypes.c_longlong, ctypes.c_longlong,
+                           DOUBLE_P, DOUBLE_P, ctypes.POINTER(ctypes.c_longlong), DOUBLE_P]
+        _C_FN.append(fn)
+    return _C_FN[0]
+
+
+def _prove_decrease_c(d: InvarianceData, mu: float, max_boxes: int) -> dict | None:
+    """:func:`prove_decrease` by the compiled walk, or None where it does not apply (no
+    compiler, a budget that is not an integer, non-positive eigenvalue bounds, for which the
+    Python walk raises, or a stack overflow)."""
+    fn = _c_walk()
+    if (fn is None or not isinstance(max_boxes, int) or isinstance(max_boxes, bool)
+            or not (d.lambda_min > 0 and d.lambda_max > 0)):
+        return None
+    k = (ctypes.c_double * 7)(float(d.l_w), float(d.w), float(d.kappa1), float(d.lambda_max),
+                              float(d.lambda_min), up(d.w * d.kappa2_w),
+                              down(down(d.w * d.kappa3) / mu))
+    slo, shi = (ctypes.c_double * _C_STACK)(), (ctypes.c_double * _C_STACK)()
+    boxes, upper = ctypes.c_longlong(0), ctypes.c_double(0.0)
+    r = fn(k, float(d.c_max), max_boxes, _C_STACK, slo, shi, ctypes.byref(boxes),
+           ctypes.byref(upper))
+    if r < 0:
+        return None
+    return {"proved": r == 1, "boxes": int(boxes.value), "upper": float(upper.value)}
+
+
+def prove_decrease(d: InvarianceData, mu: float, max_boxes: int = 20000,
+                   compiled: bool = True) -> dict:
     """Branch and bound over c: {"proved": bool, "boxes": int, "upper": the largest bound of a
     box left unresolved (or the largest of all when proved, always < 0 then)}.
 
     A box whose bound is negative is done; one whose bound is >= 0 is bisected, until
-    ``max_boxes`` boxes have been bounded (then "proved" is False).
+    ``max_boxes`` boxes have been bounded (then "proved" is False).  The walk runs in generated
+    C when a compiler is available (``compiled``; the same rounded operations in the same
+    order, so the same result), else here.
     """
     if not (mu > 0 and d.kappa3 > 0):
         return {"proved": False, "boxes": 0, "upper": math.inf}
+    if compiled:
+        out = _prove_decrease_c(d, mu, max_boxes)
+        if out is not None:
+            return out
     bound = _box_bound(d, mu)[1]
     stack = [(0.0, d.c_max)]
     pop, push = stack.pop, stack.append
