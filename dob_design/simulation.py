@@ -23,9 +23,11 @@ class SimulationResult:
     """Trajectories on the output grid; arrays are shaped (n, len(t)) except ``t``.
 
     The signals (``qr``, ``e``, ``tau``, ``d_hat``, ``d``, ``tau_d``) are evaluated on the grid
-    when first read, by ``signals(names)`` (a dict of arrays): a run whose caller reads only
-    the tracking error (validation, falsification) does not evaluate the torque and the
-    disturbances at every output point, which cost as much as the integration.
+    when first read, by ``signals(names)`` (a dict of arrays; ``e`` alone is the reference on
+    the grid minus the states, :meth:`ClosedLoop.error`): a run whose caller reads only the
+    tracking error (validation, falsification) does not evaluate the torque and the
+    disturbances at every output point, which cost about as much as the integration.  A
+    pickled result carries every signal.
 
     Attributes
     ----------
@@ -56,6 +58,11 @@ class SimulationResult:
             for k, v in self.signals(("e",) if name == "e" else SIGNALS).items():
                 self._values.setdefault(k, v)
         return self._values[name]
+
+    def __getstate__(self):
+        for name in SIGNALS:
+            self._signal(name)
+        return {**self.__dict__, "signals": None, "_values": dict(self._values)}
 
     qr = property(lambda self: self._signal("qr"), doc="The reference q_r.")
     e = property(lambda self: self._signal("e"), doc="The tracking error [q_r - q; dq_r - dq].")

@@ -106,3 +106,40 @@ def test_bad_plant_and_time():
         simulate_paper("dob", plant=[1.0, 2.0, 3.0])
     with pytest.raises(InputError, match="^t_final:"):
         simulate_paper("dob", t_final=-1.0)
+
+
+def test_signals_read_on_demand_are_the_loop_outputs():
+    """The signals a result evaluates when first read (the error alone from the reference on
+    the grid, the others from the mapped outputs), against the loop's own ``outputs`` called
+    at every grid point: bit for bit, in either order of reading; a loop rebuilt for another
+    observer start shares the compiled integrators and gives the same run; a pickled result
+    carries every signal."""
+    import pickle
+
+    from dob_design import paper_problem
+
+    p = paper_problem()
+    loop = p.closed_loop(p.controller("dob", mu=1e-3))
+    theta = p.model.theta_actual
+    first = simulate(loop, t_final=3.0, plant=theta, max_steps=100_000)
+    e_first = first.e                      # the error alone, before the other signals
+    outs = [np.array(o) for o in loop.outputs.map(first.t.size)(first.t.reshape(1, -1),
+                                                                  np.vstack([first.q, first.dq,
+                                                                             first.xc]),
+                                                                  theta)]
+    assert np.array_equal(e_first, outs[1])
+    second = simulate(loop, t_final=3.0, plant=theta, max_steps=100_000)
+    tau = second.tau                       # every signal, then the error
+    for name, ref in zip(("qr", "e", "tau", "d_hat", "d", "tau_d"), outs):
+        assert np.array_equal(getattr(second, name), ref), name
+    assert np.array_equal(tau, outs[2])
+    assert second.error_summary() == {k: first.summary()[k]
+                                      for k in ("max_error", "steady_state_error")}
+    again = p.closed_loop(p.controller("dob", mu=1e-3, eta0=np.zeros(2)))
+    assert again._cache is loop._cache     # the same functions: the same compiled integrators
+    third = simulate(again, t_final=3.0, plant=theta, max_steps=100_000)
+    assert np.array_equal(third.q, first.q) and np.array_equal(third.e, e_first)
+    other = p.closed_loop(p.controller("dob", mu=2e-3))
+    assert other._cache is not loop._cache
+    back = pickle.loads(pickle.dumps(first))
+    assert back.signals is None and np.array_equal(back.d_hat, outs[3])
