@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import numbers
 from dataclasses import dataclass
 
 from ..rigorous.compiled import DOUBLE_P, build_library
@@ -179,7 +180,7 @@ def _prove_decrease_c(d: InvarianceData, mu: float, max_boxes: int) -> dict | No
     compiler, a budget that is not an integer, non-positive eigenvalue bounds, for which the
     Python walk raises, or a stack overflow)."""
     fn = _c_walk()
-    if (fn is None or not isinstance(max_boxes, int) or isinstance(max_boxes, bool)
+    if (fn is None or not isinstance(max_boxes, numbers.Integral) or isinstance(max_boxes, bool)
             or not (d.lambda_min > 0 and d.lambda_max > 0)):
         return None
     k = (ctypes.c_double * 7)(float(d.l_w), float(d.w), float(d.kappa1), float(d.lambda_max),
@@ -187,7 +188,7 @@ def _prove_decrease_c(d: InvarianceData, mu: float, max_boxes: int) -> dict | No
                               down(down(d.w * d.kappa3) / mu))
     slo, shi = (ctypes.c_double * _C_STACK)(), (ctypes.c_double * _C_STACK)()
     boxes, upper = ctypes.c_longlong(0), ctypes.c_double(0.0)
-    r = fn(k, float(d.c_max), max_boxes, _C_STACK, slo, shi, ctypes.byref(boxes),
+    r = fn(k, float(d.c_max), int(max_boxes), _C_STACK, slo, shi, ctypes.byref(boxes),
            ctypes.byref(upper))
     if r < 0:
         return None
