@@ -12,6 +12,7 @@ The controller uses the nominal parameters ``theta_nominal`` of the model.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -23,6 +24,12 @@ from .model import Manipulator
 from .signals import T_SYM, Signal, common_period
 
 __all__ = ["ClosedLoop", "PAPER_Q0", "PAPER_DQ0"]
+
+#: The compiled integrators and mapped outputs of the loops built in this process, by the
+#: content of their functions (a loop rebuilt for another observer start, which only sets
+#: x(0), finds those of the first); cleared past :data:`_SHARED_MAX` loops.
+_SHARED: dict = {}
+_SHARED_MAX = 64
 
 #: Initial condition of Section 4: q(0) = [pi/36; pi/4.5], dq(0) = 0.
 PAPER_Q0 = np.array([np.pi / 36, np.pi / 4.5])
@@ -87,7 +94,13 @@ class ClosedLoop:
         rhs = ca.Function("rhs", [t, x, theta], [ode], ["t", "x", "theta"], ["xdot"])
         outputs = ca.Function("outputs", [t, x, theta], [qr, e, law.tau, law.d_hat, d, tau_d],
                               ["t", "x", "theta"], ["qr", "e", "tau", "d_hat", "d", "tau_d"])
-        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs)
+        # equal serialisations are the same expressions of (t, x, theta), hence the same
+        # integrator and outputs, operation for operation
+        key = hashlib.sha256((rhs.serialize() + "\0" + outputs.serialize()).encode()).hexdigest()
+        if key not in _SHARED and len(_SHARED) >= _SHARED_MAX:
+            _SHARED.clear()
+        cache = _SHARED.setdefault(key, {})
+        return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, cache)
 
     @property
     def n(self) -> int:
@@ -119,6 +132,17 @@ class ClosedLoop:
         if key not in self._cache:
             self._cache[key] = self.outputs.map(size)
         return self._cache[key]
+
+    def error(self, tgrid: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """The output ``e = [q_r - q; dq_r - dq]`` on ``tgrid`` from the trajectory (q, dq):
+        the reference on the grid (evaluated once per grid) minus the states, the same
+        subtractions of the same values as :attr:`outputs` makes, without its torque and
+        disturbances."""
+        key = ("reference", tgrid[0], tgrid[-1], tgrid.size, float(np.sum(tgrid)))
+        if key not in self._cache:
+            self._cache[key] = self.reference.evaluate(tgrid)[:2]
+        qr, dqr = self._cache[key]
+        return np.concatenate([qr - q, dqr - dq])
 
     def integrator(self, tgrid: np.ndarray, rtol: float, atol: float,
                    max_num_steps: int = 200000) -> ca.Function:
