@@ -12,7 +12,6 @@ The controller uses the nominal parameters ``theta_nominal`` of the model.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -21,15 +20,15 @@ import numpy as np
 from .controller import LoopSymbols, OuterController
 from .errors import InputError
 from .model import Manipulator
+from .rigorous.compiled import content_key, memo
 from .signals import T_SYM, Signal, common_period
 
 __all__ = ["ClosedLoop", "PAPER_Q0", "PAPER_DQ0"]
 
 #: The compiled integrators and mapped outputs of the loops built in this process, by the
 #: content of their functions (a loop rebuilt for another observer start, which only sets
-#: x(0), finds those of the first); cleared past :data:`_SHARED_MAX` loops.
+#: x(0), finds those of the first); emptied at 64 loops.
 _SHARED: dict = {}
-_SHARED_MAX = 64
 
 #: Initial condition of Section 4: q(0) = [pi/36; pi/4.5], dq(0) = 0.
 PAPER_Q0 = np.array([np.pi / 36, np.pi / 4.5])
@@ -96,10 +95,7 @@ class ClosedLoop:
                               ["t", "x", "theta"], ["qr", "e", "tau", "d_hat", "d", "tau_d"])
         # equal serialisations are the same expressions of (t, x, theta), hence the same
         # integrator and outputs, operation for operation
-        key = hashlib.sha256((rhs.serialize() + "\0" + outputs.serialize()).encode()).hexdigest()
-        if key not in _SHARED and len(_SHARED) >= _SHARED_MAX:
-            _SHARED.clear()
-        cache = _SHARED.setdefault(key, {})
+        cache = memo(_SHARED, content_key(rhs, outputs), dict)
         return cls(model, controller, reference, disturbance, x, ode, rhs, outputs, cache)
 
     @property

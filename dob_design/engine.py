@@ -74,11 +74,9 @@ def problem_from_bytes(data: bytes):
 
 def worker_cache(key, make):
     """``make()`` once per process and ``key`` (a hashable of plain data)."""
-    if key not in _CACHE:
-        if len(_CACHE) > 64:
-            _CACHE.clear()
-        _CACHE[key] = make()
-    return _CACHE[key]
+    from .rigorous.compiled import memo
+
+    return memo(_CACHE, key, make)
 
 
 def processes() -> int:

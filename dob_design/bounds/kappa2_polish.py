@@ -10,17 +10,16 @@ second on a 3-link arm).
 
 from __future__ import annotations
 
-import hashlib
-
 import casadi as ca
 import numpy as np
+
+from ..rigorous.compiled import content_key, memo
 
 __all__ = ["polish"]
 
 #: the IPOPT solvers built in this process, by the content of their problem (serialised
-#: expressions); cleared past :data:`SOLVERS_MAX`
+#: expressions); emptied at 32 solvers
 _SOLVERS: dict = {}
-SOLVERS_MAX = 32
 #: IPOPT's options (quiet, at most 200 iterations)
 OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
            "ipopt.max_iter": 200, "ipopt.tol": 1e-10}
@@ -29,12 +28,9 @@ OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
 def _solver(z, f, g):
     """``nlpsol`` of min f(z) s.t. g(z), once per content: a solve depends on the problem
     and its inputs alone (IPOPT keeps no warm start between calls)."""
-    key = hashlib.sha256(ca.Function("nlp", [z], [f, g]).serialize().encode()).hexdigest()
-    if key not in _SOLVERS:
-        if len(_SOLVERS) >= SOLVERS_MAX:
-            _SOLVERS.clear()
-        _SOLVERS[key] = ca.nlpsol("kappa2_polish", "ipopt", {"x": z, "f": f, "g": g}, OPTIONS)
-    return _SOLVERS[key]
+    return memo(_SOLVERS, content_key(ca.Function("nlp", [z], [f, g])),
+                lambda: ca.nlpsol("kappa2_polish", "ipopt", {"x": z, "f": f, "g": g}, OPTIONS),
+                32)
 
 
 def polish(prob, starts):

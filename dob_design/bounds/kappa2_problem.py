@@ -15,7 +15,6 @@ from ..errors import InputError, SolverError
 from ..lyapunov import ErrorLyapunov
 from ..quasi_steady_state import QuasiSteadyState
 from ..rigorous.affine import AffineFunction, box_form_inputs
-from .kappa2_polish import polish
 from ..rigorous.compiled import DOUBLE_P as _dp
 from ..rigorous.compiled import INT_P as _ip
 from ..rigorous.compiled import as_double_p as _ptr
@@ -31,6 +30,7 @@ from ..signals import PERIOD_MARGIN
 from .arrays import batched, map_stack, unvec
 from .kappa2_kernel import C_BOUND, specialised
 from .kappa2_local_h import LocalH
+from .kappa2_polish import polish
 from .kappa2_steps import inv_sqrt_up, mul_up, outer_roots
 from .kappa2_wide import (WIDE_DIMS, keep_better, tangent_terms, vertex_parts,
                           wide_vertex_bound)

@@ -8,7 +8,6 @@ implementation, the operation tuples it and the generated C run, and
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import math
 
 import casadi as ca
@@ -17,7 +16,7 @@ import numpy as np
 from ..errors import InputError
 from .compiled import DOUBLE_P as _dp
 from .compiled import as_double_p as _ptr
-from .compiled import build_library, c_source, pool, split_runs
+from .compiled import build_library, c_source, content_key, memo, pool, split_runs
 from .rounding import NONNEG_ABS
 from .sx import decode
 
@@ -217,18 +216,6 @@ def instructions(f: ca.Function):
 #: serialisation): the kappa2 searches over nested level sets decode the same g, D and T once
 #: (the compiled kernel is looked up by its source, :func:`~.compiled.build_library`)
 _DECODED: dict = {}
-_DECODED_MAX = 256
-
-
-def _instructions_once(f: ca.Function) -> list:
-    """:func:`instructions` of ``f``, decoded once per content (the list is not modified)."""
-    key = hashlib.sha256(f.serialize().encode()).hexdigest()
-    if key not in _DECODED:
-        ops = instructions(f)
-        if len(_DECODED) >= _DECODED_MAX:
-            _DECODED.clear()
-        _DECODED[key] = ops
-    return _DECODED[key]
 
 
 def box_form_inputs(L, H):
@@ -255,7 +242,7 @@ class AffineFunction:
         self.name = f.name()
         self.d, self.m, self.sz_w = f.nnz_in(0), f.nnz_out(0), f.sz_w()
         self.threads = None if threads is None else max(1, int(threads))
-        self.ops = _instructions_once(f)
+        self.ops = memo(_DECODED, content_key(f), lambda: instructions(f), 256)
         self._fn = None
         if use_c:
             cname = "aa_" + "".join(ch if ch.isalnum() else "_" for ch in self.name)

@@ -284,6 +284,22 @@ def as_double_p(a):
 _POOL = None
 
 
+def content_key(*functions) -> str:
+    """A key of CasADi functions by content: the hash of their serialisations (equal keys,
+    the same expressions, operation for operation)."""
+    return hashlib.sha256("\0".join(f.serialize() for f in functions).encode()).hexdigest()
+
+
+def memo(store: dict, key, make, limit: int = 64):
+    """``store[key]``, made by ``make()`` the first time: a cache for the life of this
+    process, emptied when it reaches ``limit`` entries."""
+    if key not in store:
+        if len(store) >= limit:
+            store.clear()
+        store[key] = make()
+    return store[key]
+
+
 def count_from_env(name: str) -> int:
     """A worker count: the environment variable ``name`` if it holds an integer (at least 1),
     else min(4, cores)."""
