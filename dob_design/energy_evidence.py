@@ -22,7 +22,13 @@ from .lyapunov import level_set_l, rho_level_l
 from .problem import level_set_in_joint_ranges
 from .rigorous.rounding import down as _down, down_array, up as _up, up_array
 
-__all__ = ["EnergyEvidence"]
+__all__ = ["EnergyEvidence", "K_E_key"]
+
+
+def K_E_key(rho: float, w: float) -> str:
+    """The name of the K_E(rho) search at weight w (the evidence's key and the record's)."""
+    return f"K_E({rho:g}, w={w:g})"
+
 
 class EnergyEvidence:
     """The inertia-metric constants of an :class:`~dob_design.evidence.Evidence`, computed on
@@ -317,7 +323,7 @@ class EnergyEvidence:
 
     def K_E_all(self, rhos, w: float) -> list:
         """:meth:`K_E` of every rho of ``rhos``, those not yet computed certified together."""
-        keys = [f"K_E({rho:g}, w={w:g})" for rho in rhos]
+        keys = [K_E_key(rho, w) for rho in rhos]
         todo = self.pending(keys, rhos)
         if todo:
             s = self.settings

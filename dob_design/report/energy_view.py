@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import re
 
+from ..energy_evidence import K_E_key
 from .rows import bound_entry
 
 __all__ = ["metric_view", "energy_view"]
@@ -101,7 +102,7 @@ def _K_rows(t: dict, reason: str | None) -> list[dict]:
     levels = t.get("K_E_levels") or {}
     rows, used = [], set()
     for k in t.get("K_E") or []:
-        key = None if w is None else f"K_E({k['rho']:g}, w={w:g})"
+        key = None if w is None else K_E_key(k["rho"], w)
         used.add(key)
         e = _entry(levels.get(key), key, reason)
         e.update(rho=k["rho"], certified=k.get("certified"))
