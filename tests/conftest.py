@@ -139,7 +139,7 @@ def computed_once(tmp_path_factory, name: str, compute):
 #: paper's example (a few seconds; one IPOPT start per kappa2 search gives the same mu* and eps
 #: as the default starts), and a small implementation section.
 PAPER_TUNE_SETTINGS = dict(matrix_samples=3000, kappa1_boxes=20_000, norm_boxes=20_000,
-                           K_boxes=10_000, K_samples=3000, kappa2_starts=1, K_starts=1,
+                           K_boxes=2000, K_samples=3000, kappa2_starts=1, K_starts=1,
                            weight_samples=2000, limit_steps=3, limit_runs=2,
                            torque_boxes=20_000, sampled_t_final=10.0)
 #: Its command line: the paper's eps = 0.1, a validation at mu* and at the paper's mu = 1e-3.

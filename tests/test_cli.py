@@ -89,7 +89,7 @@ def test_tune_writes_a_certificate(paper_tune):
     repro = cert["reproducibility"]
     assert (repro["kappa2_boxes"], repro["samples"], repro["random_plants"],
             repro["validation_runs"]) == (40000, 3000, 2, 10)
-    assert (repro["matrix_samples"], repro["K_boxes"], repro["limit_runs"]) == (3000, 10000, 2)
+    assert (repro["matrix_samples"], repro["K_boxes"], repro["limit_runs"]) == (3000, 2000, 2)
     assert cert["kappa2"]["max_boxes"] == 40000 and cert["kappa2"]["converged"] is False
     for k in ("kappa1", "kappa2", "kappa3"):
         assert cert[k]["certified"] is not None

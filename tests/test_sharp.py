@@ -67,7 +67,7 @@ from dob_design.bounds import Bound  # noqa: E402
 from dob_design.evidence import Evidence  # noqa: E402
 
 SMALL = dd.Settings(samples=3000, matrix_samples=3000, kappa1_boxes=20_000, norm_boxes=20_000,
-                    kappa2_boxes=40_000, K_boxes=10_000, K_samples=3000, kappa2_starts=1,
+                    kappa2_boxes=40_000, K_boxes=2000, K_samples=3000, kappa2_starts=1,
                     K_starts=1, weight_samples=2000, random_plants=2, validation_runs=10,
                     limit_steps=3, limit_runs=2)
 

@@ -447,8 +447,9 @@ def test_second_order_checker_is_never_below_sampled_norms():
     rng = np.random.default_rng(5)
     a = lo[:, None] + (hi - lo)[:, None] * rng.random((lo.size, 64))
     b = np.minimum(a + (hi - lo)[:, None] * rng.random((lo.size, 64)) * 0.05, hi[:, None])
+    checked = derive(p)  # verify's own derivation, not the one tune's bounds use
     for q in QUANTITIES:
-        ub = SecondOrderChecker(p, q).bound(a, b)
+        ub = SecondOrderChecker(checked, q).bound(a, b)
         for _ in range(20):
             Z = a + (b - a) * rng.random(a.shape)
             vals = np.linalg.norm(so.block(so.values(Z), q), axis=0)

@@ -220,9 +220,12 @@ def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240,
     in 30 s, against 542 from [20, 4, ..., 4]). Where not every error axis can be halved
     within ``total`` (a 6-joint arm), only the steepest are (:func:`_halved_axes`), within a
     quarter of the work budget ``boxes`` when that is smaller: each starting cell costs a box
-    bound, milliseconds on such an arm."""
+    bound, milliseconds on such an arm. A budget ``boxes`` below ``total`` is the grid's total
+    (a work budget is the most boxes a search evaluates: the grid must not spend more)."""
     t_cells = max(1, int(np.ceil(prob.period * cells_per_second)))
     m = 2 * prob.n
+    if boxes is not None:
+        total = max(1, min(int(total), int(boxes)))
     if t_cells * 2**m > total:
         room = total if boxes is None else max(t_cells, min(total, int(boxes) // 4))
         return [t_cells] + _halved_axes(prob, m, max(0, int(np.log2(room // t_cells))))

@@ -212,19 +212,27 @@ def _checker(task):
     import hashlib
 
     meta = task["meta"]
-    key = ("verify", hashlib.sha256(task["problem"]).hexdigest(), task["name"],
-           json.dumps(meta, sort_keys=True))
+    digest = hashlib.sha256(task["problem"]).hexdigest()
+    # a second-order norm's checker depends on its quantity only (every rho shares it)
+    key = (("verify", digest, "second_order", meta["quantity"])
+           if meta["objective"] == "second_order" else
+           ("verify", digest, task["name"], json.dumps(meta, sort_keys=True)))
 
     def build():
         problem = problem_from_bytes(task["problem"])
+        if meta["objective"] in ("kappa2", "second_order"):
+            from ..quasi_steady_state import derive
+
+            # re-derived once per process and problem, shared by its checkers
+            qss = worker_cache(("verify", digest, "derive"), lambda: derive(problem))
         if meta["objective"] == "kappa2":
             from .kappa2 import Kappa2Checker
 
-            return Kappa2Checker.for_partition(problem, task["P"], meta, task["seed"])
+            return Kappa2Checker.for_partition(qss, task["P"], meta, task["seed"])
         if meta["objective"] == "second_order":
             from .second_order import SecondOrderChecker
 
-            return SecondOrderChecker(problem, meta["quantity"])
+            return SecondOrderChecker(qss, meta["quantity"])
         from .matrix import MatrixChecker
 
         return MatrixChecker(problem, task["name"], meta, task["P"])

@@ -478,11 +478,9 @@ class Kappa2Checker:
         return np.where(np.isnan(best), np.inf, best)
 
     @classmethod
-    def for_partition(cls, problem, P, meta: dict, seed: int = 0):
-        """The checker of one stored kappa2 partition (its level set, weight and c_MM)."""
-        from ..quasi_steady_state import derive
-
-        qss = derive(problem)
+    def for_partition(cls, qss, P, meta: dict, seed: int = 0):
+        """The checker of one stored kappa2 partition (its level set, weight and c_MM);
+        ``qss`` is ``derive(problem)`` of the certificate's re-derived problem."""
         if meta["weight"] != 1.0:
             qss = dataclasses.replace(qss, fast_weight=meta["weight"])
         return cls(qss, P, meta["l"], meta["weight"], meta["c_MM"], seed)

@@ -28,21 +28,19 @@ class SecondOrderChecker:
 
     Parameters
     ----------
-    problem : Problem
-        The re-derived problem of the certificate.
+    qss : QuasiSteadyState
+        ``derive(problem)`` of the certificate's re-derived problem.
     quantity : str
         One of :data:`~dob_design.bounds.second_order.QUANTITIES`.
     """
 
     kind = "max"
 
-    def __init__(self, problem, quantity: str):
-        from ..quasi_steady_state import derive
+    def __init__(self, qss, quantity: str):
         from .taylor import TaylorFunction
 
         if quantity not in QUANTITIES:
             raise InputError("proof", f"unknown second-order quantity {quantity!r}")
-        qss = derive(problem)
         z = ca.vertcat(qss.t, qss.e, qss.eta_tilde, qss.theta)
         out = ca.vec(ca.densify(second_order_expressions(qss)[quantity]))
         self.taylor = TaylorFunction(ca.Function("second_order_check", [z], [out]))
