@@ -2,9 +2,10 @@
 
 Both documents are rendered by Jinja2 from the same view of the certificate (:func:`report_view`)
 and print every number through the same :func:`fmt`, so the HTML, the PDF and the JSON agree to
-the last printed digit. The HTML is one self-contained file (CSS inline, figures as base64 PNG
-``data:`` URIs, no link to anything outside the file); the PDF is compiled in-process by the
-``typst`` package with fonts that ship with typst and matplotlib, so it needs no system packages.
+the last printed digit. The HTML is one self-contained file (CSS inline, figures as base64 SVG
+``data:`` URIs, PNG for heavy ones, no link to anything outside the file); the PDF is compiled
+in-process by the ``typst`` package with fonts that ship with typst and matplotlib, so it needs no
+system packages.
 
 Typst templates are rendered with Jinja2 too: every ``{{ ... }}`` is escaped for Typst markup by
 :func:`typst_escape` unless it is a :class:`TypstRaw` (markup built on purpose).
@@ -12,8 +13,7 @@ Typst templates are rendered with Jinja2 too: every ``{{ ... }}`` is escaped for
 
 from __future__ import annotations
 
-import base64
-import io
+import functools
 import os
 import shutil
 import tempfile
@@ -21,6 +21,7 @@ from pathlib import Path
 
 from ..errors import DobDesignError, InputError
 from .format import fmt, fmt_gap, fmt_seconds, fmt_vector
+from .images import chart_image, data_uri, figure_image, html_width
 from .view import report_view
 
 __all__ = ["render_report", "typst_escape", "TypstRaw", "HTML_NAME", "PDF_NAME",
@@ -73,10 +74,6 @@ EPS_MU_CERT_ONLY = ("Certified \u03b5 against \u03bc: the ultimate bound of \u20
                     "report was made without the problem's simulations.")
 
 PAPER_FIGURES = ("fig4", "fig5", "fig6", "fig7", "fig8")
-
-
-PNG_DPI = 150
-SVG_MAX_BYTES = 600_000
 
 
 # ------------------------------------------------------------------------------ escaping
@@ -202,78 +199,62 @@ def _check_figures(figures) -> dict:
     return dict(figures)
 
 
-def _png_bytes(fig) -> bytes:
-    buf = io.BytesIO()
-    # Software=None drops matplotlib's default PNG metadata, which names its web site.
-    fig.savefig(buf, format="png", dpi=PNG_DPI, metadata={"Software": None})
-    return buf.getvalue()
-
-
-def _pdf_image(fig, key: str, png: bytes, build: Path) -> str:
-    """Write the figure for typst: SVG (vector, sharp in print) unless that is heavy (meshes,
-    many markers), then the PNG already made for the HTML. Returns the file name."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="svg", metadata={"Date": None})
-    if buf.tell() <= SVG_MAX_BYTES:
-        name, data = f"{key}.svg", buf.getvalue()
-    else:
-        name, data = f"{key}.png", png
-    (build / name).write_bytes(data)
-    return name
+def _caller_image(fig) -> tuple:
+    return (*figure_image(fig), html_width(fig))
 
 
 def _figure_list(figures: dict, cert: dict) -> list[dict]:
-    """Figures in report order, each with key, caption and section."""
-    from . import charts
-
+    """Figures in report order, each with key, caption, section and its image (format, bytes,
+    HTML width): each figure drawn once, the certificate's own charts once per content."""
     items = []
     # the central chart: the caller's (with simulated points), else drawn from the certificate
     if "eps_mu" in figures:
-        items.append({"key": "eps_mu", "fig": figures["eps_mu"], "section": "eps_mu",
-                      "caption": FIGURE_CAPTIONS["eps_mu"]})
+        items.append({"key": "eps_mu", "image": _caller_image(figures["eps_mu"]),
+                      "section": "eps_mu", "caption": FIGURE_CAPTIONS["eps_mu"]})
     else:
-        fig = charts.eps_mu_chart(cert)
-        if fig is not None:
-            items.append({"key": "eps_mu", "fig": fig, "section": "eps_mu",
+        image = chart_image("eps_mu", cert)
+        if image is not None:
+            items.append({"key": "eps_mu", "image": image, "section": "eps_mu",
                           "caption": EPS_MU_CERT_ONLY})
     for key in PAPER_FIGURES:
         if key in figures:
-            items.append({"key": key, "fig": figures[key], "section": "paper",
+            items.append({"key": key, "image": _caller_image(figures[key]), "section": "paper",
                           "caption": FIGURE_CAPTIONS[key]})
     for key, fig in figures.items():
         if key not in PAPER_FIGURES and key not in ("gamma_mu", "eps_mu"):
-            items.append({"key": key, "fig": fig, "section": "other",
+            items.append({"key": key, "image": _caller_image(fig), "section": "other",
                           "caption": FIGURE_CAPTIONS.get(key, key)})
-    env = charts.envelope_chart(cert)
+    env = chart_image("envelope", cert)
     if env is not None:
-        items.append({"key": "envelope", "fig": env, "section": "envelope",
+        items.append({"key": "envelope", "image": env, "section": "envelope",
                       "caption": "Envelope of the validation runs: the largest tracking error "
                                  "\u2016q_r(t) \u2212 q(t)\u2016 over all runs at each time, against "
                                  "\u03b5 (dashed) and the certified bounds at this \u03bc "
                                  "(dotted)."})
-    runs = charts.runs_chart(cert)
+    runs = chart_image("runs", cert)
     if runs is not None:
-        items.append({"key": "runs", "fig": runs, "section": "runs",
+        items.append({"key": "runs", "image": runs, "section": "runs",
                       "caption": "Steady-state error (max of \u2016q_r \u2212 q\u2016 over the "
                                  "second half of the run) of each validation run, against "
                                  "\u03b5 (dashed) and the certified bounds at this \u03bc "
                                  "(dotted)."})
     camp = (cert.get("validation") or {}).get("campaign")
     if camp and camp.get("steady_errors"):
-        from ..figures import falsification_histogram
-
-        items.append({"key": "falsification", "fig": falsification_histogram(camp),
+        items.append({"key": "falsification", "image": chart_image("falsification", cert),
                       "section": "falsification", "caption": FALSIFICATION_CAPTION.format(
                           n=camp["certified_class"]["runs"], m=camp["exploratory"]["runs"])})
     if "gamma_mu" in figures:
-        items.append({"key": "gamma_mu", "fig": figures["gamma_mu"], "section": "gamma_mu",
-                      "caption": FIGURE_CAPTIONS["gamma_mu"]})
+        items.append({"key": "gamma_mu", "image": _caller_image(figures["gamma_mu"]),
+                      "section": "gamma_mu", "caption": FIGURE_CAPTIONS["gamma_mu"]})
     return items
 
 
 # ------------------------------------------------------------------------------ rendering
+@functools.lru_cache(maxsize=1)
 def template_environments():
-    """The Jinja2 environments of the HTML and the Typst template (escaping, number filters)."""
+    """The Jinja2 environments of the HTML and the Typst template (escaping, number filters),
+    made once per process: an environment keeps its compiled templates, and compiling the two
+    templates costs more than rendering them."""
     import jinja2
 
     loader = jinja2.FileSystemLoader(str(TEMPLATES))
@@ -353,8 +334,9 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
         :func:`dob_design.figures.eps_mu_figure`; drawn from the certificate alone when
         missing), ``fig4`` ... ``fig8`` (the paper's Figs. 4-8), ``gamma_mu`` (the Gamma-mu
         chart) and any others (shown with their name as caption). They are
-        inlined in the HTML as base64 PNG and embedded in the PDF as SVG (as the PNG when the
-        SVG would be heavy). The caller keeps ownership (they are not closed).
+        drawn once each, as SVG (as PNG when the SVG would be heavy), inlined in the HTML as a
+        base64 ``data:`` URI and embedded in the PDF. The caller keeps ownership (they are not
+        closed).
 
     Returns
     -------
@@ -380,17 +362,10 @@ def render_report(cert: dict, out_dir, figures: dict | None = None) -> dict:
         build = stage / "typst"
         build.mkdir()
         for item in items:
-            fig = item.pop("fig")
-            png = _png_bytes(fig)
-            # the layout the PNG was drawn with serves the SVG too: constrained layout is most
-            # of the cost of a save (every tick label measured), and it is the same layout
-            engine = fig.get_layout_engine()
-            fig.set_layout_engine("none")
-            try:
-                item["file"] = _pdf_image(fig, item["key"], png, build)
-            finally:
-                fig.set_layout_engine(engine)
-            item["data_uri"] = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
+            kind, data, width = item.pop("image")
+            item["file"] = f"{item['key']}.{kind}"
+            (build / item["file"]).write_bytes(data)
+            item["data_uri"], item["width"] = data_uri(kind, data), width
         fig_by_section = {}
         for item in items:
             fig_by_section.setdefault(item["section"], []).append(item)
