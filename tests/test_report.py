@@ -8,7 +8,9 @@ formatted by ``fmt``. The renderer checks its input against the versioned JSON S
 of another version is refused with one line naming the key.
 """
 
+import base64
 import copy
+import functools
 import json
 from html.parser import HTMLParser
 from pathlib import Path
@@ -17,7 +19,9 @@ import pytest
 
 from dob_design.errors import DobDesignError, InputError
 from dob_design.report import envelope_chart, eps_mu_chart, fmt, render_report, runs_chart
+from dob_design.report import images
 from dob_design.report import render as render_module
+from dob_design.report.images import SVG_NAMESPACES
 
 DATA = Path(__file__).parent / "data" / "example_certificate.json"
 
@@ -87,9 +91,31 @@ def _failed_validation(cert):
 
 
 def _pdf_pages(path):
+    """The text of each page (pypdf's extraction is slow: read once per file as written)."""
+    stat = Path(path).stat()
+    return list(_pdf_text(str(path), stat.st_mtime_ns, stat.st_size))
+
+
+@functools.lru_cache(maxsize=8)
+def _pdf_text(path, mtime_ns, size, first_only=False):
     from pypdf import PdfReader
 
-    return [page.extract_text() for page in PdfReader(str(path)).pages]
+    pages = PdfReader(path).pages
+    return tuple(page.extract_text() for page in (pages[:1] if first_only else pages))
+
+
+def _pdf_first(path):
+    """The text of page 1 alone (what a test of the verdict reads)."""
+    stat = Path(path).stat()
+    return _pdf_text(str(path), stat.st_mtime_ns, stat.st_size, first_only=True)[0]
+
+
+def _svg_addresses(svg: bytes) -> list[str]:
+    """Every "://" of an SVG but its namespace names (none in a self-contained image)."""
+    text = svg.decode("utf-8")
+    for name in SVG_NAMESPACES:
+        text = text.replace(name, "", 1)
+    return [text[max(0, i - 40):i + 40] for i in range(len(text)) if text.startswith("://", i)]
 
 
 class _Images(HTMLParser):
@@ -168,7 +194,13 @@ def test_html_holds_key_numbers_and_is_self_contained(rendered, example, figures
     # the given figures plus the four charts drawn from the certificate (eps-mu, envelope, runs,
     # the falsification histogram)
     assert len(parser.sources) == len(figures) + 4
-    assert all(src.startswith("data:image/png;base64,") for src in parser.sources)
+    # every figure here is light: an SVG, with no address inside but its namespace names
+    prefix = "data:image/svg+xml;base64,"
+    assert all(src.startswith(prefix) for src in parser.sources)
+    for src in parser.sources:
+        svg = base64.b64decode(src[len(prefix):], validate=True)
+        assert svg.lstrip().startswith(b"<?xml") and svg.rstrip().endswith(b"</svg>")
+        assert _svg_addresses(svg) == [] and b"<image" not in svg
     assert not parser.tags & {"script", "link", "iframe", "object", "embed"}
     assert "@import" not in html and "url(" not in html
 
@@ -197,9 +229,18 @@ def test_tables_list_every_parameter_and_stage(rendered, example):
 
 
 # -------------------------------------------------------------------------- not certified
-def test_not_certified_says_so_first(cert, tmp_path):
-    cert = _not_certified(cert)
-    paths = render_report(cert, tmp_path / "nc")
+@pytest.fixture(scope="module")
+def not_certified(example, tmp_path_factory):
+    """The report of the example as the engine writes it when kappa2 has no enclosure, with
+    kappa3's SDP inaccurate too (two constants missing), rendered once for the tests that read
+    it."""
+    cert = _not_certified(copy.deepcopy(example))
+    cert["kappa3"].update(certified=None, reason="SDP solver status inaccurate")
+    return render_report(cert, tmp_path_factory.mktemp("report") / "nc")
+
+
+def test_not_certified_says_so_first(not_certified):
+    paths = not_certified
     pages = _pdf_pages(paths["pdf"])
     assert "NOT CERTIFIED" in pages[0]
     assert "work budget spent" in pages[0]
@@ -212,11 +253,9 @@ def test_not_certified_says_so_first(cert, tmp_path):
     assert "Certified</div>" not in html
 
 
-def test_not_certified_lists_every_missing_constant(cert, tmp_path):
-    cert = _not_certified(cert)
-    cert["kappa3"].update(certified=None, reason="SDP solver status inaccurate")
-    paths = render_report(cert, tmp_path / "nc")
-    first = _pdf_pages(paths["pdf"])[0]
+def test_not_certified_lists_every_missing_constant(not_certified):
+    paths = not_certified
+    first = _pdf_first(paths["pdf"])
     html = paths["html"].read_text(encoding="utf-8")
     for reason in ("work budget spent", "SDP solver status inaccurate"):
         assert reason in first and reason in html
@@ -255,7 +294,7 @@ def test_typst_error_is_one_line_and_writes_nothing(cert, tmp_path, monkeypatch)
 def test_text_fields_are_escaped(cert, tmp_path):
     cert["verdict"] = "a*b_c #x $y$ <z> @w [v] -- 1/2 see http://example.org & more"
     paths = render_report(cert, tmp_path / "out")
-    first = _pdf_pages(paths["pdf"])[0]
+    first = _pdf_first(paths["pdf"])
     assert "a*b_c #x $y$ <z> @w [v] -- 1/2" in first
     html = paths["html"].read_text(encoding="utf-8")
     assert "a*b_c #x $y$ &lt;z&gt; @w [v] -- 1/2" in html and "http://" not in html
@@ -287,6 +326,103 @@ def test_runs_chart(example):
     fig = runs_chart(example)
     assert fig.axes[0].get_yscale() == "log"
     assert runs_chart({}) is None
+
+
+def _drawn(fig):
+    """What a figure shows, artist by artist, without drawing it: axes scales, limits and
+    labels, every line's data and style, every collection's points and colours, every patch's
+    box, every legend's texts."""
+    import numpy as np
+
+    out = []
+    for ax in fig.axes:
+        out.append((ax.get_xscale(), ax.get_yscale(), ax.get_xlim(), ax.get_ylim(),
+                    ax.get_xlabel(), ax.get_ylabel(), ax.get_title()))
+        for a in ax.get_children():
+            label = a.get_label() if hasattr(a, "get_label") else None
+            item = [type(a).__name__, getattr(label, "get_text", lambda: label)()]
+            if hasattr(a, "get_xydata"):
+                item += [np.asarray(a.get_xydata(), dtype=float).tolist(), a.get_color(),
+                         a.get_linestyle(), a.get_marker(), a.get_linewidth()]
+            elif hasattr(a, "get_offsets"):
+                item += [np.asarray(a.get_offsets(), dtype=float).tolist(),
+                         np.asarray(a.get_facecolor()).tolist()]
+            elif hasattr(a, "get_bbox") and hasattr(a, "get_facecolor"):
+                item += [a.get_bbox().bounds, a.get_facecolor()]
+            elif hasattr(a, "get_text"):
+                item.append(a.get_text())
+            out.append(item)
+    for legend in list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]:
+        out.append([t.get_text() for t in legend.get_texts()])
+    return out
+
+
+@pytest.mark.parametrize("variant", ["example", "not certified", "failed validation"])
+def test_a_chart_is_drawn_from_what_it_reads(example, variant):
+    """Each chart of the certificate drawn from its chart_input (the parts it reads, the key
+    of the process cache) shows exactly what it shows drawn from the whole certificate."""
+    from dob_design.figures import falsification_histogram
+
+    cert = copy.deepcopy(example)
+    if variant == "not certified":
+        cert = _not_certified(cert)
+    elif variant == "failed validation":
+        cert = _failed_validation(cert)[0]
+    whole = {"eps_mu": eps_mu_chart, "envelope": envelope_chart, "runs": runs_chart,
+             "falsification": lambda c: falsification_histogram(c["validation"]["campaign"])}
+    drawn = 0
+    for kind, chart in whole.items():
+        part = json.loads(json.dumps(images.chart_input(kind, cert)))
+        fig, expected = images._draw(kind, part), chart(cert)
+        assert (fig is None) == (expected is None), kind
+        if fig is not None:
+            assert _drawn(fig) == _drawn(expected), kind
+            drawn += 1
+    assert drawn >= 3
+    # the comparison sees a change of what a chart shows
+    halved = dict(example, eps=example["eps"] / 2)
+    assert _drawn(eps_mu_chart(halved)) != _drawn(eps_mu_chart(example))
+    # what no chart reads is not in a key: the same charts, from the cache
+    other = dict(cert, verdict="another verdict", kappa2=None, timings={}, paper_audit=None)
+    for kind in whole:
+        assert images.chart_input(kind, other) == images.chart_input(kind, cert), kind
+
+
+def test_the_charts_are_kept_by_content(example):
+    first = images.chart_image("envelope", copy.deepcopy(example))
+    assert images.chart_image("envelope", dict(example, verdict="changed")) is first
+    other = images.chart_image("envelope", dict(example, eps=example["eps"] / 2))
+    assert other is not first and other[1] != first[1]
+    kind, data, width = first
+    assert kind == "svg" and width == round(7.0 * images.PNG_DPI)
+    assert images.chart_image("runs", {"validation": None}) is None
+
+
+def test_each_figure_is_one_image_in_both_documents(cert, tmp_path, monkeypatch):
+    """A light figure is an SVG, a colour mesh of many cells a PNG straight away, an SVG above
+    the size limit a PNG; a PNG figure is the one raster image of the PDF (the SVG charts are
+    vector there) and a PNG data URI in the HTML."""
+    import numpy as np
+    from matplotlib.figure import Figure
+    from pypdf import PdfReader
+
+    light = _figure("light")
+    mesh = Figure(figsize=(4, 3))
+    mesh.add_subplot().pcolormesh(np.random.default_rng(7).random((80, 80)))
+    assert images.figure_image(light)[0] == "svg"
+    kind, png = images.figure_image(mesh)
+    assert kind == "png" and png.startswith(b"\x89PNG\r\n\x1a\n")
+    with monkeypatch.context() as m:
+        m.setattr(images, "SVG_MAX_BYTES", 1000)
+        kind, data = images.figure_image(light)
+        assert kind == "png" and data.startswith(b"\x89PNG")
+    paths = render_report(cert, tmp_path / "out", figures={"gamma_mu": mesh})
+    parser = _Images()
+    parser.feed(paths["html"].read_text(encoding="utf-8"))
+    pngs = [s for s in parser.sources if s.startswith("data:image/png;base64,")]
+    assert len(pngs) == 1 and len(parser.sources) == 5
+    assert base64.b64decode(pngs[0].split(",", 1)[1]) == png
+    assert sum(len(page.images) for page in PdfReader(paths["pdf"]).pages) == 1
 
 
 def test_engine_variants(cert, tmp_path):
@@ -335,7 +471,7 @@ def test_central_chart_is_in_both_documents(rendered, example):
     html = rendered[1]["html"].read_text(encoding="utf-8")
     caption = render_module.EPS_MU_CERT_ONLY
     design = html[html.index('<section id="design">'):html.index('<section id="problem">')]
-    assert '<img src="data:image/png;base64,' in design and caption[:40] in design
+    assert '<img src="data:image/svg+xml;base64,' in design and caption[:40] in design
     first = _pdf_pages(rendered[1]["pdf"])[0]
     assert "Certified \u03b5 against \u03bc" in first
 
@@ -406,10 +542,10 @@ def test_direction_bound_beside_the_sharp_one(rendered, example):
     assert lines[label] == THEOREM_COLORS["direction"]
 
 
-def test_failed_validation_says_so_on_page_one(cert, tmp_path):
+def test_failed_validation_says_so_on_page_one(cert, tmp_path, not_certified):
     cert, row = _failed_validation(cert)
     paths = render_report(cert, tmp_path / "fv")
-    first = _pdf_pages(paths["pdf"])[0]
+    first = _pdf_first(paths["pdf"])
     assert "FAILED VALIDATION" in first and "NOT CERTIFIED" not in first
     assert fmt(row["certified"]) in first and fmt(row["simulated"]) in first
     assert "Certified by" not in first
@@ -419,8 +555,7 @@ def test_failed_validation_says_so_on_page_one(cert, tmp_path):
     head = body[:body.index("The design")]
     assert 'class="verdict fail"' in head and "NO: failed certificate" in html
     # as prominent as NOT CERTIFIED: the same block and heading style
-    nc = render_report(_not_certified(json.loads(DATA.read_text())), tmp_path / "nc")
-    nc_html = nc["html"].read_text(encoding="utf-8")
+    nc_html = not_certified["html"].read_text(encoding="utf-8")
     assert '<div class="head">NOT CERTIFIED</div>' in nc_html
     assert '<div class="head">FAILED VALIDATION</div>' in html
 
@@ -432,7 +567,7 @@ def test_not_realisable_status(cert, tmp_path):
     cert["mu_star"] = cert["bandwidth_star"] = None
     cert["design"].update(mu_star=None, bandwidth_star=None)
     paths = render_report(cert, tmp_path / "nr")
-    first = _pdf_pages(paths["pdf"])[0]
+    first = _pdf_first(paths["pdf"])
     assert "NOT REALISABLE" in first
     assert fmt(cert["reproducibility"]["max_bandwidth"]) in first
 
