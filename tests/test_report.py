@@ -46,9 +46,21 @@ def cert(example):
     return copy.deepcopy(example)
 
 
+def _mesh(title):
+    """A colour mesh of many cells, as the Gamma-mu chart is (drawn as PNG, not SVG)."""
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4, 3), layout="constrained")
+    ax = fig.add_subplot()
+    ax.pcolormesh(np.random.default_rng(7).random((80, 80)))
+    ax.set_title(title)
+    return fig
+
+
 @pytest.fixture(scope="module")
 def figures():
-    return {"fig4": _figure("stand-in for Fig. 4"), "gamma_mu": _figure("stand-in Gamma-mu")}
+    return {"fig4": _figure("stand-in for Fig. 4"), "gamma_mu": _mesh("stand-in Gamma-mu")}
 
 
 def _not_certified(cert):
@@ -194,10 +206,13 @@ def test_html_holds_key_numbers_and_is_self_contained(rendered, example, figures
     # the given figures plus the four charts drawn from the certificate (eps-mu, envelope, runs,
     # the falsification histogram)
     assert len(parser.sources) == len(figures) + 4
-    # every figure here is light: an SVG, with no address inside but its namespace names
+    # every figure an SVG with no address inside but its namespace names, the colour mesh of
+    # the Gamma-mu stand-in a PNG
     prefix = "data:image/svg+xml;base64,"
-    assert all(src.startswith(prefix) for src in parser.sources)
-    for src in parser.sources:
+    svgs = [src for src in parser.sources if src.startswith(prefix)]
+    pngs = [src for src in parser.sources if src.startswith("data:image/png;base64,")]
+    assert len(svgs) == len(parser.sources) - 1 and len(pngs) == 1
+    for src in svgs:
         svg = base64.b64decode(src[len(prefix):], validate=True)
         assert svg.lstrip().startswith(b"<?xml") and svg.rstrip().endswith(b"</svg>")
         assert _svg_addresses(svg) == [] and b"<image" not in svg
@@ -398,31 +413,25 @@ def test_the_charts_are_kept_by_content(example):
     assert images.chart_image("runs", {"validation": None}) is None
 
 
-def test_each_figure_is_one_image_in_both_documents(cert, tmp_path, monkeypatch):
+def test_each_figure_is_one_image_in_both_documents(rendered, figures, monkeypatch):
     """A light figure is an SVG, a colour mesh of many cells a PNG straight away, an SVG above
     the size limit a PNG; a PNG figure is the one raster image of the PDF (the SVG charts are
-    vector there) and a PNG data URI in the HTML."""
-    import numpy as np
-    from matplotlib.figure import Figure
+    vector there) and the same PNG as a data URI in the HTML."""
     from pypdf import PdfReader
 
     light = _figure("light")
-    mesh = Figure(figsize=(4, 3))
-    mesh.add_subplot().pcolormesh(np.random.default_rng(7).random((80, 80)))
     assert images.figure_image(light)[0] == "svg"
-    kind, png = images.figure_image(mesh)
+    kind, png = images.figure_image(figures["gamma_mu"])
     assert kind == "png" and png.startswith(b"\x89PNG\r\n\x1a\n")
     with monkeypatch.context() as m:
         m.setattr(images, "SVG_MAX_BYTES", 1000)
         kind, data = images.figure_image(light)
         assert kind == "png" and data.startswith(b"\x89PNG")
-    paths = render_report(cert, tmp_path / "out", figures={"gamma_mu": mesh})
     parser = _Images()
-    parser.feed(paths["html"].read_text(encoding="utf-8"))
+    parser.feed(rendered[1]["html"].read_text(encoding="utf-8"))
     pngs = [s for s in parser.sources if s.startswith("data:image/png;base64,")]
-    assert len(pngs) == 1 and len(parser.sources) == 5
-    assert base64.b64decode(pngs[0].split(",", 1)[1]) == png
-    assert sum(len(page.images) for page in PdfReader(paths["pdf"]).pages) == 1
+    assert len(pngs) == 1 and base64.b64decode(pngs[0].split(",", 1)[1]) == png
+    assert sum(len(page.images) for page in PdfReader(rendered[1]["pdf"]).pages) == 1
 
 
 def test_engine_variants(cert, tmp_path):
