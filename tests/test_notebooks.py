@@ -3,9 +3,12 @@
 The fast test checks the stored files: valid nbformat, no outputs or execution counts, the
 "python3" kernel, and a first code cell that reads DOB_DESIGN_CI. The slow test executes every
 notebook with nbclient in a fresh kernel, with DOB_DESIGN_CI=1 (small grids and budgets) and
-notebooks/ as the working directory, and fails on any cell error.
+notebooks/ as the working directory, and fails on any cell error. The notebooks are
+independent, so the selected ones execute at once, each in its own kernel (one event loop
+drives them all): on several cores they run side by side.
 """
 
+import asyncio
 from pathlib import Path
 
 import pytest
@@ -37,16 +40,45 @@ def test_stored_notebook_is_valid_and_has_no_outputs(path):
         "the first code cell must be the parameters cell reading DOB_DESIGN_CI"
 
 
+def execute_all(paths) -> dict:
+    """Each notebook of ``paths`` executed in a fresh kernel, all at once: path -> (the
+    executed notebook, the exception that stopped it or None)."""
+    import nbclient
+
+    async def one(path):
+        nb = nbformat.read(path, as_version=4)
+        client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT, kernel_name="python3",
+                                         resources={"metadata": {"path": str(NOTEBOOK_DIR)}})
+        try:
+            await client.async_execute()  # raises CellExecutionError on the first failing cell
+        except Exception as exc:  # noqa: BLE001 - handed to the notebook's own test
+            return nb, exc
+        return nb, None
+
+    async def every():
+        return await asyncio.gather(*(one(p) for p in paths))
+
+    return dict(zip(paths, asyncio.run(every())))
+
+
+@pytest.fixture(scope="module")
+def executed(request):
+    """The notebooks whose execution test is selected, executed together with DOB_DESIGN_CI=1
+    (the kernels inherit this environment: it selects the small CI sizes)."""
+    pytest.importorskip("nbclient")
+    paths = [item.callspec.params["path"] for item in request.session.items
+             if getattr(item, "originalname", None) == "test_notebook_executes"]
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("DOB_DESIGN_CI", "1")
+        return execute_all(paths)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_executes(path, monkeypatch):
-    nbclient = pytest.importorskip("nbclient")
-    # The kernel inherits this environment: DOB_DESIGN_CI=1 selects the small CI sizes.
-    monkeypatch.setenv("DOB_DESIGN_CI", "1")
-    nb = nbformat.read(path, as_version=4)
-    client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT, kernel_name="python3",
-                                     resources={"metadata": {"path": str(NOTEBOOK_DIR)}})
-    client.execute()  # raises CellExecutionError on the first failing cell
+def test_notebook_executes(path, executed):
+    nb, exc = executed[path]
+    if exc is not None:
+        raise exc
     errors = [o for c in nb.cells if c.cell_type == "code" for o in c.outputs
               if o.output_type == "error"]
     assert not errors, [f"{o.ename}: {o.evalue}" for o in errors]
