@@ -9,6 +9,7 @@ drives them all): on several cores they run side by side.
 """
 
 import asyncio
+import os
 from pathlib import Path
 
 import pytest
@@ -64,12 +65,17 @@ def execute_all(paths) -> dict:
 @pytest.fixture(scope="module")
 def executed(request):
     """The notebooks whose execution test is selected, executed together with DOB_DESIGN_CI=1
-    (the kernels inherit this environment: it selects the small CI sizes)."""
+    (the kernels inherit this environment: it selects the small CI sizes). Side by side, each
+    kernel computes its certify's tasks in its own process (DOB_DESIGN_PROCESSES=1 unless set:
+    the certificate is the same for any number of processes, and forking more workers than
+    cores only costs time)."""
     pytest.importorskip("nbclient")
     paths = [item.callspec.params["path"] for item in request.session.items
              if getattr(item, "originalname", None) == "test_notebook_executes"]
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("DOB_DESIGN_CI", "1")
+        if len(paths) > 1 and not os.environ.get("DOB_DESIGN_PROCESSES"):
+            mp.setenv("DOB_DESIGN_PROCESSES", "1")
         return execute_all(paths)
 
 
