@@ -34,14 +34,21 @@ TINY = dd.Settings(samples=500, matrix_samples=500, kappa1_rtol=0.05, norm_rtol=
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """A scheduler and two workers started with the ``distributed`` command-line tools (as on
-    a real cluster), reached through ``--scheduler``-style addressing."""
+    a real cluster), reached through ``--scheduler``-style addressing.
+
+    The workers run without a nanny (``--no-nanny``: one process each, up in about a second
+    instead of several, and stopped at once) but with the allocator setting a nanny gives its
+    workers (``MALLOC_TRIM_THRESHOLD_``), so that :func:`dob_design.engine.keep_heap` runs as
+    on a cluster. At the end the workers stop first, then the scheduler (stopped first, it
+    left the workers waiting seconds for it to come back)."""
     d = tmp_path_factory.mktemp("dask")
     sched = d / "scheduler.json"
     dask = str(Path(sys.executable).with_name("dask"))
     # the workers import the package this test imports (not another installed copy)
     root = str(Path(dd.__file__).resolve().parents[1])
     path = os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p])
-    env = {**os.environ, "DOB_DESIGN_THREADS": "1", "PYTHONPATH": path}
+    env = {**os.environ, "DOB_DESIGN_THREADS": "1", "PYTHONPATH": path,
+           "MALLOC_TRIM_THRESHOLD_": "65536"}
     quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=d)
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(sched)], **quiet)]
@@ -52,17 +59,18 @@ def cluster(tmp_path_factory):
             assert procs[0].poll() is None, "dask scheduler exited"
             time.sleep(0.1)
         address = json.loads(sched.read_text())["address"]
-        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--nworkers",
-                                    "1", "--no-dashboard", "--local-directory", str(d)],
+        procs += [subprocess.Popen([dask, "worker", address, "--nthreads", "1", "--no-nanny",
+                                    "--no-dashboard", "--local-directory", str(d)],
                                    **quiet) for _ in range(2)]
         with Engine.start(scheduler=address) as engine:
             engine.client.wait_for_workers(2, timeout=120)
             yield engine
     finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=60)
+        for group in (procs[1:], procs[:1]):   # the workers, then the scheduler
+            for p in group:
+                p.terminate()
+            for p in group:
+                p.wait(timeout=60)
 
 
 def _minute_task():
