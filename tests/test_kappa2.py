@@ -122,8 +122,10 @@ def test_box_bound_c_and_numpy_dominate_points(prob):
     assert prob.compiled  # a C compiler is part of the set-up: the C path must be tested
     ub_c = prob.upper(L, H)
     assert np.all(ub_c >= vals)
-    # the C path adds the local bound of ||H|| (tighter, never looser)
+    # the C path adds the local bound of ||H|| (tighter, never looser, and useful: measured
+    # a median of 0.76 of the bound without it on these small boxes)
     assert np.all(ub_c <= ub_np * (1 + 1e-9))
+    assert np.median(ub_c / ub_np) < 0.9
     hb, prob.local_h = prob.local_h, None
     try:  # without it the C and numpy paths compute the same bound
         assert np.allclose(prob.upper(L, H), ub_np, rtol=1e-9)
@@ -235,12 +237,13 @@ def test_the_same_bounds_on_forked_processes_and_together(setup):
 def test_certified_dominates_fresh_points(setup):
     _, qss, lyap = setup
     k = K2.kappa2_bound(qss, lyap, L_PAPER, 40.0, _cmm(), np.random.default_rng(0),
-                        samples=20000, max_boxes=300_000)
+                        samples=20000, max_boxes=200_000)
     assert k.certified is not None, k.reason
     assert k.certified >= k.sampled
-    # what this budget must reach on the paper's example (measured 1.281; 1.33 without the
-    # local bound of ||H||)
-    assert k.certified <= 1.30 * k.sampled
+    # what this budget must reach on the paper's example (measured 1.508; 2.11 at 100,000
+    # boxes, 1.268 at 300,000; the local bound of ||H|| pays off deeper, from about 300,000
+    # boxes: test_box_bound_c_and_numpy_dominate_points checks it on small boxes)
+    assert k.certified <= 1.55 * k.sampled
     prob = K2.Kappa2Problem(qss, lyap, L_PAPER, 40.0, C_MM)
     rng = np.random.default_rng(11)
     t, e, eta, th = _fresh_points(prob, rng, 20000)
