@@ -263,15 +263,18 @@ def test_the_inertia_metric_certifies_a_box_the_euclidean_metric_cannot():
     doc["name"] = "wide a3"
     doc["model"]["parameters"]["a3"] = {"min": 2.5, "nominal": 5.0, "max": 5.75}
     problem = problem_from_dict(doc)
-    # the weight of Omega_E its search chooses, given (no search); one IPOPT start per search
-    s = SMALL.replace(weight=2.0**-5, kappa2_starts=1, K_starts=1, validation_runs=20,
-                      random_plants=2, limit_steps=0)
+    # the weight of Omega_E its search chooses, given (no search); one IPOPT start per search;
+    # kappa1 and ||M^-1 M_bar|| (of the Euclidean theorems, which this box defeats) on their
+    # starting grids only (4,096 cells: not certified there either, as with 20,000 boxes)
+    s = SMALL.replace(weight=2.0**-5, kappa2_starts=1, K_starts=1, validation_runs=5,
+                      random_plants=2, limit_steps=0, kappa1_boxes=4096, norm_boxes=4096)
     d = certify(problem, settings=s, validate_design=True).to_json()
     assert d["kappa3"]["sampled"] < 0
     assert d["status"] == "certified" and d["design"]["metric"] == "inertia"
     v = d["validation"]["against_certificates"]
     assert [x["theorem"] for x in v] == ["energy"] and all(x["holds"] for x in v)
     assert d["validation"]["max_steady_state_error"] <= v[0]["certified"]
+    assert d["theorems"]["theorem2"]["mu_star"] is None   # no Euclidean certificate
 
 
 def test_inverse_defect_bounds_the_exact_residual():
@@ -389,7 +392,7 @@ def test_metric_majorant_box_bound_above_dense_samples(paper_energy):
         L, H = np.maximum(c - half, prob.lo), np.minimum(c + half, prob.hi)
         ub = scale * prob.upper(L[:, None], H[:, None])[0]
         assert np.isfinite(ub)
-        best = 0.0
+        pts = []          # (t, e, eta~, theta, M_bar) of every seeded point, evaluated at once
         for _ in range(60):
             y = rng.uniform(L, H)
             t, e = y[0], y[1:]
@@ -399,8 +402,10 @@ def test_metric_majorant_box_bound_above_dense_samples(paper_energy):
             for th in list(verts) + [rng.uniform(model.theta_box[:, 0], model.theta_box[:, 1])]:
                 eta = rng.normal(size=n)
                 eta *= math.sqrt(2 * (l_w - e @ P @ e) / w / (eta @ Mb @ eta))
-                x = np.array(f_e(t, e, eta, th)).ravel()
-                best = max(best, math.sqrt(x @ Mb @ x))
+                pts.append((t, e, eta, th, Mb))
+        t, e, eta, th, Mb = (np.array(a) for a in zip(*pts))
+        x = np.array(f_e.map(len(pts))(t, e.T, eta.T, th.T)).T         # (N, n)
+        best = np.sqrt(np.einsum("ki,kij,kj->k", x, Mb, x)).max()
         assert best <= ub
         tight = min(tight, ub / best)
     assert tight < 10  # and the bound is not vacuous on small boxes

@@ -18,7 +18,10 @@ from dob_design.quasi_steady_state import derive
 from dob_design.settings import Settings
 
 W = 1 / 64
-SMALL = Settings.small(kappa2_E_form="torque", kappa2_starts=1, K_starts=1)
+#: the small preset with one IPOPT start per search and kappa2_E's budget cut to the starting
+#: grid of the paper's arm (10,240 cells: the bounds of the starting cells only, as for every
+#: K_E of the preset), loose but certified: what the checks below compare
+SMALL = Settings.small(kappa2_E_form="torque", kappa2_starts=1, K_starts=1, kappa2_boxes=10_240)
 
 
 @pytest.fixture(scope="module")
