@@ -27,12 +27,18 @@ from .errors import InputError
 from .lyapunov import error_lyapunov, level_set_l, peak_gains, rho_level_l
 from .problem import Problem, level_set_in_joint_ranges
 from .quasi_steady_state import derive, derive_full
+from .rigorous.compiled import memo
 from .rigorous.rounding import up as _up, up_sum
 from .settings import Settings
 from .theorems.theorem1 import (choose_alpha, condition18, initial_psi_bounds,
                                 theorem1_kappa2_bound)
 
 __all__ = ["Evidence", "consistent"]
+
+#: :func:`~dob_design.lyapunov.peak_gains` by what it reads of the error loop (A_e and the
+#: proved bounds of lambda(P_e)): the same proof for every problem with the same gains Kp, Kd
+#: (about a second of Arb arithmetic), done once per process (verify recomputes it by itself)
+_GAINS: dict = {}
 
 
 
@@ -123,7 +129,11 @@ class Evidence(EnergyEvidence):
     @property
     def gains(self):
         """Certified peak-to-peak gains gamma1, gamma2 of the error loop."""
-        return self.once("gains", lambda: self.timed("peak gains", peak_gains, self.lyapunov))
+        ly = self.lyapunov
+        key = (ly.A_e.shape, np.asarray(ly.A_e, dtype=float).tobytes(), ly.lambda_max,
+               ly.lambda_min)
+        return self.once("gains", lambda: self.timed(
+            "peak gains", memo, _GAINS, key, lambda: peak_gains(ly)))
 
     def conditions(self) -> list[str]:
         """Why no theorem may be applied (Assumption 1, the joint ranges), or []."""
