@@ -39,8 +39,10 @@ def cluster(tmp_path_factory):
     The workers run without a nanny (``--no-nanny``: one process each, up in about a second
     instead of several, and stopped at once) but with the allocator setting a nanny gives its
     workers (``MALLOC_TRIM_THRESHOLD_``), so that :func:`dob_design.engine.keep_heap` runs as
-    on a cluster. At the end the workers stop first, then the scheduler (stopped first, it
-    left the workers waiting seconds for it to come back)."""
+    on a cluster; without the statistical profiler and with a tick and memory monitor of a
+    second (idle, the defaults cost the two workers about 9 % of a core). At the end the
+    workers stop first, then the scheduler (stopped first, it left the workers waiting
+    seconds for it to come back)."""
     d = tmp_path_factory.mktemp("dask")
     sched = d / "scheduler.json"
     dask = str(Path(sys.executable).with_name("dask"))
@@ -48,7 +50,9 @@ def cluster(tmp_path_factory):
     root = str(Path(dd.__file__).resolve().parents[1])
     path = os.pathsep.join([root] + [p for p in [os.environ.get("PYTHONPATH")] if p])
     env = {**os.environ, "DOB_DESIGN_THREADS": "1", "PYTHONPATH": path,
-           "MALLOC_TRIM_THRESHOLD_": "65536"}
+           "MALLOC_TRIM_THRESHOLD_": "65536", "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
+           "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s",
+           "DASK_DISTRIBUTED__WORKER__MEMORY__MONITOR_INTERVAL": "1s"}
     quiet = dict(env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=d)
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--scheduler-file", str(sched)], **quiet)]
