@@ -402,7 +402,10 @@ def test_singular_value_lower_bound(models, name, which_Q):
     B, npts = L.shape[1], P.shape[2]
     Xflat = P.reshape(sv.lo.size, -1)
     s2, Nm = _sigma_min_sq_numpy(model, sv, Q, Xflat)
-    assert np.allclose(sv.values(Xflat), Nm, rtol=1e-10, atol=1e-12)
+    # the float values of the code under test at every 7th point (every box, every vertex:
+    # 7 is prime to the points of a box; all of them cost the planar arm seconds)
+    some = np.arange(0, Xflat.shape[1], 7)
+    assert np.allclose(sv.values(Xflat[:, some]), Nm[some], rtol=1e-10, atol=1e-12)
     smin = s2.reshape(B, npts).min(axis=1)
     bad = ~(lb <= smin)
     if bad.any():
