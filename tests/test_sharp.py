@@ -159,11 +159,13 @@ def test_a_wrong_constant_is_caught_by_the_simulation(monkeypatch):
 
     # every K(rho) the theorem reads (Evidence.K reads K_all): none is computed
     monkeypatch.setattr(Evidence, "K_all", wrong_K)
-    # the small preset with the weight its search chooses (given) and one IPOPT start for
-    # kappa2; the validation's runs over the box vertices, the actual and nominal plants and
-    # the worst cases of the bounds only (no campaign, starts or simulated limit)
+    # the small preset with the weight its search chooses (given), one IPOPT start for kappa2
+    # and 8,000 boxes for kappa1 and ||M^-1 M_bar|| (certified, looser: a design to validate
+    # is all the test needs); the validation's runs over the box vertices, the actual and
+    # nominal plants and the worst cases of the bounds only (no campaign, starts or limit)
     settings = dd.Settings.small(weight=0.125, kappa2_starts=1, random_plants=0,
-                                 validation_runs=0, boundary_starts=0, limit_steps=0)
+                                 validation_runs=0, boundary_starts=0, limit_steps=0,
+                                 kappa1_boxes=8000, norm_boxes=8000)
     cert = dd.certify(dd.paper_problem(eps=0.1), settings=settings, theorem="sharp")
     assert cert.status == "failed validation" and not cert.certified
     assert "FAILED VALIDATION" in cert.verdict
