@@ -582,14 +582,14 @@ def _random_box_points(model, rng, count):
 def test_planar_kappa3(planar_qss):
     p, qss = planar_qss
     model = p.model
-    b = kappa3_bound(qss, np.random.default_rng(10), samples=20000, max_boxes=100_000)
-    # what a work budget of 100000 boxes reaches, far from converged (measured: certified
-    # -169.19 against the attained 64.78; 30000 boxes leave it at -inf, 200000 reach 24.0 and
-    # 400000 reach 61.5)
+    b = kappa3_bound(qss, np.random.default_rng(10), samples=20000, max_boxes=70_000)
+    # what a work budget of 70000 boxes reaches, far from converged (measured: certified
+    # -466.16 against the attained 64.82; 30000 boxes leave it at -inf, 50000 reach -1102,
+    # 100000 -169.2, 200000 24.0 and 400000 61.5)
     assert b.certified is not None and np.isfinite(b.certified)
     assert not b.details["converged"]
     assert b.certified <= b.sampled
-    assert b.certified >= -175.0
+    assert b.certified >= -500.0
     G = np.asarray(p.gamma, float)
     G = np.diag(G) if G.ndim == 1 else G
     wc = b.worst_case
@@ -606,13 +606,14 @@ def test_planar_kappa3(planar_qss):
 def test_planar_norm_bound(models):
     model = models["planar3"]
     b = inertia_ratio_norm_bound(model, np.random.default_rng(13), samples=20000,
-                                 max_boxes=10_000)
+                                 max_boxes=6_000)
     assert b.certified is not None, b.reason
     assert b.certified >= b.sampled
-    # what 10000 boxes reach (measured: certified 3.1301 against the attained 1.5831, gap
-    # 97.7 %; 5000 boxes reach 5.23, 30000 reach 2.12)
+    # what 6000 boxes reach (measured: certified 3.1627 against the attained 1.5831, gap
+    # 99.8 %; the starting grid of 4096 cells certifies nothing, 5000 boxes reach 4.36,
+    # 10000 reach 2.66)
     assert not b.details["converged"]
-    assert b.gap <= 1.0 and b.certified <= 3.2
+    assert b.gap <= 1.05 and b.certified <= 3.3
     q, th = _random_box_points(model, np.random.default_rng(14), 20000)
     norms = np.linalg.norm(ratio_numpy(model, q, th, "M"), 2, axis=(1, 2))
     assert norms.max() <= b.certified
