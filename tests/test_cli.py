@@ -162,12 +162,13 @@ def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, cap
     cert, report = tmp_path / "cert.json", tmp_path / "report"
     # the paper's problem file with the budgets of Settings.small() (a few seconds), the weight
     # its search chooses (no search), one IPOPT start per kappa2 search and a realisable
-    # bandwidth below what its design needs (Gamma/mu* = 1.6e3 rad/s at eps = 0.1)
+    # bandwidth below what its design needs (Gamma/mu* = 1.6e3 rad/s at eps = 0.1); the sharp
+    # theorem alone (the design's theorem with every theorem at these budgets)
     problem = paper_problem_file(tmp_path / "paper.toml", **SMALL, weight=0.125,
                                  kappa2_starts=1, K_starts=1, max_bandwidth=1000.0)
-    code, out, err = run(["tune", "--problem", str(problem), "--no-validate",
-                          "--no-implementation", "--json", str(cert), "--report", str(report)],
-                         capsys)
+    code, out, err = run(["tune", "--problem", str(problem), "--theorem", "sharp",
+                          "--no-validate", "--no-implementation", "--json", str(cert),
+                          "--report", str(report)], capsys)
     line = _one_line(err)
     assert code == 1 and line.startswith("dob-design: not realisable: ")
     # the mu* found is named, with the bandwidth it would need and the setting it exceeds
