@@ -27,8 +27,9 @@ from dob_design.settings import Settings
 # Theorem 2 only: these tests compare its constants (kappa1, kappa2, kappa3, ||M^-1 M_bar||,
 # delta_eta) and the paper audit, not the sharp or inertia-metric theorems
 CERTIFY_FAST = dict(settings=Settings(seed=0, samples=3000, matrix_samples=3000,
-                                      kappa2_boxes=20_000), validate_design=False,
-                    theorem="theorem2")
+                                      kappa1_boxes=20_000, norm_boxes=20_000,
+                                      kappa3_boxes=20_000, kappa2_boxes=20_000),
+                    validate_design=False, theorem="theorem2")
 
 
 def run(args, capsys):
