@@ -41,7 +41,6 @@ __all__ = ["Evidence", "consistent"]
 _GAINS: dict = {}
 
 
-
 class Evidence(EnergyEvidence):
     """The constants of one problem, controller form and settings, computed on first use.
 

@@ -11,10 +11,11 @@ halves the cost of the figures, which are most of the cost of a report.
 from __future__ import annotations
 
 import base64
-import functools
 import io
 import json
 import re
+
+from ..rigorous.compiled import memo
 
 __all__ = ["PNG_DPI", "SVG_MAX_BYTES", "figure_image", "chart_image", "chart_input",
            "data_uri", "html_width"]
@@ -143,9 +144,12 @@ def _draw(kind: str, data: dict):
     return falsification_histogram(data["campaign"])
 
 
-@functools.lru_cache(maxsize=16)
-def _chart_image(kind: str, key: str):
-    fig = _draw(kind, json.loads(key))
+#: the certificate's charts drawn in this process, by kind and :func:`chart_input`
+_CHARTS: dict = {}
+
+
+def _chart_image(kind: str, data: dict):
+    fig = _draw(kind, data)
     if fig is None:
         return None
     return (*figure_image(fig), html_width(fig))
@@ -156,4 +160,5 @@ def chart_image(kind: str, cert: dict):
     ``(format, bytes, html width)``, or None when the certificate has no data for it; drawn
     from :func:`chart_input` once per process and content (renderings of the same
     certificate, or of certificates that differ elsewhere, share it)."""
-    return _chart_image(kind, json.dumps(chart_input(kind, cert), default=_plain))
+    key = json.dumps(chart_input(kind, cert), default=_plain)
+    return memo(_CHARTS, (kind, key), lambda: _chart_image(kind, json.loads(key)), 16)
