@@ -12,9 +12,8 @@ import asyncio
 import os
 from pathlib import Path
 
+import nbformat  # the test extra's (with nbclient): a missing one fails, never skips
 import pytest
-
-nbformat = pytest.importorskip("nbformat")
 
 NOTEBOOK_DIR = Path(__file__).resolve().parent.parent / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -69,7 +68,6 @@ def executed(request):
     kernel computes its certify's tasks in its own process (DOB_DESIGN_PROCESSES=1 unless set:
     the certificate is the same for any number of processes, and forking more workers than
     cores only costs time)."""
-    pytest.importorskip("nbclient")
     paths = [item.callspec.params["path"] for item in request.session.items
              if getattr(item, "originalname", None) == "test_notebook_executes"]
     with pytest.MonkeyPatch.context() as mp:
