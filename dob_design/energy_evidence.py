@@ -139,26 +139,12 @@ class EnergyEvidence:
 
     def _kappa2_E_sampled(self, w: float, samples: int) -> float:
         """max ||d/dt eta*||_{M_bar(q)} at seeded points of Omega_E (values attained)."""
-        from .bounds.kappa2 import level_set_samples
+        from .bounds.metric_kappa2 import metric_kappa2_sampled
 
         def make():
-            p, model = self.problem, self.problem.model
-            n = model.n
-            t, e, eta, th = level_set_samples(
-                self.rng(f"kappa2_E~({w:g})"), samples, float(self.period), self.lyapunov.P_e,
-                self.energy_level(w, sampled=True), w, model.theta_box[:, 0],
-                model.theta_box[:, 1])
-            qr = np.stack([p.reference(float(s))[0] for s in t], axis=1)
-            q = qr - e[:n]
-            Mb = np.array(model.M.map(samples)(q, np.repeat(model.theta_nominal[:, None],
-                                                             samples, axis=1)))
-            Mb = Mb.reshape(n, samples, n).transpose(1, 0, 2)
-            Lc = np.linalg.cholesky(Mb)
-            # eta~ with eta~' M_bar eta~ = ||eta||^2: a point of Omega_E
-            eta_m = np.linalg.solve(Lc.transpose(0, 2, 1), eta.T[:, :, None])[:, :, 0].T
-            f = np.array(self.qss.function("eta_star_dot").map(samples)(
-                t.reshape(1, -1), e, eta_m, th))
-            return float(np.sqrt(np.einsum("in,nij,jn->n", f, Mb, f)).max())
+            return metric_kappa2_sampled(self.qss, self.lyapunov.P_e,
+                                         self.energy_level(w, sampled=True), self.period, w,
+                                         self.rng(f"kappa2_E~({w:g})"), samples)[0]
         return self.once(("kappa2_E~", w, samples), make)
 
     def energy_frame(self, w: float) -> dict:

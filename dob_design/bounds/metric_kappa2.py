@@ -132,7 +132,7 @@ def metric_kappa2_sampled(qss, P: np.ndarray, level: float, period: float, weigh
     n = model.n
     t, e, y, th = level_set_samples(rng, samples, float(period), P, level, weight,
                                     model.theta_box[:, 0], model.theta_box[:, 1])
-    q = np.stack([p.reference(float(s))[0] for s in t], axis=1) - e[:n]
+    q = p.reference.evaluate(t)[0] - e[:n]  # q_r at every sampled t, one map call
     Mb = np.array(model.M.map(samples)(q, np.repeat(model.theta_nominal[:, None], samples, 1)))
     Mb = Mb.reshape(n, samples, n).transpose(1, 0, 2)
     Lc = np.linalg.cholesky(Mb)
