@@ -11,6 +11,7 @@ its own.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -159,22 +160,29 @@ class EnergyEvidence:
             max_boxes=max(self.settings.kappa3_boxes, self.settings.metric_boxes),
             tasks=self.tasks))
 
-    def kappa2_E_form(self) -> str:
-        """The form of the inertia-metric kappa2 bounds: ``settings.kappa2_E_form``, with
-        ``auto`` the frame form up to three joints (where its solves are enclosed on boxes of
-        useful size) and the torque form above (:mod:`~dob_design.bounds.metric_torque`)."""
+    def kappa2_E_form(self, max_boxes: int | None = None) -> str:
+        """The form of an inertia-metric kappa2 bound with the work budget ``max_boxes``:
+        ``settings.kappa2_E_form``, with ``auto`` up to three joints the Cholesky form
+        (:mod:`~dob_design.bounds.metric_cholesky`) from CHOLESKY_BOXES boxes on and the frame
+        form below (its pivots' enclosures are loose on the wide boxes of a small search), and
+        the torque form above three joints (:mod:`~dob_design.bounds.metric_torque`)."""
+        from .bounds.metric_cholesky import CHOLESKY_BOXES
+
         form = self.settings.kappa2_E_form
         if form == "auto":
-            return "frame" if self.problem.model.n <= 3 else "torque"
+            if self.problem.model.n > 3:
+                return "torque"
+            return ("cholesky" if max_boxes is None or max_boxes >= CHOLESKY_BOXES
+                    else "frame")
         return form
 
     def _metric_kappa2(self, step: str, items: list, weight: float, w: float) -> list[Bound]:
         """The kappa2 branch and bounds in the inertia metric of ``items`` [(key, level,
         samples, rtol, max_boxes, starts)]: max ||d/dt eta*||_{M_bar} over one period,
-        {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, in the constant frame
-        of :mod:`~dob_design.bounds.metric_kappa2`, by the form(s) of :meth:`kappa2_E_form`
-        (``both``: the smaller certified value of each item), on this evidence's engine (a
-        cluster's tasks rebuild the problems from A, B, s_minus and the part)."""
+        {e' P_e e + (weight/2) ||eta~||_{M_bar}^2 <= level} and the box, by the form(s) of
+        :meth:`kappa2_E_form` for each item's budget (``both``: the smaller certified value of
+        the frame and torque forms), on this evidence's engine (a cluster's tasks rebuild the
+        problems from the frame's A, B, s_minus and the part, or the Cholesky form's s_minus)."""
         from .bounds.metric_kappa2 import metric_kappa2_sampled
 
         start = time.perf_counter()
@@ -185,15 +193,23 @@ class EnergyEvidence:
         attained = [metric_kappa2_sampled(self.qss, self.lyapunov.P_e, level, self.period,
                                           weight, rng, samples)
                     for (_, level, samples, *_), rng in zip(items, streams)]
-        form = self.kappa2_E_form()
-        found = []
-        if form in ("frame", "both"):
-            found.append(self._frame_kappa2(step, items, weight, w, frame, attained, streams))
-        if form in ("torque", "both"):
-            found.append(self._torque_kappa2(step, items, weight, w, frame, attained))
+        forms = [self.kappa2_E_form(it[4]) for it in items]
+        found: list = [None] * len(items)
+        for form in dict.fromkeys(forms):
+            idx = [i for i, f in enumerate(forms) if f == form]
+            its, att, st = ([x[i] for i in idx] for x in (items, attained, streams))
+            each_form = []
+            if form == "cholesky":
+                each_form.append(self._cholesky_kappa2(step, its, weight, w, frame, att, st))
+            if form in ("frame", "both"):
+                each_form.append(self._frame_kappa2(step, its, weight, w, frame, att, st))
+            if form in ("torque", "both"):
+                each_form.append(self._torque_kappa2(step, its, weight, w, frame, att))
+            for i, bounds in zip(idx, zip(*each_form)):
+                found[i] = bounds
         each = (time.perf_counter() - start) / max(1, len(items))
         out = []
-        for key, bounds in zip((it[0] for it in items), zip(*found)):
+        for key, bounds in zip((it[0] for it in items), found):
             ok = [b for b in bounds if b.certified is not None]
             k = min(ok, key=lambda b: b.certified) if ok else bounds[0]
             if len(bounds) > 1:
@@ -202,6 +218,58 @@ class EnergyEvidence:
             k.name = key
             k.time_s = sum(b.time_s for b in bounds) or each
             out.append(consistent(k))
+        return out
+
+    def _cholesky_kappa2(self, step, items, weight, w, frame, attained,
+                         streams) -> list[Bound]:
+        """The Cholesky form (:mod:`~dob_design.bounds.metric_cholesky`) of every item: the
+        kappa2 branch and bound of its majorant problem, c_MM = 1 / s_minus, level-set weight
+        ``weight`` (a cluster's tasks rebuild the problem from s_minus). Under ``auto``, a
+        bound its search leaves uncertified (a pivot not enclosed positive) is the frame
+        form's (its own random stream: the attained value stays the item's)."""
+        from .bounds.metric_cholesky import CHOLESKY_PROOF, cholesky_qss
+
+        start = time.perf_counter()
+        s_minus = self.structural["s_minus"]
+        out_reason = None
+        if s_minus is None or not s_minus > 0:
+            out_reason = f"the Cholesky form needs s_minus > 0, got {s_minus}"
+        elif not getattr(self.qss, "k_factor_proved", False):
+            out_reason = "H = D (-M^-1 M_bar) is not proved on this loop's graph"
+        inner = [None] * len(items)
+        if out_reason is None:
+            mq = cholesky_qss(self.qss, weight, s_minus)
+            cMM = Bound("1 / s_minus", "max", 1.0 / s_minus, _up(1.0 / s_minus), "", {})
+            specs = []
+            for (key, level, samples, rtol, max_boxes, starts), rng in zip(items, streams):
+                spec = self.kappa2_spec(key, mq, level, cMM, samples, rtol, max_boxes, starts)
+                spec["frame"], spec["rng"] = ("cholesky", s_minus), rng
+                specs.append((key, spec))
+            inner = self.kappa2_many(step, specs, self.engine)
+        each = (time.perf_counter() - start) / max(1, len(items))
+        out = []
+        for b, (sampled, pt) in zip(inner, attained):
+            base = dict(name="kappa2_E", kind="max", sampled=sampled, worst_case=pt,
+                        time_s=each if b is None else b.time_s)
+            if b is None:
+                out.append(Bound(**base, certified=None, method="", reason=out_reason))
+                continue
+            out.append(Bound(**base, certified=b.certified,
+                             method=f"in the inertia metric itself ({CHOLESKY_PROOF}): the "
+                                    "kappa2 branch and bound of ||L' g|| + (||L' D L^-T|| / "
+                                    "s_minus) ||y||: " + b.method,
+                             reason=b.reason,
+                             details={**b.details, "form": "cholesky",
+                                      "inner": {"sampled": b.sampled,
+                                                "certified": b.certified}}))
+        miss = [i for i, b in enumerate(inner) if b is not None and b.certified is None]
+        if miss and self.settings.kappa2_E_form == "auto":
+            redo = self._frame_kappa2(step, [items[i] for i in miss], weight, w, frame,
+                                      [attained[i] for i in miss],
+                                      [self.rng(f"{items[i][0]} frame") for i in miss])
+            for i, b in zip(miss, redo):
+                b.details["forms"] = {"cholesky": None, "frame": b.certified}
+                out[i] = b
         return out
 
     def _frame_kappa2(self, step, items, weight, w, frame, attained, streams) -> list[Bound]:
@@ -355,36 +423,52 @@ class EnergyEvidence:
         if beta.certified is None:
             return [f"beta ({beta.reason})"]
         # the kappa2 branch and bounds behind kappa2_E and K_E use matrix constants that hold
-        # over the joint ranges only: each of their level sets must stay inside them
+        # over the joint ranges only: each of their level sets must stay inside them (the
+        # grid's extension above 3 rho_eps needs kappa2_E: its sets are checked after it)
         from .theorems.sharp import rho_grid
 
-        g = self.gains
-        sets = [(f"K_E({r:.4g}) level set", self.K_E_level(r, w))
-                for r in rho_grid(self.problem.eps, g.gamma1, self.energy_b(w))]
-        bad = [f"joint ranges ({name}: {jr['reason']})" for name, level in sets
-               for jr in [self.joint_ranges_check(name, level)] if not jr["ok"]]
+        def outside(grid):
+            sets = [(f"K_E({r:.4g}) level set", self.K_E_level(r, w)) for r in grid]
+            return [f"joint ranges ({name}: {jr['reason']})" for name, level in sets
+                    for jr in [self.joint_ranges_check(name, level)] if not jr["ok"]]
+
+        bad = outside(rho_grid(self.problem.eps, self.gains.gamma1, self.energy_b(w)))
         if bad:
             return bad
         k2 = self.kappa2_E(w)
         if k2.certified is None:
             return [f"{k2.name} ({k2.reason})"]
-        return []
+        return outside(self.energy_grid(w))
+
+    def energy_grid(self, w: float) -> tuple:
+        """The rho grid of K_E(rho): the sharp theorem's :func:`~dob_design.theorems.sharp.
+        rho_grid`, extended (as the sharp theorem's, by factors RHO_STEP_E) up to rho_1 =
+        mu_inv kappa2_E / (kappa3_E - mu_inv beta / 2) when that lies above 3 rho_eps, so that
+        the shrinking sets can start at every mu the invariance test proves."""
+        from .rigorous.balls import ball, upper
+        from .theorems.energy import RHO_STEP_E
+        from .theorems.sharp import rho_grid
+
+        def make():
+            c = self._energy_base(w)
+            mu = c.mu_inv
+            top = (None if mu is None or not c.rate(mu) > 0 else
+                   upper(ball(mu) * ball(c.kappa2) / ball(c.rate(mu))))
+            return rho_grid(self.problem.eps, self.gains.gamma1, c.b, top, step=RHO_STEP_E)
+        return self.once(("energy grid", w), make)
 
     def energy_constants(self, w: float, sampled: bool = False):
         """The constants of the inertia-metric theorem at w (certified; ``sampled=True``: the
         structural ones certified, the metric ones sampled, for the choice of w only)."""
         from .theorems.energy import EnergyConstants
-        from .theorems.sharp import rho_grid
 
-        st, ly, g = self.structural, self.lyapunov, self.gains
-        if not st["certified"]:
+        ly, g = self.lyapunov, self.gains
+        if not self.structural["certified"]:
             return None
-        gamma = float(self.problem.gamma[0, 0])
-        k3 = _down(gamma / st["s_plus"])  # one correctly rounded division
-        W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
         if sampled:
+            W = float(np.linalg.norm(2 * ly.P_e[:, self.problem.model.n:], 2)) * (1 + 1e-10)
             b = self.energy_b(w, sampled=True)
-            return EnergyConstants(kappa1=W * b, kappa3=k3, beta=0.0,
+            return EnergyConstants(kappa1=W * b, kappa3=self.energy_kappa3(), beta=0.0,
                                    kappa2=self._kappa2_E_sampled(
                                        w, self.settings.weight_samples // 10), b=b,
                                    gamma1=g.gamma1, gamma2=g.gamma2, w=w, lam=ly.lam,
@@ -393,19 +477,36 @@ class EnergyEvidence:
                                    direct_boxes=self.settings.direct_boxes)
 
         def make():
-            from .rigorous.balls import spectral_norm_upper
+            base = self._energy_base(w)
+            grid = self.energy_grid(w)
+            K = tuple((r, k) for r, k in zip(grid, self.K_E_all(grid, w)) if k is not None)
+            c = dataclasses.replace(base, K=K)
+            c.__dict__["_inv"] = base.invariance  # the invariance test does not read K
+            return c
+        return self.once(("energy constants", w), make)
 
+    def energy_kappa3(self) -> float:
+        """kappa3_E = gamma / s_plus, rounded down (one correctly rounded division): the
+        observer's rate in the inertia metric."""
+        return _down(float(self.problem.gamma[0, 0]) / self.structural["s_plus"])
+
+    def _energy_base(self, w: float):
+        """The certified constants of the inertia-metric theorem at w but K_E (what its
+        invariance test reads)."""
+        from .rigorous.balls import spectral_norm_upper
+        from .theorems.energy import EnergyConstants
+
+        def make():
+            ly, g = self.lyapunov, self.gains
             Wc = spectral_norm_upper(2 * ly.P_e[:, self.problem.model.n:])
             b = self.energy_b(w)
-            grid = rho_grid(self.problem.eps, g.gamma1, b)
-            K = tuple((r, k) for r, k in zip(grid, self.K_E_all(grid, w)) if k is not None)
-            return EnergyConstants(kappa1=_up(Wc * b), kappa3=k3,
+            return EnergyConstants(kappa1=_up(Wc * b), kappa3=self.energy_kappa3(),
                                    beta=self.energy_beta(w).certified,
                                    kappa2=self.kappa2_E(w).certified, b=b, gamma1=g.gamma1,
                                    gamma2=g.gamma2, w=w, lam=ly.lam, lambda_max=ly.lambda_max,
-                                   lambda_min=ly.lambda_min, l_w=self.energy_level(w), K=K,
+                                   lambda_min=ly.lambda_min, l_w=self.energy_level(w),
                                    direct_boxes=self.settings.direct_boxes)
-        return self.once(("energy constants", w), make)
+        return self.once(("energy base", w), make)
 
     def energy_record(self, w: float) -> dict:
         """The inertia-metric constants at w for the certificate (JSON)."""

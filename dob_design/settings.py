@@ -17,7 +17,7 @@ from .errors import InputError
 __all__ = ["Settings", "SMALL", "KAPPA2_E_FORMS"]
 
 #: the forms of the inertia metric's kappa2 bounds (Settings.kappa2_E_form)
-KAPPA2_E_FORMS = ("auto", "frame", "torque", "both")
+KAPPA2_E_FORMS = ("auto", "cholesky", "frame", "torque", "both")
 
 #: the budgets of :meth:`Settings.small` (the paper's example: certified by the sharp theorem,
 #: mu* = 0.105 s at eps = 0.1, against 0.42 s with the defaults)
@@ -85,12 +85,15 @@ class Settings:
         takes for ||D|| wherever its own box bound is larger (on the UR5 example 20,000
         boxes of its five joints cost about 5 ms each).
     kappa2_E_form : str
-        How kappa2_E and K_E(rho) are bounded (:mod:`dob_design.bounds.metric_kappa2`,
-        :mod:`dob_design.bounds.metric_torque`): ``frame`` (d/dt eta* in a constant frame of the
-        metric, with solves by M and M_bar), ``torque`` (M_bar eta* = (M - M_bar) v + N - tau_d,
-        no solve), ``both`` (the smaller certified value of each) or ``auto`` (frame up to
-        three joints, torque above: the frame form's solves are enclosed on tiny boxes only
-        on the six- and seven-joint arms, the torque form's split is looser on the paper's).
+        How kappa2_E and K_E(rho) are bounded (:mod:`dob_design.bounds.metric_cholesky`,
+        :mod:`dob_design.bounds.metric_kappa2`, :mod:`dob_design.bounds.metric_torque`):
+        ``cholesky`` (in the metric itself, through a symbolic Cholesky factor of M_bar(q)),
+        ``frame`` (d/dt eta* in a constant frame of the metric, with solves by M and M_bar),
+        ``torque`` (M_bar eta* = (M - M_bar) v + N - tau_d, no solve), ``both`` (frame and
+        torque, the smaller certified value of each) or ``auto`` (Cholesky up to three joints,
+        with the frame form for a bound it leaves uncertified, torque above: the pivots and
+        the frame form's solves are enclosed on tiny boxes only on the six- and seven-joint
+        arms, the torque form's split is looser on the paper's).
         The torque form runs two searches (drift and size), each with the whole budget.
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and

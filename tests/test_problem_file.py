@@ -268,7 +268,7 @@ BAD = [
     ("paper", lambda d: _set(d, ("settings", "time_budget"), "soon"), "settings.time_budget",
      "expected a number"),
     ("paper", lambda d: _set(d, ("settings", "kappa2_E_form"), "fast"),
-     "settings.kappa2_E_form", "must be one of auto, frame, torque, both"),
+     "settings.kappa2_E_form", "must be one of auto, cholesky, frame, torque, both"),
     ("paper", lambda d: _set(d, ("settings", "kappa2_E_form"), 3), "settings.kappa2_E_form",
      "expected a string"),
     ("paper", lambda d: _set(d, ("settings", "beta_rtol"), -1.0), "settings.beta_rtol",

@@ -66,7 +66,9 @@ def kappa2_bound(qss: QuasiSteadyState, lyap: ErrorLyapunov, l: float, period, c
     ``qss`` is the quasi-steady state in that constant frame of the inertia metric
     (:func:`~dob_design.bounds.metric_kappa2.frame_problem`; s_minus None: without the
     majorant), which a cluster's tasks rebuild; (A, B, s_minus, part): the ``drift`` or
-    ``size`` problem of the torque form (:func:`~dob_design.bounds.metric_torque.torque_problems`).
+    ``size`` problem of the torque form (:func:`~dob_design.bounds.metric_torque.torque_problems`);
+    ("cholesky", s_minus): the Cholesky form's problem
+    (:func:`~dob_design.bounds.metric_cholesky.cholesky_qss`).
     """
     return kappa2_bounds([dict(qss=qss, lyap=lyap, l=l, period=period, c_MM=c_MM, rng=rng,
                                samples=samples, starts=starts, rtol=rtol, max_boxes=max_boxes,
@@ -140,14 +142,21 @@ def _prepare(qss, lyap, l, period, c_MM, rng, samples=100000, starts=8, rtol=0.0
                       period=float(period), c_MM=float(c_MM.certified), use_c=use_c,
                       local_h=prob.local_h is not None, hook=_upper_hook,
                       local_h_ratio=prob.local_h_ratio, split_curvature=prob.split_curvature,
-                      frame=None if frame is None else (
-                          *(np.asarray(m, dtype=float) for m in frame[:2]), *frame[2:]))
+                      frame=_task_frame(frame))
     parts = max(1, min(int(parts), int(max_boxes) // max(1, int(part_boxes))))
     job = PartsJob(common, prob.lo, prob.hi, grid, parts, max_boxes, label=f"kappa2 l={l:.6g}")
     return {"job": job, "prob": prob, "upper": upper, "best_s": best_s, "best_pt": best_pt,
             "starts_x": starts_x, "samples": samples, "starts": starts, "qss": qss,
             "t_sample": t_sample, "t_polish": t_polish, "c_MM": float(c_MM.certified),
             "l": float(l), "period": float(period), "own_s": time.perf_counter() - start}
+
+
+def _task_frame(frame):
+    """A frame of the inertia metric as a cluster's task carries it: the matrices of a
+    constant frame (A, B, ...) as float arrays, a tagged one (("cholesky", s_minus)) as it is."""
+    if frame is None or isinstance(frame[0], str):
+        return frame
+    return (*(np.asarray(m, dtype=float) for m in frame[:2]), *frame[2:])
 
 
 def _finish(j: dict, res, part_info) -> Bound:

@@ -27,25 +27,30 @@ def part_problem(task) -> Kappa2Problem:
     with a ``frame`` (A, B, s_minus) bounds the quasi-steady state in that constant frame of
     the inertia metric (:func:`~dob_design.bounds.metric_kappa2.metric_qss`, level-set weight
     ``fast_weight``; the majorant problem where s_minus is not None), one with (A, B, s_minus,
-    part, D_cap) the torque form's ``part`` (:mod:`~dob_design.bounds.metric_torque`), else the
-    Euclidean one with the weight ``fast_weight``."""
+    part, D_cap) the torque form's ``part`` (:mod:`~dob_design.bounds.metric_torque`), one with
+    ("cholesky", s_minus) the Cholesky form's (:mod:`~dob_design.bounds.metric_cholesky`), else
+    the Euclidean one with the weight ``fast_weight``."""
     if "prob" in task:
         return task["prob"]
     from ..engine import problem_from_bytes, worker_cache
     from ..quasi_steady_state import derive
 
     curv = task["split_curvature"]
+    frame = task.get("frame")
     key = ("kappa2", hashlib.sha256(task["problem"]).hexdigest(), task["P"].tobytes(),
            task["l"], task["fast_weight"], task["period"], task["c_MM"], task["use_c"],
-           task["local_h"], None if task.get("frame") is None else
-           (b"".join(np.asarray(m, dtype=float).tobytes() for m in task["frame"][:2]),
-            *task["frame"][2:]),
+           task["local_h"], None if frame is None else tuple(frame) if isinstance(frame[0], str)
+           else (b"".join(np.asarray(m, dtype=float).tobytes() for m in frame[:2]),
+                 *frame[2:]),
            None if curv is None else np.asarray(curv).tobytes(), tuple(task["grid"]))
 
     def build():
         problem = problem_from_bytes(task["problem"])
-        frame = task.get("frame")
-        if frame is not None and len(frame) > 3:
+        if frame is not None and isinstance(frame[0], str):
+            from .metric_cholesky import cholesky_qss
+
+            qss = cholesky_qss(derive(problem), task["fast_weight"], frame[1])
+        elif frame is not None and len(frame) > 3:
             from .metric_torque import TORQUE_PROBLEMS, torque_problems
 
             made, why = torque_problems(derive(problem), np.asarray(frame[0], dtype=float),

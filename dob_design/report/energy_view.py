@@ -76,8 +76,10 @@ def _entry(raw, name: str, reason: str | None) -> dict:
 
 
 def _kappa2_form(bound: dict, setting) -> dict:
-    """The form of the kappa2_E bound (frame: a constant frame of the metric; torque: the
-    drift and size of Z = M_bar eta*) with its parts; under ``both`` the forms' values."""
+    """The form of the kappa2_E bound (cholesky: the metric itself through a Cholesky factor of
+    M_bar(q); frame: a constant frame of the metric; torque: the drift and size of Z = M_bar
+    eta*) with its parts; under ``both`` (or a Cholesky bound the frame form replaced) the
+    forms' values."""
     forms = bound.get("forms")
     form = bound.get("form", "frame")  # the frame form records no "form" of its own
     out = {"form": form, "setting": setting,
@@ -87,6 +89,9 @@ def _kappa2_form(bound: dict, setting) -> dict:
                         "certified": (bound.get(k) or {}).get("certified")}
                     for k in ("drift", "size")})
         out.update(beta=bound.get("beta"), g_min=bound.get("g_min"))
+    elif form == "cholesky":
+        inner = bound.get("inner") or {}
+        out.update(inner_sampled=inner.get("sampled"), inner_certified=inner.get("certified"))
     else:
         inner = bound.get("inner") or {}
         out.update(g_min=bound.get("g_min"), g_max=bound.get("g_max"), f=bound.get("f"),

@@ -44,15 +44,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
 from ..bounds.invariance import InvarianceData, largest_proved, prove_decrease
 from .base import Design, Theorem
 from .sharp import (SETTLING_FRACTIONS, WEIGHTS, SharpConstants, eps_sharp, largest_mu,
-                    rho_grid, rho_limit, settling_time)
+                    rho_limit, settling_time)
 from ..rigorous.rounding import down, up
 from ..settings import Settings
 
-__all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS"]
+__all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS", "RHO_STEP_E"]
+
+#: factor between the K_E(rho) values above 2 rho_eps when the grid is extended up to rho_1 of
+#: mu_inv (EnergyEvidence.energy_grid). Measured on the paper's example (default budgets,
+#: mu_inv = 1.27): 1.06 (the sharp theorem's step) 23 levels, mu* = 0.890, 61.9 s; 1.10 19
+#: levels, 0.873, 38.8 s; 1.15 16 levels, 0.820, 31.8 s; no extension 8 levels, 0.704, 18.2 s.
+RHO_STEP_E = 1.10
 
 #: weights tried, best sampled mu first, until lambda_min(M_bar) is proved positive over the
 #: joint angles Omega_E reaches
@@ -231,6 +236,3 @@ class Energy(Theorem):
                           f"(w = {c.w:g}) is not proved invariant")
         return e, None
 
-    @staticmethod
-    def grid(eps: float, gamma1: float, b_E: float) -> tuple:
-        return rho_grid(eps, gamma1, b_E)

@@ -304,10 +304,12 @@ RHO_STEP = 1.06
 RHO_EXTRA = 40
 
 
-def rho_grid(eps: float, gamma1: float, b: float, rho_top: float | None = None) -> tuple:
+def rho_grid(eps: float, gamma1: float, b: float, rho_top: float | None = None,
+             step: float = RHO_STEP) -> tuple:
     """The rho values at which K(rho) is certified for a design at tolerance eps; with
     ``rho_top`` (the largest rho_1 of the invariant mu) above the last of RHO_NEAR_EPS, values
-    by factors RHO_STEP above the last but one until one lies above ``rho_top``."""
+    by factors ``step`` above the last but one until one lies above ``rho_top`` (at most
+    RHO_EXTRA)."""
     r = eps / (gamma1 * b)
     out = set(RHO_FIXED) | {r * f for f in RHO_NEAR_EPS}
     x = r * RHO_NEAR_EPS[-2]
@@ -315,7 +317,7 @@ def rho_grid(eps: float, gamma1: float, b: float, rho_top: float | None = None) 
     for _ in range(RHO_EXTRA if extend else 0):
         if x > rho_top:
             break
-        x *= RHO_STEP
+        x *= step
         out.add(x)
     return tuple(sorted(out))
 
