@@ -442,14 +442,17 @@ class EnergyEvidence:
 
     def energy_grid(self, w: float) -> tuple:
         """The rho grid of K_E(rho): the sharp theorem's :func:`~dob_design.theorems.sharp.
-        rho_grid`, extended (as the sharp theorem's, by factors RHO_STEP_E) up to rho_1 =
-        mu_inv kappa2_E / (kappa3_E - mu_inv beta / 2) when that lies above 3 rho_eps, so that
-        the shrinking sets can start at every mu the invariance test proves."""
+        rho_grid`; with ``settings.K_E_extend`` extended (as the sharp theorem's, by factors
+        RHO_STEP_E) up to rho_1 = mu_inv kappa2_E / (kappa3_E - mu_inv beta / 2) when that lies
+        above 3 rho_eps, so that the shrinking sets can start at every mu the invariance test
+        proves."""
         from .rigorous.balls import ball, upper
         from .theorems.energy import RHO_STEP_E
         from .theorems.sharp import rho_grid
 
         def make():
+            if not self.settings.K_E_extend:
+                return rho_grid(self.problem.eps, self.gains.gamma1, self.energy_b(w))
             c = self._energy_base(w)
             mu = c.mu_inv
             top = (None if mu is None or not c.rate(mu) > 0 else

@@ -95,6 +95,13 @@ class Settings:
         the frame form's solves are enclosed on tiny boxes only on the six- and seven-joint
         arms, the torque form's split is looser on the paper's).
         The torque form runs two searches (drift and size), each with the whole budget.
+    K_E_extend : bool
+        Extend the inertia-metric theorem's rho grid of K_E(rho) above 2 rho_eps up to rho_1 of
+        its invariant mu (:meth:`~dob_design.energy_evidence.EnergyEvidence.energy_grid`: the
+        shrinking sets can then start at every mu the invariance test proves). Off by default:
+        a design it decides is not re-checked by ``verify`` (which does not re-check the
+        inertia-metric theorem). On the paper's example it raises that theorem's mu* from
+        0.7036 to 0.8732, above the Euclidean 0.7758, for 11 more K_E searches (+20 s).
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and
         K(rho), slabs of the starting grid of the joint angles for kappa1, ||M^-1 M_bar||,
@@ -159,6 +166,7 @@ class Settings:
     torque_rate_rtol: float = 1.0
     torque_rate_boxes: int = 20_000
     kappa2_E_form: str = "auto"
+    K_E_extend: bool = False
     kappa2_parts: int = 8
     kappa2_part_boxes: int = 125_000
     sampled_runs: int = 2
@@ -211,6 +219,8 @@ class Settings:
         if not (isinstance(t, (int, float)) and math.isfinite(t) and t > 0):
             raise InputError("sampled_t_final", f"must be a positive number of seconds, got "
                              f"{t!r}")
+        if not isinstance(self.K_E_extend, bool):
+            raise InputError("K_E_extend", f"must be true or false, got {self.K_E_extend!r}")
         if self.kappa2_E_form not in KAPPA2_E_FORMS:
             raise InputError("kappa2_E_form", f"must be one of {', '.join(KAPPA2_E_FORMS)}, "
                              f"got {self.kappa2_E_form!r}")

@@ -138,13 +138,17 @@ def test_a_clusters_task_rebuilds_the_same_cholesky_problem(paper):
 
 
 def test_the_K_E_grid_reaches_rho_1_of_the_invariant_mu(paper):
-    """The K_E grid extends the sharp theorem's above 2 rho_eps, by factors RHO_STEP_E, until
+    """With K_E_extend (off by default) the K_E grid extends the sharp theorem's above 2
+    rho_eps, by factors RHO_STEP_E, until
     one value lies above rho_1 = mu_inv kappa2_E / (kappa3_E - mu_inv beta / 2) (at most
     RHO_EXTRA more), and the theorem's K holds a certified value at every grid value."""
     from dob_design.theorems.energy import RHO_STEP_E
     from dob_design.theorems.sharp import RHO_EXTRA
 
-    _, ev, _ = paper
+    problem, plain, _ = paper
+    assert plain.energy_grid(W) == rho_grid(plain.problem.eps, plain.gains.gamma1,
+                                            plain.energy_b(W))  # off by default
+    ev = Evidence(problem, SMALL.replace(K_E_extend=True))
     c = ev.energy_constants(W)
     grid = ev.energy_grid(W)
     base = rho_grid(ev.problem.eps, ev.gains.gamma1, c.b)

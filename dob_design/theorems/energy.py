@@ -53,10 +53,11 @@ from ..settings import Settings
 
 __all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS", "RHO_STEP_E"]
 
-#: factor between the K_E(rho) values above 2 rho_eps when the grid is extended up to rho_1 of
-#: mu_inv (EnergyEvidence.energy_grid). Measured on the paper's example (default budgets,
-#: mu_inv = 1.27): 1.06 (the sharp theorem's step) 23 levels, mu* = 0.890, 61.9 s; 1.10 19
-#: levels, 0.873, 38.8 s; 1.15 16 levels, 0.820, 31.8 s; no extension 8 levels, 0.704, 18.2 s.
+#: factor between the K_E(rho) values above 2 rho_eps when the grid is extended up to rho_1
+#: of mu_inv (Settings.K_E_extend, EnergyEvidence.energy_grid). Measured on the paper's
+#: example (default budgets, mu_inv = 1.27), K_E levels, mu*, K_E time: 1.06 (the sharp
+#: theorem's step) 26, 0.890, 61.9 s; 1.10 19, 0.873, 38.8 s; 1.15 16, 0.820, 31.8 s; no
+#: extension 8, 0.704, 18.2 s.
 RHO_STEP_E = 1.10
 
 #: weights tried, best sampled mu first, until lambda_min(M_bar) is proved positive over the
