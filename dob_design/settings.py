@@ -269,6 +269,11 @@ class Settings:
         return frozenset(f.name for f in dataclasses.fields(cls) if str(f.type) == "str")
 
     @classmethod
+    def flag_fields(cls) -> frozenset:
+        """Names of the settings that are switches (true or false)."""
+        return frozenset(f.name for f in dataclasses.fields(cls) if str(f.type) == "bool")
+
+    @classmethod
     def integer_fields(cls) -> frozenset:
         """Names of the settings that hold counts (integers)."""
         return frozenset(f.name for f in dataclasses.fields(cls) if str(f.type).startswith("int"))

@@ -174,6 +174,17 @@ def test_init_writes_the_embedded_default(tmp_path, capsys):
     assert is_paper_example(problem) and problem.settings["samples"] == 100_000
 
 
+def test_a_switch_of_the_settings_reads_true_and_false(tmp_path):
+    """A boolean field of Settings (K_E_extend) is read as TOML's true or false."""
+    for value in (True, False):
+        path = tmp_path / f"{value}.toml"
+        path.write_text(default_toml().replace("\n[settings]\n", "\n[settings]\nK_E_extend = "
+                                               f"{str(value).lower()}\n"), encoding="utf-8")
+        problem = load_problem(path)
+        assert problem.settings["K_E_extend"] is value
+        assert Settings(**problem.settings).K_E_extend is value
+
+
 def test_init_refuses_to_overwrite_unless_forced(tmp_path, capsys):
     path = tmp_path / "mine.toml"
     path.write_text("# my own problem\n")
@@ -273,6 +284,8 @@ BAD = [
      "expected a string"),
     ("paper", lambda d: _set(d, ("settings", "beta_rtol"), -1.0), "settings.beta_rtol",
      "positive"),
+    ("paper", lambda d: _set(d, ("settings", "K_E_extend"), 1), "settings.K_E_extend",
+     "expected true or false"),
     ("paper", lambda d: _set(d, ("model", "parameters", "g1", "max"), 9.5), "name",
      "paper audit"),
     ("planar", lambda d: _set(d, ("model", "links", "masses", 1), -1), "model.links.masses[1]",

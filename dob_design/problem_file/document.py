@@ -209,9 +209,10 @@ def problem_file_schema() -> dict:
     :class:`~dob_design.settings.Settings` (every field, and ``time_budget``)."""
     text = (resources.files("dob_design") / "schema" / SCHEMA_FILE).read_text(encoding="utf-8")
     schema = json.loads(text)
-    integers, words = Settings.integer_fields(), Settings.text_fields()
-    keys = {name: ({"type": "string"} if name in words else
-                   {"$ref": "#/$defs/integer" if name in integers else "#/$defs/number"})
+    integers, words, flags = (Settings.integer_fields(), Settings.text_fields(),
+                              Settings.flag_fields())
+    keys = {name: ({"type": "string"} if name in words else {"type": "boolean"} if name in flags
+                   else {"$ref": "#/$defs/integer" if name in integers else "#/$defs/number"})
             for name in Settings.field_names() + ("time_budget",)}
     schema["properties"]["settings"].update(properties=keys, additionalProperties=False)
     return schema
@@ -260,7 +261,8 @@ def _message(error) -> tuple[str, str]:
     if "x-message" in schema:
         return _key_path(path) or "file", schema["x-message"].format(what=value_text(value))
     expected = schema.get("x-expected") or {"object": "a table", "string": "a string",
-                                            "array": "a list", "integer": "an integer"}.get(
+                                            "array": "a list", "integer": "an integer",
+                                            "boolean": "true or false"}.get(
         schema.get("type"), "a number")
     return _key_path(path) or "file", f"expected {expected}, got {value_text(value)}"
 

@@ -441,6 +441,10 @@ def _settings(table: Table | None) -> dict:
             if not isinstance(value, str):
                 raise InputError(t.key(key), f"expected a string, got {value!r}")
             out[field] = value
+        elif field in Settings.flag_fields():
+            if not isinstance(value, bool):
+                raise InputError(t.key(key), f"expected true or false, got {value!r}")
+            out[field] = value
         else:
             out[field] = read_number(value, t.key(key), positive=True)
         try:
