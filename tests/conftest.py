@@ -31,6 +31,8 @@ LONG_FILES = ("test_notebooks.py", "test_cli.py", "test_problem_file.py", "test_
 #: itself. ``pytest -m "not slow"`` leaves them out while editing; CI runs every test.
 SLOW_TESTS = {
     "test_api.py": {"test_readme_example_runs_as_written"},
+    "test_metric_cholesky.py": {
+        "test_the_cholesky_form_certifies_kappa2_E_above_dense_samples_and_below_the_frame"},
     "test_energy.py": {"test_scales_of_every_part_make_the_physical_bound_exact",
                        "test_energy_design_arithmetic",
                        "test_omega_E_invariance_holds_on_the_exact_vector_field",

@@ -31,8 +31,10 @@ SMALL = Settings.small(kappa2_starts=1, K_starts=1, kappa2_boxes=CHOLESKY_BOXES)
 
 @pytest.fixture(scope="module")
 def paper():
+    """The paper's example with K_E_extend (read by energy_grid and energy_constants only:
+    kappa2_E and every K_E are those of the default)."""
     problem = dd.paper_problem(eps=0.1)
-    ev = Evidence(problem, SMALL)
+    ev = Evidence(problem, SMALL.replace(K_E_extend=True))
     return problem, ev, ev.structural["s_minus"]
 
 
@@ -145,10 +147,10 @@ def test_the_K_E_grid_reaches_rho_1_of_the_invariant_mu(paper):
     from dob_design.theorems.energy import RHO_STEP_E
     from dob_design.theorems.sharp import RHO_EXTRA
 
-    problem, plain, _ = paper
+    problem, ev, _ = paper
+    plain = Evidence(problem, SMALL)
     assert plain.energy_grid(W) == rho_grid(plain.problem.eps, plain.gains.gamma1,
                                             plain.energy_b(W))  # off by default
-    ev = Evidence(problem, SMALL.replace(K_E_extend=True))
     c = ev.energy_constants(W)
     grid = ev.energy_grid(W)
     base = rho_grid(ev.problem.eps, ev.gains.gamma1, c.b)
