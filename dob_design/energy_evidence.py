@@ -269,6 +269,7 @@ class EnergyEvidence:
                                       [self.rng(f"{items[i][0]} frame") for i in miss])
             for i, b in zip(miss, redo):
                 b.details["forms"] = {"cholesky": None, "frame": b.certified}
+                b.details["cholesky_reason"] = out[i].reason  # kept beside the frame's bound
                 out[i] = b
         return out
 

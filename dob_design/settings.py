@@ -90,8 +90,9 @@ class Settings:
         ``cholesky`` (in the metric itself, through a symbolic Cholesky factor of M_bar(q)),
         ``frame`` (d/dt eta* in a constant frame of the metric, with solves by M and M_bar),
         ``torque`` (M_bar eta* = (M - M_bar) v + N - tau_d, no solve), ``both`` (frame and
-        torque, the smaller certified value of each) or ``auto`` (Cholesky up to three joints,
-        with the frame form for a bound it leaves uncertified, torque above: the pivots and
+        torque, the smaller certified value of each) or ``auto`` (up to three joints the
+        Cholesky form for a search of at least 100,000 boxes, the frame form below and for a
+        bound the Cholesky form leaves uncertified; torque above three joints: the pivots and
         the frame form's solves are enclosed on tiny boxes only on the six- and seven-joint
         arms, the torque form's split is looser on the paper's).
         The torque form runs two searches (drift and size), each with the whole budget.
