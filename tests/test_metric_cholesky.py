@@ -165,3 +165,32 @@ def test_the_K_E_grid_reaches_rho_1_of_the_invariant_mu(paper):
     else:
         assert not extra
     assert [r for r, _ in c.K] == list(grid)
+
+
+def test_under_auto_the_frame_form_takes_a_bound_the_cholesky_form_leaves_uncertified(
+        monkeypatch):
+    """A Cholesky search that certifies nothing (here made so: its Bound without a certified
+    value) gives way to the frame form under ``auto``, which keeps the reason beside its own
+    bound; with ``kappa2_E_form = cholesky`` the bound stays uncertified, with that reason."""
+    import dob_design.bounds.metric_cholesky as mc
+    from dob_design.bounds import Bound
+
+    monkeypatch.setattr(mc, "CHOLESKY_BOXES", 1000)  # auto takes the form at this budget
+    real = Evidence.kappa2_many
+
+    def failing(self, step, items, engine, method=""):
+        out = real(self, step, items, engine, method)
+        return [Bound(b.name, b.kind, b.sampled, None, b.method, b.worst_case,
+                      reason="a pivot is not enclosed positive", details=b.details)
+                if isinstance((sp.get("frame") or (None,))[0], str) else b
+                for (_, sp), b in zip(items, out)]
+
+    monkeypatch.setattr(Evidence, "kappa2_many", failing)
+    small = Settings.small(kappa2_starts=1, K_starts=1, kappa2_boxes=10_240)
+    problem = dd.paper_problem(eps=0.1)
+    k = Evidence(problem, small).kappa2_E(W)
+    assert k.certified is not None and "form" not in k.details  # the frame form's bound
+    assert k.details["forms"] == {"cholesky": None, "frame": k.certified}
+    assert k.details["cholesky_reason"] == "a pivot is not enclosed positive"
+    only = Evidence(problem, small.replace(kappa2_E_form="cholesky")).kappa2_E(W)
+    assert only.certified is None and only.reason == "a pivot is not enclosed positive"
