@@ -236,4 +236,3 @@ class Energy(Theorem):
             return None, (f"mu = {mu:g} is above mu_inv = {c.mu_inv}: Omega_E "
                           f"(w = {c.w:g}) is not proved invariant")
         return e, None
-
