@@ -55,7 +55,8 @@ __all__ = ["EnergyConstants", "Energy", "mu_direct_energy", "FALLBACKS", "RHO_ST
 
 #: factor between the K_E(rho) values above 2 rho_eps when the grid is extended up to rho_1
 #: of mu_inv (Settings.K_E_extend, EnergyEvidence.energy_grid). Measured on the paper's
-#: example (default budgets, mu_inv = 1.27), K_E levels, mu*, K_E time: 1.06 (the sharp
+#: example (default budgets, mu_inv = 1.27, before the affine forms ran over CasADi's cse),
+#: K_E levels, mu*, K_E time: 1.06 (the sharp
 #: theorem's step) 26, 0.890, 61.9 s; 1.10 19, 0.873, 38.8 s; 1.15 16, 0.820, 31.8 s; no
 #: extension 8, 0.704, 18.2 s.
 RHO_STEP_E = 1.10
