@@ -433,13 +433,14 @@ class EnergyEvidence:
             return [f"joint ranges ({name}: {jr['reason']})" for name, level in sets
                     for jr in [self.joint_ranges_check(name, level)] if not jr["ok"]]
 
-        bad = outside(rho_grid(self.problem.eps, self.gains.gamma1, self.energy_b(w)))
+        base = rho_grid(self.problem.eps, self.gains.gamma1, self.energy_b(w))
+        bad = outside(base)
         if bad:
             return bad
         k2 = self.kappa2_E(w)
         if k2.certified is None:
             return [f"{k2.name} ({k2.reason})"]
-        return outside(self.energy_grid(w))
+        return outside([r for r in self.energy_grid(w) if r not in base])
 
     def energy_grid(self, w: float) -> tuple:
         """The rho grid of K_E(rho): the sharp theorem's :func:`~dob_design.theorems.sharp.

@@ -38,18 +38,14 @@ def paper():
     return problem, ev, ev.structural["s_minus"]
 
 
-def test_the_factor_is_numpys_cholesky_factor():
+def test_the_factor_is_numpys_cholesky_factor(tmp_path):
     """cholesky_factor of a symbolic SPD matrix at seeded points: L L' = S and L equal to
     numpy's lower factor (to rounding), for 2 and 3 joints' inertia."""
     rng = np.random.default_rng(3)
     for name in ("paper-2dof", "planar-3link"):
-        import tempfile
-        from pathlib import Path
-
-        with tempfile.TemporaryDirectory() as d:
-            path = Path(d) / "p.toml"
-            path.write_text(example_toml(name))
-            model = load_problem(path).model
+        path = tmp_path / f"{name}.toml"
+        path.write_text(example_toml(name))
+        model = load_problem(path).model
         q = ca.SX.sym("q", model.n)
         f = ca.Function("L", [q], [cholesky_factor(model.M(q, ca.DM(model.theta_nominal)))])
         for _ in range(20):
