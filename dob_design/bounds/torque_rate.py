@@ -138,11 +138,11 @@ class TorqueRate:
         phi, aphi, V = self.phi, np.abs(self.phi), self.phi.shape[0]
         k = m + d + 8
         with np.errstate(all="ignore"):
-            # the vertex combinations as matrix products (any summation order: gamma_m)
-            S0 = phi @ c.reshape(m, n2 * N)                                     # (V, n2 N)
-            Sj = np.abs(phi @ lin.reshape(m, n2 * d * N)).reshape(V, n2, d, N).sum(axis=2)
-            mag = aphi @ (np.abs(c) + np.abs(lin).sum(axis=1)).reshape(m, n2 * N)
-            rem = aphi @ e.reshape(m, n2 * N)
+            # the vertex combinations (gamma_m covers the float sums in any order)
+            S0 = _combine(phi, c.reshape(m, n2 * N))                            # (V, n2 N)
+            Sj = np.abs(_combine(phi, lin.reshape(m, n2 * d * N))).reshape(V, n2, d, N).sum(axis=2)
+            mag = _combine(aphi, (np.abs(c) + np.abs(lin).sum(axis=1)).reshape(m, n2 * N))
+            rem = _combine(aphi, e.reshape(m, n2 * N))
             rad = _up((Sj.reshape(V, n2 * N) + rem + k * 2.0**-52 * mag) * (1 + k * 2.0**-52)
                       + 1e-300)
 
@@ -154,6 +154,16 @@ class TorqueRate:
 
     def samples(self, rng, count: int) -> np.ndarray:
         return rng.uniform(self.lo[:, None], self.hi[:, None], (len(self.lo), count))
+
+
+def _combine(phi: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """phi @ X, summed over the coefficients one at a time in a fixed order, so that every
+    column's value is independent of how many columns are bounded together (a BLAS product
+    picks its kernel, and with it the rounding, by the matrices' shapes)."""
+    out = phi[:, :1] * X[0]
+    for a in range(1, phi.shape[1]):
+        out += phi[:, a:a + 1] * X[a]
+    return out
 
 
 def _objective(tr: TorqueRate):
