@@ -7,6 +7,15 @@ import numpy as np
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # The suite's processes (-n 2) fill the cores: each computes its tests' tasks in itself, on
+    # one thread. Forked engine processes and per-box threads beside them only add fork, pool
+    # and contention costs (measured on 2 cores: 6 min 2 s of suite, 11 min 16 s of CPU,
+    # against 4 min 14 s and 7 min 47 s). The certificate is the same for any number of either
+    # (tests/test_reproducibility.py runs the shared tune again with two of each); the tests of
+    # the forked engine and of the thread pool set their counts themselves.
+    os.environ.setdefault("DOB_DESIGN_PROCESSES", "1")
+    os.environ.setdefault("DOB_DESIGN_THREADS", "1")
 sys.path.insert(0, os.path.dirname(__file__))  # tests/reference_numpy.py
 
 #: The test files that take longest (CPU time measured file by file with -n 0), longest first.

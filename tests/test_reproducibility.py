@@ -3,8 +3,9 @@ or the number of threads.
 
 The suite's shared `dob-design tune` of the paper's example (tests/conftest.py: small work
 budgets, with its validation and implementation section), computed inside a test process with
-the default number of threads for the compiled bounds, runs again as a command beside a
-CPU-burning process with one thread (``DOB_DESIGN_THREADS=1``); the two certificates must be
+the suite's numbers of engine processes and of threads for the compiled bounds, runs again as a
+command beside a CPU-burning process with other numbers of both (``DOB_DESIGN_PROCESSES``,
+``DOB_DESIGN_THREADS``: one where the suite's tune used more, else two); the two certificates must be
 identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
 ``boxes_per_s``) and the command line (the second writes its certificate elsewhere).
 """
@@ -43,10 +44,17 @@ def _differences(a, b, path=""):
     return [] if a == b else [path or "(top level)"]
 
 
-def _tune(cwd, args, threads: int):
-    """`python -m dob_design` with ``args`` in ``cwd`` with ``threads`` threads for the compiled
-    bounds."""
-    env = {**os.environ, "DOB_DESIGN_THREADS": str(threads)}
+def _other_count(name: str) -> str:
+    """A count of ``name`` other than this process's: one where it uses more, else two."""
+    from dob_design.rigorous.compiled import count_from_env
+
+    return "1" if count_from_env(name) > 1 else "2"
+
+
+def _tune(cwd, args, processes: str, threads: str):
+    """`python -m dob_design` with ``args`` in ``cwd`` on ``processes`` engine processes with
+    ``threads`` threads for the compiled bounds."""
+    env = {**os.environ, "DOB_DESIGN_PROCESSES": processes, "DOB_DESIGN_THREADS": threads}
     r = subprocess.run([sys.executable, "-m", "dob_design", *args], cwd=cwd, env=env,
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -76,7 +84,8 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_coun
                                 preexec_fn=lambda: os.nice(19))]
     try:
         time.sleep(0.2)  # let them start
-        _tune(tmp_path, busy_args, threads=1)
+        _tune(tmp_path, busy_args, processes=_other_count("DOB_DESIGN_PROCESSES"),
+              threads=_other_count("DOB_DESIGN_THREADS"))
         assert all(p.poll() is None for p in burners), "a burner stopped early"
     finally:
         for p in burners:
@@ -92,4 +101,5 @@ def test_tune_gives_the_same_certificate_on_a_loaded_machine_and_any_thread_coun
     # the fields left out are there and measured each run: the two runs' timings differ while
     # everything they certify is equal
     assert set(idle["timings"]) == set(busy["timings"]) and "total" in idle["timings"]
+    assert idle["computation"]["workers"] != busy["computation"]["workers"]
     assert idle["timings"] != busy["timings"]
