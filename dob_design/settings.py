@@ -51,7 +51,9 @@ class Settings:
         The sharp theorem's constants always get the full budgets.
     K_rtol, K_boxes, K_samples : float, int or None, int
         Gap, work budget and samples of each K(rho) of the sharp theorem (one branch and bound
-        per rho of its grid); K_boxes None: a tenth of kappa2_boxes (at least 1000).
+        per rho of its grid); K_boxes None: a tenth of kappa2_boxes (at least 1000). The gap
+        0.02 costs nothing at the small rho (their searches converge in a few hundred boxes)
+        and the larger rho spend their budget at any gap.
     weight, weight_samples : float or None, int
         Weight w of the sharp theorem's level set Omega_w = {e' P_e e + (w/2) ||eta~||^2 <= l_w};
         None: chosen on a grid of powers of two by the invariance test with kappa2_w sampled at
@@ -150,7 +152,7 @@ class Settings:
     kappa3_boxes: int = 1_000_000
     kappa2_boxes: int = 1_000_000
     theorem2_kappa2_boxes: int | None = 100_000
-    K_rtol: float = 0.05
+    K_rtol: float = 0.02
     K_boxes: int | None = None
     K_samples: int = 5_000
     weight: float | None = None

@@ -162,27 +162,27 @@ def test_a_design_beyond_the_realisable_bandwidth_is_not_certified(tmp_path, cap
     cert, report = tmp_path / "cert.json", tmp_path / "report"
     # the paper's problem file with the budgets of Settings.small() (a few seconds), the weight
     # its search chooses (no search), one IPOPT start per kappa2 search and a realisable
-    # bandwidth below what its design needs (Gamma/mu* = 1.6e3 rad/s at eps = 0.1); the sharp
+    # bandwidth below what its design needs (Gamma/mu* = 923 rad/s at eps = 0.1); the sharp
     # theorem alone (the design's theorem with every theorem at these budgets)
     problem = paper_problem_file(tmp_path / "paper.toml", **SMALL, weight=0.125,
-                                 kappa2_starts=1, K_starts=1, max_bandwidth=1000.0)
+                                 kappa2_starts=1, K_starts=1, max_bandwidth=100.0)
     code, out, err = run(["tune", "--problem", str(problem), "--theorem", "sharp",
                           "--no-validate", "--no-implementation", "--json", str(cert),
                           "--report", str(report)], capsys)
     line = _one_line(err)
     assert code == 1 and line.startswith("dob-design: not realisable: ")
     # the mu* found is named, with the bandwidth it would need and the setting it exceeds
-    m = re.search(r"mu\* = ([0-9.]+(?:e[-+]?[0-9]+)?).*Gamma/mu\* = ([0-9.]+e[-+]?[0-9]+) rad/s"
-                  r" above the realisable 1e\+03 rad/s", line)
+    m = re.search(r"mu\* = ([0-9.]+(?:e[-+]?[0-9]+)?).*Gamma/mu\* = ([0-9.]+(?:e[-+]?[0-9]+)?)"
+                  r" rad/s above the realisable 100 rad/s", line)
     assert m, line
     mu_star, bandwidth = float(m.group(1)), float(m.group(2))
-    assert 0 < mu_star and bandwidth > 1000.0
+    assert 0 < mu_star and bandwidth > 100.0
     assert bandwidth == pytest.approx(170.0 / mu_star, rel=5e-3)  # printed to 3-4 digits
     # the run happened: its certificate is written and says why it certifies nothing
     data = json.loads(cert.read_text())
     assert data["status"] == "not realisable" and data["certified"] is False
     assert data["mu_star"] is None and (report / "tuning-report.html").exists()
-    assert data["reproducibility"]["max_bandwidth"] == 1000.0
+    assert data["reproducibility"]["max_bandwidth"] == 100.0
     assert data["mu_star_found"] == pytest.approx(mu_star, rel=1e-3)
 
 

@@ -222,9 +222,13 @@ def _finish(j: dict, res, part_info) -> Bound:
 def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240,
                    boxes: int | None = None):
     """Starting grid for kappa2 (the root box is far too wide for affine arithmetic to say
-    anything): the period cut into one-second cells, each error axis into the most cells of
-    4, 3, 2 that keep the grid within ``total`` cells, and the time cells then multiplied (up to
-    4 times) while the grid stays within ``total``: [40, 4, 4, 4, 4] for the paper's arm,
+    anything): the period cut into one-second cells, each error axis into at most the most
+    cells of 4, 3, 2 that keep the grid within ``total`` cells, fewer where the bound grows
+    less over an error cell than over a time cell (:func:`_error_cells`), and the time cells
+    then multiplied (up to 4 times) while the grid stays within ``total``: [40, 4, 4, 4, 4]
+    at most for the paper's arm, [160, 1, 1, 1, 1] for its K(rho) at rho <= 0.01, whose e
+    ranges are a few thousandths of a radian wide (measured, K(1e-4) at a 2 % gap: 208
+    boxes to 3.429, against 68,474 boxes to 3.526 at 5 % from [40, 4, 4, 4, 4]);
     [80, 2, ..., 2] for a 3-link arm over a 20 s period (measured there: kappa2 certified 111
     in 30 s, against 542 from [20, 4, ..., 4]). Where not every error axis can be halved
     within ``total`` (a 6-joint arm), only the steepest are (:func:`_halved_axes`), within a
@@ -239,8 +243,25 @@ def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240,
         room = total if boxes is None else max(t_cells, min(total, int(boxes) // 4))
         return [t_cells] + _halved_axes(prob, m, max(0, int(np.log2(room // t_cells))))
     per_axis = next((k for k in (4, 3) if t_cells * k**m <= total), 2)
-    t_cells *= int(np.clip(total // (t_cells * per_axis**m), 1, 4))
-    return [t_cells] + [per_axis] * m
+    cells = _error_cells(prob, t_cells, per_axis)
+    t_cells *= int(np.clip(total // (t_cells * int(np.prod(cells))), 1, 4))
+    return [t_cells] + cells
+
+
+def _error_cells(prob: Kappa2Problem, t_cells: int, per_axis: int) -> list[int]:
+    """Cells per error axis: per error axis j the fewest of 1..``per_axis`` cells whose
+    second-order growth of the box bound over a cell, a_j (w_j / c_j)^2 (``split_curvature``
+    by :meth:`Kappa2Problem.calibrate_splits`, w_j the axis's width), is at most a time cell's,
+    a_t (w_t / t_cells)^2; ``per_axis`` on every axis without a calibration. Steers the search
+    only; every grid covers the domain."""
+    m = 2 * prob.n
+    curv = prob.split_curvature
+    if curv is None:
+        return [per_axis] * m
+    width = prob.hi - prob.lo
+    t_score = curv[0] * (width[0] / t_cells) ** 2
+    return [next((c for c in range(1, per_axis) if curv[1 + j] * (width[1 + j] / c) ** 2
+                  <= t_score), per_axis) for j in range(m)]
 
 
 def _halved_axes(prob: Kappa2Problem, m: int, k: int) -> list[int]:
