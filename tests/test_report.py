@@ -852,7 +852,8 @@ def test_inertia_metric_beside_the_euclidean_one(rendered, example):
     _printed(_row(theorem, "\u03bcinv")[1][1], e["mu_invariance"])
     _printed(_row(theorem, "\u03b5E(\u03bc*)")[1][1], e["eps_at_mu_star"])
     cls, cells = _row(theorem, "\u03bc* (inertia metric)")
-    assert cls == "key" and "invariance of the level set" in cells[2]
+    limit = {"invariance": "invariance of the level set", "eps": "limited by the tolerance"}
+    assert cls == "key" and limit[e["limit"]] in cells[2]
     _printed(cells[1], e["mu_star"])
     K = tables["energy-K"][1:]
     assert [float(r[1][0]) for r in K] == pytest.approx([k["rho"] for k in e["K_E"]], rel=5e-4)
