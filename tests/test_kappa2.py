@@ -41,8 +41,9 @@ def _cmm():
     return Bound("norm_Minv_Mbar", "max", C_MM, C_MM, "test", {})
 
 
-def _fresh_points(prob, rng, count):
-    """Feasible points: uniform in Omega_l, on V = l, and at parameter-box vertices."""
+def _fresh_points(prob, rng, count, level=L_PAPER):
+    """Feasible points: uniform in Omega_l (l = ``level``), on V = l, and at parameter-box
+    vertices."""
     n, p = prob.n, prob.p
     t = rng.uniform(0, prob.period, count)
     Lc = np.linalg.cholesky(np.linalg.inv(prob.P))
@@ -50,10 +51,10 @@ def _fresh_points(prob, rng, count):
     u /= np.linalg.norm(u, axis=0)
     r = np.where(rng.random(count) < 0.5, 1.0, rng.random(count) ** 0.25)  # half on V = l
     # V = e' P e + |eta|^2 / 2 = l r^2: split the unit direction between e and eta~
-    e = Lc @ u[:2 * n] * np.sqrt(L_PAPER) * r
-    eta = u[2 * n:] * np.sqrt(2 * L_PAPER) * r
+    e = Lc @ u[:2 * n] * np.sqrt(level) * r
+    eta = u[2 * n:] * np.sqrt(2 * level) * r
     V = np.einsum("iN,ij,jN->N", e, prob.P, e) + 0.5 * (eta**2).sum(axis=0)
-    s = np.sqrt(np.minimum(1.0, L_PAPER / V)) * (1 - 1e-12)
+    s = np.sqrt(np.minimum(1.0, level / V)) * (1 - 1e-12)
     e, eta = e * s, eta * s
     theta = prob.theta_lo[:, None] + (prob.theta_hi - prob.theta_lo)[:, None] * rng.random(
         (p, count))
@@ -256,6 +257,32 @@ def test_certified_dominates_fresh_points(setup):
     assert v[0] == pytest.approx(k.sampled, rel=1e-9)
     assert np.array(wc["e"]) @ prob.P @ np.array(wc["e"]) \
         + 0.5 * np.sum(np.array(wc["eta_tilde"]) ** 2) <= L_PAPER * (1 + 1e-12)
+
+
+def _calibrated_grid(qss, lyap, level):
+    prob = K2.Kappa2Problem(qss, lyap, level, 40.0, C_MM)
+    t, e, _, _ = prob.samples(np.random.default_rng(2), 256)
+    prob.calibrate_splits(np.concatenate([t[None], e]))
+    return prob, K2.initial_splits(prob)
+
+
+def test_a_small_level_set_is_cut_in_time_only_and_converges_in_few_boxes(setup):
+    """The K(rho) level of rho = 1e-4 on the paper's arm: its e ranges are a few ten-thousandths
+    of a radian wide, so the bound grows less over the whole e range than over a time cell and
+    the starting grid cuts time only; the search then reaches a 2 % gap in a few hundred boxes
+    (68,474 boxes to a 5 % gap from the grid [40, 4, 4, 4, 4]) and stays above seeded points
+    of the level set. Omega_l itself keeps error cells."""
+    _, qss, lyap = setup
+    level = 5.1748603407123486e-08
+    prob, grid = _calibrated_grid(qss, lyap, level)
+    assert grid[1:] == [1, 1, 1, 1] and grid[0] >= 40
+    assert max(_calibrated_grid(qss, lyap, L_PAPER)[1][1:]) > 1
+    k = K2.kappa2_bound(qss, lyap, level, 40.0, _cmm(), np.random.default_rng(0), samples=5000,
+                        starts=2, rtol=0.02, max_boxes=100_000)
+    assert k.certified is not None and k.details["converged"], k.reason
+    assert k.details["boxes"] <= 2000 and k.certified <= 1.02 * k.sampled
+    t, e, eta, th = _fresh_points(prob, np.random.default_rng(12), 20000, level=level)
+    assert np.all(prob.point_values(t, e, eta, th) <= k.certified)
 
 
 def test_reduced_problem_numpy_fallback(setup):
