@@ -5,8 +5,8 @@ The suite's shared `dob-design tune` of the paper's example (tests/conftest.py: 
 budgets, with its validation and implementation section), computed inside a test process with
 the suite's numbers of engine processes and of threads for the compiled bounds, runs again as a
 command beside a CPU-burning process with other numbers of both (``DOB_DESIGN_PROCESSES``,
-``DOB_DESIGN_THREADS``: one where the suite's tune used more, else two); the two certificates must be
-identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
+``DOB_DESIGN_THREADS``: one where the suite's tune used more, else two); the two certificates
+must be identical except for what measures time (``timings``, ``created``, the ``*_s`` fields and
 ``boxes_per_s``) and the command line (the second writes its certificate elsewhere).
 """
 

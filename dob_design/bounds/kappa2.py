@@ -227,8 +227,8 @@ def initial_splits(prob: Kappa2Problem, cells_per_second=1.0, total=10240,
     less over an error cell than over a time cell (:func:`_error_cells`), and the time cells
     then multiplied (up to 4 times) while the grid stays within ``total``: [40, 4, 4, 4, 4]
     at most for the paper's arm, [160, 1, 1, 1, 1] for its K(rho) at rho <= 0.01, whose e
-    ranges are a few thousandths of a radian wide (measured, K(1e-4) at a 2 % gap: 208
-    boxes to 3.429, against 68,474 boxes to 3.526 at 5 % from [40, 4, 4, 4, 4]);
+    ranges are 0.0004 to 0.08 rad wide (measured, K(1e-4) at a 2 % gap: 208 boxes to
+    3.429, against 68,474 boxes to 3.526 at 5 % from [40, 4, 4, 4, 4]);
     [80, 2, ..., 2] for a 3-link arm over a 20 s period (measured there: kappa2 certified 111
     in 30 s, against 542 from [20, 4, ..., 4]). Where not every error axis can be halved
     within ``total`` (a 6-joint arm), only the steepest are (:func:`_halved_axes`), within a
