@@ -139,10 +139,12 @@ class TorqueRate:
         k = m + d + 8
         with np.errstate(all="ignore"):
             # the vertex combinations (gamma_m covers the float sums in any order)
-            S0 = _combine(phi, c.reshape(m, n2 * N))                            # (V, n2 N)
-            Sj = np.abs(_combine(phi, lin.reshape(m, n2 * d * N))).reshape(V, n2, d, N).sum(axis=2)
-            mag = _combine(aphi, (np.abs(c) + np.abs(lin).sum(axis=1)).reshape(m, n2 * N))
-            rem = _combine(aphi, e.reshape(m, n2 * N))
+            S0 = _combine(phi, c.reshape(m, n2, N)).reshape(V, n2 * N)
+            Sj = np.abs(_combine(phi, lin.reshape(m, n2 * d, N))).reshape(V, n2, d, N)
+            Sj = Sj.sum(axis=2)
+            mag = _combine(aphi, (np.abs(c) + np.abs(lin).sum(axis=1)).reshape(m, n2, N))
+            mag = mag.reshape(V, n2 * N)
+            rem = _combine(aphi, e.reshape(m, n2, N)).reshape(V, n2 * N)
             rad = _up((Sj.reshape(V, n2 * N) + rem + k * 2.0**-52 * mag) * (1 + k * 2.0**-52)
                       + 1e-300)
 
@@ -157,13 +159,11 @@ class TorqueRate:
 
 
 def _combine(phi: np.ndarray, X: np.ndarray) -> np.ndarray:
-    """phi @ X, summed over the coefficients one at a time in a fixed order, so that every
-    column's value is independent of how many columns are bounded together (a BLAS product
-    picks its kernel, and with it the rounding, by the matrices' shapes)."""
-    out = phi[:, :1] * X[0]
-    for a in range(1, phi.shape[1]):
-        out += phi[:, a:a + 1] * X[a]
-    return out
+    """phi @ X[:, :, j] for every box j of X (m, k, N), as (V, k, N): one product of the same
+    shape per box, so that a box's value is independent of how many boxes are bounded
+    together (one product over all boxes would let BLAS pick its kernel, and with it the
+    rounding of a column, by the number of columns)."""
+    return np.moveaxis(np.matmul(phi, np.moveaxis(X, -1, 0)), 0, -1)
 
 
 def _objective(tr: TorqueRate):
