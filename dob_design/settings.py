@@ -104,7 +104,7 @@ class Settings:
         shrinking sets can then start at every mu the invariance test proves). Off by default:
         a design it decides is not re-checked by ``verify`` (which does not re-check the
         inertia-metric theorem). On the paper's example it raises that theorem's mu* from
-        0.7015 to 0.8834, above the Euclidean 0.7809, for 11 more K_E searches (+16 s).
+        0.7279 to 0.9447, above the Euclidean 0.8219, for 11 more K_E searches (+19 s).
     kappa2_parts, kappa2_part_boxes : int, int
         Sub-domains each branch and bound is cut into (slabs of the period for kappa2 and
         K(rho), slabs of the starting grid of the joint angles for kappa1, ||M^-1 M_bar||,

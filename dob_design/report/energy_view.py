@@ -89,13 +89,12 @@ def _kappa2_form(bound: dict, setting) -> dict:
                         "certified": (bound.get(k) or {}).get("certified")}
                     for k in ("drift", "size")})
         out.update(beta=bound.get("beta"), g_min=bound.get("g_min"))
-    elif form == "cholesky":
-        inner = bound.get("inner") or {}
-        out.update(inner_sampled=inner.get("sampled"), inner_certified=inner.get("certified"))
-    else:
-        inner = bound.get("inner") or {}
-        out.update(g_min=bound.get("g_min"), g_max=bound.get("g_max"), f=bound.get("f"),
-                   inner_sampled=inner.get("sampled"), inner_certified=inner.get("certified"))
+        return out
+    # the Cholesky and frame forms: the branch and bound of the transformed problem
+    inner = bound.get("inner") or {}
+    out.update(inner_sampled=inner.get("sampled"), inner_certified=inner.get("certified"))
+    if form != "cholesky":
+        out.update(g_min=bound.get("g_min"), g_max=bound.get("g_max"), f=bound.get("f"))
     return out
 
 
