@@ -26,6 +26,7 @@ and every CasADi function from the problem; nothing compiled travels.
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import multiprocessing
 import os
@@ -36,7 +37,7 @@ import time
 
 import casadi as ca
 
-from .errors import InputError
+from .errors import EngineError, InputError
 
 __all__ = ["Engine", "problem_to_bytes", "problem_from_bytes", "worker_cache"]
 
@@ -90,6 +91,10 @@ def processes() -> int:
 
     return count_from_env("DOB_DESIGN_PROCESSES")
 
+
+#: seconds past a run's wall-clock cap that the engine waits for a task that has not stopped
+#: itself (a task checks the cap between its pieces of work) before it ends the run
+CAP_GRACE_S = 10.0
 
 # the tasks of the running fork map: (fn, items, remaining seconds, cap), read by the children
 _FORKED: tuple | None = None
@@ -273,7 +278,8 @@ class Engine:
                                       pure=False)
             index = {f.key: i for i, f in enumerate(futures)}
             try:
-                done = as_completed(futures, timeout=None if left is None else left + 10.0)
+                done = as_completed(futures,
+                                    timeout=None if left is None else left + CAP_GRACE_S)
                 for k, f in enumerate(done, 1):
                     i = index[f.key]
                     out[i], meta[i] = f.result()
@@ -291,21 +297,60 @@ class Engine:
 
     @staticmethod
     def _fork_map(fn, items, n, out, meta, progress):
-        """The tasks on ``n`` forked children (one task at a time each, in input order)."""
+        """The tasks on ``n`` forked children (one task at a time each, in input order).
+
+        A child that dies (killed, out of memory) ends the map with :class:`EngineError`
+        instead of leaving it waiting, and a run with a wall-clock cap waits for a task at
+        most until the cap (and a grace of ``CAP_GRACE_S``).  After a task's exception, the
+        cap or an interrupt, the running tasks end at once and the others never start."""
         global _FORKED
+        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import TimeoutError as FutureTimeout
+        from concurrent.futures.process import BrokenProcessPool
+
         from . import budget
+        from .errors import WallClockCapExceeded
 
         left = budget.remaining_seconds()
-        _FORKED = (fn, items, None if left is None else budget.clock() + left,
-                   budget.active_cap())
+        deadline, cap = None if left is None else budget.clock() + left, budget.active_cap()
+        _FORKED = (fn, items, deadline, cap)
+        # The objects of this process go to the collector's permanent generation while the
+        # children are forked, so that a child's collections never finalise them: a
+        # finaliser of another library's object (a Dask future, a ZeroMQ socket of a Jupyter
+        # kernel) may take a lock that one of this process's threads held at the fork, which
+        # no thread of the child releases.  The parent collects them again afterwards.
+        gc.freeze()
+        before = set(multiprocessing.active_children())
+        pool = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork"),
+                                   initializer=_child_init)
+        children = []
         try:
-            with multiprocessing.get_context("fork").Pool(n, initializer=_child_init) as pool:
-                for i, r in enumerate(pool.imap(_forked_call, range(len(items)), chunksize=1)):
-                    out[i], meta[i] = r
-                    budget.check_wall_clock()
-                    if progress is not None:
-                        progress(i + 1, len(items), out[i])
+            futures = [pool.submit(_forked_call, i) for i in range(len(items))]
+            children = [p for p in multiprocessing.active_children() if p not in before]
+            for i, f in enumerate(futures):
+                wait = None if deadline is None else max(0.0, deadline - budget.clock())
+                try:
+                    out[i], meta[i] = f.result(None if wait is None else wait + CAP_GRACE_S)
+                except FutureTimeout:
+                    raise WallClockCapExceeded(cap) from None
+                budget.check_wall_clock()
+                if progress is not None:
+                    progress(i + 1, len(items), out[i])
+        except BrokenProcessPool:
+            raise EngineError(f"a forked engine process died during one of {len(items)} tasks "
+                              "(killed, or out of memory); no certificate") from None
+        except BaseException:
+            # a task's exception, the cap or an interrupt: the tasks not begun never start and
+            # the running ones end now (a child never holds the caller waiting)
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in children:
+                p.terminate()
+            for p in children:
+                p.join()
+            raise
         finally:
+            pool.shutdown()
+            gc.unfreeze()
             _FORKED = None
 
     def computation(self) -> dict:

@@ -1,12 +1,12 @@
 """Exception family of dob-design.
 
 Library code raises these; only the CLI catches them and turns them into a one-line message and
-an exit code (:data:`EXIT_CODES`): 2 for a bad input, 1 for a solver failure or a design that
-cannot be realised (the run happened; it certifies nothing), 3 when the wall-clock safety cap
-stopped the run.
+an exit code (:data:`EXIT_CODES`): 2 for a bad input, 1 for a solver or engine failure or a
+design that cannot be realised (the run happened; it certifies nothing), 3 when the wall-clock
+safety cap stopped the run.
 """
 
-__all__ = ["DobDesignError", "InputError", "SolverError", "NotRealisable",
+__all__ = ["DobDesignError", "InputError", "SolverError", "EngineError", "NotRealisable",
            "WallClockCapExceeded", "EXIT_CODES", "EXIT_OK", "EXIT_NOT_CERTIFIED",
            "EXIT_BAD_INPUT", "EXIT_WALL_CLOCK", "EXIT_ABORTED"]
 
@@ -45,6 +45,12 @@ class InputError(DobDesignError, ValueError):
 
 class SolverError(DobDesignError, RuntimeError):
     """A numerical solver (integrator, SDP, NLP) failed or returned an inaccurate status."""
+
+    exit_code = EXIT_NOT_CERTIFIED
+
+
+class EngineError(DobDesignError, RuntimeError):
+    """A process of the engine that computes the tasks died (killed, out of memory)."""
 
     exit_code = EXIT_NOT_CERTIFIED
 

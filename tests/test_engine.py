@@ -128,6 +128,103 @@ def test_bad_engine_options_are_input_errors():
 
 
 
+# The tests of the forked engine come before those of the clusters: a process whose Dask
+# client runs its event loop on a thread of its own is not one to fork.
+
+
+def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
+    """The in-process engine on two forked processes: results in the order of the inputs, even
+    for a closure (nothing is pickled on the way out), tasks recorded with the workers' pids,
+    and a task that would run for a minute stopped in its fork by the run's cap."""
+    from dob_design.budget import wall_clock_cap
+    from dob_design.errors import WallClockCapExceeded
+
+    data = np.arange(5.0)
+    engine = Engine(processes=2)
+    assert engine.local and engine.workers == 2
+    assert engine.map(lambda i: float(data[i] ** 2), range(5), group="t") == [0, 1, 4, 9, 16]
+    assert all(t["pid"] != os.getpid() for t in engine.tasks)
+
+    long_task = _minute_task()
+    t0 = time.perf_counter()
+    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
+        with wall_clock_cap(1.0):
+            engine.map(long_task, [0, 1], group="test")
+    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+    assert Engine(processes=1).map(len, ["ab"], group="here") == [2]
+
+
+def test_forked_tasks_share_the_runs_deadline(monkeypatch):
+    """Tasks that each take less than the cap but together more: the forks stop at the run's
+    deadline (before, each task started its own count from the time left when the pool began,
+    so a run of many short tasks never stopped). The clock is a counter the tasks advance, one
+    unit per task, shared by the forks: deterministic."""
+    import multiprocessing
+
+    from dob_design import budget
+    from dob_design.errors import WallClockCapExceeded
+
+    ctx = multiprocessing.get_context("fork")
+    now, done = ctx.Value("d", 0.0), ctx.Value("i", 0)
+    monkeypatch.setattr(budget, "clock", lambda: now.value)
+
+    def task(i):
+        with now.get_lock():
+            now.value += 1.0
+        budget.check_wall_clock()
+        with done.get_lock():
+            done.value += 1
+        return i
+
+    engine = Engine(processes=2)
+    with budget.wall_clock_cap(100.0):
+        assert engine.map(task, range(6), group="t") == list(range(6))  # within the cap
+    now.value, done.value = 0.0, 0
+    with pytest.raises(WallClockCapExceeded, match="cap of 2.5 s"):
+        with budget.wall_clock_cap(2.5):
+            engine.map(task, range(6), group="t")
+    assert done.value == 2  # the tasks that began after the deadline stopped at once
+
+
+def test_a_forked_process_that_dies_ends_the_map_with_an_error():
+    """A child killed during its task (as by the out-of-memory killer): an EngineError, not a
+    map that waits for ever."""
+    import signal
+
+    from dob_design.errors import EngineError
+
+    def task(i):
+        if i == 1:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return i
+
+    with pytest.raises(EngineError, match="died"):
+        Engine(processes=2).map(task, range(4), group="t")
+    assert Engine(processes=2).map(task, [0, 2], group="t") == [0, 2]  # forks work again
+
+
+def test_a_forked_task_that_ignores_the_cap_is_ended_at_the_cap():
+    """A task that never checks the cap (a minute of sleep): the run ends at the cap and its
+    grace, and the children end with it (the map does not wait for the minute)."""
+    import multiprocessing
+
+    from dob_design.budget import wall_clock_cap
+    from dob_design.engine import CAP_GRACE_S
+    from dob_design.errors import WallClockCapExceeded
+
+    def sleeper(i):
+        time.sleep(60.0)
+        return i
+
+    before = set(multiprocessing.active_children())
+    t0 = time.perf_counter()
+    with pytest.raises(WallClockCapExceeded, match="cap of 0.5 s"):
+        with wall_clock_cap(0.5):
+            Engine(processes=2).map(sleeper, range(3), group="t")
+    assert time.perf_counter() - t0 < 0.5 + CAP_GRACE_S + 20.0
+    assert not set(multiprocessing.active_children()) - before
+
+
 def test_local_cluster_engine():
     """--workers N: a LocalCluster of N processes (run before the module's cluster starts)."""
     with Engine.start(workers=1) as engine:
@@ -243,58 +340,3 @@ def test_the_wall_clock_cap_stops_tasks_on_the_workers(cluster):
             cluster.map(long_task, [0, 1], group="test")
     assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
     assert cluster.map(len, ["ab"], group="after") == [2]  # the cluster still works
-
-
-
-def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
-    """The in-process engine on two forked processes: results in the order of the inputs, even
-    for a closure (nothing is pickled on the way out), tasks recorded with the workers' pids,
-    and a task that would run for a minute stopped in its fork by the run's cap."""
-    from dob_design.budget import wall_clock_cap
-    from dob_design.errors import WallClockCapExceeded
-
-    data = np.arange(5.0)
-    engine = Engine(processes=2)
-    assert engine.local and engine.workers == 2
-    assert engine.map(lambda i: float(data[i] ** 2), range(5), group="t") == [0, 1, 4, 9, 16]
-    assert all(t["pid"] != os.getpid() for t in engine.tasks)
-
-    long_task = _minute_task()
-    t0 = time.perf_counter()
-    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
-        with wall_clock_cap(1.0):
-            engine.map(long_task, [0, 1], group="test")
-    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
-    assert Engine(processes=1).map(len, ["ab"], group="here") == [2]
-
-
-def test_forked_tasks_share_the_runs_deadline(monkeypatch):
-    """Tasks that each take less than the cap but together more: the forks stop at the run's
-    deadline (before, each task started its own count from the time left when the pool began,
-    so a run of many short tasks never stopped). The clock is a counter the tasks advance, one
-    unit per task, shared by the forks: deterministic."""
-    import multiprocessing
-
-    from dob_design import budget
-    from dob_design.errors import WallClockCapExceeded
-
-    ctx = multiprocessing.get_context("fork")
-    now, done = ctx.Value("d", 0.0), ctx.Value("i", 0)
-    monkeypatch.setattr(budget, "clock", lambda: now.value)
-
-    def task(i):
-        with now.get_lock():
-            now.value += 1.0
-        budget.check_wall_clock()
-        with done.get_lock():
-            done.value += 1
-        return i
-
-    engine = Engine(processes=2)
-    with budget.wall_clock_cap(100.0):
-        assert engine.map(task, range(6), group="t") == list(range(6))  # within the cap
-    now.value, done.value = 0.0, 0
-    with pytest.raises(WallClockCapExceeded, match="cap of 2.5 s"):
-        with budget.wall_clock_cap(2.5):
-            engine.map(task, range(6), group="t")
-    assert done.value == 2  # the tasks that began after the deadline stopped at once
