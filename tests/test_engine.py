@@ -203,14 +203,17 @@ def test_a_forked_process_that_dies_ends_the_map_with_an_error():
     assert Engine(processes=2).map(task, [0, 2], group="t") == [0, 2]  # forks work again
 
 
-def test_a_forked_task_that_ignores_the_cap_is_ended_at_the_cap():
+def test_a_forked_task_that_ignores_the_cap_is_ended_at_the_cap(monkeypatch):
     """A task that never checks the cap (a minute of sleep): the run ends at the cap and its
-    grace, and the children end with it (the map does not wait for the minute)."""
+    grace (shortened here to half a second), and the children end with it (the map does not
+    wait for the minute)."""
     import multiprocessing
 
+    from dob_design import engine
     from dob_design.budget import wall_clock_cap
-    from dob_design.engine import CAP_GRACE_S
     from dob_design.errors import WallClockCapExceeded
+
+    monkeypatch.setattr(engine, "CAP_GRACE_S", 0.5)
 
     def sleeper(i):
         time.sleep(60.0)
@@ -221,7 +224,7 @@ def test_a_forked_task_that_ignores_the_cap_is_ended_at_the_cap():
     with pytest.raises(WallClockCapExceeded, match="cap of 0.5 s"):
         with wall_clock_cap(0.5):
             Engine(processes=2).map(sleeper, range(3), group="t")
-    assert time.perf_counter() - t0 < 0.5 + CAP_GRACE_S + 20.0
+    assert time.perf_counter() - t0 < 30.0
     assert not set(multiprocessing.active_children()) - before
 
 
