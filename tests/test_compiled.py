@@ -27,23 +27,28 @@ def _source(tag, k=1):
     return SOURCE.format(tag=tag, k=k)
 
 
+def _libraries(cache):
+    """The libraries in the cache (beside them: their build locks)."""
+    return sorted(n for n in os.listdir(cache) if n.endswith(".so"))
+
+
 def test_cache_is_private_and_keyed_by_content(cache):
     lib = compiled.build_library(_source("a"), "dob_test_a")
     assert lib is not None and compiled.BUILD_LOG["dob_test_a"] == "compiled"
     st = os.stat(cache)
     assert stat.S_IMODE(st.st_mode) == 0o700 and st.st_uid == os.getuid()
-    names = sorted(os.listdir(cache))
+    names = _libraries(cache)
     assert len(names) == 1 and names[0].startswith("dob_test_a_") and names[0].endswith(".so")
     # another source, and the same source under other flags, get other files
     compiled.build_library(_source("a", 2), "dob_test_a")
-    assert len(os.listdir(cache)) == 2
+    assert len(_libraries(cache)) == 2
 
 
 def test_flags_are_part_of_the_key(cache, monkeypatch):
     compiled.build_library(_source("f"), "dob_test_f")
     monkeypatch.setattr(compiled, "CFLAGS", compiled.CFLAGS + ["-DDOB_TEST_FLAG"])
     compiled.build_library(_source("f"), "dob_test_f")
-    assert len(os.listdir(cache)) == 2
+    assert len(_libraries(cache)) == 2
 
 
 @pytest.mark.parametrize("mode", [0o777, 0o755, 0o770])
@@ -68,11 +73,42 @@ def test_symlinked_cache_directory_is_refused(tmp_path, monkeypatch):
 
 def test_planted_library_with_open_mode_is_not_loaded(cache):
     compiled.build_library(_source("p"), "dob_test_p")
-    (so,) = [cache / n for n in os.listdir(cache)]
+    (so,) = [cache / n for n in _libraries(cache)]
     os.chmod(so, 0o777)
     compiled.LOADED.clear()
     assert compiled.build_library(_source("p"), "dob_test_p") is None
     assert "mode" in compiled.BUILD_LOG["dob_test_p"]
+
+
+def test_processes_that_need_one_library_at_once_build_it_once(cache, tmp_path, monkeypatch):
+    """Two processes ask for the same new library at the same moment, through a compiler that
+    takes a second: one compiles it, the other waits on its build lock and loads it."""
+    import multiprocessing
+    import shutil
+
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None and not os.environ.get("CI"):
+        pytest.skip("no C compiler")
+    slow = tmp_path / "slow-cc"
+    slow.write_text(f"#!/bin/sh\nsleep 1\nexec {gcc} \"$@\"\n")
+    slow.chmod(0o700)
+    monkeypatch.setenv("CC", str(slow))
+    source = _source("lock")
+    compiled._compiler_version(str(slow))  # asked once here (the children inherit it)
+
+    def build(queue):
+        compiled.build_library(source, "dob_test_lock")
+        queue.put(compiled.BUILD_LOG["dob_test_lock"])
+
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.Queue()
+    procs = [ctx.Process(target=build, args=(queue,)) for _ in range(2)]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+    assert sorted(queue.get(timeout=5) for _ in procs) == ["cached", "compiled"]
+    assert len(_libraries(cache)) == 1
 
 
 def test_compile_failure_is_reported(cache):
@@ -118,6 +154,8 @@ def test_large_sources_at_O0_give_the_numpy_forms(cache, monkeypatch):
     rng = np.random.default_rng(4)
     C, R = box_form_inputs(*np.sort(rng.uniform(-1, 1, (2, 3, 64)), axis=0))
     ref = AffineFunction(f, use_c=False).forms(C, R)
+    assert [compiled.flags_for("x" * n)[0] for n in (10, 200_001, 1_000_001)] == \
+        ["-O2", "-O1", "-O0"]
     monkeypatch.setattr(compiled, "LARGE_SOURCE", 0)
     assert compiled.flags_for("x")[0] == "-O0"
     aa = AffineFunction(f)
@@ -128,4 +166,4 @@ def test_large_sources_at_O0_give_the_numpy_forms(cache, monkeypatch):
         assert np.allclose(a, b, rtol=1e-13, atol=1e-15)
     monkeypatch.setattr(compiled, "LARGE_SOURCE", 10**12)
     assert AffineFunction(f).compiled
-    assert len(os.listdir(cache)) == 2   # -O0 and -O2 builds are cached apart
+    assert len(_libraries(cache)) == 2   # -O0 and -O2 builds are cached apart

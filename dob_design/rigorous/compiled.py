@@ -9,6 +9,7 @@ depend on the number of threads (``DOB_DESIGN_THREADS``, default min(4, cores)).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import hashlib
 import math
@@ -17,6 +18,11 @@ import shutil
 import stat
 import subprocess
 import tempfile
+
+try:  # POSIX
+    import fcntl
+except ImportError:  # elsewhere each process builds what it needs
+    fcntl = None
 
 __all__ = ["build_library", "cache_dir", "BUILD_LOG", "c_source", "pool", "threads", "split_runs",
            "reset_pool", "DOUBLE_P", "INT_P", "as_double_p"]
@@ -140,9 +146,15 @@ def c_source(ops, name, d, sz_w, n_out):
     return "\n".join(lines) + "\n"
 
 #: the compiler flags of every generated library (strict IEEE double arithmetic: no
-#: contraction to fused multiply-adds, no fast-math reassociation)
+#: contraction to fused multiply-adds, no fast-math reassociation, so that every optimisation
+#: level computes the same numbers)
 CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fast-math",
            "-fno-unsafe-math-optimizations"]
+#: sources longer than this (characters) are compiled at -O1: they build in about half the
+#: time of -O2 and run as fast (gcc 12, the planar 3-link's second-order J, 520 kB of C: 11.1 s
+#: and 0.42 GB against 22.9 s and 1.9 GB, and the stage that runs it 4.5 s against 5.6 s);
+#: below it -O2 costs a few seconds at most (the paper arm's forms of g: 4.1 s against 2.6 s)
+MEDIUM_SOURCE = 200_000
 #: sources longer than this (characters) are compiled at -O0: measured on the UR5 example's
 #: kappa2 evaluator in the inertia metric (77,000 operations, 2.9 MB of C) on 2 loaded cores,
 #: -O0 builds in 77 s and evaluates 2.2 times faster than the numpy fallback, while -O1 and
@@ -151,8 +163,11 @@ LARGE_SOURCE = 1_000_000
 
 
 def flags_for(source: str) -> list:
-    """The compiler flags for ``source`` (-O0 above LARGE_SOURCE characters)."""
-    return (["-O0", *CFLAGS[1:]] if len(source) > LARGE_SOURCE else list(CFLAGS))
+    """The compiler flags for ``source``: -O2, -O1 above MEDIUM_SOURCE characters, -O0 above
+    LARGE_SOURCE."""
+    n = len(source)
+    level = "-O0" if n > LARGE_SOURCE else "-O1" if n > MEDIUM_SOURCE else CFLAGS[0]
+    return [level, *CFLAGS[1:]]
 
 #: the libraries loaded in this process, by key (source, compiler and flags), None where none
 #: could be built
@@ -245,21 +260,8 @@ def build_library(source: str, tag: str):
     try:
         base = cache_dir()
         so = os.path.join(base, f"{tag}_{key}.so")
-        status = "cached"
-        if not os.path.exists(so):
-            with tempfile.TemporaryDirectory(dir=base) as tmp:
-                src = os.path.join(tmp, f"{tag}.c")
-                with open(src, "w") as fh:
-                    fh.write(source)
-                out = os.path.join(tmp, f"{tag}.so")
-                r = subprocess.run([cc, *flags, src, "-o", out, "-lm"], capture_output=True,
-                                   text=True, timeout=600)
-                if r.returncode != 0:
-                    first = (r.stderr.strip().splitlines() or ["(no message)"])[0]
-                    raise OSError(f"compile failed ({cc} exit {r.returncode}): {first}")
-                os.chmod(out, 0o700)
-                os.replace(out, so)
-            status = "compiled"
+        with _build_lock(so):
+            status = _build(source, cc, flags, base, so, tag)
         _check_private(so, directory=False)
         lib = ctypes.CDLL(so)
         BUILD_LOG[tag] = status
@@ -268,6 +270,41 @@ def build_library(source: str, tag: str):
         lib = None
     LOADED[key] = lib
     return lib
+
+
+@contextlib.contextmanager
+def _build_lock(so: str):
+    """An exclusive lock on ``so``'s build (a ``.lock`` file beside it in the private cache):
+    processes that need the same library at once (the suite's, forked tasks, two tunes) build
+    it once; the others wait for it and load it.  (Without ``fcntl``: no lock.)"""
+    if fcntl is None:
+        yield
+        return
+    fd = os.open(so + ".lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _build(source: str, cc: str, flags: list, base: str, so: str, tag: str) -> str:
+    """Compile ``source`` into ``so`` unless it is there: "compiled" or "cached"."""
+    if os.path.exists(so):
+        return "cached"
+    with tempfile.TemporaryDirectory(dir=base) as tmp:
+        src = os.path.join(tmp, f"{tag}.c")
+        with open(src, "w") as fh:
+            fh.write(source)
+        out = os.path.join(tmp, f"{tag}.so")
+        r = subprocess.run([cc, *flags, src, "-o", out, "-lm"], capture_output=True,
+                           text=True, timeout=600)
+        if r.returncode != 0:
+            first = (r.stderr.strip().splitlines() or ["(no message)"])[0]
+            raise OSError(f"compile failed ({cc} exit {r.returncode}): {first}")
+        os.chmod(out, 0o700)
+        os.replace(out, so)
+    return "compiled"
 
 
 #: the ctypes type of a double array argument of a generated kernel
