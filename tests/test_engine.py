@@ -92,6 +92,19 @@ def _minute_task():
     return long_task
 
 
+def _stops_a_minute_task_at_the_cap(engine):
+    """Two tasks of a minute each under a cap of 1 s: the engine's map ends at the cap, long
+    before the minute."""
+    from dob_design.budget import wall_clock_cap
+    from dob_design.errors import WallClockCapExceeded
+
+    t0 = time.perf_counter()
+    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
+        with wall_clock_cap(1.0):
+            engine.map(_minute_task(), [0, 1], group="test")
+    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+
+
 def test_the_problem_travels_as_bytes_and_comes_back_the_same():
     p = dd.paper_problem(eps=0.2)
     q = problem_from_bytes(problem_to_bytes(p))
@@ -136,21 +149,13 @@ def test_the_in_process_engine_forks_keep_order_and_stop_at_the_cap():
     """The in-process engine on two forked processes: results in the order of the inputs, even
     for a closure (nothing is pickled on the way out), tasks recorded with the workers' pids,
     and a task that would run for a minute stopped in its fork by the run's cap."""
-    from dob_design.budget import wall_clock_cap
-    from dob_design.errors import WallClockCapExceeded
-
     data = np.arange(5.0)
     engine = Engine(processes=2)
     assert engine.local and engine.workers == 2
     assert engine.map(lambda i: float(data[i] ** 2), range(5), group="t") == [0, 1, 4, 9, 16]
     assert all(t["pid"] != os.getpid() for t in engine.tasks)
 
-    long_task = _minute_task()
-    t0 = time.perf_counter()
-    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
-        with wall_clock_cap(1.0):
-            engine.map(long_task, [0, 1], group="test")
-    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+    _stops_a_minute_task_at_the_cap(engine)
     assert Engine(processes=1).map(len, ["ab"], group="here") == [2]
 
 
@@ -333,13 +338,5 @@ def test_campaign_is_identical_in_process_and_on_the_cluster(cluster):
 
 def test_the_wall_clock_cap_stops_tasks_on_the_workers(cluster):
     """A task that would run for a minute is stopped on its worker by the run's cap."""
-    from dob_design.budget import wall_clock_cap
-    from dob_design.errors import WallClockCapExceeded
-
-    long_task = _minute_task()
-    t0 = time.perf_counter()
-    with pytest.raises(WallClockCapExceeded, match="cap of 1 s"):
-        with wall_clock_cap(1.0):
-            cluster.map(long_task, [0, 1], group="test")
-    assert time.perf_counter() - t0 < 50.0  # stopped, not run to the end
+    _stops_a_minute_task_at_the_cap(cluster)
     assert cluster.map(len, ["ab"], group="after") == [2]  # the cluster still works
