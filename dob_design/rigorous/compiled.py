@@ -153,7 +153,7 @@ CFLAGS = ["-O2", "-std=gnu11", "-shared", "-fPIC", "-ffp-contract=off", "-fno-fa
 #: sources longer than this (characters) are compiled at -O1: they build in about half the
 #: time of -O2 and run as fast (gcc 12, the planar 3-link's second-order J, 520 kB of C: 11.1 s
 #: and 0.42 GB against 22.9 s and 1.9 GB, and the stage that runs it 4.5 s against 5.6 s);
-#: below it -O2 costs a few seconds at most (the paper arm's forms of g: 4.1 s against 2.6 s)
+#: below it -O2 costs a few seconds at most (the 3-link's forms of g, 111 kB: 4.1 s against 2.6 s)
 MEDIUM_SOURCE = 200_000
 #: sources longer than this (characters) are compiled at -O0: measured on the UR5 example's
 #: kappa2 evaluator in the inertia metric (77,000 operations, 2.9 MB of C) on 2 loaded cores,
