@@ -94,7 +94,6 @@ def test_processes_that_need_one_library_at_once_build_it_once(cache, tmp_path, 
     slow.chmod(0o700)
     monkeypatch.setenv("CC", str(slow))
     source = _source("lock")
-    compiled._compiler_version(str(slow))  # asked once here (the children inherit it)
 
     def build(queue):
         compiled.build_library(source, "dob_test_lock")
