@@ -71,3 +71,73 @@ def test_beta_per_box_encloses_the_box_and_the_vertex_maximum(model):
     ub = mf.beta_upper(C - 1e-3, C + 1e-3, v, 1e-300)
     at = mf.beta_at(C, v)
     assert np.all(ub <= 1.1 * at + 0.01 * at.max())  # where M_bar' vanishes at the centre
+
+
+def _first_order_lambda(mf, L, H):
+    """Reference: (lambda_min, lambda_max) of K M_bar K' over each box from M_bar's own affine
+    form M0 + sum_j eps_j M_j +- Me (the remainder entrywise, amplified by |K|), K from M0 in
+    floating point, the vertices of the eps box evaluated in floating point (no rounding
+    control: a comparison of tightness, not a proof)."""
+    import itertools
+
+    from dob_design.bounds.affine import AffineFunction, box_form_inputs
+    from dob_design.bounds.arrays import unvec
+
+    x = ca.vertcat(*[mf.model.q[i] for i in mf.joints["depends"]])
+    aa = AffineFunction(ca.Function("Mb", [x], [ca.vec(nominal_inertia(mf.model))]))
+    C, R = box_form_inputs(L, H)
+    c, lin, e = aa.forms(C, R)
+    n = mf.n
+    M0, Me = unvec(c, n), unvec(e, n)
+    K = np.linalg.inv(np.linalg.cholesky((M0 + M0.transpose(0, 2, 1)) / 2))
+    KT = K.transpose(0, 2, 1)
+    Ka = np.abs(K)
+    enorm = np.linalg.eigvalsh(Ka @ Me @ Ka.transpose(0, 2, 1))[:, -1]
+    lo, hi = np.full(C.shape[1], np.inf), np.full(C.shape[1], -np.inf)
+    for s in itertools.product((-1.0, 1.0), repeat=mf.d):
+        S = K @ (M0 + sum(sj * unvec(lin[:, j, :], n) for j, sj in enumerate(s))) @ KT
+        w = np.linalg.eigvalsh((S + S.transpose(0, 2, 1)) / 2)
+        lo, hi = np.minimum(lo, w[:, 0]), np.maximum(hi, w[:, -1])
+    return lo - enorm, hi + enorm, K
+
+
+@pytest.mark.parametrize("transform", [False, True])
+def test_second_order_enclosure_holds_on_every_box(model, transform):
+    """The eigenvalues of K M_bar K' (and of A' M_bar A with a transform A) at points inside
+    seeded boxes of widths 0.1 to 2 rad lie within the enclosure of the box."""
+    rng = np.random.default_rng(11)
+    A = None
+    if transform:
+        Mb = ca.Function("Mb", [model.q], [nominal_inertia(model)])
+        A = np.linalg.inv(np.linalg.cholesky(np.array(Mb(np.full(model.n, 0.3))))).T
+    mf = NominalMetric(model, full_turn(model.n), transform=A)
+    for h in (0.05, 0.2, 0.5, 1.0):
+        C = mf.samples(rng, 16)
+        lo, hi, _, _, K = mf.enclose_affine(C - h, C + h, with_K=True)
+        assert np.all(lo < hi)
+        for j in range(C.shape[1]):
+            X = C[:, j:j + 1] + rng.uniform(-h, h, (mf.d, 400))
+            X[:, :2] = C[:, j:j + 1] + h * np.sign(rng.uniform(-1, 1, (mf.d, 2)))  # vertices
+            w = np.linalg.eigvalsh(K[j] @ mf.values(X) @ K[j].T)
+            assert lo[j] <= w[:, 0].min() and w[:, -1].max() <= hi[j]
+
+
+def test_second_order_enclosure_beats_the_first_order_form_on_small_boxes(model):
+    """On boxes up to 0.4 rad wide the enclosure of K M_bar K' lies inside that of M_bar's own
+    affine form (whose second-order terms sit in the entrywise remainder), and closes on the
+    attained eigenvalues as the box shrinks."""
+    rng = np.random.default_rng(12)
+    mf = NominalMetric(model, full_turn(model.n))
+    excess = {}
+    for h in (0.05, 0.2):
+        C = mf.samples(rng, 24)
+        lo, hi, _, _, K = mf.enclose_affine(C - h, C + h, with_K=True)
+        lo1, hi1, K1 = _first_order_lambda(mf, C - h, C + h)
+        assert np.allclose(K, K1, rtol=1e-6, atol=1e-9)
+        assert np.all(lo >= lo1) and np.all(hi <= hi1)
+        X = C[:, :, None] + rng.uniform(-h, h, (mf.d, C.shape[1], 300))
+        att = np.array([np.linalg.eigvalsh(K[j] @ mf.values(X[:, j]) @ K[j].T)[:, 0].min()
+                        for j in range(C.shape[1])])
+        assert np.mean(att - lo) < 0.8 * np.mean(att - lo1)   # 0.63-0.67 measured
+        excess[h] = np.max(att - lo)
+    assert excess[0.05] < excess[0.2] / 8      # second order in the width

@@ -171,67 +171,112 @@ class NominalMetric:
                     self._aa = None
         return self._aa
 
-    def enclose_affine(self, L: np.ndarray, H: np.ndarray, with_K: bool = False):
-        """As :meth:`enclose` (and the preconditioners K (N, n, n) with ``with_K``), from the affine form of M_bar: M_bar(c + R eps) = M0 + sum_j
-        eps_j M_j + D with |D| <= Me entrywise, so K M_bar K' - I = E0 + sum_j eps_j A_j + K D K'
-        with A_j = K M_j K' symmetric. lambda_min(I + E0 + sum_j eps_j A_j) is concave in eps,
-        so its minimum over the eps box is at a vertex (all 2^d evaluated; lambda_max convex,
-        its maximum likewise), and ||K D K'||_2 <= || |K| Me |K|' ||_2. The float products are
-        covered by gamma_(2n+2) |K| |X| |K|' added to the remainder."""
+    def enclose_affine(self, L: np.ndarray, H: np.ndarray, with_K: bool = False,
+                       rate_forms=None):
+        """As :meth:`enclose` (and the preconditioners K (N, n, n) with ``with_K``), from a
+        second-order form of M_bar over each box y = c + R eps, eps in [-1, 1]^d. The affine
+        form of dM_bar/dq_i over the box, J_i(y) in J_i0 + sum_k J_ik eps_k +- Je_i (``rate_forms``
+        when the caller has them), integrated along the segment from c (the points c + s R eps
+        have the form's eps scaled by s):
+
+            M_bar(y) = M_bar(c) + sum_i eps_i r_i J_i0 + 1/2 sum_ik eps_i eps_k r_i J_ik + D,
+            |D| <= sum_i r_i Je_i,
+
+        with M_bar(c) from the affine form at the point (its rounding). So K M_bar K' - I =
+        E0 + sum_i eps_i A_i + Q + K D K' with A_i = K r_i J_i0 K' and Q the quadratic part.
+        lambda_min(I + E0 + sum_i eps_i A_i) is concave in eps, so its minimum over the eps
+        box is at a vertex (all 2^d evaluated; lambda_max convex, its maximum likewise); ||Q||
+        <= 1/2 sum_i ||B_ii|| + 1/2 sum_{i<k} ||B_ik + B_ki||, B_ik = K r_i J_ik K', bounded
+        in the preconditioned frame, so the signs of the second-order terms are kept; ||K D
+        K'||_2 <= || |K| |D| |K|' ||_2, a third-order term. (The first-order form, M_bar's own
+        affine form, puts every second-order term into the entrywise remainder, which |K|
+        (||K||^2 = 1 / lambda_min ~ 400 on the UR5) amplifies: on a UR5 box 0.1 rad wide it
+        proved lambda_min(K M_bar K') >= 0.39 where 0.85 is attained, this form 0.71.) The
+        float products are covered by gamma_(2n+2) |K| |X| |K|' added to the remainder; with a
+        ``transform`` A every part is first taken congruent by A, likewise."""
         from .affine import box_form_inputs
 
         n, N, d = self.n, L.shape[1], self.d
+        m = n * n
+        u = 2.0**-53
         C, R = box_form_inputs(L, H)
-        c, lin, e = self._affine().forms(C, R)          # (m, N), (m, d, N), (m, N)
-        M0 = unvec(c, n)                                # (N, n, n)
-        Mj = [unvec(lin[:, j, :], n) for j in range(d)]
-        Me = unvec(e, n)
+        cP, _, eP = self._affine().forms(C, np.zeros_like(R))   # M_bar(c) and its rounding
+        jc, jl, je = self.rate_forms(C, R) if rate_forms is None else rate_forms
+        P = unvec(cP, n)
+        rem = unvec(eP, n)                              # |D| and the roundings below
+        lin, quad = [], {}
+        for i in range(d):
+            blk = slice(i * m, (i + 1) * m)
+            r = R[i][:, None, None]
+            lin.append(unvec(jc[blk], n) * r)
+            rem = rem + unvec(je[blk], n) * r + 2 * u * np.abs(lin[-1])
+            for k in range(d):
+                quad[i, k] = unvec(jl[blk, k, :], n) * (0.5 * r)
+                rem = rem + 2 * u * np.abs(quad[i, k])
+        # rem: float sums of nonnegative terms, at most 3 d^2 + 4 roundings deep
+        rem = _up(rem * (1 + (3 * d * d + 8) * 2.0**-52) + 1e-300)
         if self.A is not None:
-            # the forms of A' M_bar A: each part congruent by A, the float products covered
-            # by gamma_(2n+2) |A|' |X| |A| added to the remainder
+            # the parts of A' M_bar A: each congruent by A, the float products covered by
+            # gamma_(2n+2) |A|' |X| |A| added to the remainder
             A, Aa = self.A, np.abs(self.A)
-            ga = (2 * n + 2) * 2.0**-53 * 1.01
-            Me = Aa.T @ (Me + ga * (np.abs(M0) + sum(np.abs(X) for X in Mj))) @ Aa
-            Me = _up(Me * (1 + 2.0**-50 * (2 * n + d + 4)) + 1e-300)
-            M0 = A.T @ M0 @ A
-            Mj = [A.T @ X @ A for X in Mj]
+            ga = (2 * n + 2) * u * 1.01
+            mag = np.abs(P) + sum(np.abs(X) for X in lin) + sum(np.abs(X) for X in quad.values())
+            rem = Aa.T @ (rem + ga * mag) @ Aa
+            rem = _up(rem * (1 + 2.0**-50 * (2 * n + d * d + d + 4)) + 1e-300)
+            P = A.T @ P @ A
+            lin = [A.T @ X @ A for X in lin]
+            quad = {key: A.T @ X @ A for key, X in quad.items()}
         try:
-            K = np.linalg.inv(np.linalg.cholesky((M0 + M0.transpose(0, 2, 1)) / 2))
+            K = np.linalg.inv(np.linalg.cholesky((P + P.transpose(0, 2, 1)) / 2))
         except np.linalg.LinAlgError:
             K = np.full((N, n, n), np.nan)
-        ok = np.isfinite(K).all(axis=(1, 2)) & np.isfinite(Me).all(axis=(1, 2))
+        finite = [np.isfinite(X).all(axis=(1, 2)) for X in [K, rem] + lin + list(quad.values())]
+        ok = np.logical_and.reduce(finite)
         K = np.where(ok[:, None, None], K, np.eye(n))
         Ka = np.abs(K)
-        g = (2 * n + 2) * 2.0**-53 * 1.01
+        KT, KaT = K.transpose(0, 2, 1), Ka.transpose(0, 2, 1)
+        g = (2 * n + 2) * u * 1.01
 
         def congr(X):
-            return K @ X @ K.transpose(0, 2, 1), g * (Ka @ np.abs(X) @ Ka.transpose(0, 2, 1))
+            X = np.where(ok[:, None, None], X, 0.0)
+            return K @ X @ KT, g * (Ka @ np.abs(X) @ KaT)
 
-        E0, err = congr(M0)
+        E0, err = congr(P)
         E0 = E0 - np.eye(n)[None]
-        err = err + Ka @ np.where(ok[:, None, None], Me, 0.0) @ Ka.transpose(0, 2, 1)
-        A = []
-        for X in Mj:
+        err = err + Ka @ np.where(ok[:, None, None], rem, 0.0) @ KaT
+        Ai = []
+        for X in lin:
             Aj, ej = congr(X)
-            A.append((Aj + Aj.transpose(0, 2, 1)) / 2)
+            Ai.append(_sym(Aj))
             err = err + ej
+        qnorm = np.zeros(N)
+        for i in range(d):
+            for k in range(i, d):
+                pair = [quad[i, k]] if k == i else [quad[i, k], quad[k, i]]
+                parts = []
+                for X in pair:
+                    B, eb = congr(X)
+                    parts.append(_sym(B))
+                    err = err + eb
+                qnorm = _up(qnorm + _combination_norm_upper([1.0] * len(parts), parts))
         # err (the remainders and the float congruences, |Delta| <= err entrywise for the
-        # symmetric difference Delta): float sums of nonnegative terms, at most 2n + d + 6
-        # roundings deep; by Weyl the eigenvalues move by at most ||Delta||_2 <=
-        # lambda_max((err + err') / 2), proved once for all vertices
-        err = _up(err * (1 + (2 * n + d + 8) * 2.0**-52))
-        enorm = midrad.lambda_max_upper_batch(midrad.exact(err))
-        I0 = np.eye(n)[None] + (E0 + E0.transpose(0, 2, 1)) / 2
+        # symmetric difference Delta): float sums of nonnegative terms, at most
+        # 2n + d^2 + d + 8 roundings deep; by Weyl the eigenvalues move by at most
+        # ||Delta||_2 + ||Q||_2 <= lambda_max((err + err') / 2) + qnorm, proved once for all
+        # vertices
+        err = _up(err * (1 + (2 * n + d * d + d + 10) * 2.0**-52))
+        enorm = _up(midrad.lambda_max_upper_batch(midrad.exact(err)) + qnorm)
+        I0 = np.eye(n)[None] + _sym(E0)
         # the matrices at the vertices of the eps box, each I0 + sum_j s_j A_j formed in
         # floating point: that rounding, the subtraction of I and the symmetrisations (each at
         # most u |.|) are covered by (2d + 8) u (1 + |I0| + sum |A_j|)
-        mag = 1.0 + np.abs(I0) + sum(np.abs(Aj) for Aj in A)
+        mag = 1.0 + np.abs(I0) + sum(np.abs(Aj) for Aj in Ai)
         rad = _up(mag * (d + 4) * 2.0**-52)
         lmin = np.full(N, np.inf)
         lmax = np.full(N, -np.inf)
         for signs in itertools.product((-1.0, 1.0), repeat=d):
             S = I0.copy()
-            for sj, Aj in zip(signs, A):
+            for sj, Aj in zip(signs, Ai):
                 S += sj * Aj
             lo, hi = midrad.eig_bounds_batch((S, rad))
             lmin = np.minimum(lmin, lo)
@@ -339,6 +384,11 @@ class NominalMetric:
                 nominal_inertia(self.model))]), {})
         return self._raa
 
+    def rate_forms(self, C: np.ndarray, R: np.ndarray):
+        """The affine forms (c, lin, e) of vec(dM_bar/dq_i), one block per joint M_bar reads,
+        over the boxes C + R eps (:func:`~dob_design.bounds.affine.box_form_inputs`)."""
+        return self._rate_affine().forms(C, R)
+
     def _blocks(self, flat: np.ndarray) -> list:
         """(n*n*d, N) -> d symmetrised stacks (N, n, n)."""
         m = self.n * self.n
@@ -371,11 +421,12 @@ class NominalMetric:
         the spectral norm is monotone on nonnegative matrices), the float congruences covered
         by gamma_(2n+2) |K| |X| |K|' in the last term."""
         n, N = self.n, L.shape[1]
-        lmin, _, _, kinv2, K = self.enclose_affine(L, H, with_K=True)
+        C, R = box_form_inputs(L, H)
+        forms = self.rate_forms(C, R)
+        c, lin, e = forms
+        lmin, _, _, kinv2, K = self.enclose_affine(L, H, with_K=True, rate_forms=forms)
         with np.errstate(all="ignore"):
             lam = np.maximum(lmin, _dn(lambda_min / kinv2))
-        C, R = box_form_inputs(L, H)
-        c, lin, e = self._rate_affine().forms(C, R)
         Ka = np.abs(K)
         g = (2 * n + 2) * 2.0**-53 * 1.01
         KT, KaT = K.transpose(0, 2, 1), Ka.transpose(0, 2, 1)
