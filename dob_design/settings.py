@@ -164,7 +164,7 @@ class Settings:
     boundary_samples: int = 20_000
     lmi_boxes: int = 400_000
     metric_boxes: int = 400_000
-    beta_rtol: float = 10.0
+    beta_rtol: float = 1.0
     beta_boxes: int = 200_000
     torque_rate_rtol: float = 1.0
     torque_rate_boxes: int = 20_000

@@ -257,7 +257,7 @@ class NominalMetric:
                 for X in pair:
                     B, eb = congr(X)
                     parts.append(_sym(B))
-                    err = err + eb
+                    err = err + eb + 2 * u * np.abs(parts[-1])   # and the symmetrisation
                 qnorm = _up(qnorm + _combination_norm_upper([1.0] * len(parts), parts))
         # err (the remainders and the float congruences, |Delta| <= err entrywise for the
         # symmetric difference Delta): float sums of nonnegative terms, at most
@@ -546,8 +546,10 @@ def _extreme_finish(res, info, name, mf, kind, sampled_value, sampled_point, sta
     method = (f"branch and bound over {', '.join(dep)}"
               + (f" ({', '.join(flat)}: dM_bar/dq vanishes at every seeded point, but only "
                  "by cancellation in the expression)" if flat else "")
-              + ("; per box the affine form of M_bar, K M_bar K' - I at the vertices of its "
-                 "linear part (concavity) minus the remainder's norm" if mf._affine() is not None
+              + ("; per box the second-order form of M_bar (the affine form of dM_bar/dq "
+                 "integrated from the centre), K M_bar K' - I at the vertices of its linear "
+                 "part (concavity) minus the norms of its quadratic part and remainder"
+                 if mf._affine() is not None
                  else "; per box Rohn's theorem on the centred form of K M_bar(q) K' - I")
               + ", K = chol(M_bar(centre))^-1")
     return Bound(name, kind, float(sampled), float(certified), method, mf.point(pt),
