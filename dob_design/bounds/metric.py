@@ -173,48 +173,37 @@ class NominalMetric:
 
     def enclose_affine(self, L: np.ndarray, H: np.ndarray, with_K: bool = False,
                        rate_forms=None):
-        """As :meth:`enclose` (and the preconditioners K (N, n, n) with ``with_K``), from a
-        second-order form of M_bar over each box y = c + R eps, eps in [-1, 1]^d. The affine
-        form of dM_bar/dq_i over the box, J_i(y) in J_i0 + sum_k J_ik eps_k +- Je_i (``rate_forms``
-        when the caller has them), integrated along the segment from c (the points c + s R eps
-        have the form's eps scaled by s):
+        """As :meth:`enclose` (and the preconditioners K (N, n, n) with ``with_K``), from the
+        second-order form of M_bar over each box
+        (:func:`~dob_design.rigorous.affine.segment_forms`: M_bar at the centre and the affine
+        form of dM_bar/dq over the box, ``rate_forms`` when the caller has them, integrated
+        along the segment from the centre):
 
-            M_bar(y) = M_bar(c) + sum_i eps_i r_i J_i0 + 1/2 sum_ik eps_i eps_k r_i J_ik + D,
-            |D| <= sum_i r_i Je_i,
+            M_bar(c + R eps) = M_bar(c) + sum_i eps_i M_i + sum_ik eps_i eps_k M_ik + D,
 
-        with M_bar(c) from the affine form at the point (its rounding). So K M_bar K' - I =
-        E0 + sum_i eps_i A_i + Q + K D K' with A_i = K r_i J_i0 K' and Q the quadratic part.
-        lambda_min(I + E0 + sum_i eps_i A_i) is concave in eps, so its minimum over the eps
-        box is at a vertex (all 2^d evaluated; lambda_max convex, its maximum likewise); ||Q||
-        <= 1/2 sum_i ||B_ii|| + 1/2 sum_{i<k} ||B_ik + B_ki||, B_ik = K r_i J_ik K', bounded
-        in the preconditioned frame, so the signs of the second-order terms are kept; ||K D
-        K'||_2 <= || |K| |D| |K|' ||_2, a third-order term. (The first-order form, M_bar's own
-        affine form, puts every second-order term into the entrywise remainder, which |K|
-        (||K||^2 = 1 / lambda_min ~ 400 on the UR5) amplifies: on a UR5 box 0.1 rad wide it
-        proved lambda_min(K M_bar K') >= 0.39 where 0.85 is attained, this form 0.71.) The
-        float products are covered by gamma_(2n+2) |K| |X| |K|' added to the remainder; with a
-        ``transform`` A every part is first taken congruent by A, likewise."""
+        |D| <= rem entrywise, of third order in the width. So K M_bar K' - I = E0 + sum_i eps_i
+        A_i + Q + K D K' with A_i = K M_i K' and Q the quadratic part. lambda_min(I + E0 +
+        sum_i eps_i A_i) is concave in eps, so its minimum over the eps box is at a vertex (all
+        2^d evaluated; lambda_max convex, its maximum likewise); ||Q|| <= sum_i ||B_ii|| +
+        sum_{i<k} ||B_ik + B_ki||, B_ik = K M_ik K', bounded in the preconditioned frame, so
+        the signs of the second-order terms are kept; ||K D K'||_2 <= || |K| |D| |K|' ||_2.
+        (M_bar's own affine form puts every second-order term into its entrywise remainder,
+        which |K| amplifies by up to ||K||^2 = 1 / lambda_min(M_bar), about 400 on the UR5: on
+        a UR5 box 0.1 rad wide it proved lambda_min(K M_bar K') >= 0.39 where 0.85 is
+        attained, this form 0.71.) The float products are covered by gamma_(2n+2) |K| |X| |K|'
+        added to the remainder; with a ``transform`` A every part is first taken congruent by
+        A, likewise."""
+        from ..rigorous.affine import segment_forms
         from .affine import box_form_inputs
 
         n, N, d = self.n, L.shape[1], self.d
-        m = n * n
         u = 2.0**-53
         C, R = box_form_inputs(L, H)
-        cP, _, eP = self._affine().forms(C, np.zeros_like(R))   # M_bar(c) and its rounding
-        jc, jl, je = self.rate_forms(C, R) if rate_forms is None else rate_forms
-        P = unvec(cP, n)
-        rem = unvec(eP, n)                              # |D| and the roundings below
-        lin, quad = [], {}
-        for i in range(d):
-            blk = slice(i * m, (i + 1) * m)
-            r = R[i][:, None, None]
-            lin.append(unvec(jc[blk], n) * r)
-            rem = rem + unvec(je[blk], n) * r + 2 * u * np.abs(lin[-1])
-            for k in range(d):
-                quad[i, k] = unvec(jl[blk, k, :], n) * (0.5 * r)
-                rem = rem + 2 * u * np.abs(quad[i, k])
-        # rem: float sums of nonnegative terms, at most 3 d^2 + 4 roundings deep
-        rem = _up(rem * (1 + (3 * d * d + 8) * 2.0**-52) + 1e-300)
+        f0, fl, fq, fr = segment_forms(self._affine(), self._rate_affine(), C, R,
+                                       rate_forms)
+        P, rem = unvec(f0, n), unvec(fr, n)             # rem: |D| and the roundings
+        lin = [unvec(fl[:, i, :], n) for i in range(d)]
+        quad = {(i, k): unvec(fq[:, i, k, :], n) for i in range(d) for k in range(d)}
         if self.A is not None:
             # the parts of A' M_bar A: each congruent by A, the float products covered by
             # gamma_(2n+2) |A|' |X| |A| added to the remainder

@@ -20,7 +20,7 @@ from .compiled import build_library, c_source, content_key, memo, pool, split_ru
 from .rounding import NONNEG_ABS
 from .sx import decode
 
-__all__ = ["AffineFunction", "box_form_inputs", "instructions"]
+__all__ = ["AffineFunction", "box_form_inputs", "instructions", "segment_forms"]
 
 # ----------------------------------------------------------------------------------------------
 # Affine arithmetic (first-order Taylor forms with a rigorous remainder) over SX instruction lists
@@ -352,3 +352,44 @@ def _unbounded_where_undefined(c, lin, e):
     with np.errstate(invalid="ignore"):
         bad = ~np.isfinite(c) | ~np.isfinite(lin).all(axis=1) | ~(e < np.inf)
     return (np.where(bad, 0.0, c), np.where(bad[:, None], 0.0, lin), np.where(bad, np.inf, e))
+
+
+def segment_forms(value: "AffineFunction", jacobian: "AffineFunction", C, R,
+                  jacobian_forms=None):
+    """Second-order forms of f over the boxes C + R eps, eps in [-1, 1]^d, from ``value``, the
+    affine evaluator of f (m outputs), at the centres and ``jacobian``, that of its Jacobian
+    (d blocks of m outputs, block i = df/dx_i), over the boxes: the Jacobian's form at the
+    points C + s R eps of the segment from the centre has its eps scaled by s, so integrating
+    df/dx_i (C + s R eps) R_i eps_i over s in [0, 1] gives, for every point of the box,
+
+        f(C + R eps) = f0 + sum_i eps_i lin_i + sum_ik eps_i eps_k quad_ik + delta,
+        lin_i = R_i J_i0,  quad_ik = R_i J_ik / 2,  |delta| <= rem = e0 + sum_i R_i Je_i
+
+    (J_i0 + sum_k J_ik eps_k +- Je_i the Jacobian's form, f0 +- e0 the value's at the centre),
+    the rounding of the float products in ``rem`` (``jacobian_forms``: the Jacobian's forms
+    over these boxes when the caller has them). The remainder is of third order in the
+    width, where an affine form's own remainder (the second-order terms of every operation,
+    taken in absolute value) is of second order. Returns (f0 (m, N), lin (m, d, N), quad
+    (m, d, d, N), rem (m, N)); a part that is not finite makes ``rem`` infinite."""
+    C = np.asarray(C, dtype=float)
+    R = np.asarray(R, dtype=float)
+    d, N = C.shape
+    m = value.m
+    if jacobian.m != m * d:
+        raise InputError("jacobian", f"expected {m * d} outputs (d blocks of {m}), got "
+                         f"{jacobian.m}")
+    f0, _, e0 = value.forms(C, np.zeros_like(R))
+    jc, jl, je = jacobian.forms(C, R) if jacobian_forms is None else jacobian_forms
+    jc, jl, je = jc.reshape(d, m, N), jl.reshape(d, m, d, N), je.reshape(d, m, N)
+    with np.errstate(all="ignore"):
+        lin = (jc * R[:, None, :]).transpose(1, 0, 2)                      # (m, d, N)
+        quad = (jl * (0.5 * R)[:, None, None, :]).transpose(1, 0, 2, 3)    # (m, d, d, N)
+        rem = (e0 + (je * R[:, None, :]).sum(axis=0)
+               + 2.0**-52 * (np.abs(lin).sum(axis=1) + np.abs(quad).sum(axis=(1, 2))))
+        # float sums of nonnegative terms, at most 2 d^2 + 4 roundings deep
+        rem = rem * (1 + (2 * d * d + 8) * 2.0**-52) + _LABS
+    bad = ~(np.isfinite(f0) & np.isfinite(lin).all(axis=1) & np.isfinite(quad).all(axis=(1, 2))
+            & (rem < np.inf))
+    rem = np.where(bad, np.inf, rem)
+    return (np.where(bad, 0.0, f0), np.where(bad[:, None], 0.0, lin),
+            np.where(bad[:, None, None], 0.0, quad), rem)
