@@ -20,6 +20,9 @@ or the angles the closed loop can reach):
   for every q in the box, lambda(I + [E]) by Rohn's vertex theorem for the symmetric interval
   matrix. The entrywise enclosure of M_bar itself would need boxes of the size
   lambda_min / ||dM_bar/dq||; E nearly vanishes at c, so boxes of a few tenths of a radian do.
+  Where the affine evaluators compile (the default), E comes from the second-order form of
+  M_bar over the box (:meth:`NominalMetric.enclose_affine`): its linear part at the vertices,
+  its quadratic part bounded in the preconditioned frame, a third-order remainder.
 * beta >= sup_x |x' M_bar' x| / x' M_bar x = ||M_bar^-1/2 M_bar' M_bar^-1/2||_2 (the rate of
   the metric: (w/2) |eta~' M_bar' eta~| <= (w/2) beta ||eta~||_{M_bar}^2), M_bar' = sum_i
   dM_bar/dq_i dq_i, over Q and the joint rates |dq_i| <= v_i (:func:`beta_bound`). Per box,
