@@ -30,8 +30,9 @@ or the angles the closed loop can reach):
   ||K M_bar' K'||_2 / lambda_min(K M_bar K'), the numerator from the affine forms of
   dM_bar/dq_i at the vertices of the rate box (:meth:`NominalMetric.beta_upper`), the
   denominator the lambda_min enclosure above; branch and bound over q. (Measured on the UR5
-  example at w = 1/64: 17.6 certified against 1.95 sampled on 16,122 boxes; the global
-  max ||M_bar'|| / min lambda_min(M_bar) was 64,262.)
+  example at w = 1/64: 3.99 certified against 2.00 sampled on 71,322 boxes at a gap of 1,
+  with the second-order form; 17.6 at a gap of 10 on 16,122 boxes with M_bar's own affine
+  form; the global max ||M_bar'|| / min lambda_min(M_bar) was 64,262.)
 
 Eigenvalues, singular values and spectral norms of the enclosures are proved in
 midpoint-radius arithmetic (:mod:`dob_design.rigorous.midrad`: a shift beyond the float
