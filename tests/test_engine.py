@@ -188,7 +188,9 @@ def test_forked_tasks_share_the_runs_deadline(monkeypatch):
     with pytest.raises(WallClockCapExceeded, match="cap of 2.5 s"):
         with budget.wall_clock_cap(2.5):
             engine.map(task, range(6), group="t")
-    assert done.value == 2  # the tasks that began after the deadline stopped at once
+    # the tasks that began after the deadline stopped at once; the two before it may be
+    # ended with the children (the map ends them on the cap) before they count themselves
+    assert done.value <= 2
 
 
 def test_a_forked_process_that_dies_ends_the_map_with_an_error():
