@@ -377,11 +377,6 @@ class NominalMetric:
                 nominal_inertia(self.model))]), {})
         return self._raa
 
-    def rate_forms(self, C: np.ndarray, R: np.ndarray):
-        """The affine forms (c, lin, e) of vec(dM_bar/dq_i), one block per joint M_bar reads,
-        over the boxes C + R eps (:func:`~dob_design.bounds.affine.box_form_inputs`)."""
-        return self._rate_affine().forms(C, R)
-
     def _blocks(self, flat: np.ndarray) -> list:
         """(n*n*d, N) -> d symmetrised stacks (N, n, n)."""
         m = self.n * self.n
@@ -415,7 +410,7 @@ class NominalMetric:
         by gamma_(2n+2) |K| |X| |K|' in the last term."""
         n, N = self.n, L.shape[1]
         C, R = box_form_inputs(L, H)
-        forms = self.rate_forms(C, R)
+        forms = self._rate_affine().forms(C, R)
         c, lin, e = forms
         lmin, _, _, kinv2, K = self.enclose_affine(L, H, with_K=True, rate_forms=forms)
         with np.errstate(all="ignore"):
